@@ -1,0 +1,1 @@
+"""Recordings in and out: MCAP reading/writing, alignment, the Parquet lake, importers."""

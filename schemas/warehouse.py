@@ -1,0 +1,165 @@
+"""Columns of every warehouse table (CONTRACT.md section 2), as data.
+
+``CONTRACT_TABLES`` are fixed by the contract: never rename or remove a column. Tables the
+product adds for itself are in ``EXTENSION_TABLES``. ``warehouse/`` turns these into DDL; no
+other module writes a column list by hand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Table:
+    name: str
+    columns: tuple[tuple[str, str], ...]  # (name, DuckDB type)
+    primary_key: tuple[str, ...] = ()
+
+    @property
+    def column_names(self) -> list[str]:
+        return [c for c, _ in self.columns]
+
+
+PROCEDURES = Table(
+    "procedures",
+    (
+        ("procedure_id", "VARCHAR"),
+        ("task", "VARCHAR"),
+        ("operator", "VARCHAR"),
+        ("skill", "VARCHAR"),
+        ("source_uri", "VARCHAR"),
+        ("source_sha256", "VARCHAR"),
+        ("start_ns", "BIGINT"),
+        ("end_ns", "BIGINT"),
+        ("n_frames", "INTEGER"),
+        ("status", "VARCHAR"),
+        ("ingested_at", "TIMESTAMP"),
+    ),
+    primary_key=("procedure_id",),
+)
+REJECTED_RECORDINGS = Table(
+    "rejected_recordings",
+    (
+        ("source_uri", "VARCHAR"),
+        ("source_sha256", "VARCHAR"),
+        ("reason", "VARCHAR"),
+        ("message", "VARCHAR"),
+        ("rejected_at", "TIMESTAMP"),
+    ),
+)
+MODELS = Table(
+    "models",
+    (
+        ("model_id", "VARCHAR"),
+        ("task", "VARCHAR"),
+        ("trained_at", "TIMESTAMP"),
+        ("is_current", "BOOLEAN"),
+        ("params", "JSON"),
+        ("n_procedures", "INTEGER"),
+        ("n_regimes", "INTEGER"),
+        ("n_transition_clusters", "INTEGER"),
+    ),
+    primary_key=("model_id",),
+)
+TRANSITION_CLUSTERS = Table(
+    "transition_clusters",
+    (
+        ("model_id", "VARCHAR"),
+        ("cluster_id", "INTEGER"),
+        ("task", "VARCHAR"),
+        ("state_mean", "DOUBLE[]"),
+        ("state_cov", "DOUBLE[]"),
+        ("time_lo_s", "DOUBLE"),
+        ("time_hi_s", "DOUBLE"),
+        ("n_transitions", "INTEGER"),
+        ("n_procedures", "INTEGER"),
+        ("pruned", "BOOLEAN"),
+    ),
+)
+TRANSITIONS = Table(
+    "transitions",
+    (
+        ("model_id", "VARCHAR"),
+        ("procedure_id", "VARCHAR"),
+        ("t_ns", "BIGINT"),
+        ("t_s", "DOUBLE"),
+        ("frame", "INTEGER"),
+        ("regime_from", "INTEGER"),
+        ("regime_to", "INTEGER"),
+        ("cluster_id", "INTEGER"),
+        ("status", "VARCHAR"),
+    ),
+)
+SEGMENTS = Table(
+    "segments",
+    (
+        ("model_id", "VARCHAR"),
+        ("procedure_id", "VARCHAR"),
+        ("task", "VARCHAR"),
+        ("segment_index", "INTEGER"),
+        ("start_ns", "BIGINT"),
+        ("end_ns", "BIGINT"),
+        ("start_frame", "INTEGER"),
+        ("end_frame", "INTEGER"),
+        ("duration_s", "DOUBLE"),
+        ("start_cluster_id", "INTEGER"),
+        ("end_cluster_id", "INTEGER"),
+    ),
+)
+CURRENT_SEGMENTS_VIEW = "current_segments"
+
+CONTRACT_TABLES: tuple[Table, ...] = (
+    PROCEDURES, REJECTED_RECORDINGS, MODELS, TRANSITION_CLUSTERS, TRANSITIONS, SEGMENTS,
+)
+
+PROCEDURE_STATUSES: tuple[str, ...] = ("ok", "salvaged")
+TRANSITION_STATUSES: tuple[str, ...] = ("kept", "pruned", "compacted")
+REJECTION_REASONS: tuple[str, ...] = (
+    "empty", "not_mcap", "no_pose_topics", "missing_task", "corrupt", "too_large",
+    "conflict", "no_messages", "unreadable",
+)
+
+# --- tables the product adds (extensions, not in the contract) ---------------------------
+SCHEMA_VERSION = Table("schema_version", (("version", "INTEGER"), ("applied_at", "TIMESTAMP")))
+PROCEDURE_DETAILS = Table(
+    "procedure_details",
+    (
+        ("procedure_id", "VARCHAR"),
+        ("site", "VARCHAR"),
+        ("robot", "VARCHAR"),
+        ("started_at", "VARCHAR"),
+        ("duration_s", "DOUBLE"),
+        ("n_messages", "BIGINT"),
+        ("n_dropped_nonfinite", "BIGINT"),
+        ("n_duplicate_timestamps", "BIGINT"),
+        ("n_out_of_order", "BIGINT"),
+        ("salvage_note", "VARCHAR"),
+        ("topics", "VARCHAR[]"),
+        ("has_annotations", "BOOLEAN"),
+    ),
+    primary_key=("procedure_id",),
+)
+EVALUATIONS = Table(
+    "evaluations",
+    (
+        ("model_id", "VARCHAR"),
+        ("task", "VARCHAR"),
+        ("evaluated_at", "TIMESTAMP"),
+        ("n_procedures", "INTEGER"),
+        ("tsc_surgeme", "DOUBLE"),
+        ("surgeme_tsc", "DOUBLE"),
+        ("boundary_precision", "DOUBLE"),
+        ("boundary_recall", "DOUBLE"),
+        ("boundary_f1", "DOUBLE"),
+        ("boundary_tolerance_s", "DOUBLE"),
+        ("nmi", "DOUBLE"),
+        ("edit_score", "DOUBLE"),
+        ("annotated_segments_mean", "DOUBLE"),
+        ("annotated_segments_sd", "DOUBLE"),
+        ("n_tsc_clusters", "INTEGER"),
+    ),
+)
+
+EXTENSION_TABLES: tuple[Table, ...] = (SCHEMA_VERSION, PROCEDURE_DETAILS, EVALUATIONS)
+ALL_TABLES: tuple[Table, ...] = CONTRACT_TABLES + EXTENSION_TABLES

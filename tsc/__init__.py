@@ -1,0 +1,1 @@
+"""TSC: Transition State Clustering (Krishnan et al.), arrays in, arrays out."""
