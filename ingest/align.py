@@ -1,0 +1,316 @@
+"""Put every contract topic of one recording onto one common clock.
+
+The recording's topics arrive at their own rates on unaligned clocks (poses 100 Hz, jaw 50 Hz,
+vision 30 Hz, annotations whenever). :func:`align_recording` cleans each topic (drop non-finite
+samples, sort, de-duplicate timestamps), then samples every topic on a fixed-rate clock by
+as-of (sample-and-hold) lookup: a frame at time ``t`` takes the latest sample with
+``log_time <= t``. The result is one row per frame in ``schemas.lake.KINEMATICS_SCHEMA``.
+
+Choices worth knowing:
+
+* The clock runs from the first pose (``measured_cp``) sample to the last kept message of any
+  contract topic, at ``rate_hz`` (default 30 Hz). ``start_ns``/``end_ns`` report the first and
+  last log time of all messages kept (CONTRACT.md ``procedures``), which can lie outside the
+  clock only by less than one frame at the end, or earlier at the start when a non-pose topic
+  began before the first pose.
+* Frames before an arm topic's first sample are filled *backward* with that first sample
+  (rather than null) so that features never see holes; the amount filled is reported in
+  ``AlignedProcedure.notes``. Topics absent from the recording stay all-null.
+* Duplicate timestamps keep the *last* sample written for that time (a re-sent message
+  supersedes the earlier one); the sort is stable so the order within equal times is the
+  file order.
+* Quaternions are normalised and made sign-continuous (``q`` and ``-q`` are the same rotation;
+  flipping keeps ``dot(q_t, q_{t-1}) >= 0`` so orientation features do not jump).
+* Without ``measured_cv`` the velocities are derived on the common clock: central finite
+  differences of position, and angular velocity (world frame) from the rotation between
+  neighbouring frames' quaternions.
+* The gesture label holds from its message until the next one; frames before the first
+  annotation are null, ``""`` (unlabelled) is kept as ``""``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyarrow as pa
+
+from ingest.types import RecordingData, RecordingRejected, TopicArrays
+from schemas.lake import DEFAULT_RATE_HZ, FRAME, GESTURE_COLUMN, KINEMATICS_SCHEMA, T_NS, T_S
+from schemas.topics import (
+    ARMS,
+    GESTURE,
+    MEASURED_CP,
+    MEASURED_CV,
+    TopicSpec,
+    arm_column,
+    parse_topic,
+)
+
+_QUAT_SUFFIXES = ("qx", "qy", "qz", "qw")
+_POS_SUFFIXES = ("x", "y", "z")
+_LIN_VEL_SUFFIXES = ("vx", "vy", "vz")
+_ANG_VEL_SUFFIXES = ("wx", "wy", "wz")
+
+
+@dataclass
+class AlignedProcedure:
+    """One procedure on its common clock, plus what cleaning did to it."""
+
+    table: pa.Table  # schemas.lake.KINEMATICS_SCHEMA
+    n_dropped_nonfinite: int
+    n_duplicate_timestamps: int
+    n_out_of_order: int
+    start_ns: int  # first log_time of the messages kept
+    end_ns: int  # last log_time of the messages kept
+    n_frames: int
+    rate_hz: float
+    arms: list[str] = field(default_factory=list)  # arms with a measured_cp topic
+    derived_velocity_arms: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # human-readable remarks (backfill, ...)
+
+    @property
+    def duration_s(self) -> float:
+        """Seconds between the first and last kept message."""
+        return (self.end_ns - self.start_ns) / 1e9
+
+
+@dataclass
+class _Clean:
+    """One topic after cleaning: strictly increasing times, finite values."""
+
+    spec: TopicSpec
+    arm: str | None
+    t: np.ndarray
+    values: dict[str, np.ndarray]
+
+
+def _clean_topic(
+    ta: TopicArrays, spec: TopicSpec, arm: str | None, counters: dict[str, int]
+) -> _Clean:
+    t = np.asarray(ta.log_time_ns, dtype=np.int64)
+    n = t.shape[0]
+    values: dict[str, np.ndarray] = {}
+    for f in spec.fields:
+        if f.suffix not in ta.values:
+            raise ValueError(f"topic {ta.topic}: field {f.suffix!r} missing from the samples")
+        v = np.asarray(ta.values[f.suffix])
+        if v.shape != (n,):
+            raise ValueError(
+                f"topic {ta.topic}: field {f.suffix!r} has shape {v.shape}, expected ({n},)"
+            )
+        values[f.suffix] = v
+
+    # Non-finite samples first, so a duplicate pair with one NaN keeps the good sample.
+    keep = np.ones(n, dtype=bool)
+    for v in values.values():
+        if v.dtype.kind == "f":
+            keep &= np.isfinite(v)
+    if spec is MEASURED_CP:
+        q = np.stack([values[s] for s in _QUAT_SUFFIXES], axis=1).astype(np.float64)
+        with np.errstate(invalid="ignore"):
+            norm = np.linalg.norm(q, axis=1)
+        keep &= norm > 1e-9  # a zero quaternion is no rotation at all: damaged sample
+    counters["nonfinite"] += int(n - keep.sum())
+    t = t[keep]
+    values = {k: v[keep] for k, v in values.items()}
+
+    if t.size > 1:
+        counters["out_of_order"] += int(np.count_nonzero(np.diff(t) < 0))
+        order = np.argsort(t, kind="stable")
+        t = t[order]
+        values = {k: v[order] for k, v in values.items()}
+        # Keep the last sample of each run of equal times.
+        last = np.ones(t.size, dtype=bool)
+        last[:-1] = t[1:] != t[:-1]
+        counters["duplicates"] += int(t.size - last.sum())
+        t = t[last]
+        values = {k: v[last] for k, v in values.items()}
+
+    if spec is MEASURED_CP and t.size:
+        q = np.stack([values[s] for s in _QUAT_SUFFIXES], axis=1).astype(np.float64)
+        q = sign_continuous(q / np.linalg.norm(q, axis=1, keepdims=True))
+        for i, s in enumerate(_QUAT_SUFFIXES):
+            values[s] = q[:, i]
+    return _Clean(spec, arm, t, values)
+
+
+def sign_continuous(q: np.ndarray) -> np.ndarray:
+    """Flip quaternions (rows, any component order) so consecutive rows have dot >= 0.
+
+    The sign of each row relative to the previous one is decided by their dot product; the
+    cumulative product of those signs gives each row's flip relative to the first row.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape[0] < 2:
+        return q.copy()
+    dots = np.einsum("ij,ij->i", q[1:], q[:-1])
+    step = np.where(dots < 0, -1.0, 1.0)
+    sign = np.concatenate([[1.0], np.cumprod(step)])
+    return q * sign[:, None]
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of (n,4) xyzw quaternions."""
+    ax, ay, az, aw = a.T
+    bx, by, bz, bw = b.T
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=1,
+    )
+
+
+def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
+    """Rotation vectors (n,3) of xyzw quaternions (n,4), angle in [0, 2*pi).
+
+    The sign of ``q`` is respected (no canonicalisation to ``w >= 0``), so a sign-continuous
+    quaternion sequence maps to a continuous rotation-vector sequence.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    v = q[:, :3]
+    s = np.linalg.norm(v, axis=1)
+    angle = 2.0 * np.arctan2(s, q[:, 3])
+    # angle/s -> 2/w as s -> 0 (small-angle limit), avoiding 0/0.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0 / q[:, 3])
+    return v * scale[:, None]
+
+
+def angular_velocity(q: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """World-frame angular velocity (n,3) from xyzw quaternions sampled at ``t_s``.
+
+    Central differences: the rotation from frame i-1 to i+1, as a rotation vector, over the
+    time between them (one-sided at the ends). Zero where the time step is zero.
+    """
+    n = q.shape[0]
+    if n < 2:
+        return np.zeros((n, 3))
+    lo = np.concatenate([[0], np.arange(n - 2), [n - 2]])
+    hi = np.concatenate([[1], np.arange(2, n), [n - 1]])
+    conj = q[lo] * np.array([-1.0, -1.0, -1.0, 1.0])
+    dq = _quat_mul(q[hi], conj)
+    dq *= np.where(dq[:, 3:4] < 0, -1.0, 1.0)  # shortest rotation between the two frames
+    dt = t_s[hi] - t_s[lo]
+    rv = quat_to_rotvec(dq)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(dt[:, None] > 0, rv / np.where(dt > 0, dt, 1.0)[:, None], 0.0)
+
+
+def _frame_clock(start: int, end: int, rate_hz: float) -> np.ndarray:
+    period = 1e9 / rate_hz
+    n = int(np.floor((end - start) / period + 1e-9)) + 1
+    return start + np.round(np.arange(n, dtype=np.float64) * period).astype(np.int64)
+
+
+def align_recording(rec: RecordingData, rate_hz: float = DEFAULT_RATE_HZ) -> AlignedProcedure:
+    """Resample a recording's contract topics onto one ``rate_hz`` clock.
+
+    Raises ``RecordingRejected(reason="no_pose_topics")`` when no ``measured_cp`` sample
+    survives cleaning, and ``ValueError`` for a non-positive rate or malformed arrays.
+    """
+    if not (rate_hz > 0 and np.isfinite(rate_hz)):
+        raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
+    counters = {"nonfinite": 0, "duplicates": 0, "out_of_order": 0}
+    cleaned: list[_Clean] = []
+    for name, ta in rec.topics.items():
+        parsed = parse_topic(name)
+        if parsed is None:
+            continue
+        spec, arm = parsed
+        cleaned.append(_clean_topic(ta, spec, arm, counters))
+
+    poses = [c for c in cleaned if c.spec is MEASURED_CP and c.t.size]
+    if not poses:
+        raise RecordingRejected(
+            rec.source_uri, "no_pose_topics",
+            "no usable measured_cp sample (no pose topic, or every pose sample non-finite)",
+        )
+    nonempty = [c for c in cleaned if c.t.size]
+    start_ns = int(min(c.t[0] for c in nonempty))
+    end_ns = int(max(c.t[-1] for c in nonempty))
+    clock_start = int(min(c.t[0] for c in poses))
+    frames_ns = _frame_clock(clock_start, end_ns, rate_hz)
+    n_frames = int(frames_ns.size)
+    t_s = (frames_ns - clock_start) / 1e9
+
+    columns: dict[str, pa.Array] = {
+        FRAME: pa.array(np.arange(n_frames, dtype=np.int32)),
+        T_NS: pa.array(frames_ns),
+        T_S: pa.array(t_s),
+    }
+    notes: list[str] = []
+    by_key = {(c.spec.kind, c.arm): c for c in nonempty}
+    for c in nonempty:
+        idx = np.searchsorted(c.t, frames_ns, side="right") - 1
+        n_before = int(np.count_nonzero(idx < 0))
+        if c.spec is GESTURE:
+            labels = c.values[GESTURE_COLUMN].astype(object)
+            out = np.where(idx >= 0, labels[np.maximum(idx, 0)], None)
+            columns[GESTURE_COLUMN] = pa.array(out.tolist(), type=pa.string())
+            continue
+        if n_before:
+            notes.append(
+                f"{c.spec.topic(c.arm)}: first {n_before} frame(s) "
+                f"({(c.t[0] - clock_start) / 1e9:.3f} s) filled backward with its first sample"
+            )
+        idx = np.maximum(idx, 0)
+        for f in c.spec.fields:
+            columns[arm_column(c.arm, f.suffix)] = pa.array(c.values[f.suffix][idx])
+
+    arms = sorted({c.arm for c in poses}, key=ARMS.index)
+    derived: list[str] = []
+    for arm in arms:
+        if (MEASURED_CV.kind, arm) in by_key:
+            continue
+        pos = np.stack(
+            [columns[arm_column(arm, s)].to_numpy() for s in _POS_SUFFIXES], axis=1
+        )
+        q = np.stack([columns[arm_column(arm, s)].to_numpy() for s in _QUAT_SUFFIXES], axis=1)
+        if n_frames > 1:
+            lin = np.gradient(pos, t_s, axis=0)
+        else:
+            lin = np.zeros_like(pos)
+        ang = angular_velocity(q, t_s)
+        for i, s in enumerate(_LIN_VEL_SUFFIXES):
+            columns[arm_column(arm, s)] = pa.array(lin[:, i])
+        for i, s in enumerate(_ANG_VEL_SUFFIXES):
+            columns[arm_column(arm, s)] = pa.array(ang[:, i])
+        derived.append(arm)
+    if derived:
+        notes.append(f"velocity derived from poses for {', '.join(derived)} (no measured_cv)")
+
+    arrays = []
+    for fld in KINEMATICS_SCHEMA:
+        col = columns.get(fld.name)
+        if col is None:
+            arrays.append(pa.nulls(n_frames, type=fld.type))
+        else:
+            arrays.append(col.cast(fld.type))
+    table = pa.Table.from_arrays(arrays, schema=KINEMATICS_SCHEMA)
+    return AlignedProcedure(
+        table=table,
+        n_dropped_nonfinite=counters["nonfinite"],
+        n_duplicate_timestamps=counters["duplicates"],
+        n_out_of_order=counters["out_of_order"],
+        start_ns=start_ns,
+        end_ns=end_ns,
+        n_frames=n_frames,
+        rate_hz=float(rate_hz),
+        arms=arms,
+        derived_velocity_arms=derived,
+        notes=notes,
+    )
+
+
+__all__ = [
+    "AlignedProcedure",
+    "align_recording",
+    "angular_velocity",
+    "quat_to_rotvec",
+    "sign_continuous",
+]
