@@ -1,0 +1,261 @@
+"""Fitted model -> warehouse rows, and model artifact files. Pure Python, no Prefect.
+
+The conversion maps TSC's frame indices (rows of each procedure's feature matrix) onto the
+procedure's kinematics clock, so the warehouse speaks in ns since the epoch:
+
+- ``transitions``: every transition state with its status; ``cluster_id`` only when kept.
+- ``segments``: for each procedure, half-open ``[start_ns, end_ns)`` segments covering the
+  procedure's span (``procedures.start_ns`` .. ``procedures.end_ns``); inner boundaries are the
+  kept transitions; each ``end_ns`` is the next ``start_ns``; the first segment has no
+  ``start_cluster_id``, the last no ``end_cluster_id``.
+- ``transition_clusters``: ellipsoids (``state_cov`` row-major) and time intervals in seconds
+  from the procedure's start.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pickle
+import tempfile
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from schemas.warehouse import MODELS, SEGMENTS, TRANSITION_CLUSTERS, TRANSITIONS
+from tsc.types import KEPT
+
+MODELS_DIR = "models"
+
+
+@dataclass
+class ProcedureClock:
+    """How one procedure's feature rows map onto time.
+
+    ``t_ns[i]`` / ``frames[i]`` are the kinematics log time and lake frame index of feature row
+    ``i`` (the demo's row ``i`` given to TSC); ``start_ns`` / ``end_ns`` the procedure's span as
+    recorded in ``procedures``.
+    """
+
+    procedure_id: str
+    start_ns: int
+    end_ns: int
+    t_ns: np.ndarray
+    frames: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.t_ns = np.asarray(self.t_ns, dtype=np.int64)
+        self.frames = np.asarray(self.frames, dtype=np.int64)
+        if self.t_ns.shape != self.frames.shape or self.t_ns.ndim != 1 or not len(self.t_ns):
+            raise ValueError(
+                f"procedure {self.procedure_id}: t_ns and frames must be equal-length, non-empty "
+                f"1-d arrays (got {self.t_ns.shape} and {self.frames.shape})"
+            )
+        if self.end_ns < self.start_ns:
+            raise ValueError(
+                f"procedure {self.procedure_id}: end_ns {self.end_ns} before start_ns "
+                f"{self.start_ns}"
+            )
+
+    def times_s(self) -> np.ndarray:
+        """Seconds from the procedure's start of each feature row (TSC's ``times``)."""
+        return (self.t_ns - self.start_ns).astype(np.float64) / 1e9
+
+
+@dataclass
+class ModelRows:
+    """Warehouse rows of one fitted model, as dicts keyed by ``schemas.warehouse`` columns."""
+
+    model: dict[str, Any]
+    clusters: list[dict[str, Any]] = field(default_factory=list)
+    transitions: list[dict[str, Any]] = field(default_factory=list)
+    segments: list[dict[str, Any]] = field(default_factory=list)
+
+
+def model_id_for(task: str, params: dict[str, Any], source_sha256s: list[str]) -> str:
+    """Deterministic model id: the task plus a digest of the parameters and the sorted
+    sha256s of its procedures. Retraining on the same content gives the same id, which makes
+    publishing idempotent (a rerun publishes nothing new)."""
+    return f"{task}-{content_key(params, source_sha256s)[:16]}"
+
+
+def content_key(params: dict[str, Any], source_sha256s: list[str]) -> str:
+    """sha256 over the canonical JSON of ``params`` and the sorted procedure sha256s."""
+    blob = json.dumps({"params": params, "sources": sorted(source_sha256s)}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _opt_int(v: Any) -> int | None:
+    return None if v is None else int(v)
+
+
+def model_to_rows(
+    model: Any,
+    *,
+    model_id: str,
+    task: str,
+    params: dict[str, Any],
+    clocks: list[ProcedureClock],
+    trained_at: datetime | None = None,
+) -> ModelRows:
+    """Convert a fitted ``TransitionStateClustering`` into warehouse rows.
+
+    ``clocks[i]`` describes demo ``i`` of the fit. Raises ``ValueError`` when the model and the
+    clocks disagree (a transition frame outside its procedure's feature rows).
+    """
+    if len(clocks) != len(model.transitions_):
+        raise ValueError(
+            f"model {model_id}: fitted on {len(model.transitions_)} demos but "
+            f"{len(clocks)} procedure clocks given"
+        )
+    trained_at = trained_at or datetime.now(UTC).replace(tzinfo=None)
+    clusters = [
+        {
+            "model_id": model_id,
+            "cluster_id": int(c.cluster_id),
+            "task": task,
+            "state_mean": [float(v) for v in np.ravel(c.state_mean)],
+            "state_cov": [float(v) for v in np.ravel(np.asarray(c.state_cov), order="C")],
+            "time_lo_s": float(c.time_lo),
+            "time_hi_s": float(c.time_hi),
+            "n_transitions": int(c.n_transitions),
+            "n_procedures": int(c.n_demos),
+            "pruned": bool(c.pruned),
+        }
+        for c in model.clusters_
+    ]
+    transitions: list[dict[str, Any]] = []
+    kept_by_demo: list[list[tuple[int, int | None]]] = [[] for _ in clocks]
+    for ts in model.transition_states_:
+        clock = clocks[ts.demo]
+        if not 0 <= ts.frame < len(clock.t_ns):
+            raise ValueError(
+                f"model {model_id}: transition at row {ts.frame} outside procedure "
+                f"{clock.procedure_id}'s {len(clock.t_ns)} feature rows"
+            )
+        kept = ts.status == KEPT
+        t_ns = int(clock.t_ns[ts.frame])
+        transitions.append(
+            {
+                "model_id": model_id,
+                "procedure_id": clock.procedure_id,
+                "t_ns": t_ns,
+                "t_s": (t_ns - clock.start_ns) / 1e9,
+                "frame": int(clock.frames[ts.frame]),
+                "regime_from": int(ts.regime_from),
+                "regime_to": int(ts.regime_to),
+                "cluster_id": _opt_int(ts.cluster) if kept else None,
+                "status": ts.status,
+            }
+        )
+        if kept:
+            kept_by_demo[ts.demo].append((ts.frame, _opt_int(ts.cluster)))
+    segments: list[dict[str, Any]] = []
+    for clock, kept in zip(clocks, kept_by_demo, strict=True):
+        segments += procedure_segments(model_id, task, clock, kept)
+    n_clusters = sum(1 for c in model.clusters_ if not c.pruned)
+    model_row = {
+        "model_id": model_id,
+        "task": task,
+        "trained_at": trained_at,
+        "is_current": True,
+        "params": json.dumps(params, sort_keys=True),
+        "n_procedures": len(clocks),
+        "n_regimes": int(model.n_regimes_),
+        "n_transition_clusters": n_clusters,
+    }
+    _check_columns(model_row, clusters, transitions, segments)
+    return ModelRows(model_row, clusters, transitions, segments)
+
+
+def procedure_segments(
+    model_id: str, task: str, clock: ProcedureClock, kept: list[tuple[int, int | None]]
+) -> list[dict[str, Any]]:
+    """Segments of one procedure from its kept transitions ``(row, cluster)``.
+
+    Boundaries that would give an empty segment (a transition at the procedure's first or last
+    instant, or two at the same instant) are merged so every segment has positive length.
+    """
+    n_rows = len(clock.t_ns)
+    bounds: list[tuple[int, int, int | None]] = []  # (t_ns, kinematics frame, cluster)
+    for row, cluster in sorted(kept, key=lambda rc: rc[0]):
+        t = int(clock.t_ns[row])
+        if t <= clock.start_ns or t >= clock.end_ns or (bounds and t <= bounds[-1][0]):
+            continue
+        bounds.append((t, int(clock.frames[row]), cluster))
+    starts = [(clock.start_ns, int(clock.frames[0]), None), *bounds]
+    ends = [*bounds, (clock.end_ns, int(clock.frames[n_rows - 1]) + 1, None)]
+    rows = []
+    for i, (s, e) in enumerate(zip(starts, ends, strict=True)):
+        rows.append(
+            {
+                "model_id": model_id,
+                "procedure_id": clock.procedure_id,
+                "task": task,
+                "segment_index": i,
+                "start_ns": s[0],
+                "end_ns": e[0],
+                "start_frame": s[1],
+                "end_frame": e[1],
+                "duration_s": (e[0] - s[0]) / 1e9,
+                "start_cluster_id": s[2],
+                "end_cluster_id": e[2],
+            }
+        )
+    return rows
+
+
+def _check_columns(model_row, clusters, transitions, segments) -> None:
+    # The row dicts must carry exactly the contract columns: a drift here is a bug, not data.
+    for table, rows in (
+        (MODELS, [model_row]), (TRANSITION_CLUSTERS, clusters),
+        (TRANSITIONS, transitions), (SEGMENTS, segments),
+    ):
+        for r in rows[:1]:
+            if list(r) != table.column_names:
+                raise AssertionError(f"{table.name} row keys {list(r)} != {table.column_names}")
+
+
+# --- model artifact files ------------------------------------------------------------------
+
+
+def model_path(data_root: str | os.PathLike[str], task: str, model_id: str) -> Path:
+    """``<data>/models/<task>/<model_id>.pkl``."""
+    return Path(data_root) / MODELS_DIR / task / f"{model_id}.pkl"
+
+
+def save_model_atomic(path: str | os.PathLike[str], artifact: dict[str, Any]) -> Path:
+    """Pickle ``artifact`` to ``path`` atomically: a temp file in the same folder, fsync, then
+    ``os.replace``, so a reader (or a run killed half-way) never sees a partial file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            pickle.dump(artifact, fh, protocol=pickle.HIGHEST_PROTOCOL)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_model(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a model artifact written by :func:`save_model_atomic`."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            artifact = pickle.load(fh)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"model artifact {path} does not exist") from None
+    except (pickle.UnpicklingError, EOFError) as exc:
+        raise ValueError(f"model artifact {path} is not a readable model: {exc}") from exc
+    if not isinstance(artifact, dict) or "model" not in artifact:
+        raise ValueError(f"model artifact {path} is not a tsc-pipeline model artifact")
+    return artifact

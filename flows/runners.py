@@ -1,0 +1,44 @@
+"""Task runner choice: threads by default, Dask for scale-out (``--runner dask``)."""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+RUNNERS: tuple[str, ...] = ("threads", "dask")
+DEFAULT_RUNNER = "threads"
+
+
+def default_workers() -> int:
+    """Worker count for local runners: the machine's cores, at least 1."""
+    return max(1, os.cpu_count() or 1)
+
+
+def make_task_runner(
+    kind: str = DEFAULT_RUNNER,
+    dask_address: str | None = None,
+    max_workers: int | None = None,
+) -> Any:
+    """A Prefect task runner.
+
+    ``threads``: ``ThreadPoolTaskRunner(max_workers)``. ``dask``: ``prefect_dask.DaskTaskRunner``
+    connected to ``dask_address`` (an existing ``tcp://host:port`` scheduler) or, without an
+    address, to a temporary local cluster of ``max_workers`` single-threaded worker processes.
+    """
+    if kind not in RUNNERS:
+        raise ValueError(f"unknown task runner {kind!r}; choose one of {', '.join(RUNNERS)}")
+    if dask_address and kind != "dask":
+        raise ValueError("--dask-address needs --runner dask")
+    workers = max_workers or default_workers()
+    if kind == "threads":
+        from prefect.task_runners import ThreadPoolTaskRunner
+
+        return ThreadPoolTaskRunner(max_workers=workers)
+    from prefect_dask import DaskTaskRunner
+
+    if dask_address:
+        return DaskTaskRunner(address=dask_address)
+    # One thread per worker process: the ingest and feature work holds the GIL.
+    return DaskTaskRunner(
+        cluster_kwargs={"n_workers": workers, "threads_per_worker": 1, "processes": True}
+    )

@@ -1,0 +1,102 @@
+"""The end-of-run summary table and progress lines on stderr."""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+# Progress lines go to stderr only when the CLI switches them on: library and test use of the
+# flows stays quiet.
+_progress_enabled = False
+_progress_lock = threading.Lock()
+
+
+def set_progress(enabled: bool) -> None:
+    """Switch progress lines on stderr on or off (the CLI switches them on)."""
+    global _progress_enabled
+    _progress_enabled = enabled
+
+
+def progress(message: str) -> None:
+    """Print one progress line to stderr when progress is on."""
+    if _progress_enabled:
+        with _progress_lock:
+            print(f"[tsc-pipeline] {message}", file=sys.stderr, flush=True)
+
+
+@dataclass
+class Rejection:
+    source_uri: str
+    reason: str
+    message: str
+
+
+@dataclass
+class TaskTraining:
+    task: str
+    model_id: str
+    n_procedures: int
+    n_clusters: int
+    published: bool  # False when the same model was already current (nothing new)
+
+
+@dataclass
+class RunSummary:
+    """What one ``run`` did. ``failed`` lists files the run could not process (I/O errors
+    after retries, unexpected errors): they make the exit status non-zero; rejections do not."""
+
+    n_files: int = 0
+    ingested: list[str] = field(default_factory=list)  # procedure ids, status ok
+    salvaged: list[str] = field(default_factory=list)  # procedure ids, status salvaged
+    skipped: list[str] = field(default_factory=list)  # source uris already in the warehouse
+    rejected: list[Rejection] = field(default_factory=list)
+    failed: list[Rejection] = field(default_factory=list)
+    trained: list[TaskTraining] = field(default_factory=list)
+    started: float = field(default_factory=time.monotonic)
+    elapsed_s: float = 0.0
+
+    def finish(self) -> RunSummary:
+        self.elapsed_s = time.monotonic() - self.started
+        return self
+
+    @property
+    def ok(self) -> bool:
+        """True when every file was ingested, skipped or rejected with a reason."""
+        return not self.failed
+
+    @property
+    def tasks_retrained(self) -> list[str]:
+        return [t.task for t in self.trained if t.published]
+
+
+def format_summary(s: RunSummary) -> str:
+    """A plain-text table of the run's outcome, for the terminal."""
+    rows: list[tuple[str, str]] = [
+        ("recordings found", str(s.n_files)),
+        ("ingested", str(len(s.ingested))),
+        ("salvaged", str(len(s.salvaged))),
+        ("skipped (already ingested)", str(len(s.skipped))),
+        ("rejected", str(len(s.rejected))),
+    ]
+    if s.failed:
+        rows.append(("FAILED", str(len(s.failed))))
+    retrained = [t for t in s.trained if t.published]
+    rows.append(("tasks retrained", ", ".join(t.task for t in retrained) or "none"))
+    for t in s.trained:
+        note = "" if t.published else " (already current, nothing published)"
+        rows.append(
+            (f"  {t.task}", f"{t.n_clusters} clusters from {t.n_procedures} procedures, "
+             f"model {t.model_id}{note}")
+        )
+    rows.append(("time taken", f"{s.elapsed_s:.1f} s"))
+    width = max(len(k) for k, _ in rows)
+    lines = ["Run summary", "-" * (width + 30)]
+    lines += [f"{k.ljust(width)}  {v}" for k, v in rows]
+    for title, items in (("Rejected recordings", s.rejected), ("Failed recordings", s.failed)):
+        if items:
+            lines.append("")
+            lines.append(f"{title}:")
+            lines += [f"  {r.source_uri}: {r.reason}: {r.message}" for r in items]
+    return "\n".join(lines)

@@ -1,0 +1,194 @@
+"""Flows: the pure conversions (fitted model -> warehouse rows, model files, runners, summary)
+and, marked slow, the real Prefect flows end to end on simulator recordings of two tasks."""
+
+from __future__ import annotations
+
+import os
+import pickle
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from flows.artifacts import (
+    ProcedureClock,
+    load_model,
+    model_id_for,
+    model_path,
+    model_to_rows,
+    save_model_atomic,
+)
+from flows.runners import make_task_runner
+from flows.summary import Rejection, RunSummary, TaskTraining, format_summary
+from schemas.warehouse import MODELS, SEGMENTS, TRANSITION_CLUSTERS, TRANSITIONS
+from tsc.types import Segment, TransitionCluster, TransitionState
+
+S = 1_000_000_000
+
+
+def _clock(pid: str, n: int, start_ns: int, offset_ns: int = 0) -> ProcedureClock:
+    # 10 Hz feature rows; the kinematics grid starts offset_ns after the first message.
+    t = start_ns + offset_ns + np.arange(n, dtype=np.int64) * (S // 10)
+    return ProcedureClock(pid, start_ns, int(t[-1]) + S // 100, t, np.arange(n))
+
+
+def _ts(demo, frame, status, cluster, time=0.0):
+    return TransitionState(demo, frame, time, 0, 1, status, cluster, np.zeros(2))
+
+
+def _fake_model():
+    states = [
+        _ts(0, 30, "kept", 0), _ts(0, 12, "pruned", None), _ts(0, 60, "kept", 1),
+        _ts(1, 25, "kept", 0), _ts(1, 40, "compacted", None),
+    ]
+    clusters = [
+        TransitionCluster(0, np.array([1.0, 2.0]), np.array([[1.0, 0.1], [0.2, 2.0]]),
+                          2.5, 3.0, 2, 2, False),
+        TransitionCluster(1, np.array([0.0, 0.0]), np.eye(2), 6.0, 6.0, 1, 1, False),
+        TransitionCluster(2, np.array([5.0, 5.0]), np.eye(2), 1.0, 1.0, 1, 1, True),
+    ]
+    return SimpleNamespace(
+        transitions_=[np.array([30, 60]), np.array([25])],
+        transition_states_=states,
+        clusters_=clusters,
+        segments_=[[Segment(0, 30, None, 0), Segment(30, 60, 0, 1), Segment(60, 80, 1, None)],
+                   [Segment(0, 25, None, 0), Segment(25, 50, 0, None)]],
+        n_regimes_=4,
+    )
+
+
+def test_model_to_rows_segments_cover_each_procedure_half_open():
+    clocks = [_clock("p0", 80, 10 * S, offset_ns=5_000_000), _clock("p1", 50, 99 * S)]
+    rows = model_to_rows(_fake_model(), model_id="m1", task="suturing",
+                         params={"rho": 0.8}, clocks=clocks)
+    for clock in clocks:
+        segs = [s for s in rows.segments if s["procedure_id"] == clock.procedure_id]
+        assert [s["segment_index"] for s in segs] == list(range(len(segs)))
+        assert segs[0]["start_ns"] == clock.start_ns
+        assert segs[-1]["end_ns"] == clock.end_ns
+        assert all(a["end_ns"] == b["start_ns"] for a, b in zip(segs, segs[1:], strict=False))
+        assert all(s["end_ns"] > s["start_ns"] for s in segs)
+        assert segs[0]["start_cluster_id"] is None and segs[-1]["end_cluster_id"] is None
+        for s in segs:
+            assert s["duration_s"] == pytest.approx((s["end_ns"] - s["start_ns"]) / 1e9)
+    p0 = [s for s in rows.segments if s["procedure_id"] == "p0"]
+    # Inner boundaries are exactly the kept transitions, on the kinematics clock.
+    assert [s["start_ns"] for s in p0[1:]] == [int(clocks[0].t_ns[30]), int(clocks[0].t_ns[60])]
+    assert [(s["start_cluster_id"], s["end_cluster_id"]) for s in p0] == [
+        (None, 0), (0, 1), (1, None)]
+    assert [s["start_frame"] for s in p0] == [0, 30, 60] and p0[-1]["end_frame"] == 80
+
+
+def test_model_to_rows_transitions_clusters_and_model_row():
+    clocks = [_clock("p0", 80, 10 * S, offset_ns=5_000_000), _clock("p1", 50, 99 * S)]
+    rows = model_to_rows(_fake_model(), model_id="m1", task="suturing",
+                         params={"rho": 0.8, "delta": 2.0}, clocks=clocks)
+    assert list(rows.model) == MODELS.column_names
+    assert list(rows.clusters[0]) == TRANSITION_CLUSTERS.column_names
+    assert list(rows.transitions[0]) == TRANSITIONS.column_names
+    assert list(rows.segments[0]) == SEGMENTS.column_names
+    assert rows.model["n_procedures"] == 2 and rows.model["n_regimes"] == 4
+    assert rows.model["n_transition_clusters"] == 2  # the pruned cluster does not count
+    by_status = {(t["procedure_id"], t["frame"]): t for t in rows.transitions}
+    assert len(by_status) == 5
+    pruned = by_status[("p0", 12)]
+    assert pruned["status"] == "pruned" and pruned["cluster_id"] is None
+    kept = by_status[("p0", 30)]
+    assert kept["cluster_id"] == 0
+    assert kept["t_ns"] == 10 * S + 5_000_000 + 3 * S
+    assert kept["t_s"] == pytest.approx(3.005)
+    c0 = rows.clusters[0]
+    assert c0["state_cov"] == [1.0, 0.1, 0.2, 2.0]  # row-major
+    assert c0["n_procedures"] == 2 and c0["time_lo_s"] == 2.5
+
+
+def test_model_to_rows_rejects_mismatched_clocks():
+    with pytest.raises(ValueError, match="fitted on 2 demos but 1 procedure clocks"):
+        model_to_rows(_fake_model(), model_id="m", task="t", params={},
+                      clocks=[_clock("p0", 80, 0)])
+    with pytest.raises(ValueError, match="outside procedure p1"):
+        model_to_rows(_fake_model(), model_id="m", task="t", params={},
+                      clocks=[_clock("p0", 80, 0), _clock("p1", 30, 0)])
+
+
+def test_boundary_at_first_instant_is_merged_not_empty():
+    clock = _clock("p", 20, 0)
+    model = SimpleNamespace(
+        transitions_=[np.array([0, 5, 5])],
+        transition_states_=[_ts(0, 0, "kept", 3), _ts(0, 5, "kept", 1), _ts(0, 5, "kept", 2)],
+        clusters_=[], n_regimes_=2,
+    )
+    segs = model_to_rows(model, model_id="m", task="t", params={}, clocks=[clock]).segments
+    assert [s["start_ns"] for s in segs] == [0, int(clock.t_ns[5])]
+    assert all(s["end_ns"] > s["start_ns"] for s in segs)
+
+
+def test_model_id_is_content_keyed():
+    a = model_id_for("suturing", {"rho": 0.8}, ["b", "a"])
+    assert a == model_id_for("suturing", {"rho": 0.8}, ["a", "b"])
+    assert a != model_id_for("suturing", {"rho": 0.9}, ["a", "b"])
+    assert a != model_id_for("suturing", {"rho": 0.8}, ["a", "b", "c"])
+    assert a.startswith("suturing-")
+
+
+def test_save_model_atomic_roundtrip_and_no_temp_left(tmp_path):
+    path = model_path(tmp_path, "suturing", "m1")
+    save_model_atomic(path, {"model": [1, 2], "task": "suturing"})
+    assert load_model(path)["model"] == [1, 2]
+    assert sorted(p.name for p in path.parent.iterdir()) == ["m1.pkl"]
+
+
+def test_save_model_atomic_keeps_old_file_when_pickling_fails(tmp_path):
+    path = model_path(tmp_path, "t", "m")
+    save_model_atomic(path, {"model": "old"})
+
+    class Unpicklable:
+        def __reduce__(self):
+            raise pickle.PicklingError("nope")
+
+    with pytest.raises(pickle.PicklingError):
+        save_model_atomic(path, {"model": Unpicklable()})
+    assert load_model(path)["model"] == "old"
+    assert [p.name for p in path.parent.iterdir()] == ["m.pkl"]
+
+
+def test_load_model_errors_name_the_file(tmp_path):
+    bad = tmp_path / "bad.pkl"
+    bad.write_bytes(b"not a pickle")
+    with pytest.raises(ValueError, match="bad.pkl"):
+        load_model(bad)
+    with pytest.raises(FileNotFoundError, match="missing.pkl"):
+        load_model(tmp_path / "missing.pkl")
+
+
+def test_make_task_runner_choices():
+    from prefect.task_runners import ThreadPoolTaskRunner
+    from prefect_dask import DaskTaskRunner
+
+    assert isinstance(make_task_runner("threads", max_workers=3), ThreadPoolTaskRunner)
+    assert isinstance(make_task_runner("dask", "tcp://127.0.0.1:8786"), DaskTaskRunner)
+    with pytest.raises(ValueError, match="unknown task runner 'spark'"):
+        make_task_runner("spark")
+    with pytest.raises(ValueError, match="--dask-address needs --runner dask"):
+        make_task_runner("threads", "tcp://x:1")
+
+
+def test_format_summary_lists_counts_reasons_and_models():
+    s = RunSummary(n_files=4, ingested=["a"], salvaged=["b"], skipped=["c.mcap"],
+                   rejected=[Rejection("d.mcap", "not_mcap", "bad magic")],
+                   trained=[TaskTraining("suturing", "suturing-1", 2, 5, True)])
+    text = format_summary(s.finish())
+    counts = {ln.split("  ")[0]: ln.split()[-1] for ln in text.splitlines() if "  " in ln}
+    assert counts["rejected"] == "1" and counts["salvaged"] == "1" and counts["ingested"] == "1"
+    assert "d.mcap: not_mcap: bad magic" in text
+    assert "suturing" in text and "5 clusters from 2 procedures" in text
+    assert s.ok
+    s.failed.append(Rejection("e.mcap", "OSError", "disk gone"))
+    assert not s.ok and "FAILED" in format_summary(s)
+
+
+def test_env_defaults_set_before_prefect():
+    import flows
+
+    for key in flows.PREFECT_ENV_DEFAULTS:
+        assert key in os.environ
