@@ -1,0 +1,231 @@
+"""The Parquet lake under ``<data_root>/lake/``: paths, safe names, atomic writes, readers.
+
+Layout (names from ``schemas.lake``)::
+
+    lake/kinematics/task=<task>/procedure_id=<id>/kinematics.parquet
+    lake/features/task=<task>/procedure_id=<id>/features.parquet
+
+Task names and procedure ids come from recordings, i.e. from outside: before one becomes a
+path component it goes through :func:`safe_component` (allow-list ``[A-Za-z0-9._-]``, no
+leading dot; anything else is replaced and a short hash of the original appended so two
+different ids never share a directory), and every final path is checked to resolve inside the
+lake. The original task and id are kept in the Parquet file's key-value metadata, so
+:func:`list_procedures` returns them unchanged.
+
+Writes go to a temporary name in the target directory, are fsynced, then ``os.replace``-d into
+place (and the directory fsynced): a crash leaves either the old file, the new file, or a
+stray ``.tmp`` file that no reader looks at, never half a file under the real name.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import uuid
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from schemas.lake import (
+    FEATURES_DIR,
+    FEATURES_FILE,
+    KINEMATICS_DIR,
+    KINEMATICS_FILE,
+    KINEMATICS_SCHEMA,
+    LAKE_DIR,
+    PARTITION_COLUMNS,
+)
+
+_SAFE = re.compile(r"[A-Za-z0-9._-]+")
+_UNSAFE_CHAR = re.compile(r"[^A-Za-z0-9._-]")
+_MAX_COMPONENT = 120
+TMP_SUFFIX = ".tmp"
+
+# Parquet key-value metadata keys holding the unsanitised partition values and provenance.
+META_TASK = b"tsc.task"
+META_PROCEDURE_ID = b"tsc.procedure_id"
+META_SHA256 = b"tsc.source_sha256"
+
+_TASK_COL, _PROC_COL = PARTITION_COLUMNS
+
+
+class UnsafePathError(ValueError):
+    """A name that would place a file outside the lake."""
+
+
+def safe_component(value: str, what: str = "name") -> str:
+    """A path component for ``value``: itself when already safe, else a sanitised unique form.
+
+    Safe means: only ``[A-Za-z0-9._-]``, not starting with a dot, at most 120 characters.
+    Otherwise unsafe characters become ``_``, leading dots become ``_``, and ``-<8 hex>`` of
+    the original's sha256 is appended (so ``a/b`` and ``a_b`` stay distinct).
+    """
+    if not isinstance(value, str) or not value.strip():
+        raise UnsafePathError(f"{what} must be a non-empty string, got {value!r}")
+    if _SAFE.fullmatch(value) and not value.startswith(".") and len(value) <= _MAX_COMPONENT:
+        return value
+    digest = hashlib.sha256(value.encode("utf-8", "surrogatepass")).hexdigest()[:8]
+    cleaned = _UNSAFE_CHAR.sub("_", value)
+    cleaned = re.sub(r"^\.+", lambda m: "_" * len(m.group()), cleaned)
+    return f"{cleaned[:_MAX_COMPONENT - 9]}-{digest}"
+
+
+def lake_root(data_root: str | os.PathLike) -> Path:
+    return Path(data_root) / LAKE_DIR
+
+
+def _partition_path(
+    data_root: str | os.PathLike, kind_dir: str, task: str, procedure_id: str, filename: str
+) -> Path:
+    root = lake_root(data_root)
+    path = (
+        root / kind_dir
+        / f"{_TASK_COL}={safe_component(task, 'task')}"
+        / f"{_PROC_COL}={safe_component(procedure_id, 'procedure_id')}"
+        / filename
+    )
+    # Belt and braces: whatever the sanitiser let through must still land inside the lake
+    # (also catches a symlinked partition directory pointing elsewhere).
+    resolved_root = root.resolve()
+    resolved = path.resolve()
+    if not resolved.is_relative_to(resolved_root):
+        raise UnsafePathError(
+            f"path for task={task!r} procedure_id={procedure_id!r} resolves to {resolved}, "
+            f"outside the lake {resolved_root}"
+        )
+    return path
+
+
+def kinematics_path(data_root: str | os.PathLike, task: str, procedure_id: str) -> Path:
+    """Where one procedure's kinematics live."""
+    return _partition_path(data_root, KINEMATICS_DIR, task, procedure_id, KINEMATICS_FILE)
+
+
+def features_path(data_root: str | os.PathLike, task: str, procedure_id: str) -> Path:
+    """Where one procedure's feature matrix lives."""
+    return _partition_path(data_root, FEATURES_DIR, task, procedure_id, FEATURES_FILE)
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # some platforms cannot open directories; the rename is still atomic
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write_table(
+    table: pa.Table, path: str | os.PathLike, *, compression: str = "zstd"
+) -> Path:
+    """Write ``table`` as Parquet at ``path`` atomically (temp file, fsync, ``os.replace``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.parent / f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}{TMP_SUFFIX}"
+    try:
+        with open(tmp, "wb") as fh:
+            pq.write_table(table, fh, compression=compression)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+    return path
+
+
+def _with_meta(table: pa.Table, task: str, procedure_id: str, sha256: str | None) -> pa.Table:
+    meta = dict(table.schema.metadata or {})
+    meta[META_TASK] = task.encode()
+    meta[META_PROCEDURE_ID] = procedure_id.encode()
+    if sha256:
+        meta[META_SHA256] = sha256.encode()
+    return table.replace_schema_metadata(meta)
+
+
+def write_kinematics(
+    data_root: str | os.PathLike,
+    task: str,
+    procedure_id: str,
+    table: pa.Table,
+    *,
+    source_sha256: str | None = None,
+) -> Path:
+    """Store one procedure's aligned kinematics (KINEMATICS_SCHEMA) in the lake."""
+    if not table.schema.equals(KINEMATICS_SCHEMA, check_metadata=False):
+        raise ValueError(
+            f"kinematics for {task}/{procedure_id} do not match KINEMATICS_SCHEMA: "
+            f"{table.schema}"
+        )
+    path = kinematics_path(data_root, task, procedure_id)
+    return atomic_write_table(_with_meta(table, task, procedure_id, source_sha256), path)
+
+
+def write_partition_table(
+    path: Path, table: pa.Table, task: str, procedure_id: str, sha256: str | None = None
+) -> Path:
+    """Atomically write any per-procedure table, tagging it with its task and id."""
+    return atomic_write_table(_with_meta(table, task, procedure_id, sha256), path)
+
+
+def read_kinematics(data_root: str | os.PathLike, task: str, procedure_id: str) -> pa.Table:
+    """One procedure's kinematics; ``FileNotFoundError`` naming the path if absent."""
+    path = kinematics_path(data_root, task, procedure_id)
+    if not path.is_file():
+        raise FileNotFoundError(f"no kinematics for task={task!r} procedure_id={procedure_id!r}"
+                                f" (expected {path})")
+    table = pq.read_table(path)
+    # Hive readers may add partition columns; keep exactly the schema's columns.
+    return table.select(KINEMATICS_SCHEMA.names)
+
+
+def stored_sha256(path: str | os.PathLike) -> str | None:
+    """The source sha256 recorded in a lake file, or None (absent file or no tag)."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    meta = pq.read_schema(path).metadata or {}
+    raw = meta.get(META_SHA256)
+    return raw.decode() if raw else None
+
+
+def _list(data_root: str | os.PathLike, kind_dir: str, filename: str, task: str) -> list[str]:
+    task_dir = lake_root(data_root) / kind_dir / f"{_TASK_COL}={safe_component(task, 'task')}"
+    if not task_dir.is_dir():
+        return []
+    out = []
+    for file in sorted(task_dir.glob(f"{_PROC_COL}=*/{filename}")):
+        meta = pq.read_schema(file).metadata or {}
+        raw = meta.get(META_PROCEDURE_ID)
+        out.append(raw.decode() if raw else file.parent.name.split("=", 1)[1])
+    return sorted(out)
+
+
+def list_procedures(data_root: str | os.PathLike, task: str) -> list[str]:
+    """Procedure ids (as recorded, unsanitised) with kinematics for ``task``, sorted."""
+    return _list(data_root, KINEMATICS_DIR, KINEMATICS_FILE, task)
+
+
+def list_feature_procedures(data_root: str | os.PathLike, task: str) -> list[str]:
+    """Procedure ids with a features file for ``task``, sorted."""
+    return _list(data_root, FEATURES_DIR, FEATURES_FILE, task)
+
+
+def list_tasks(data_root: str | os.PathLike) -> list[str]:
+    """Tasks with at least one kinematics file (as recorded), sorted."""
+    base = lake_root(data_root) / KINEMATICS_DIR
+    if not base.is_dir():
+        return []
+    tasks = set()
+    for file in base.glob(f"{_TASK_COL}=*/{_PROC_COL}=*/{KINEMATICS_FILE}"):
+        meta = pq.read_schema(file).metadata or {}
+        raw = meta.get(META_TASK)
+        tasks.add(raw.decode() if raw else file.parent.parent.name.split("=", 1)[1])
+    return sorted(tasks)
