@@ -66,7 +66,9 @@ def _frame_id(spec: TopicSpec, arm: str | None) -> str:
 def _check_stream(topic: str, spec: TopicSpec, ta: TopicArrays) -> np.ndarray:
     t = np.asarray(ta.log_time_ns)
     if t.ndim != 1 or not np.issubdtype(t.dtype, np.integer):
-        raise ValueError(f"{topic}: log_time_ns must be a 1-D integer array, got {t.dtype}{t.shape}")
+        raise ValueError(
+            f"{topic}: log_time_ns must be a 1-D integer array, got {t.dtype}{t.shape}"
+        )
     if t.size and t.min() < 0:
         raise ValueError(f"{topic}: log_time_ns must be >= 0 (ns since the epoch)")
     for f in spec.fields:
