@@ -1,0 +1,215 @@
+"""Ingest one recording file: hash, read, align, write the lake file, describe the result.
+
+:func:`ingest_file` is the per-file unit the Prefect flow maps over. It does no SQL: it returns
+an :class:`IngestOutcome` whose rows (``procedure_row``, ``details_row``, ``rejection_row``)
+have exactly the columns of the warehouse tables, for the flow to hand to ``warehouse``.
+
+Error policy:
+
+* The file's own problems (not MCAP, empty, no task, no pose, ...) and unexpected exceptions
+  while decoding it (a bug or damage nobody anticipated) become ``rejected`` outcomes, so one
+  bad file never stops the caller's loop.
+* ``OSError`` while hashing or reading (transient I/O: NFS hiccup, permission) propagates so
+  the flow can retry the task. So does an error writing the lake (e.g. disk full).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from ingest import lake
+from ingest.align import AlignedProcedure, align_recording
+from ingest.types import RecordingData, RecordingRejected
+from schemas.lake import DEFAULT_RATE_HZ, GESTURE_COLUMN
+from schemas.topics import SKILL_LEVELS
+from schemas.warehouse import PROCEDURE_DETAILS, PROCEDURES, REJECTED_RECORDINGS
+
+STATUSES = ("ok", "salvaged", "skipped", "rejected")
+_HASH_CHUNK = 1 << 20
+
+
+@dataclass
+class IngestOutcome:
+    """What happened to one file. Rows are None when they do not apply to the status."""
+
+    status: str  # ok | salvaged | skipped | rejected
+    source_uri: str
+    sha256: str
+    task: str | None = None
+    procedure_id: str | None = None
+    procedure_row: dict[str, Any] | None = None  # schemas.warehouse.PROCEDURES columns
+    details_row: dict[str, Any] | None = None  # schemas.warehouse.PROCEDURE_DETAILS columns
+    rejection_row: dict[str, Any] | None = None  # schemas.warehouse.REJECTED_RECORDINGS
+    lake_path: Path | None = None
+    reason: str | None = None  # rejection reason (schemas.warehouse.REJECTION_REASONS)
+    message: str | None = None  # human-readable explanation (rejections, skips)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def ingested(self) -> bool:
+        """True when a lake file was written (ok or salvaged)."""
+        return self.status in ("ok", "salvaged")
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Lowercase hex sha256 of a file, read in 1 MiB chunks (never the whole file at once)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while chunk := fh.read(_HASH_CHUNK):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _now() -> datetime:
+    # DuckDB TIMESTAMP is naive: store UTC without tzinfo.
+    return datetime.now(UTC).replace(tzinfo=None)
+
+
+def _rejected(uri: str, sha: str, reason: str, message: str, **kw: Any) -> IngestOutcome:
+    row = dict(zip(REJECTED_RECORDINGS.column_names,
+                   (uri, sha, reason, message, _now()), strict=True))
+    return IngestOutcome("rejected", uri, sha, rejection_row=row, reason=reason,
+                         message=message, **kw)
+
+
+def _read(path: Path, require_task: bool) -> RecordingData:
+    from ingest.reader import read_recording  # imported late: the reader is a sibling module
+
+    return read_recording(path, require_task=require_task)
+
+
+def _clean_str(value: Any) -> str | None:
+    if value is None:
+        return None
+    s = str(value).strip()
+    return s or None
+
+
+def ingest_file(
+    path: str | os.PathLike,
+    data_root: str | os.PathLike,
+    *,
+    known_sha256s: set[str],
+    known_procedures: dict[str, str],
+    task_override: str | None = None,
+    rate_hz: float = DEFAULT_RATE_HZ,
+) -> IngestOutcome:
+    """Ingest one MCAP file into the lake under ``data_root``.
+
+    ``known_sha256s``: digests already handled (ingested or rejected): such files are
+    ``skipped`` without being read. ``known_procedures``: procedure_id -> sha256 of procedures
+    already in the warehouse; the same id with other bytes is rejected as ``conflict``.
+    ``task_override`` replaces the recording's task (and makes a missing one acceptable).
+    """
+    path = Path(path)
+    uri = str(path.resolve())
+    sha = file_sha256(path)  # OSError propagates: transient I/O is the flow's to retry
+    if sha in known_sha256s:
+        return IngestOutcome("skipped", uri, sha, message="same sha256 already ingested")
+
+    try:
+        rec = _read(path, require_task=task_override is None)
+        aligned = align_recording(rec, rate_hz=rate_hz)
+    except RecordingRejected as exc:
+        return _rejected(uri, sha, exc.reason, exc.message)
+    except OSError:
+        raise
+    except Exception as exc:  # unknown damage or a bug: reject this file, keep the loop going
+        return _rejected(uri, sha, "unreadable", f"{path.name}: {type(exc).__name__}: {exc}")
+
+    md = {k: v for k, v in (rec.metadata or {}).items()}
+    notes: list[str] = []
+    procedure_id = _clean_str(md.get("procedure_id"))
+    if procedure_id is None:
+        procedure_id = path.stem
+        notes.append(f"no procedure_id in metadata: using the file stem {procedure_id!r}")
+    task = _clean_str(task_override) or _clean_str(md.get("task"))
+    if task is None:
+        return _rejected(uri, sha, "missing_task",
+                         f"{path.name}: the 'procedure' metadata has no task and no task "
+                         "was given on the command line")
+    if task_override and _clean_str(md.get("task")) not in (None, task):
+        notes.append(f"task {md.get('task')!r} in the recording overridden by {task!r}")
+
+    known = known_procedures.get(procedure_id)
+    if known is not None and known != sha:
+        return _rejected(uri, sha, "conflict",
+                         f"{path.name}: procedure_id {procedure_id!r} is already ingested "
+                         f"from different bytes (sha256 {known}); not overwritten",
+                         task=task, procedure_id=procedure_id)
+    if known == sha:
+        return IngestOutcome("skipped", uri, sha, task=task, procedure_id=procedure_id,
+                             message="procedure already ingested from the same bytes")
+    try:
+        kin_path = lake.kinematics_path(data_root, task, procedure_id)
+    except lake.UnsafePathError as exc:
+        return _rejected(uri, sha, "unreadable", f"{path.name}: {exc}")
+    # A lake file from other bytes that the warehouse does not know (a run that crashed before
+    # recording it, or a concurrent ingest of a same-id file): refuse rather than overwrite.
+    on_disk = lake.stored_sha256(kin_path)
+    if on_disk is not None and on_disk != sha:
+        return _rejected(uri, sha, "conflict",
+                         f"{path.name}: the lake already holds procedure_id {procedure_id!r} "
+                         f"from different bytes (sha256 {on_disk}); not overwritten",
+                         task=task, procedure_id=procedure_id)
+
+    skill = _clean_str(md.get("skill"))
+    if skill is not None and skill.lower() in SKILL_LEVELS:
+        skill = skill.lower()
+    elif skill is not None:
+        notes.append(f"unknown skill {skill!r} (expected one of {', '.join(SKILL_LEVELS)}): "
+                     "stored as NULL")
+        skill = None
+    notes.extend(aligned.notes)
+
+    lake_path = lake.write_kinematics(data_root, task, procedure_id, aligned.table,
+                                      source_sha256=sha)
+    status = rec.status if rec.status in ("ok", "salvaged") else "ok"
+    proc = _procedure_row(procedure_id, task, _clean_str(md.get("operator")), skill, uri, sha,
+                          aligned, status)
+    details = _details_row(procedure_id, md, rec, aligned, notes)
+    return IngestOutcome(status, uri, sha, task=task, procedure_id=procedure_id,
+                         procedure_row=proc, details_row=details, lake_path=lake_path,
+                         notes=notes)
+
+
+def _procedure_row(
+    procedure_id: str, task: str, operator: str | None, skill: str | None, uri: str, sha: str,
+    aligned: AlignedProcedure, status: str,
+) -> dict[str, Any]:
+    values = {
+        "procedure_id": procedure_id, "task": task, "operator": operator, "skill": skill,
+        "source_uri": uri, "source_sha256": sha, "start_ns": aligned.start_ns,
+        "end_ns": aligned.end_ns, "n_frames": aligned.n_frames, "status": status,
+        "ingested_at": _now(),
+    }
+    return {c: values[c] for c in PROCEDURES.column_names}
+
+
+def _details_row(
+    procedure_id: str, md: dict[str, str], rec: RecordingData, aligned: AlignedProcedure,
+    notes: list[str],
+) -> dict[str, Any]:
+    gestures = aligned.table.column(GESTURE_COLUMN)
+    # The details table has one free-text column: salvage reason first, then other remarks.
+    text = "; ".join([s for s in [rec.salvage_note or ""] if s] + notes) or None
+    values = {
+        "procedure_id": procedure_id,
+        "site": _clean_str(md.get("site")),
+        "robot": _clean_str(md.get("robot")),
+        "started_at": _clean_str(md.get("started_at")),
+        "duration_s": aligned.duration_s,
+        "n_messages": int(rec.n_messages),
+        "n_dropped_nonfinite": aligned.n_dropped_nonfinite,
+        "n_duplicate_timestamps": aligned.n_duplicate_timestamps,
+        "n_out_of_order": aligned.n_out_of_order,
+        "salvage_note": text,
+        "topics": sorted(rec.topics),
+        "has_annotations": gestures.null_count < len(gestures),
+    }
+    return {c: values.get(c) for c in PROCEDURE_DETAILS.column_names}

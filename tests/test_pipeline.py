@@ -1,0 +1,216 @@
+"""ingest_file: skip, conflict, rejections, rows with the warehouse's columns."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ingest import lake, pipeline
+from ingest.pipeline import file_sha256, ingest_file
+from ingest.types import RecordingData, RecordingRejected, TopicArrays
+from schemas.topics import GESTURE, MEASURED_CP
+from schemas.warehouse import PROCEDURE_DETAILS, PROCEDURES, REJECTED_RECORDINGS
+
+T0 = 1_700_000_000_000_000_000
+HAVE_IO = all(importlib.util.find_spec(m) for m in ("ingest.reader", "ingest.writer"))
+
+
+def fake_recording(path: Path, metadata: dict[str, str], n: int = 50) -> RecordingData:
+    t = T0 + np.arange(n, dtype=np.int64) * 10_000_000
+    vals = {s: np.zeros(n) for s in ("x", "y", "z", "qx", "qy", "qz")}
+    vals["qw"] = np.ones(n)
+    vals["x"] = np.linspace(0, 0.01, n)
+    topic = MEASURED_CP.topic("PSM1")
+    g = GESTURE.topic()
+    topics = {
+        topic: TopicArrays(topic, t, vals),
+        g: TopicArrays(g, t[:1], {"gesture": np.array(["G1"], dtype=object)}),
+    }
+    return RecordingData(str(path), file_sha256(path), metadata, topics, n_messages=n + 1)
+
+
+@pytest.fixture
+def fake_reader(monkeypatch):
+    """Reader stand-in: metadata comes from the file's text ("key=value;...")."""
+    calls: list[Path] = []
+
+    def read(path: Path, require_task: bool) -> RecordingData:
+        calls.append(path)
+        text = path.read_text()
+        if text.startswith("RAISE:"):
+            raise RuntimeError(text[6:])
+        if text.startswith("OSERROR"):
+            raise OSError("stale NFS handle")
+        if text == "":
+            raise RecordingRejected(str(path), "empty", "the file is empty")
+        md = dict(kv.split("=", 1) for kv in text.split(";") if kv)
+        if require_task and "task" not in md:
+            raise RecordingRejected(str(path), "missing_task", "no task in the metadata")
+        return fake_recording(path, md)
+
+    monkeypatch.setattr(pipeline, "_read", read)
+    return calls
+
+
+def write(tmp_path: Path, name: str, text: str) -> Path:
+    p = tmp_path / "in" / name
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(text)
+    return p
+
+
+def test_ok_outcome_rows_have_exact_columns(tmp_path, fake_reader):
+    src = write(tmp_path, "a.mcap", "procedure_id=p1;task=suturing;operator=B;skill=expert;site=X")
+    out = ingest_file(src, tmp_path / "data", known_sha256s=set(), known_procedures={})
+    assert out.status == "ok"
+    assert out.sha256 == hashlib.sha256(src.read_bytes()).hexdigest()
+    assert list(out.procedure_row) == PROCEDURES.column_names
+    assert list(out.details_row) == PROCEDURE_DETAILS.column_names
+    assert out.rejection_row is None
+    row = out.procedure_row
+    assert (row["procedure_id"], row["task"], row["operator"], row["skill"]) == (
+        "p1", "suturing", "B", "expert")
+    assert row["source_sha256"] == out.sha256 and row["status"] == "ok"
+    assert row["start_ns"] == T0 and row["end_ns"] == T0 + 49 * 10_000_000
+    assert row["n_frames"] == 15  # 490 ms at 30 Hz -> frames 0..14
+    assert out.details_row["site"] == "X" and out.details_row["has_annotations"] is True
+    assert out.details_row["n_messages"] == 51
+    assert out.lake_path == lake.kinematics_path(tmp_path / "data", "suturing", "p1")
+    assert lake.read_kinematics(tmp_path / "data", "suturing", "p1").num_rows == 15
+    assert lake.stored_sha256(out.lake_path) == out.sha256
+
+
+def test_same_sha_skipped_without_reading(tmp_path, fake_reader):
+    src = write(tmp_path, "a.mcap", "procedure_id=p1;task=suturing")
+    sha = file_sha256(src)
+    out = ingest_file(src, tmp_path, known_sha256s={sha}, known_procedures={"p1": sha})
+    assert out.status == "skipped" and out.procedure_row is None
+    assert fake_reader == []  # no work
+
+
+def test_same_procedure_different_bytes_is_conflict(tmp_path, fake_reader):
+    data = tmp_path / "data"
+    first = ingest_file(write(tmp_path, "a.mcap", "procedure_id=p1;task=s"), data,
+                        known_sha256s=set(), known_procedures={})
+    before = first.lake_path.read_bytes()
+    src = write(tmp_path, "b.mcap", "procedure_id=p1;task=s;operator=Z")
+    out = ingest_file(src, data, known_sha256s={first.sha256},
+                      known_procedures={"p1": first.sha256})
+    assert out.status == "rejected" and out.reason == "conflict"
+    assert list(out.rejection_row) == REJECTED_RECORDINGS.column_names
+    assert out.rejection_row["reason"] == "conflict"
+    assert out.rejection_row["source_sha256"] == out.sha256
+    assert first.sha256 in out.message and "b.mcap" in out.message
+    assert first.lake_path.read_bytes() == before  # never silently overwritten
+    # Even if the warehouse does not know it (crash before recording), the lake file's own
+    # sha256 tag stops an overwrite by different bytes.
+    out2 = ingest_file(src, data, known_sha256s=set(), known_procedures={})
+    assert out2.reason == "conflict"
+    assert first.lake_path.read_bytes() == before
+
+
+def test_reader_rejection_and_unexpected_exception(tmp_path, fake_reader):
+    out = ingest_file(write(tmp_path, "e.mcap", ""), tmp_path, known_sha256s=set(),
+                      known_procedures={})
+    assert out.status == "rejected" and out.reason == "empty"
+    assert out.rejection_row["message"] == "the file is empty"
+    out = ingest_file(write(tmp_path, "bug.mcap", "RAISE:index out of range"), tmp_path,
+                      known_sha256s=set(), known_procedures={})
+    assert out.status == "rejected" and out.reason == "unreadable"
+    assert "RuntimeError" in out.message and "index out of range" in out.message
+    assert "bug.mcap" in out.message
+
+
+def test_oserror_while_reading_propagates(tmp_path, fake_reader):
+    with pytest.raises(OSError, match="stale NFS"):
+        ingest_file(write(tmp_path, "x.mcap", "OSERROR"), tmp_path, known_sha256s=set(),
+                    known_procedures={})
+    with pytest.raises(FileNotFoundError):
+        ingest_file(tmp_path / "missing.mcap", tmp_path, known_sha256s=set(),
+                    known_procedures={})
+
+
+def test_missing_task_and_override(tmp_path, fake_reader):
+    src = write(tmp_path, "stem_name.mcap", "operator=B")
+    out = ingest_file(src, tmp_path / "d", known_sha256s=set(), known_procedures={})
+    assert out.status == "rejected" and out.reason == "missing_task"
+    out = ingest_file(src, tmp_path / "d", known_sha256s=set(), known_procedures={},
+                      task_override="knot_tying")
+    assert out.status == "ok"
+    assert out.procedure_id == "stem_name"  # no procedure_id in metadata: the file stem
+    assert out.task == "knot_tying"
+    assert lake.list_procedures(tmp_path / "d", "knot_tying") == ["stem_name"]
+
+
+def test_unknown_skill_kept_null_and_noted(tmp_path, fake_reader):
+    src = write(tmp_path, "a.mcap", "procedure_id=p;task=t;skill=wizard")
+    out = ingest_file(src, tmp_path, known_sha256s=set(), known_procedures={})
+    assert out.procedure_row["skill"] is None
+    assert "wizard" in out.details_row["salvage_note"]
+    src = write(tmp_path, "b.mcap", "procedure_id=q;task=t;skill=Novice")
+    assert ingest_file(src, tmp_path, known_sha256s=set(),
+                       known_procedures={}).procedure_row["skill"] == "novice"
+
+
+def test_traversal_ids_stay_in_lake(tmp_path, fake_reader):
+    data = tmp_path / "data"
+    src = write(tmp_path, "a.mcap", "procedure_id=../../../x;task=../../etc")
+    out = ingest_file(src, data, known_sha256s=set(), known_procedures={})
+    assert out.status == "ok"
+    assert out.procedure_row["procedure_id"] == "../../../x"  # the id itself is kept
+    assert out.lake_path.resolve().is_relative_to((data / "lake").resolve())
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data", "in"]
+
+
+def loop_over(folder: Path, data: Path, sha: set[str], procs: dict[str, str]) -> list[str]:
+    """What a flow does: ingest each file, remember what was done."""
+    statuses = []
+    for f in sorted(folder.glob("*.mcap")):
+        out = ingest_file(f, data, known_sha256s=sha, known_procedures=procs)
+        statuses.append(out.status)
+        sha.add(out.sha256)
+        if out.ingested:
+            procs[out.procedure_id] = out.sha256
+    return statuses
+
+
+def test_same_folder_twice_changes_nothing(tmp_path, fake_reader):
+    write(tmp_path, "a.mcap", "procedure_id=p1;task=s")
+    write(tmp_path, "b.mcap", "procedure_id=p2;task=s")
+    write(tmp_path, "c.mcap", "RAISE:boom")
+    data = tmp_path / "data"
+    sha: set[str] = set()
+    procs: dict[str, str] = {}
+    assert loop_over(tmp_path / "in", data, sha, procs) == ["ok", "ok", "rejected"]
+    snapshot = {p: p.stat().st_mtime_ns for p in data.rglob("*") if p.is_file()}
+    n_reads = len(fake_reader)
+    assert loop_over(tmp_path / "in", data, sha, procs) == ["skipped"] * 3
+    assert len(fake_reader) == n_reads
+    assert {p: p.stat().st_mtime_ns for p in data.rglob("*") if p.is_file()} == snapshot
+
+
+@pytest.mark.skipif(not HAVE_IO, reason="ingest.reader / ingest.writer not available yet")
+def test_real_recordings_end_to_end(tmp_path):
+    from ingest.writer import write_demo
+    from tsc.synthetic import simulate_task
+
+    demos = simulate_task("suturing", 2, seed=3)
+    folder = tmp_path / "in"
+    folder.mkdir()
+    for d in demos:
+        write_demo(folder / f"{d.procedure_id}.mcap", d)
+    data = tmp_path / "data"
+    sha: set[str] = set()
+    procs: dict[str, str] = {}
+    assert loop_over(folder, data, sha, procs) == ["ok", "ok"]
+    assert loop_over(folder, data, sha, procs) == ["skipped", "skipped"]
+    assert lake.list_procedures(data, "suturing") == sorted(d.procedure_id for d in demos)
+    for d in demos:
+        tab = lake.read_kinematics(data, "suturing", d.procedure_id)
+        # ~ the demo's duration at 30 Hz, both patient arms present
+        assert abs(tab.num_rows - d.t_s[-1] * 30) <= 3
+        assert tab.column("psm1_x").null_count == 0 and tab.column("psm2_x").null_count == 0
