@@ -1,0 +1,351 @@
+"""Export a recording with its TSC segmentation as Foxglove-viewable channels.
+
+The export is a copy of the original MCAP file (every schema, channel, message with its
+log/publish time and sequence, metadata and attachment record, unchanged) plus two JSON
+channels that Foxglove shows without configuration:
+
+- ``/tsc/segments`` (``foxglove.Log``): one message at each segment start, so the Log panel
+  lists the segments and the playhead shows the current one;
+- ``/tsc/transitions`` (``foxglove.SceneUpdate``): at each kept transition state, one entity
+  per arm with a sphere at the tool tip, coloured by transition cluster, in the frame of the
+  arm's ``measured_cp`` pose so it lands on the pose shown by the 3D panel.
+
+:func:`write_export` takes plain rows and does only the MCAP work; :func:`export_procedure`
+fetches the rows of a procedure from the warehouse and the lake.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from reports.colors import cluster_rgba
+from schemas import foxglove as fg
+from schemas.topics import JSON_ENCODING, JSONSCHEMA_ENCODING, MEASURED_CP
+
+DEFAULT_FRAME_ID = "world"
+DEFAULT_SPHERE_DIAMETER_M = 0.006  # a few mm: visible next to a tool tip, not hiding it
+LOG_NAME = "tsc"
+
+
+class ExportError(Exception):
+    """The export cannot be written (bad source, destination, or procedure)."""
+
+
+@dataclass(frozen=True)
+class SegmentMark:
+    """One segment of the procedure (a row of the warehouse ``segments`` table)."""
+
+    segment_index: int
+    start_ns: int
+    end_ns: int
+    start_cluster_id: int | None = None
+    end_cluster_id: int | None = None
+    duration_s: float | None = None
+
+
+@dataclass(frozen=True)
+class TransitionMark:
+    """One kept transition state and the tool-tip position of each arm at its frame."""
+
+    t_ns: int
+    cluster_id: int | None
+    frame: int = -1
+    t_s: float | None = None
+    status: str = "kept"
+    positions: Mapping[str, tuple[float, float, float]] = field(default_factory=dict)
+
+
+@dataclass
+class ExportSummary:
+    """What :func:`write_export` wrote."""
+
+    path: Path
+    n_messages_copied: int = 0
+    n_schemas_copied: int = 0
+    n_channels_copied: int = 0
+    n_metadata_copied: int = 0
+    n_attachments_copied: int = 0
+    n_segment_logs: int = 0
+    n_transition_updates: int = 0
+    source_note: str = ""  # non-empty when the source could not be read to its end
+
+
+def _segment_text(seg: SegmentMark, n_segments: int) -> str:
+    a, b = seg.start_cluster_id, seg.end_cluster_id
+    after = "start" if a is None else f"transition cluster {a}"
+    until = "end" if b is None else f"transition cluster {b}"
+    dur = "" if seg.duration_s is None else f", {seg.duration_s:.2f} s"
+    return f"segment {seg.segment_index + 1}/{n_segments}: {after} -> {until}{dur}"
+
+
+def segment_log_messages(
+    segments: Sequence[SegmentMark], model_id: str = ""
+) -> list[tuple[int, dict]]:
+    """``(log_time_ns, foxglove.Log dict)`` at the start of each segment."""
+    out = []
+    for seg in sorted(segments, key=lambda s: s.segment_index):
+        out.append((int(seg.start_ns), {
+            "timestamp": fg.stamp(seg.start_ns),
+            "level": fg.LOG_LEVEL_INFO,
+            "message": _segment_text(seg, len(segments)),
+            "name": LOG_NAME,
+            # Foxglove shows file:line beside each entry; the model and segment index are what
+            # a reader needs to find the row in the warehouse.
+            "file": model_id,
+            "line": int(seg.segment_index),
+        }))
+    return out
+
+
+def transition_scene_updates(
+    transitions: Sequence[TransitionMark],
+    frame_ids: Mapping[str, str],
+    *,
+    lifetime_s: float = 0.0,
+    sphere_diameter_m: float = DEFAULT_SPHERE_DIAMETER_M,
+) -> list[tuple[int, dict]]:
+    """``(log_time_ns, foxglove.SceneUpdate dict)`` at each kept transition state.
+
+    One entity per arm (entities carry a single ``frame_id``, and the arms' poses may be in
+    different frames). ``lifetime_s=0`` keeps every marker visible, so the scene accumulates
+    the transition states like the paper's Figs. 6-9.
+    """
+    out = []
+    lifetime = fg.stamp(round(lifetime_s * 1e9))
+    kept = [t for t in transitions if t.status == "kept"]
+    for k, tr in enumerate(sorted(kept, key=lambda t: t.t_ns)):
+        r, g, b, a = cluster_rgba(tr.cluster_id, alpha=0.9)
+        entities = []
+        for arm, pos in sorted(tr.positions.items()):
+            x, y, z = (float(v) for v in pos)
+            if not all(map(_finite, (x, y, z))):
+                continue
+            meta = {
+                "cluster_id": "" if tr.cluster_id is None else str(tr.cluster_id),
+                "arm": arm,
+                "frame": str(tr.frame),
+                "t_s": "" if tr.t_s is None else f"{tr.t_s:.3f}",
+            }
+            entities.append({
+                "timestamp": fg.stamp(tr.t_ns),
+                "frame_id": frame_ids.get(arm, DEFAULT_FRAME_ID),
+                "id": f"transition-{k}-{arm}",
+                "lifetime": lifetime,
+                "frame_locked": False,
+                "metadata": [{"key": key, "value": v} for key, v in meta.items()],
+                "arrows": [],
+                "cubes": [],
+                "spheres": [{
+                    "pose": {
+                        "position": {"x": x, "y": y, "z": z},
+                        "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+                    },
+                    "size": {"x": sphere_diameter_m, "y": sphere_diameter_m,
+                             "z": sphere_diameter_m},
+                    "color": {"r": r, "g": g, "b": b, "a": a},
+                }],
+                "cylinders": [],
+                "lines": [],
+                "triangles": [],
+                "texts": [],
+                "models": [],
+            })
+        if entities:
+            out.append((int(tr.t_ns), {"deletions": [], "entities": entities}))
+    return out
+
+
+def _finite(v: float) -> bool:
+    return v == v and v not in (float("inf"), float("-inf"))
+
+
+def _records(src: Path, note: list[str]) -> Iterator[object]:
+    """Records of ``src`` in file order (chunks expanded); stops at damage, noting why."""
+    try:
+        with open(src, "rb") as fh:
+            try:
+                yield from StreamReader(fh, validate_crcs=True).records
+            except Exception as e:  # noqa: BLE001 - damage shows as many exception types
+                # A truncated or damaged recording (ingested as `salvaged`): the copy keeps
+                # what precedes the damage, as ingestion did. (CRC, zstd/lz4, struct errors.)
+                note.append(f"source read stopped early: {type(e).__name__}: {e}")
+    except OSError as e:
+        raise ExportError(f"{src}: cannot open the original recording: {e}") from e
+
+
+def pose_frame_ids(src: str | os.PathLike[str], arms: Sequence[str]) -> dict[str, str]:
+    """``header.frame_id`` of the first ``/ARM/measured_cp`` message of each arm in ``src``.
+
+    Arms without a decodable pose message are left out (callers fall back to "world").
+    """
+    from mcap_ros2.decoder import DecoderFactory
+
+    wanted = {MEASURED_CP.topic(arm): arm for arm in arms}
+    found: dict[str, str] = {}
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    factory = DecoderFactory()
+    for rec in _records(Path(src), []):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+        elif isinstance(rec, Message):
+            ch = channels.get(rec.channel_id)
+            if ch is None or ch.topic not in wanted or wanted[ch.topic] in found:
+                continue
+            try:
+                if ch.message_encoding == JSON_ENCODING:
+                    frame_id = json.loads(rec.data)["header"]["frame_id"]
+                else:
+                    decode = factory.decoder_for(ch.message_encoding, schemas.get(ch.schema_id))
+                    if decode is None:
+                        continue
+                    frame_id = decode(rec.data).header.frame_id
+            except Exception:  # noqa: BLE001 - an undecodable pose just means "no frame"
+                continue
+            if isinstance(frame_id, str) and frame_id:
+                found[wanted[ch.topic]] = frame_id
+            if len(found) == len(wanted):
+                break
+    return found
+
+
+def write_export(
+    src: str | os.PathLike[str],
+    dst: str | os.PathLike[str],
+    segments: Sequence[SegmentMark],
+    transitions: Sequence[TransitionMark],
+    *,
+    model_id: str = "",
+    frame_ids: Mapping[str, str] | None = None,
+    lifetime_s: float = 0.0,
+    sphere_diameter_m: float = DEFAULT_SPHERE_DIAMETER_M,
+) -> ExportSummary:
+    """Copy ``src`` to ``dst`` (atomically) adding the ``/tsc/*`` Foxglove channels."""
+    src, dst = Path(src), Path(dst)
+    if not src.is_file():
+        raise ExportError(f"{src}: original recording not found")
+    if dst.exists() and dst.resolve() == src.resolve():
+        raise ExportError(f"{dst}: the export would overwrite the original recording")
+    if not dst.parent.is_dir():
+        raise ExportError(f"{dst.parent}: output directory does not exist")
+    if frame_ids is None:
+        arms = sorted({arm for t in transitions for arm in t.positions})
+        frame_ids = pose_frame_ids(src, arms) if arms else {}
+
+    added: list[tuple[int, int, str, dict]] = []  # (log_time, order, topic, message)
+    for t, msg in segment_log_messages(segments, model_id):
+        added.append((t, len(added), fg.TSC_SEGMENTS_TOPIC, msg))
+    for t, msg in transition_scene_updates(
+        transitions, frame_ids, lifetime_s=lifetime_s, sphere_diameter_m=sphere_diameter_m
+    ):
+        added.append((t, len(added), fg.TSC_TRANSITIONS_TOPIC, msg))
+    heapq.heapify(added)
+
+    tmp = dst.with_name(f".{dst.name}.tmp-{os.getpid()}")
+    summary = ExportSummary(path=dst)
+    note: list[str] = []
+    try:
+        with open(tmp, "wb") as out:
+            _copy_with_added(src, out, added, summary, note)
+            out.flush()
+            os.fsync(out.fileno())
+        os.replace(tmp, dst)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    summary.source_note = "; ".join(note)
+    return summary
+
+
+def _copy_with_added(
+    src: Path,
+    out,
+    added: list[tuple[int, int, str, dict]],
+    summary: ExportSummary,
+    note: list[str],
+) -> None:
+    writer: Writer | None = None
+    schema_map: dict[int, int] = {0: 0}
+    channel_map: dict[int, int] = {}
+    new_channels: dict[str, int] = {}
+
+    def start(profile: str = "", library: str = "") -> Writer:
+        w = Writer(out, compression=CompressionType.ZSTD)
+        w.start(profile=profile, library=library or "tsc-pipeline export")
+        return w
+
+    def emit_added_until(w: Writer, t_ns: int | None) -> None:
+        # Added messages are interleaved in log-time order so that a reader that plays the
+        # file front to back (no index) still sees each one at its time.
+        while added and (t_ns is None or added[0][0] <= t_ns):
+            t, _, topic, msg = heapq.heappop(added)
+            if topic not in new_channels:
+                name, schema = (
+                    (fg.LOG_SCHEMA_NAME, fg.LOG_JSON_SCHEMA)
+                    if topic == fg.TSC_SEGMENTS_TOPIC
+                    else (fg.SCENE_UPDATE_SCHEMA_NAME, fg.SCENE_UPDATE_JSON_SCHEMA)
+                )
+                sid = w.register_schema(name, JSONSCHEMA_ENCODING, fg.schema_bytes(schema))
+                new_channels[topic] = w.register_channel(topic, JSON_ENCODING, sid)
+            data = json.dumps(msg, separators=(",", ":")).encode()
+            w.add_message(new_channels[topic], log_time=t, data=data, publish_time=t)
+            if topic == fg.TSC_SEGMENTS_TOPIC:
+                summary.n_segment_logs += 1
+            else:
+                summary.n_transition_updates += 1
+
+    for rec in _records(src, note):
+        if isinstance(rec, Header):
+            if writer is None:
+                writer = start(rec.profile, rec.library)
+            continue
+        if writer is None:  # no header record: cannot happen for a file StreamReader accepts
+            writer = start()
+        if isinstance(rec, Schema):
+            if rec.id not in schema_map:  # summary sections repeat schemas
+                schema_map[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+                summary.n_schemas_copied += 1
+        elif isinstance(rec, Channel):
+            if rec.id not in channel_map:
+                if rec.schema_id not in schema_map:
+                    raise ExportError(
+                        f"{src}: channel {rec.topic!r} refers to unknown schema {rec.schema_id}"
+                    )
+                channel_map[rec.id] = writer.register_channel(
+                    rec.topic, rec.message_encoding, schema_map[rec.schema_id], dict(rec.metadata)
+                )
+                summary.n_channels_copied += 1
+        elif isinstance(rec, Message):
+            if rec.channel_id not in channel_map:
+                raise ExportError(f"{src}: message on unknown channel {rec.channel_id}")
+            emit_added_until(writer, rec.log_time)
+            writer.add_message(
+                channel_map[rec.channel_id], log_time=rec.log_time, data=rec.data,
+                publish_time=rec.publish_time, sequence=rec.sequence,
+            )
+            summary.n_messages_copied += 1
+        elif isinstance(rec, Metadata):
+            writer.add_metadata(rec.name, dict(rec.metadata))
+            summary.n_metadata_copied += 1
+        elif isinstance(rec, Attachment):
+            writer.add_attachment(
+                create_time=rec.create_time, log_time=rec.log_time, name=rec.name,
+                media_type=rec.media_type, data=rec.data,
+            )
+            summary.n_attachments_copied += 1
+        # Chunk/index/statistics/summary records are rebuilt by the writer.
+    if writer is None:
+        raise ExportError(f"{src}: not a readable MCAP file ({'; '.join(note) or 'no header'})")
+    emit_added_until(writer, None)
+    writer.finish()
