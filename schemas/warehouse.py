@@ -161,5 +161,16 @@ EVALUATIONS = Table(
     ),
 )
 
-EXTENSION_TABLES: tuple[Table, ...] = (SCHEMA_VERSION, PROCEDURE_DETAILS, EVALUATIONS)
+# Which procedures each model was trained on ("trained") or later segmented with ("applied"):
+# a task needs retraining when it has procedures its current model was not trained on.
+MODEL_PROCEDURES = Table(
+    "model_procedures",
+    (("model_id", "VARCHAR"), ("procedure_id", "VARCHAR"), ("role", "VARCHAR")),
+    primary_key=("model_id", "procedure_id"),
+)
+MODEL_PROCEDURE_ROLES: tuple[str, ...] = ("trained", "applied")
+
+EXTENSION_TABLES: tuple[Table, ...] = (
+    SCHEMA_VERSION, PROCEDURE_DETAILS, EVALUATIONS, MODEL_PROCEDURES,
+)
 ALL_TABLES: tuple[Table, ...] = CONTRACT_TABLES + EXTENSION_TABLES

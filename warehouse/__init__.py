@@ -1,1 +1,52 @@
-"""warehouse package."""
+"""The DuckDB warehouse: schema and migrations, lake views, publishing models, named queries.
+
+``warehouse/`` is the only place in the project where SQL is written; column lists come from
+``schemas.warehouse``.
+"""
+
+from warehouse.db import WAREHOUSE_FILE, WarehouseBusy, WarehouseMissing, connect, warehouse_path
+from warehouse.locks import RUN_LOCK_FILE, RunLocked, reader, run_lock, writer
+from warehouse.schema import CURRENT_VERSION, MIGRATIONS, ensure_schema, schema_version
+from warehouse.store import (
+    TEST_SLEEP_ENV,
+    add_procedure_segmentation,
+    current_model,
+    known_sources,
+    model_procedure_ids,
+    procedures_for_task,
+    publish_model,
+    record_evaluation,
+    record_procedure,
+    record_rejection,
+    tasks_with_new_procedures,
+)
+from warehouse.views import refresh_lake_views
+
+__all__ = [
+    "CURRENT_VERSION",
+    "MIGRATIONS",
+    "RUN_LOCK_FILE",
+    "TEST_SLEEP_ENV",
+    "WAREHOUSE_FILE",
+    "RunLocked",
+    "WarehouseBusy",
+    "WarehouseMissing",
+    "add_procedure_segmentation",
+    "connect",
+    "current_model",
+    "ensure_schema",
+    "known_sources",
+    "model_procedure_ids",
+    "procedures_for_task",
+    "publish_model",
+    "reader",
+    "record_evaluation",
+    "record_procedure",
+    "record_rejection",
+    "refresh_lake_views",
+    "run_lock",
+    "schema_version",
+    "tasks_with_new_procedures",
+    "warehouse_path",
+    "writer",
+]

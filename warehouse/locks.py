@@ -1,0 +1,110 @@
+"""Who may use a data root when: the run lock and the short-lived warehouse writer.
+
+Two levels, because DuckDB allows one writing process or many readers, never both:
+
+* :func:`run_lock` -- one ``tsc-pipeline run`` per data root. ``<data_root>/.run.lock`` is
+  locked with ``fcntl.flock(LOCK_EX)`` and holds the owner's pid and start time (JSON) so a
+  refused run can name it. The lock belongs to the open file, so when the owner dies (even by
+  SIGKILL) the OS releases it: a stale file with a dead pid never blocks anyone. The file is
+  never deleted (deleting a flock file races with a process about to lock it).
+* :func:`writer` -- a run holds the warehouse's write connection only while it publishes,
+  so ``tsc-pipeline query`` (read-only) waits at most a publish, not a whole run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import fcntl
+import json
+import os
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import duckdb
+
+from warehouse.db import connect
+from warehouse.schema import ensure_schema
+from warehouse.views import refresh_lake_views
+
+RUN_LOCK_FILE = ".run.lock"
+
+
+class RunLocked(RuntimeError):
+    """Another run holds ``<data_root>/.run.lock``."""
+
+    def __init__(self, message: str, pid: int | None = None) -> None:
+        super().__init__(message)
+        self.pid = pid
+
+
+def _read_owner(fd: int) -> dict:
+    try:
+        os.lseek(fd, 0, os.SEEK_SET)
+        return json.loads(os.read(fd, 4096).decode() or "{}")
+    except (OSError, ValueError):
+        return {}
+
+
+@contextlib.contextmanager
+def run_lock(data_root: str | Path, wait_s: float = 0.0) -> Iterator[Path]:
+    """Hold the data root's run lock; wait up to ``wait_s`` for another run, else RunLocked."""
+    root = Path(data_root).expanduser().resolve()
+    root.mkdir(parents=True, exist_ok=True)
+    path = root / RUN_LOCK_FILE
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        start = time.monotonic()
+        delay = 0.05
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                waited = time.monotonic() - start
+                if waited >= wait_s:
+                    owner = _read_owner(fd)
+                    pid = owner.get("pid")
+                    raise RunLocked(
+                        f"another tsc-pipeline run (pid {pid if pid is not None else '?'}, "
+                        f"started {owner.get('started_at', 'at an unknown time')}) is using "
+                        f"{root} (lock {path}; waited {waited:.1f} s). Wait for it to finish, "
+                        "or use another --data directory.",
+                        pid,
+                    ) from None
+                time.sleep(min(delay, max(0.0, wait_s - waited)))
+                delay = min(delay * 2, 1.0)
+        info = {"pid": os.getpid(), "started_at": dt.datetime.now(dt.UTC).isoformat()}
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, json.dumps(info).encode(), 0)
+        try:
+            yield path
+        finally:
+            os.ftruncate(fd, 0)  # before unlocking: the next owner writes its own pid
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def writer(data_root: str | Path, wait_s: float = 30.0) -> Iterator[duckdb.DuckDBPyConnection]:
+    """Open the warehouse for writing (bounded wait), ensure the schema and the lake views,
+    yield the connection, close it (also on error)."""
+    con = connect(data_root, read_only=False, wait_s=wait_s)
+    try:
+        ensure_schema(con)
+        refresh_lake_views(con, data_root)
+        yield con
+    finally:
+        con.close()
+
+
+@contextlib.contextmanager
+def reader(data_root: str | Path, wait_s: float = 10.0) -> Iterator[duckdb.DuckDBPyConnection]:
+    """Open the warehouse read-only (bounded wait for a publish), yield, close."""
+    con = connect(data_root, read_only=True, wait_s=wait_s)
+    try:
+        yield con
+    finally:
+        con.close()
