@@ -1,0 +1,332 @@
+"""Kinematics table -> feature matrix for TSC, and the per-task standardiser.
+
+Per patient arm (PSM1, PSM2), in this order:
+
+* ``<arm>_x, _y, _z``: tool-tip position (m);
+* ``<arm>_rx, _ry, _rz``: orientation as a rotation vector (axis * angle, rad) of the rotation
+  *relative to a per-task reference orientation* ``q_ref`` (the arm's mean orientation over
+  the task's procedures, :func:`orientation_reference`): ``rotvec(q_ref^-1 * q_t)``. Relative
+  to the mean, the angles stay small, far from the rotation-vector wrap-around at pi, so the
+  vector is continuous and Euclidean distances between orientations are meaningful (close
+  to the geodesic angle). The quaternions in the lake are already sign-continuous; the
+  relative quaternion is put in the ``w >= 0`` hemisphere frame by frame, which is continuous
+  as long as the arm stays within 180 degrees of the reference.
+  Without a reference the identity is used.
+* ``<arm>_jaw`` (rad), ``<arm>_grasp`` (0/1), ``<arm>_penetration`` (m).
+
+A feature group whose lake columns are null in any procedure of a task (arm or topic absent)
+is dropped for the whole task (:func:`select_feature_columns`), so every procedure of a task
+has the same columns. :class:`TaskStandardizer` then centres and scales each column with
+statistics over all of a task's frames (scale floored so constant columns do not blow up).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ingest import lake
+from ingest.align import quat_to_rotvec
+from schemas.lake import FRAME, T_NS, T_S
+from schemas.topics import arm_column
+
+FEATURE_ARMS: tuple[str, ...] = ("PSM1", "PSM2")
+_QUAT = ("qx", "qy", "qz", "qw")
+ROTVEC_SUFFIXES: tuple[str, ...] = ("rx", "ry", "rz")
+# (feature suffixes, lake column suffixes that must be non-null for the group to exist)
+_GROUPS: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...] = (
+    (("x", "y", "z"), ("x", "y", "z")),
+    (ROTVEC_SUFFIXES, _QUAT),
+    (("jaw",), ("jaw",)),
+    (("grasp",), ("grasp",)),
+    (("penetration",), ("penetration",)),
+)
+DEFAULT_MIN_SCALE = 1e-6
+_META_COLUMNS = b"tsc.feature_columns"
+
+
+def all_feature_columns() -> list[str]:
+    """Every feature column the product knows, in canonical order."""
+    return [arm_column(a, s) for a in FEATURE_ARMS for feats, _ in _GROUPS for s in feats]
+
+
+def _group_available(table: pa.Table, arm: str, needed: tuple[str, ...]) -> bool:
+    for s in needed:
+        name = arm_column(arm, s)
+        if name not in table.column_names or table.column(name).null_count > 0:
+            return False
+    return table.num_rows > 0
+
+
+def select_feature_columns(tables: Iterable[pa.Table]) -> list[str]:
+    """Feature columns available in *every* table (one per procedure of a task), in order."""
+    tables = list(tables)
+    if not tables:
+        raise ValueError("select_feature_columns needs at least one kinematics table")
+    cols: list[str] = []
+    for arm in FEATURE_ARMS:
+        for feats, needed in _GROUPS:
+            if all(_group_available(t, arm, needed) for t in tables):
+                cols.extend(arm_column(arm, s) for s in feats)
+    if not cols:
+        raise ValueError(
+            "no feature column is present in every procedure (no PSM1/PSM2 pose in common)"
+        )
+    return cols
+
+
+def _quats(table: pa.Table, arm: str) -> np.ndarray:
+    return np.stack(
+        [table.column(arm_column(arm, s)).to_numpy(zero_copy_only=False) for s in _QUAT], axis=1
+    ).astype(np.float64)
+
+
+def _conj(q: np.ndarray) -> np.ndarray:
+    return q * np.array([-1.0, -1.0, -1.0, 1.0])
+
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack([
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ], axis=-1)
+
+
+def orientation_reference(tables: Iterable[pa.Table]) -> dict[str, list[float]]:
+    """Per arm, the mean orientation (xyzw unit quaternion) over all frames of ``tables``.
+
+    The mean is the principal eigenvector of sum(q q^T) (Markley et al. 2007): sign-free, so
+    ``q`` and ``-q`` count as the same rotation. Arms without poses are left out.
+    """
+    ref: dict[str, list[float]] = {}
+    tables = list(tables)
+    for arm in FEATURE_ARMS:
+        m = np.zeros((4, 4))
+        for t in tables:
+            if not _group_available(t, arm, _QUAT):
+                continue
+            q = _quats(t, arm)
+            q /= np.linalg.norm(q, axis=1, keepdims=True)
+            m += q.T @ q
+        if not m.any():
+            continue
+        _, vecs = np.linalg.eigh(m)
+        mean = vecs[:, -1]
+        if mean[3] < 0:
+            mean = -mean
+        ref[arm] = [float(v) for v in mean]
+    return ref
+
+
+def procedure_features(
+    kinematics: pa.Table,
+    columns: Sequence[str] | None = None,
+    reference: Mapping[str, Sequence[float]] | None = None,
+) -> tuple[np.ndarray, list[str]]:
+    """Feature matrix ``X (T, d)`` float64 of one procedure and its column names.
+
+    ``columns``: the task's columns (:func:`select_feature_columns`); default, all available
+    in this table. ``reference``: arm -> xyzw quaternion the orientation is taken relative to
+    (:func:`orientation_reference`); default identity. A requested column that is null in
+    this table raises ``ValueError`` naming it.
+    """
+    if columns is None:
+        columns = select_feature_columns([kinematics])
+    columns = list(columns)
+    known = set(all_feature_columns())
+    unknown = [c for c in columns if c not in known]
+    if unknown:
+        raise ValueError(f"unknown feature columns {unknown}; known: {sorted(known)}")
+    n = kinematics.num_rows
+    out = np.empty((n, len(columns)), dtype=np.float64)
+    rotvecs: dict[str, np.ndarray] = {}
+    for j, name in enumerate(columns):
+        arm = next(a for a in FEATURE_ARMS if name.startswith(a.lower() + "_"))
+        suffix = name[len(arm) + 1:]
+        if suffix in ROTVEC_SUFFIXES:
+            if arm not in rotvecs:
+                if not _group_available(kinematics, arm, _QUAT):
+                    raise ValueError(f"feature {name}: {arm} orientation is missing (null)")
+                q = _quats(kinematics, arm)
+                q /= np.linalg.norm(q, axis=1, keepdims=True)
+                if reference is not None and arm in reference:
+                    r = np.asarray(reference[arm], dtype=np.float64)
+                    q = _qmul(_conj(r / np.linalg.norm(r))[None, :], q)
+                q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)
+                rotvecs[arm] = quat_to_rotvec(q)
+            out[:, j] = rotvecs[arm][:, ROTVEC_SUFFIXES.index(suffix)]
+            continue
+        col = kinematics.column(name)
+        if col.null_count:
+            raise ValueError(f"feature {name}: {col.null_count} of {n} frames are null")
+        out[:, j] = col.to_numpy(zero_copy_only=False).astype(np.float64)
+    return out, columns
+
+
+@dataclass
+class TaskStandardizer:
+    """Per-column centring and scaling fitted on all procedures of one task (JSON-able)."""
+
+    columns: list[str]
+    mean: np.ndarray
+    scale: np.ndarray
+    min_scale: float = DEFAULT_MIN_SCALE
+    reference: dict[str, list[float]] = field(default_factory=dict)
+
+    @classmethod
+    def fit(
+        cls,
+        matrices: Sequence[np.ndarray],
+        columns: Sequence[str],
+        *,
+        min_scale: float = DEFAULT_MIN_SCALE,
+        reference: Mapping[str, Sequence[float]] | None = None,
+    ) -> TaskStandardizer:
+        """Mean and standard deviation over every frame of ``matrices``, scale >= min_scale."""
+        columns = list(columns)
+        mats = [np.asarray(m, dtype=np.float64) for m in matrices]
+        if not mats or sum(m.shape[0] for m in mats) == 0:
+            raise ValueError("TaskStandardizer.fit needs at least one non-empty matrix")
+        for i, m in enumerate(mats):
+            if m.ndim != 2 or m.shape[1] != len(columns):
+                raise ValueError(f"matrix {i} has shape {m.shape}, expected (T, {len(columns)})")
+            if not np.isfinite(m).all():
+                raise ValueError(f"matrix {i} has non-finite values")
+        allx = np.concatenate(mats, axis=0)
+        mean = allx.mean(axis=0)
+        scale = np.maximum(allx.std(axis=0), min_scale)
+        ref = {k: [float(v) for v in q] for k, q in (reference or {}).items()}
+        return cls(columns, mean, scale, float(min_scale), ref)
+
+    def transform(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != len(self.columns):
+            raise ValueError(f"expected (T, {len(self.columns)}) features, got {x.shape}")
+        return (x - self.mean) / self.scale
+
+    def inverse_transform(self, z: np.ndarray) -> np.ndarray:
+        return np.asarray(z, dtype=np.float64) * self.scale + self.mean
+
+    def features(self, kinematics: pa.Table) -> np.ndarray:
+        """Standardised features of one procedure (e.g. a new one, with the task's model)."""
+        x, _ = procedure_features(kinematics, self.columns, self.reference or None)
+        return self.transform(x)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "columns": list(self.columns),
+            "mean": [float(v) for v in self.mean],
+            "scale": [float(v) for v in self.scale],
+            "min_scale": self.min_scale,
+            "reference": {k: list(v) for k, v in self.reference.items()},
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> TaskStandardizer:
+        try:
+            columns = [str(c) for c in d["columns"]]
+            mean = np.asarray(d["mean"], dtype=np.float64)
+            scale = np.asarray(d["scale"], dtype=np.float64)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"not a TaskStandardizer dict: {exc!r}") from exc
+        if mean.shape != (len(columns),) or scale.shape != (len(columns),):
+            raise ValueError("TaskStandardizer dict: mean/scale length differs from columns")
+        if not (np.isfinite(scale).all() and (scale > 0).all()):
+            raise ValueError("TaskStandardizer dict: scale must be finite and > 0")
+        ref = {str(k): [float(x) for x in v] for k, v in dict(d.get("reference", {})).items()}
+        return cls(columns, mean, scale, float(d.get("min_scale", DEFAULT_MIN_SCALE)), ref)
+
+
+def build_task_features(
+    tables: Mapping[str, pa.Table], *, min_scale: float = DEFAULT_MIN_SCALE
+) -> tuple[dict[str, np.ndarray], TaskStandardizer]:
+    """All of one task's procedures -> standardised feature matrices and the fitted scaler.
+
+    ``tables``: procedure_id -> kinematics. Columns are those common to every procedure,
+    orientation is taken relative to the task's mean orientation.
+    """
+    if not tables:
+        raise ValueError("build_task_features needs at least one procedure")
+    columns = select_feature_columns(tables.values())
+    reference = orientation_reference(tables.values())
+    raw = {pid: procedure_features(t, columns, reference)[0] for pid, t in tables.items()}
+    scaler = TaskStandardizer.fit(list(raw.values()), columns, min_scale=min_scale,
+                                  reference=reference)
+    return {pid: scaler.transform(x) for pid, x in raw.items()}, scaler
+
+
+@dataclass
+class FeatureFrame:
+    """One procedure's stored features."""
+
+    X: np.ndarray  # (T, d) float64
+    columns: list[str]
+    t_ns: np.ndarray  # (T,) int64
+    t_s: np.ndarray  # (T,) float64
+    frame: np.ndarray  # (T,) int32
+
+
+def write_features(
+    data_root: str | os.PathLike,
+    task: str,
+    procedure_id: str,
+    X: np.ndarray,
+    columns: Sequence[str],
+    t_ns: np.ndarray,
+    t_s: np.ndarray,
+) -> Path:
+    """Store one procedure's feature matrix atomically under ``lake/features/``."""
+    x = np.asarray(X, dtype=np.float64)
+    columns = list(columns)
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    t_s = np.asarray(t_s, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != len(columns):
+        raise ValueError(f"{task}/{procedure_id}: X has shape {x.shape}, "
+                         f"expected (T, {len(columns)}) for columns {columns}")
+    if t_ns.shape != (x.shape[0],) or t_s.shape != (x.shape[0],):
+        raise ValueError(f"{task}/{procedure_id}: t_ns {t_ns.shape} / t_s {t_s.shape} do not "
+                         f"match X's {x.shape[0]} rows")
+    clash = {FRAME, T_NS, T_S} & set(columns)
+    if clash or len(set(columns)) != len(columns):
+        raise ValueError(f"{task}/{procedure_id}: bad feature column names {columns}")
+    arrays = [pa.array(np.arange(x.shape[0], dtype=np.int32)), pa.array(t_ns), pa.array(t_s)]
+    arrays += [pa.array(x[:, j]) for j in range(x.shape[1])]
+    table = pa.Table.from_arrays(arrays, names=[FRAME, T_NS, T_S, *columns])
+    table = table.replace_schema_metadata({_META_COLUMNS: json.dumps(columns).encode()})
+    path = lake.features_path(data_root, task, procedure_id)
+    return lake.write_partition_table(path, table, task, procedure_id)
+
+
+def read_features(data_root: str | os.PathLike, task: str, procedure_id: str) -> FeatureFrame:
+    """One procedure's stored features; ``FileNotFoundError`` naming the path if absent."""
+    path = lake.features_path(data_root, task, procedure_id)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"no features for task={task!r} procedure_id={procedure_id!r} (expected {path})")
+    table = pq.read_table(path)
+    meta = table.schema.metadata or {}
+    if _META_COLUMNS in meta:
+        columns = json.loads(meta[_META_COLUMNS])
+    else:
+        columns = [c for c in table.column_names if c not in (FRAME, T_NS, T_S)]
+    x = np.stack([table.column(c).to_numpy() for c in columns], axis=1) if columns else (
+        np.empty((table.num_rows, 0)))
+    return FeatureFrame(
+        X=x.astype(np.float64),
+        columns=list(columns),
+        t_ns=table.column(T_NS).to_numpy(),
+        t_s=table.column(T_S).to_numpy(),
+        frame=table.column(FRAME).to_numpy(),
+    )
