@@ -111,7 +111,8 @@ def switched_linear_system(
             raise ValueError(f"{name} must be in [0, 1], got {rate}")
     if noise < 0:
         raise ValueError(f"noise must be >= 0, got {noise}")
-    rng = np.random.default_rng(seed)
+    # Observation noise has its own stream so that the clean trajectories do not depend on it.
+    rng, rng_obs = np.random.default_rng(seed).spawn(2)
     half = length // 2
     theta_switch = 0.0  # regime 0 ends near angle 0, i.e. around (1, 0)
     omega = -np.pi / half  # clockwise from angle pi to angle 0 in about `half` frames
@@ -137,18 +138,23 @@ def switched_linear_system(
             # Where, within the regime's own clock, the corruptions happen.
             spur_len = int(round(rng.uniform(0.10, 0.25) * half))
             spur_at = int(rng.integers(int(0.2 * half), int(0.6 * half)))
-            a_sp = rng.uniform(0.85, 1.0) * _rot2(rng.uniform(-np.pi, np.pi))
+            # A random transition matrix acting about the state where the stretch starts
+            # (so the state makes a local excursion rather than jumping across the plane).
+            a_sp = rng.uniform(0.9, 1.05) * _rot2(rng.uniform(-0.3, 0.3))
             b_sp = rng.normal(0.0, 1.0, 2)
             b_sp *= 1.5 * (np.pi / half) / max(float(np.linalg.norm(b_sp)), 1e-9)
+            x_sp = np.zeros(2)
             loop_at = int(rng.integers(int(0.3 * half), int(0.7 * half)))
             looped = False
             k = 0  # frames of this regime since its (latest) start
+            k_all = 0  # frames of this regime in all, loops included
             while True:
-                in_spur = regime == spur_regime and spur_at <= k < spur_at + spur_len
+                in_spur = regime == spur_regime and spur_at <= k_all < spur_at + spur_len
                 states.append(x.copy())
                 labels.append(regime)
                 spur.append(bool(in_spur))
                 k += 1
+                k_all += 1
                 if regime == 0:
                     ang = float(np.arctan2(x[1], x[0]))
                     # State-dependent switch: the angle crosses the noisy threshold (the
@@ -165,7 +171,9 @@ def switched_linear_system(
                     continue
                 w = rng.normal(0.0, process_noise, 2)
                 if in_spur:
-                    x = a_sp @ x + b_sp + w
+                    if k_all - 1 == spur_at:
+                        x_sp = x.copy()
+                    x = x_sp + a_sp @ (x - x_sp) + b_sp + w
                 elif regime == 0:
                     x = a_rot @ x + w
                 else:
@@ -175,7 +183,7 @@ def switched_linear_system(
                 x = a_drift @ x + velocity
         arr = np.asarray(states)
         if noise > 0:
-            arr = arr + rng.normal(0.0, noise, arr.shape)
+            arr = arr + rng_obs.normal(0.0, noise, arr.shape)
         out.demos.append(arr)
         out.labels.append(np.asarray(labels, dtype=np.int64))
         out.transitions.append(np.array([switch], dtype=np.int64))
@@ -562,7 +570,7 @@ def _render(plan: list[_Step], failed_at: list[int], rng: np.random.Generator, s
     arms: dict[str, dict[str, np.ndarray]] = {}
     for a in SIM_ARMS:
         p = np.concatenate(pos[a]) + _tremor(total, sk.tremor_m, rng, rate_hz)
-        p += rng.normal(0.0, 0.00005, p.shape)  # encoder / kinematics noise, 50 um
+        p += rng.normal(0.0, 0.00002, p.shape)  # encoder / kinematics noise, 20 um
         q = np.concatenate(quat[a])
         q = q + rng.normal(0.0, 0.002, q.shape)
         q /= np.linalg.norm(q, axis=1, keepdims=True)
