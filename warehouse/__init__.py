@@ -6,6 +6,18 @@
 
 from warehouse.db import WAREHOUSE_FILE, WarehouseBusy, WarehouseMissing, connect, warehouse_path
 from warehouse.locks import RUN_LOCK_FILE, RunLocked, reader, run_lock, writer
+from warehouse.queries import (
+    FORMATS,
+    QueryError,
+    format_table,
+    list_queries,
+    query_description,
+    query_params,
+    query_sql,
+    run_named_query,
+    run_query_file,
+    run_sql,
+)
 from warehouse.schema import CURRENT_VERSION, MIGRATIONS, ensure_schema, schema_version
 from warehouse.store import (
     TEST_SLEEP_ENV,
@@ -24,6 +36,16 @@ from warehouse.views import refresh_lake_views
 
 __all__ = [
     "CURRENT_VERSION",
+    "FORMATS",
+    "QueryError",
+    "format_table",
+    "list_queries",
+    "query_description",
+    "query_params",
+    "query_sql",
+    "run_named_query",
+    "run_query_file",
+    "run_sql",
     "MIGRATIONS",
     "RUN_LOCK_FILE",
     "TEST_SLEEP_ENV",
