@@ -54,6 +54,7 @@ class RunSummary:
     rejected: list[Rejection] = field(default_factory=list)
     failed: list[Rejection] = field(default_factory=list)
     trained: list[TaskTraining] = field(default_factory=list)
+    failed_tasks: dict[str, str] = field(default_factory=dict)  # task -> why it was not trained
     started: float = field(default_factory=time.monotonic)
     elapsed_s: float = 0.0
 
@@ -63,8 +64,9 @@ class RunSummary:
 
     @property
     def ok(self) -> bool:
-        """True when every file was ingested, skipped or rejected with a reason."""
-        return not self.failed
+        """True when every file was ingested, skipped or rejected with a reason and every task
+        that needed it was retrained."""
+        return not self.failed and not self.failed_tasks
 
     @property
     def tasks_retrained(self) -> list[str]:
@@ -90,6 +92,8 @@ def format_summary(s: RunSummary) -> str:
             (f"  {t.task}", f"{t.n_clusters} clusters from {t.n_procedures} procedures, "
              f"model {t.model_id}{note}")
         )
+    for t, why in sorted(s.failed_tasks.items()):
+        rows.append((f"  {t}", f"NOT RETRAINED: {why}"))
     rows.append(("time taken", f"{s.elapsed_s:.1f} s"))
     width = max(len(k) for k, _ in rows)
     lines = ["Run summary", "-" * (width + 30)]

@@ -1,0 +1,342 @@
+"""``tsc-pipeline``: the command line (CONTRACT.md section 3). Also ``python -m flows.cli``.
+
+Subcommands live in one table, :data:`COMMANDS`. To add one (e.g. from ``reports/``), write
+``add_arguments(parser)`` and ``run(args) -> int`` and register them::
+
+    from flows.cli import Command, register
+    register(Command("report", "HTML report of a task's current model", add_args, run))
+
+or add a ``("name", "module:attribute")`` entry to :data:`PLUGINS`, where the attribute is a
+:class:`Command`; plugins are imported lazily, so a missing or broken one names itself in an
+error instead of breaking the other commands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from flows import apply_prefect_env_defaults
+
+# Before Prefect is imported (its settings are read at import): quiet Prefect's own logging
+# on the terminal; our progress lines and the summary say what happens.
+apply_prefect_env_defaults({"PREFECT_LOGGING_LEVEL": "WARNING"})
+
+EXIT_OK = 0
+EXIT_FILES_FAILED = 1  # the run finished but some files could not be processed (I/O errors)
+EXIT_RUN_FAILED = 2  # the run itself failed (bad arguments, busy warehouse, a crash)
+
+
+@dataclass(frozen=True)
+class Command:
+    """One subcommand: its name, one-line help, argument setup and entry point."""
+
+    name: str
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+COMMANDS: dict[str, Command] = {}
+
+#: Lazily imported commands: name -> "module:attribute" naming a :class:`Command`.
+PLUGINS: dict[str, str] = {}
+
+
+def register(command: Command) -> Command:
+    """Add ``command`` to :data:`COMMANDS` (a later registration of the same name wins)."""
+    COMMANDS[command.name] = command
+    return command
+
+
+class CliError(Exception):
+    """A problem the user can fix; printed without a traceback, exit status 2."""
+
+
+# --- shared options ------------------------------------------------------------------------
+
+
+def default_data_root() -> str:
+    """``$TSC_DATA`` when set, else ``./data``."""
+    return os.environ.get("TSC_DATA") or "data"
+
+
+def _add_data(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", default=None, metavar="DIR",
+                   help="data root (default: $TSC_DATA, else ./data)")
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    from flows.runners import DEFAULT_RUNNER, RUNNERS
+    from flows.training_flow import DEFAULT_DELTA, DEFAULT_RHO
+
+    _add_data(p)
+    p.add_argument("--task", default=None,
+                   help="task for recordings whose metadata names none (lower snake case)")
+    p.add_argument("--rho", type=float, default=DEFAULT_RHO,
+                   help=f"TSC pruning: keep clusters seen in >= rho of procedures "
+                        f"(default {DEFAULT_RHO})")
+    p.add_argument("--delta", type=float, default=DEFAULT_DELTA,
+                   help=f"TSC loop compaction threshold in standardised feature units "
+                        f"(default {DEFAULT_DELTA})")
+    p.add_argument("--ingest-only", action="store_true",
+                   help="stop after the lake and the procedures/rejected_recordings tables")
+    p.add_argument("--rate-hz", type=float, default=None,
+                   help="common clock rate of the aligned kinematics (default 30)")
+    p.add_argument("--runner", choices=RUNNERS, default=DEFAULT_RUNNER,
+                   help="task runner: threads (default) or dask")
+    p.add_argument("--dask-address", default=None, metavar="ADDR",
+                   help="scheduler of an existing Dask cluster (with --runner dask)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="parallel tasks for the local runner (default: number of cores)")
+
+
+def _data_root(args: argparse.Namespace) -> Path:
+    return Path(args.data or default_data_root())
+
+
+def _pipeline_kwargs(args: argparse.Namespace) -> dict:
+    if args.dask_address and args.runner != "dask":
+        raise CliError("--dask-address needs --runner dask")
+    if not 0.0 < args.rho <= 1.0:
+        raise CliError(f"--rho must be in (0, 1], got {args.rho}")
+    if args.delta < 0:
+        raise CliError(f"--delta must be >= 0, got {args.delta}")
+    if args.rate_hz is not None and args.rate_hz <= 0:
+        raise CliError(f"--rate-hz must be > 0, got {args.rate_hz}")
+    return dict(
+        data_root=str(_data_root(args)), task=args.task, rho=args.rho, delta=args.delta,
+        ingest_only=args.ingest_only, rate_hz=args.rate_hz, runner=args.runner,
+        dask_address=args.dask_address, workers=args.workers,
+    )
+
+
+# --- run -----------------------------------------------------------------------------------
+
+
+def _run_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("paths", nargs="+", metavar="PATH", help="*.mcap files or folders (recursive)")
+    _add_run_options(p)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """Ingest, build features, retrain changed tasks, publish, print the summary."""
+    from flows.nightly import run_pipeline
+    from flows.summary import format_summary, set_progress
+
+    missing = [p for p in args.paths if not Path(p).exists()]
+    if missing:
+        raise CliError("no such file or folder: " + ", ".join(missing))
+    set_progress(True)
+    summary = run_pipeline(paths=[str(p) for p in args.paths], **_pipeline_kwargs(args))
+    print(format_summary(summary))
+    return EXIT_OK if summary.ok else EXIT_FILES_FAILED
+
+
+register(Command("run", "ingest recordings, retrain changed tasks, publish models",
+                 _run_args, cmd_run))
+
+
+# --- demo ----------------------------------------------------------------------------------
+
+
+def _demo_args(p: argparse.ArgumentParser) -> None:
+    _add_run_options(p)
+    p.add_argument("--procedures", type=int, default=None,
+                   help="synthetic procedures per task (default 9)")
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Write synthetic recordings for several tasks, run on them, show example queries."""
+    from flows.demo import DEFAULT_PROCEDURES, DEMO_QUERIES, write_demo_recordings
+    from flows.nightly import run_pipeline
+    from flows.summary import format_summary, progress, set_progress
+
+    set_progress(True)
+    data = _data_root(args)
+    incoming = data / "incoming"
+    n = args.procedures or DEFAULT_PROCEDURES
+    progress(f"demo: writing synthetic recordings under {incoming}")
+    written = write_demo_recordings(incoming, n_per_task=n)
+    progress(f"demo: {len(written)} files written; running the pipeline on them")
+    summary = run_pipeline(paths=[str(incoming)], **_pipeline_kwargs(args))
+    print(format_summary(summary))
+    for title, sql in DEMO_QUERIES:
+        print(f"\n-- {title}\n$ tsc-pipeline query \"{sql}\" --data {data}")
+        print(_query_text(data, sql, "table"))
+    return EXIT_OK if summary.ok else EXIT_FILES_FAILED
+
+
+register(Command("demo", "write synthetic recordings for several tasks, then run on them",
+                 _demo_args, cmd_demo))
+
+
+# --- query ---------------------------------------------------------------------------------
+
+FORMATS = ("table", "csv", "json")
+
+
+def _query_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("sql", metavar="SQL", help="read-only SQL (tables of CONTRACT.md section 2)")
+    _add_data(p)
+    p.add_argument("--format", choices=FORMATS, default="table")
+    p.add_argument("--wait", type=float, default=10.0, metavar="S",
+                   help="seconds to wait while a run holds the warehouse (default 10)")
+
+
+def _query_text(data_root: Path, sql: str, fmt: str, wait_s: float = 10.0) -> str:
+    import warehouse
+    from warehouse.queries import format_table, run_sql
+
+    with warehouse.reader(data_root, wait_s=wait_s) as con:
+        return format_table(run_sql(con, sql), fmt)
+
+
+def cmd_query(args: argparse.Namespace) -> int:
+    """Run read-only SQL on the warehouse and print the result."""
+    from warehouse import WarehouseBusy, WarehouseMissing
+    from warehouse.queries import QueryError
+
+    try:
+        print(_query_text(_data_root(args), args.sql, args.format, args.wait))
+    except (QueryError, WarehouseBusy, WarehouseMissing) as exc:
+        raise CliError(str(exc)) from exc
+    return EXIT_OK
+
+
+register(Command("query", "run read-only SQL on the warehouse", _query_args, cmd_query))
+
+
+# --- serve ---------------------------------------------------------------------------------
+
+DEFAULT_CRON = "0 2 * * *"
+DEPLOYMENT_NAME = "tsc-nightly"
+
+
+def _serve_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("paths", nargs="+", metavar="PATH", help="folders to ingest each night")
+    p.add_argument("--cron", default=DEFAULT_CRON, help=f'schedule (default "{DEFAULT_CRON}")')
+    p.add_argument("--name", default=DEPLOYMENT_NAME, help="deployment name")
+    _add_run_options(p)
+
+
+SERVE_NEEDS_SERVER = """\
+tsc-pipeline serve: schedules need a Prefect server, and PREFECT_API_URL is not set.
+A flow's own ephemeral server (what `tsc-pipeline run` uses) cannot hold a schedule.
+Either start one and point at it:
+    prefect server start &
+    export PREFECT_API_URL=http://127.0.0.1:4200/api
+    tsc-pipeline serve --cron "{cron}" {paths}
+or skip Prefect scheduling and call the run from the system's cron, e.g. (crontab -e):
+    {cron} cd {cwd} && tsc-pipeline run {paths} --data {data}
+"""
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """Serve the nightly flow as a deployment on a cron schedule (needs a Prefect server)."""
+    kwargs = _pipeline_kwargs(args)
+    if not os.environ.get("PREFECT_API_URL"):
+        print(SERVE_NEEDS_SERVER.format(cron=args.cron, paths=" ".join(args.paths),
+                                        cwd=os.getcwd(), data=kwargs["data_root"]),
+              file=sys.stderr)
+        return EXIT_RUN_FAILED
+    from flows.nightly import serve_nightly
+
+    serve_nightly(paths=[str(Path(p).resolve()) for p in args.paths], cron=args.cron,
+                  name=args.name, **kwargs)
+    return EXIT_OK
+
+
+register(Command("serve", "serve the nightly flow on a cron schedule (Prefect server)",
+                 _serve_args, cmd_serve))
+
+
+# --- import-jigsaws ------------------------------------------------------------------------
+
+
+def _jigsaws_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("jigsaws_dir", metavar="JIGSAWS_DIR", help="unpacked JIGSAWS data set")
+    p.add_argument("out_dir", metavar="OUT_DIR", help="folder for the converted .mcap files")
+
+
+def cmd_import_jigsaws(args: argparse.Namespace) -> int:
+    """Convert a JIGSAWS folder into contract MCAP recordings."""
+    from ingest.jigsaws import import_jigsaws
+
+    src = Path(args.jigsaws_dir)
+    if not src.is_dir():
+        raise CliError(f"JIGSAWS_DIR {src} is not a folder")
+    result = import_jigsaws(src, Path(args.out_dir))
+    written = result if isinstance(result, list | tuple) else getattr(result, "written", result)
+    count = len(written) if hasattr(written, "__len__") else written
+    print(f"wrote {count} recordings under {args.out_dir}")
+    return EXIT_OK
+
+
+register(Command("import-jigsaws", "convert a JIGSAWS data set into MCAP recordings",
+                 _jigsaws_args, cmd_import_jigsaws))
+
+
+# --- entry point ---------------------------------------------------------------------------
+
+
+def _load_plugins() -> list[str]:
+    errors = []
+    for name, target in PLUGINS.items():
+        if name in COMMANDS:
+            continue
+        module, _, attr = target.partition(":")
+        try:
+            register(getattr(importlib.import_module(module), attr))
+        except (ImportError, AttributeError) as exc:
+            errors.append(f"command {name!r} unavailable ({target}: {exc})")
+    return errors
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every registered subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="tsc-pipeline",
+        description="Unsupervised segmentation of surgical robot recordings "
+                    "(Transition State Clustering).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for cmd in COMMANDS.values():
+        p = sub.add_parser(cmd.name, help=cmd.help, description=cmd.help)
+        cmd.add_arguments(p)
+        p.set_defaults(_run=cmd.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script ``tsc-pipeline``; returns the exit status."""
+    plugin_errors = _load_plugins()
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args._run(args))
+    except CliError as exc:
+        print(f"tsc-pipeline {args.command}: error: {exc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print(f"tsc-pipeline {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # the run itself failed: say what, without a wall of traceback
+        if os.environ.get("TSC_DEBUG"):
+            raise
+        print(f"tsc-pipeline {args.command}: failed: {type(exc).__name__}: {exc}\n"
+              "(set TSC_DEBUG=1 for the traceback)", file=sys.stderr)
+        for err in plugin_errors:
+            print(f"note: {err}", file=sys.stderr)
+    return EXIT_RUN_FAILED
+
+
+if __name__ == "__main__":
+    # Run the table of the importable module ``flows.cli`` (not this ``__main__`` copy), so
+    # commands registered from other modules via ``flows.cli.register`` are there too.
+    from flows.cli import main as _main
+
+    sys.exit(_main())

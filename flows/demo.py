@@ -1,0 +1,111 @@
+"""Synthetic recordings for ``tsc-pipeline demo`` (and the end-to-end tests).
+
+Writes simulator demonstrations (``tsc.synthetic.simulate_task``) of several tasks as contract
+MCAP files (``ingest.writer.write_demo``): a mix of skills, some files with json-encoded
+channels, plus a few deliberately bad files so the summary shows what happens to them: one
+truncated (salvaged), one that is not MCAP (rejected) and one byte-identical copy (skipped).
+The simulator's true transitions go to ``truth.json`` beside them (ns since the epoch per
+procedure) for evaluation; the ingest ignores that file (not ``*.mcap``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+from ingest.writer import DEFAULT_START_NS, write_demo
+from tsc.synthetic import simulate_task
+
+DEMO_TASKS: tuple[str, ...] = ("suturing", "needle_passing", "circle_cutting")
+DEFAULT_PROCEDURES = 9
+TRUTH_FILE = "truth.json"
+# Channels written as json (the rest cdr) in every third recording: the reader handles both.
+JSON_TOPICS = frozenset({"/PSM1/jaw/measured_js", "/PSM2/grasp", "/PSM2/measured_cp"})
+_HOUR_NS = 3600 * 1_000_000_000
+
+#: (title, SQL) shown after the demo run.
+DEMO_QUERIES: tuple[tuple[str, str], ...] = (
+    ("segments per task (current models)",
+     "SELECT task, count(DISTINCT procedure_id) AS procedures, count(*) AS segments, "
+     "round(avg(duration_s), 2) AS mean_duration_s FROM current_segments "
+     "GROUP BY task ORDER BY task"),
+    ("current models",
+     "SELECT task, model_id, n_procedures, n_regimes, n_transition_clusters FROM models "
+     "WHERE is_current ORDER BY task"),
+    ("one suturing procedure, segment by segment",
+     "SELECT procedure_id, segment_index, round(duration_s, 2) AS duration_s, "
+     "start_cluster_id, end_cluster_id FROM current_segments WHERE procedure_id = "
+     "(SELECT min(procedure_id) FROM current_segments WHERE task = 'suturing') "
+     "ORDER BY segment_index"),
+    ("rejected recordings",
+     "SELECT source_uri, reason, message FROM rejected_recordings ORDER BY source_uri"),
+)
+
+
+def write_demo_recordings(
+    out_dir: str | os.PathLike[str],
+    n_per_task: int = DEFAULT_PROCEDURES,
+    tasks: tuple[str, ...] = DEMO_TASKS,
+    seed: int = 0,
+    bad_files: bool = True,
+) -> list[Path]:
+    """Write ``n_per_task`` simulated recordings per task under ``out_dir/<task>/`` (plus, with
+    ``bad_files``, a truncated file, a non-MCAP file and a byte-identical copy under
+    ``out_dir/misc/``) and ``out_dir/truth.json``. Returns the ``.mcap`` paths written."""
+    if n_per_task < 1:
+        raise ValueError(f"n_per_task must be >= 1, got {n_per_task}")
+    out = Path(out_dir)
+    written: list[Path] = []
+    truth: dict[str, dict] = {}
+    k = 0
+    for task in tasks:
+        (out / task).mkdir(parents=True, exist_ok=True)
+        for demo in simulate_task(task, n_per_task, seed=seed):
+            start_ns = DEFAULT_START_NS + k * _HOUR_NS  # one procedure an hour
+            json_topics = JSON_TOPICS if k % 3 == 2 else frozenset()
+            path = write_demo(out / task / f"{demo.procedure_id}.mcap", demo,
+                              json_topics=json_topics, start_ns=start_ns, seed=seed + k)
+            written.append(path)
+            truth[demo.procedure_id] = {
+                "task": task,
+                "skill": demo.skill,
+                "start_ns": start_ns,
+                "transitions_ns": [
+                    start_ns + round(float(demo.t_s[f]) * 1e9) for f in demo.true_transitions
+                ],
+            }
+            k += 1
+    if bad_files:
+        written += _write_bad_files(out, tasks, seed)
+    (out / TRUTH_FILE).write_text(json.dumps(truth, indent=1, sort_keys=True))
+    return written
+
+
+def _write_bad_files(out: Path, tasks: tuple[str, ...], seed: int) -> list[Path]:
+    misc = out / "misc"
+    misc.mkdir(parents=True, exist_ok=True)
+    # A crashed recorder: the file stops mid-chunk, no summary or footer. Its own procedure id,
+    # so it is salvaged next to the complete recordings rather than conflicting with one.
+    (extra,) = simulate_task(tasks[0], 1, seed=seed + 1000)
+    extra.procedure_id = f"{extra.procedure_id}_crashed"
+    truncated = write_demo(misc / "crashed_recorder.mcap", extra,
+                           start_ns=DEFAULT_START_NS - _HOUR_NS, seed=seed + 999)
+    data = truncated.read_bytes()
+    truncated.write_bytes(data[: int(len(data) * 0.6)])
+    not_mcap = misc / "notes_not_a_recording.mcap"
+    not_mcap.write_text("operator notes, saved with the wrong extension\n")
+    first = next(iter(sorted((out / tasks[0]).glob("*.mcap"))))
+    copy = misc / f"copy_of_{first.name}"
+    shutil.copyfile(first, copy)
+    return [truncated, not_mcap, copy]
+
+
+def read_truth(out_dir: str | os.PathLike[str]) -> dict[str, dict]:
+    """The ``truth.json`` written by :func:`write_demo_recordings`."""
+    path = Path(out_dir) / TRUTH_FILE
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"no {TRUTH_FILE} in {out_dir}: not a demo folder") from None

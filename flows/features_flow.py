@@ -1,0 +1,69 @@
+"""Features flow: lake kinematics -> per-procedure feature matrices, standardised per task.
+
+One Prefect task per surgical task (the standardiser is fitted on all of that task's
+procedures, so a task is the unit of work). Output: ``lake/features/task=<t>/procedure_id=<id>/
+features.parquet`` per procedure; the fitted :class:`ingest.features.TaskStandardizer` is
+returned for the model artifact (new procedures are later put on the same scale with it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from prefect import flow, task
+from prefect.futures import as_completed
+
+from flows.summary import progress
+from ingest import features as F
+from ingest import lake
+from schemas.lake import T_NS, T_S
+
+
+@dataclass
+class TaskFeatures:
+    task: str
+    procedure_ids: list[str]
+    standardizer: F.TaskStandardizer
+
+
+@task(name="build-task-features", task_run_name="features {task_name}")
+def build_task_features(data_root: str, task_name: str, procedure_ids: list[str]) -> TaskFeatures:
+    """Read the task's kinematics, build and standardise the features, write them to the lake."""
+    if not procedure_ids:
+        raise ValueError(f"task {task_name!r}: no procedures to build features for")
+    tables = {pid: lake.read_kinematics(data_root, task_name, pid) for pid in procedure_ids}
+    matrices, scaler = F.build_task_features(tables)
+    for pid in procedure_ids:
+        kin = tables[pid]
+        F.write_features(data_root, task_name, pid, matrices[pid], scaler.columns,
+                         kin.column(T_NS).to_numpy(), kin.column(T_S).to_numpy())
+    return TaskFeatures(task_name, list(procedure_ids), scaler)
+
+
+@dataclass
+class FeaturesReport:
+    built: dict[str, TaskFeatures]
+    failed: dict[str, str]  # task -> what went wrong (that task is not retrained)
+
+
+@flow(name="tsc-features")
+def features_flow(data_root: str, procedures: dict[str, list[str]]) -> FeaturesReport:
+    """Build the features of every task in ``procedures`` (task -> its procedure ids).
+    A task that fails is reported, the others go on."""
+    futures = {
+        build_task_features.submit(data_root, t, sorted(pids)): t
+        for t, pids in sorted(procedures.items())
+    }
+    report = FeaturesReport({}, {})
+    for fut in as_completed(list(futures)):
+        t = futures[fut]
+        try:
+            tf = fut.result()
+        except Exception as exc:
+            report.failed[t] = f"features: {type(exc).__name__}: {exc}"
+            progress(f"features: {t}: FAILED ({exc})")
+            continue
+        report.built[t] = tf
+        progress(f"features: {t} ({len(tf.procedure_ids)} procedures, "
+                 f"{len(tf.standardizer.columns)} columns)")
+    return report

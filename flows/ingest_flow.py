@@ -1,0 +1,223 @@
+"""Ingest flow: one Prefect task per recording; the warehouse rows are written by the flow.
+
+- Retries only transient I/O (``OSError``); a bad recording is a *rejected outcome* (a row in
+  ``rejected_recordings``), never a task failure, so it cannot stop the run.
+- The task's cache key is the recording's content (sha256) plus what changes the result
+  (rate, task override, the data root's identity), never its path: a renamed or moved file
+  hits the cache, an edited one does not. The cache only matters when a run died after writing
+  the lake but before recording the row; files already in the warehouse are skipped before any
+  task is submitted.
+- Only the flow's own thread touches DuckDB, after the files are read (one short writer
+  session), so ``tsc-pipeline query`` is not blocked while recordings are being read.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from prefect import flow, task
+from prefect.futures import as_completed
+
+import warehouse
+from flows.summary import Rejection, progress
+from ingest import pipeline
+from schemas.lake import DEFAULT_RATE_HZ
+
+DATA_ID_FILE = ".tsc-data-id"
+INGEST_RETRIES = 2
+
+
+def find_recordings(paths: list[str]) -> list[Path]:
+    """Every ``*.mcap`` under ``paths`` (recursively, sorted); a path naming a file is taken
+    as given whatever its suffix. Raises FileNotFoundError naming a path that does not exist."""
+    found: dict[Path, None] = {}
+    for p in map(Path, paths):
+        if p.is_file():
+            found[p.resolve()] = None
+        elif p.is_dir():
+            for f in sorted(p.rglob("*.mcap")):
+                if f.is_file():
+                    found[f.resolve()] = None
+        else:
+            raise FileNotFoundError(f"no such file or folder: {p}")
+    return list(found)
+
+
+def data_root_id(data_root: str | os.PathLike[str]) -> str:
+    """A random id stored in the data root (created on first use). Cache keys use it instead
+    of the root's path, so results never leak between data roots and survive a move."""
+    root = Path(data_root)
+    root.mkdir(parents=True, exist_ok=True)
+    path = root / DATA_ID_FILE
+    try:
+        return path.read_text().strip()
+    except FileNotFoundError:
+        value = uuid.uuid4().hex
+        tmp = path.with_suffix(f".{value}.tmp")
+        tmp.write_text(value)
+        try:
+            os.link(tmp, path)  # atomic create-if-absent: a concurrent creator wins once
+        except FileExistsError:
+            pass
+        finally:
+            tmp.unlink(missing_ok=True)
+        return path.read_text().strip()
+
+
+def _retry_on_oserror(task: Any, task_run: Any, state: Any) -> bool:
+    """Retry a failed ingest task only when it failed with an OSError (transient I/O)."""
+    try:
+        state.result()
+    except OSError:
+        return True
+    except BaseException:
+        return False
+    return False
+
+
+def _ingest_cache_key(context: Any, params: dict[str, Any]) -> str:
+    return "ingest-" + "-".join(
+        str(x) for x in (params["sha256"], params["rate_hz"], params["task_override"] or "",
+                         params["data_id"])
+    )
+
+
+@task(
+    name="ingest-recording",
+    retries=INGEST_RETRIES,
+    retry_delay_seconds=[0.5, 2.0],
+    retry_condition_fn=_retry_on_oserror,
+    cache_key_fn=_ingest_cache_key,
+    task_run_name="ingest {path}",
+)
+def ingest_recording(
+    path: str,
+    sha256: str,
+    data_root: str,
+    data_id: str,
+    known_procedures: dict[str, str],
+    task_override: str | None,
+    rate_hz: float,
+) -> pipeline.IngestOutcome:
+    """Ingest one file into the lake (``ingest.pipeline.ingest_file``); returns its outcome."""
+    outcome = pipeline.ingest_file(
+        path, data_root, known_sha256s=set(), known_procedures=known_procedures,
+        task_override=task_override, rate_hz=rate_hz,
+    )
+    if outcome.sha256 != sha256:
+        # The file changed between hashing and reading: its cache key would lie. Fail (not a
+        # rejection: the next run sees the new bytes).
+        raise RuntimeError(f"{path} changed while being ingested; run again")
+    return outcome
+
+
+@dataclass
+class IngestReport:
+    """What the ingest flow did, for the summary and the next flows."""
+
+    n_files: int = 0
+    ingested: list[str] = field(default_factory=list)
+    salvaged: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    rejected: list[Rejection] = field(default_factory=list)
+    failed: list[Rejection] = field(default_factory=list)
+    new_by_task: dict[str, list[str]] = field(default_factory=dict)
+
+
+def _hash_all(files: list[Path], report: IngestReport) -> list[tuple[Path, str]]:
+    hashed = []
+    for f in files:
+        try:
+            hashed.append((f, pipeline.file_sha256(f)))
+        except OSError as exc:
+            report.failed.append(Rejection(str(f), type(exc).__name__, str(exc)))
+    return hashed
+
+
+def _record(con: Any, outcome: pipeline.IngestOutcome, claimed: dict[str, str],
+            report: IngestReport) -> None:
+    """Write one outcome's rows and count it."""
+    if outcome.status == "skipped":
+        report.skipped.append(outcome.source_uri)
+        return
+    if outcome.status == "rejected":
+        warehouse.record_rejection(con, outcome.rejection_row)
+        report.rejected.append(Rejection(outcome.source_uri, str(outcome.reason),
+                                         str(outcome.message)))
+        return
+    pid = str(outcome.procedure_id)
+    other = claimed.get(pid)
+    if other is not None and other != outcome.sha256:
+        # Two new files of this run claim the same procedure_id with different bytes (tasks
+        # ran concurrently, so ingest_file could not see it). The first recorded one wins.
+        message = (f"{Path(outcome.source_uri).name}: procedure_id {pid!r} is also in another "
+                   f"file of this run with different bytes (sha256 {other}); not ingested")
+        row = dict(outcome.procedure_row or {})
+        warehouse.record_rejection(con, {
+            "source_uri": outcome.source_uri, "source_sha256": outcome.sha256,
+            "reason": "conflict", "message": message, "rejected_at": row.get("ingested_at"),
+        })
+        report.rejected.append(Rejection(outcome.source_uri, "conflict", message))
+        return
+    claimed[pid] = outcome.sha256
+    warehouse.record_procedure(con, outcome.procedure_row, outcome.details_row)
+    (report.salvaged if outcome.status == "salvaged" else report.ingested).append(pid)
+    report.new_by_task.setdefault(str(outcome.task), []).append(pid)
+
+
+@flow(name="tsc-ingest", log_prints=False)
+def ingest_flow(
+    paths: list[str],
+    data_root: str,
+    task_override: str | None = None,
+    rate_hz: float | None = None,
+) -> IngestReport:
+    """Ingest every recording under ``paths`` into ``data_root``'s lake and warehouse."""
+    rate = float(rate_hz or DEFAULT_RATE_HZ)
+    report = IngestReport()
+    files = find_recordings(paths)
+    report.n_files = len(files)
+    data_id = data_root_id(data_root)
+    with warehouse.writer(data_root) as con:
+        known_shas, known_procs = warehouse.known_sources(con)
+    todo: list[tuple[Path, str]] = []
+    first_of: dict[str, Path] = {}
+    for f, sha in _hash_all(files, report):
+        if sha in known_shas:
+            report.skipped.append(str(f))
+        elif sha in first_of:  # a byte-identical copy inside this batch
+            report.skipped.append(str(f))
+        else:
+            first_of[sha] = f
+            todo.append((f, sha))
+    progress(f"ingest: {len(files)} recordings, {len(todo)} new")
+    futures = {
+        ingest_recording.submit(str(f), sha, str(data_root), data_id, known_procs,
+                                task_override, rate): f
+        for f, sha in todo
+    }
+    outcomes: list[tuple[Path, pipeline.IngestOutcome]] = []
+    done = len(files) - len(todo)
+    for fut in as_completed(list(futures)):
+        f = futures[fut]
+        done += 1
+        try:
+            outcome = fut.result()
+        except Exception as exc:  # retries exhausted (I/O) or a bug: the run reports it
+            report.failed.append(Rejection(str(f), type(exc).__name__, str(exc)))
+            progress(f"ingest: {done}/{len(files)} {f.name}: FAILED ({exc})")
+            continue
+        outcomes.append((f, outcome))
+        progress(f"ingest: {done}/{len(files)} {f.name}: {outcome.status}"
+                 + (f" ({outcome.task})" if outcome.task else ""))
+    # The write connection is held only for this short recording step (queries can run while
+    # files are being read). In path order, so which of two conflicting files wins is stable.
+    claimed = dict(known_procs)
+    with warehouse.writer(data_root) as con:
+        for _, outcome in sorted(outcomes, key=lambda fo: str(fo[0])):
+            _record(con, outcome, claimed, report)
+    return report

@@ -1,0 +1,104 @@
+"""The nightly flow: ingest -> features -> retrain the tasks that received new procedures.
+
+:func:`run_pipeline` is what ``tsc-pipeline run`` calls; :func:`serve_nightly` what
+``tsc-pipeline serve`` calls (a Prefect deployment on a cron schedule, which needs a real
+Prefect server: ``prefect server start`` + ``PREFECT_API_URL``).
+
+One run per data root at a time (``warehouse.run_lock``). The task runner is threads by
+default; with ``runner="dask"`` and no address a temporary ``distributed.LocalCluster`` is
+started once for the whole run and every sub-flow's ``DaskTaskRunner`` connects to it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator
+from typing import Any
+
+from prefect import flow
+
+import warehouse
+from flows.features_flow import features_flow
+from flows.ingest_flow import ingest_flow
+from flows.runners import DEFAULT_RUNNER, default_workers, make_task_runner
+from flows.summary import RunSummary, progress
+from flows.training_flow import DEFAULT_DELTA, DEFAULT_RHO, model_params, training_flow
+
+
+@contextlib.contextmanager
+def task_runners(
+    runner: str, dask_address: str | None, workers: int | None
+) -> Iterator[Callable[[], Any]]:
+    """Yield a factory of fresh task runners (one per sub-flow run) of the chosen kind."""
+    if runner == "dask" and not dask_address:
+        from distributed import LocalCluster
+
+        n = workers or default_workers()
+        # Worker processes (the ingest and feature work holds the GIL), one thread each.
+        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                          dashboard_address=None) as cluster:
+            progress(f"dask: local cluster {cluster.scheduler_address} with {n} workers")
+            yield lambda: make_task_runner("dask", cluster.scheduler_address)
+        return
+    make_task_runner(runner, dask_address, workers)  # validate the choice before any work
+    yield lambda: make_task_runner(runner, dask_address, workers)
+
+
+@flow(name="tsc-nightly")
+def nightly_flow(
+    paths: list[str],
+    data_root: str,
+    task: str | None = None,
+    rho: float = DEFAULT_RHO,
+    delta: float = DEFAULT_DELTA,
+    ingest_only: bool = False,
+    rate_hz: float | None = None,
+    runner: str = DEFAULT_RUNNER,
+    dask_address: str | None = None,
+    workers: int | None = None,
+) -> RunSummary:
+    """Ingest ``paths`` into ``data_root``; unless ``ingest_only``, rebuild the features of and
+    retrain every task that has procedures its current model was not trained on."""
+    summary = RunSummary()
+    with warehouse.run_lock(data_root), task_runners(runner, dask_address, workers) as new_runner:
+        rep = ingest_flow.with_options(task_runner=new_runner())(paths, data_root, task, rate_hz)
+        summary.n_files = rep.n_files
+        summary.ingested, summary.salvaged, summary.skipped = rep.ingested, rep.salvaged, \
+            rep.skipped
+        summary.rejected, summary.failed = rep.rejected, rep.failed
+        if ingest_only:
+            return summary.finish()
+        with warehouse.writer(data_root) as con:
+            tasks = warehouse.tasks_with_new_procedures(con)
+            procedures = {t: warehouse.procedures_for_task(con, t) for t in tasks}
+        if not tasks:
+            progress("train: no task received new procedures; nothing to retrain")
+            return summary.finish()
+        progress(f"train: tasks to retrain: {', '.join(tasks)}")
+        feats = features_flow.with_options(task_runner=new_runner())(
+            data_root, {t: [p["procedure_id"] for p in procs] for t, procs in procedures.items()})
+        summary.failed_tasks.update(feats.failed)
+        params = model_params(rho=rho, delta=delta)
+        for i, t in enumerate(sorted(feats.built), 1):
+            progress(f"train: task {i}/{len(feats.built)}: {t}")
+            try:
+                summary.trained.append(
+                    training_flow.with_options(task_runner=new_runner())(
+                        data_root, t, procedures[t], params, feats.built[t].standardizer))
+            except Exception as exc:  # one task's failure does not stop the others
+                summary.failed_tasks[t] = f"training: {type(exc).__name__}: {exc}"
+                progress(f"train: {t}: FAILED ({exc})")
+    return summary.finish()
+
+
+def run_pipeline(paths: list[str], data_root: str, **kwargs: Any) -> RunSummary:
+    """Run :func:`nightly_flow` (``tsc-pipeline run``) and return its summary; raises the flow's
+    exception when the run itself failed."""
+    return nightly_flow(paths=list(paths), data_root=str(data_root), **kwargs)
+
+
+def serve_nightly(paths: list[str], cron: str, name: str, data_root: str,
+                  **kwargs: Any) -> None:
+    """Serve :func:`nightly_flow` as a deployment on ``cron`` (blocks; needs PREFECT_API_URL)."""
+    nightly_flow.serve(name=name, cron=cron,
+                       parameters={"paths": list(paths), "data_root": str(data_root), **kwargs})

@@ -1,0 +1,149 @@
+"""Training flow (one flow run per surgical task): fit TSC on every procedure of the task,
+write the model artifact atomically, convert it to warehouse rows, publish in one transaction.
+
+Parameters (CLI ``--rho`` / ``--delta``):
+
+- ``rho`` (default 0.8, the paper's 80 %): a transition cluster must contain transitions of at
+  least this fraction of the task's procedures, else its transitions are pruned.
+- ``delta``: loop compaction. Two repetitions of the same regime transition are compacted into
+  one when the DTW-aligned mean squared L2 distance between the segments that follow them is
+  <= delta. Features are standardised per task (each column has unit variance over the task),
+  so delta is in those units: per frame, summed over the feature columns. The default
+  (:data:`DEFAULT_DELTA`) compacts a retried motion of the same gesture but not two different
+  gestures.
+
+The fit task's cache key is the model parameters plus the sorted sha256s of the task's
+procedures (content, not paths): rerunning after a crash between training and publishing
+reuses the fit. Model ids are derived from the same key, so publishing is idempotent.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from prefect import flow, task
+
+import warehouse
+from flows.artifacts import (
+    ModelRows,
+    ProcedureClock,
+    content_key,
+    model_id_for,
+    model_path,
+    model_to_rows,
+    save_model_atomic,
+)
+from flows.summary import TaskTraining, progress
+from ingest import features as F
+from warehouse.reads import model_row
+
+DEFAULT_RHO = 0.8
+DEFAULT_DELTA = 1.0
+DEFAULT_RANDOM_STATE = 0
+# Test hook: seconds to sleep inside the fit task after fitting, before the artifact is written
+# (tests SIGKILL the process there).
+TEST_SLEEP_ENV = "TSC_TEST_SLEEP_IN_TRAINING"
+
+
+def model_params(rho: float = DEFAULT_RHO, delta: float = DEFAULT_DELTA,
+                 random_state: int = DEFAULT_RANDOM_STATE, **extra: Any) -> dict[str, Any]:
+    """The TSC parameters recorded with a model (and keying its cache)."""
+    return {"rho": float(rho), "delta": float(delta), "random_state": int(random_state), **extra}
+
+
+@dataclass
+class FittedTask:
+    """What the fit task returns (and caches): the rows to publish and the artifact path."""
+
+    task: str
+    model_id: str
+    path: str
+    rows: ModelRows
+    procedure_ids: list[str]
+
+
+def _fit_cache_key(context: Any, params: dict[str, Any]) -> str:
+    shas = [p["source_sha256"] for p in params["procedures"]]
+    return f"fit-{params['task_name']}-{content_key(params['params'], shas)}"
+
+
+def _test_pause(stage: str) -> None:
+    delay = os.environ.get(TEST_SLEEP_ENV)
+    if delay:
+        print(f"{TEST_SLEEP_ENV}: {stage}, sleeping {delay} s", file=sys.stderr, flush=True)
+        time.sleep(float(delay))
+
+
+def _estimator(params: dict[str, Any]) -> Any:
+    from tsc import TransitionStateClustering
+
+    return TransitionStateClustering(**params)
+
+
+@task(name="fit-tsc", cache_key_fn=_fit_cache_key, task_run_name="fit {task_name}")
+def fit_task_model(
+    data_root: str,
+    task_name: str,
+    procedures: list[dict[str, Any]],
+    params: dict[str, Any],
+    standardizer: F.TaskStandardizer,
+) -> FittedTask:
+    """Fit TSC on the task's stored features; write ``models/<task>/<model_id>.pkl``."""
+    procedures = sorted(procedures, key=lambda p: p["procedure_id"])
+    demos, clocks = [], []
+    for p in procedures:
+        ff = F.read_features(data_root, task_name, p["procedure_id"])
+        demos.append(ff.X)
+        clocks.append(ProcedureClock(p["procedure_id"], int(p["start_ns"]), int(p["end_ns"]),
+                                     ff.t_ns, ff.frame))
+    shas = [p["source_sha256"] for p in procedures]
+    model_id = model_id_for(task_name, params, shas)
+    est = _estimator(params)
+    est.fit(demos, times=[c.times_s() for c in clocks])
+    _test_pause(f"fitted {task_name}")
+    rows = model_to_rows(est, model_id=model_id, task=task_name, params=params, clocks=clocks)
+    path = save_model_atomic(model_path(data_root, task_name, model_id), {
+        "model": est, "standardizer": standardizer.to_dict(), "task": task_name,
+        "model_id": model_id, "params": params,
+        "procedure_ids": [p["procedure_id"] for p in procedures], "source_sha256s": shas,
+    })
+    return FittedTask(task_name, model_id, str(path), rows,
+                      [p["procedure_id"] for p in procedures])
+
+
+@flow(name="tsc-train")
+def training_flow(
+    data_root: str,
+    task_name: str,
+    procedures: list[dict[str, Any]],
+    params: dict[str, Any],
+    standardizer: F.TaskStandardizer,
+) -> TaskTraining:
+    """Fit, store and publish the model of one task; ``procedures`` are its ``procedures``
+    rows (``procedure_id``, ``source_sha256``, ``start_ns``, ``end_ns``)."""
+    progress(f"train: {task_name} on {len(procedures)} procedures")
+    fitted = fit_task_model(data_root, task_name, procedures, params, standardizer)
+    if not os.path.exists(fitted.path):
+        # A cached fit whose artifact was deleted since: refit rather than publish a model
+        # without its file.
+        fitted = fit_task_model.with_options(refresh_cache=True)(
+            data_root, task_name, procedures, params, standardizer)
+    rows = fitted.rows
+    with warehouse.writer(data_root) as con:
+        current = warehouse.current_model(con, task_name)
+        published = not (current and current["model_id"] == fitted.model_id)
+        if published:
+            if model_row(con, fitted.model_id) is not None:
+                raise RuntimeError(
+                    f"model {fitted.model_id} of {task_name} is already stored but is not "
+                    "the current one; not publishing it again")
+            warehouse.publish_model(con, rows.model, rows.clusters, rows.transitions,
+                                    rows.segments, fitted.procedure_ids)
+    n_clusters = int(rows.model["n_transition_clusters"])
+    progress(f"train: {task_name}: {n_clusters} clusters, model {fitted.model_id}"
+             + ("" if published else " (already current)"))
+    return TaskTraining(task_name, fitted.model_id, len(procedures), n_clusters, published)

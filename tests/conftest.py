@@ -1,0 +1,47 @@
+"""Shared test fixtures.
+
+Prefect reads its settings when it is first imported, so the environment is prepared here at
+import time, before any test module imports Prefect: a private temporary PREFECT_HOME (cached
+task results and the harness database must not leak between sessions), no telemetry, and a
+generous ephemeral-server start timeout for cold CI machines.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+
+import pytest
+
+_PREFECT_HOME = tempfile.mkdtemp(prefix="tsc-test-prefect-")
+atexit.register(shutil.rmtree, _PREFECT_HOME, ignore_errors=True)
+os.environ["PREFECT_HOME"] = _PREFECT_HOME
+os.environ.pop("PREFECT_API_URL", None)  # never talk to a real server from tests
+os.environ.setdefault("DO_NOT_TRACK", "1")
+os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "120")
+os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
+
+
+@pytest.fixture(scope="session")
+def prefect_harness() -> Iterator[str]:
+    """A Prefect test server for the whole session (started once: ~15-20 s); yields its API
+    URL so subprocesses (``python -m flows.cli``) can use the same server instead of starting
+    their own ephemeral one."""
+    from prefect.settings import PREFECT_API_URL
+    from prefect.testing.utilities import prefect_test_harness
+
+    with prefect_test_harness(server_startup_timeout=120):
+        yield str(PREFECT_API_URL.value())
+
+
+@pytest.fixture
+def cli_env(prefect_harness: str) -> dict[str, str]:
+    """Environment for a ``python -m flows.cli`` subprocess on the session's Prefect server."""
+    env = dict(os.environ)
+    env["PREFECT_API_URL"] = prefect_harness
+    env.pop("TSC_DATA", None)
+    return env
