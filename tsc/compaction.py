@@ -1,0 +1,68 @@
+"""Loop compaction (Algorithm 1, line 6; paper section 4.4)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tsc.dtw import aligned_l2
+
+
+@dataclass
+class CompactionResult:
+    """``compacted``: bool per input transition; ``shift``: per frame, time to subtract."""
+
+    compacted: np.ndarray
+    shift: np.ndarray
+    distances: list[tuple[int, int, float]]
+
+
+def compact_loops(
+    x: np.ndarray,
+    frames: np.ndarray,
+    pairs: list[tuple[int, int]],
+    tau: np.ndarray,
+    delta: float,
+    max_len: int = 400,
+) -> CompactionResult:
+    """Compact repeated regime transitions of one demo.
+
+    ``frames`` (sorted) are the demo's surviving transitions with their effective
+    ``(regime_from, regime_to)`` ``pairs``; ``tau`` the time of every frame. For a transition
+    ``a = i->j``, the next transition ``b`` with the same pair is its repetition. The segment
+    starting at ``a`` (up to the next transition) and the one starting at ``b`` are aligned with
+    DTW; if their distance ``d <= delta`` (the paper's rule, section 4.4) the attempt is a loop:
+    transitions ``a .. b-1`` are marked compacted, ``b`` stands for the whole repetition, and
+    every frame from ``b`` on is shifted back in time by ``tau[b] - tau[a]`` (the removed
+    length). Scanning resumes at ``b``, so three tries of the same move compact into the last.
+    ``delta = inf`` compacts every repetition.
+    """
+    frames = np.asarray(frames, dtype=np.int64)
+    n = frames.size
+    end = x.shape[0]
+    compacted = np.zeros(n, dtype=bool)
+    shift = np.zeros(tau.shape[0], dtype=np.float64)
+    distances: list[tuple[int, int, float]] = []
+    bounds = np.r_[frames, end]
+    i = 0
+    while i < n:
+        b = next((k for k in range(i + 1, n) if pairs[k] == pairs[i]), None)
+        if b is None:
+            i += 1
+            continue
+        seg_a = x[bounds[i] : bounds[i + 1]]
+        seg_b = x[bounds[b] : bounds[b + 1]]
+        if np.isinf(delta):  # compact every repetition: no need to measure
+            d, loop = float("nan"), True
+        else:
+            d = aligned_l2(seg_a, seg_b, max_len=max_len)
+            loop = d <= delta
+        distances.append((int(frames[i]), int(frames[b]), d))
+        if loop:
+            compacted[i:b] = True
+            shift[frames[b] :] += float(tau[frames[b]] - tau[frames[i]])
+            i = b
+        else:
+            i += 1
+    return CompactionResult(compacted=compacted, shift=shift, distances=distances)

@@ -1,0 +1,322 @@
+"""A fast variational Dirichlet-process Gaussian mixture (stick-breaking, full covariances).
+
+The model and its mean-field updates are those of scikit-learn's ``BayesianGaussianMixture``
+with ``weight_concentration_prior_type="dirichlet_process"`` (Blei & Jordan 2006; Bishop ch.
+10 for the Normal-Wishart part), and the same default priors, so the two are comparable. What
+makes it fast on the long, highly autocorrelated n(t) series of TSC:
+
+* the variational EM runs on a random subsample of at most ``max_fit_samples`` rows (a few
+  thousand independent frames say as much about 30 regimes as 80,000 correlated ones), then
+  every row is assigned with the fitted posterior;
+* k-means++ seeding followed by a few Lloyd iterations starts EM near a good optimum;
+* the E-step for all components is one float32 matrix product ``X @ [P_1 .. P_K]`` (``P_k``
+  the precision Cholesky factors) and the M-step one weighted product, instead of per-sample
+  Python or per-component work;
+* the convergence test is relative: the change of the mean per-sample log normaliser, so the
+  tolerance does not shrink with N (scikit-learn's absolute ``tol`` effectively never stops).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import digamma
+from sklearn.base import BaseEstimator
+from sklearn.cluster import KMeans, kmeans_plusplus
+from sklearn.utils import check_random_state
+
+_CHUNK_ROWS = 8192
+
+
+def _check_X(X: np.ndarray, n_features: int | None = None, what: str = "X") -> np.ndarray:
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2:
+        raise ValueError(f"{what} must be a 2-D array (n_samples, n_features), got shape {X.shape}")
+    if X.shape[0] == 0:
+        raise ValueError(f"{what} has no rows")
+    if n_features is not None and X.shape[1] != n_features:
+        raise ValueError(f"{what} has {X.shape[1]} features, the model was fitted on {n_features}")
+    if not np.isfinite(X).all():
+        raise ValueError(f"{what} contains NaN or infinite values")
+    return X
+
+
+class DPGMM(BaseEstimator):
+    """Variational DP-GMM (truncated stick-breaking) with full covariances.
+
+    Parameters
+    ----------
+    n_components : truncation level K of the stick-breaking process (upper bound on clusters).
+    weight_concentration_prior : DP concentration alpha; ``None`` means ``1 / n_components``
+        (scikit-learn's default). Larger values favour more clusters.
+    mean_precision_prior : beta_0 of the Normal-Wishart prior (default 1.0).
+    degrees_of_freedom_prior : nu_0; ``None`` means ``n_features``.
+    covariance_prior : W_0^{-1}; ``None`` means the empirical covariance of the data; a float
+        scales that empirical covariance.
+    reg_covar : added to the diagonal of every covariance.
+    max_iter, tol : EM stops when the mean per-sample log normaliser changes by less than tol.
+    max_fit_samples : EM runs on at most this many randomly chosen rows (``None``: all rows).
+    n_init_kmeans_iter : Lloyd iterations after k-means++ seeding.
+    dtype : "float32" (fast) or "float64" for the big per-sample products.
+    random_state : seed for the subsample and the seeding.
+
+    Fitted attributes: ``means_``, ``covariances_``, ``weights_``, ``precisions_cholesky_``,
+    ``n_active_`` (components that win at least one training row), ``converged_``,
+    ``n_iter_``, ``lower_bound_`` (mean log normaliser of the last E-step).
+    """
+
+    def __init__(
+        self,
+        n_components: int = 20,
+        weight_concentration_prior: float | None = None,
+        mean_precision_prior: float = 1.0,
+        degrees_of_freedom_prior: float | None = None,
+        covariance_prior: float | np.ndarray | None = None,
+        reg_covar: float = 1e-6,
+        max_iter: int = 200,
+        tol: float = 1e-3,
+        max_fit_samples: int | None = 20000,
+        n_init_kmeans_iter: int = 10,
+        dtype: str = "float32",
+        random_state: int | np.random.RandomState | None = None,
+    ) -> None:
+        self.n_components = n_components
+        self.weight_concentration_prior = weight_concentration_prior
+        self.mean_precision_prior = mean_precision_prior
+        self.degrees_of_freedom_prior = degrees_of_freedom_prior
+        self.covariance_prior = covariance_prior
+        self.reg_covar = reg_covar
+        self.max_iter = max_iter
+        self.tol = tol
+        self.max_fit_samples = max_fit_samples
+        self.n_init_kmeans_iter = n_init_kmeans_iter
+        self.dtype = dtype
+        self.random_state = random_state
+
+    # ------------------------------------------------------------------ fitting
+    def _check_params(self) -> None:
+        if int(self.n_components) < 1:
+            raise ValueError(f"n_components must be >= 1, got {self.n_components}")
+        if self.weight_concentration_prior is not None and self.weight_concentration_prior <= 0:
+            raise ValueError("weight_concentration_prior must be > 0")
+        if self.mean_precision_prior <= 0:
+            raise ValueError("mean_precision_prior must be > 0")
+        if self.reg_covar < 0:
+            raise ValueError("reg_covar must be >= 0")
+        if self.max_iter < 1:
+            raise ValueError("max_iter must be >= 1")
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
+        if self.max_fit_samples is not None and self.max_fit_samples < 1:
+            raise ValueError("max_fit_samples must be >= 1 or None")
+
+    def fit(self, X: np.ndarray, y: None = None) -> DPGMM:
+        """Fit the variational posterior on (a subsample of) X; returns self."""
+        self._check_params()
+        X = _check_X(X)
+        rng = check_random_state(self.random_state)
+        n, d = X.shape
+        if self.max_fit_samples is not None and n > self.max_fit_samples:
+            idx = np.sort(rng.choice(n, size=int(self.max_fit_samples), replace=False))
+            Xf = X[idx]
+        else:
+            Xf = X
+        nf = Xf.shape[0]
+        # Centre once: float32 products are then accurate, and the mean prior becomes 0.
+        self._center = Xf.mean(axis=0)
+        Xc64 = Xf - self._center
+        self._work_dtype = np.dtype(self.dtype)
+        Xc = Xc64.astype(self._work_dtype)
+        self.n_features_in_ = d
+
+        # Priors (scikit-learn defaults, so benchmarks compare like with like).
+        self._alpha = (
+            1.0 / self.n_components
+            if self.weight_concentration_prior is None
+            else float(self.weight_concentration_prior)
+        )
+        self._beta0 = float(self.mean_precision_prior)
+        self._nu0 = float(
+            d if self.degrees_of_freedom_prior is None else self.degrees_of_freedom_prior
+        )
+        if self._nu0 <= d - 1:
+            raise ValueError(f"degrees_of_freedom_prior must be > n_features - 1 = {d - 1}")
+        emp = np.atleast_2d(np.cov(Xc64, rowvar=False, bias=True)) if nf > 1 else np.zeros((d, d))
+        if self.covariance_prior is None:
+            cov_prior = emp
+        elif np.isscalar(self.covariance_prior):
+            cov_prior = emp * float(self.covariance_prior)
+        else:
+            cov_prior = np.asarray(self.covariance_prior, dtype=np.float64)
+            if cov_prior.shape != (d, d):
+                raise ValueError(f"covariance_prior must have shape {(d, d)}")
+        # A constant feature has zero variance: floor the prior so Cholesky never fails.
+        floor = max(self.reg_covar, 1e-9 * max(np.trace(cov_prior) / d, 1e-12))
+        self._cov_prior = cov_prior + floor * np.eye(d)
+
+        k = int(min(self.n_components, nf))
+        resp = self._init_resp(Xc, k, rng)
+        self._m_step(Xc, resp)
+        prev = -np.inf
+        self.converged_ = False
+        self.n_iter_ = 0
+        for it in range(1, int(self.max_iter) + 1):
+            log_resp, mean_norm = self._e_step(Xc)
+            self._m_step(Xc, np.exp(log_resp))
+            self.n_iter_ = it
+            if abs(mean_norm - prev) < self.tol:
+                self.converged_ = True
+                break
+            prev = mean_norm
+        self.lower_bound_ = float(mean_norm) if self.n_iter_ else float("nan")
+        self._finalise()
+        labels = self._log_resp(Xc).argmax(axis=1)
+        self.n_active_ = int(np.unique(labels).size)
+        return self
+
+    def _init_resp(self, Xc: np.ndarray, k: int, rng: np.random.RandomState) -> np.ndarray:
+        n = Xc.shape[0]
+        if k == 1:
+            return np.ones((n, 1), dtype=np.float64)
+        uniq = np.unique(Xc, axis=0) if n <= 50000 else Xc
+        k_eff = min(k, uniq.shape[0])
+        seed = rng.randint(np.iinfo(np.int32).max)
+        if k_eff < 2:
+            labels = np.zeros(n, dtype=np.int64)
+        else:
+            centers, _ = kmeans_plusplus(Xc, k_eff, random_state=seed)
+            if self.n_init_kmeans_iter > 0:
+                km = KMeans(
+                    n_clusters=k_eff,
+                    init=centers,
+                    n_init=1,
+                    max_iter=int(self.n_init_kmeans_iter),
+                    random_state=seed,
+                )
+                labels = km.fit_predict(Xc)
+            else:
+                d2 = (Xc**2).sum(1)[:, None] - 2 * Xc @ centers.T + (centers**2).sum(1)[None, :]
+                labels = d2.argmin(axis=1)
+        resp = np.zeros((n, k), dtype=np.float64)
+        resp[np.arange(n), labels] = 1.0
+        return resp
+
+    def _m_step(self, Xc: np.ndarray, resp: np.ndarray) -> None:
+        n, d = Xc.shape
+        k = resp.shape[1]
+        nk = resp.sum(axis=0) + 10 * np.finfo(np.float64).eps
+        r = resp.astype(Xc.dtype, copy=False)
+        sx = (r.T @ Xc).astype(np.float64)  # (k, d)
+        xbar = sx / nk[:, None]
+        # Weighted second moments. Responsibilities are nearly one-hot, so each component only
+        # needs the rows it holds noticeably: ~2 N d^2 work instead of K N d^2.
+        sxx = np.empty((k, d, d), dtype=np.float64)
+        for j in range(k):
+            rows = np.flatnonzero(r[:, j] > 1e-6)
+            if rows.size == 0:
+                sxx[j] = 0.0
+                continue
+            xj = Xc[rows]
+            sxx[j] = ((xj * r[rows, j, None]).T @ xj).astype(np.float64)
+        sk = sxx / nk[:, None, None] - xbar[:, :, None] * xbar[:, None, :]
+        sk += self.reg_covar * np.eye(d)
+        beta = self._beta0 + nk
+        means = (nk[:, None] * xbar) / beta[:, None]  # mean prior is 0 after centring
+        diff = xbar  # xbar - m0 with m0 = 0
+        winv = (
+            self._cov_prior[None]
+            + nk[:, None, None] * sk
+            + (self._beta0 * nk / beta)[:, None, None] * diff[:, :, None] * diff[:, None, :]
+        )
+        nu = self._nu0 + nk
+        cov = winv / nu[:, None, None]
+        cov = 0.5 * (cov + np.transpose(cov, (0, 2, 1)))
+        prec_chol = self._precision_cholesky(cov)
+        self._nk, self._beta, self._nu = nk, beta, nu
+        self._means_c, self._cov, self._prec_chol = means, cov, prec_chol
+        # Stick-breaking Beta posteriors: v_k ~ Beta(1 + N_k, alpha + sum_{j>k} N_j).
+        tail = np.concatenate((np.cumsum(nk[::-1])[::-1][1:], [0.0]))
+        self._wc = (1.0 + nk, self._alpha + tail)
+
+    def _precision_cholesky(self, cov: np.ndarray) -> np.ndarray:
+        """Batched ``inv(chol(cov)).T`` so that ``x^T cov^-1 x = ||x @ P||^2``."""
+        d = cov.shape[-1]
+        try:
+            lo = np.linalg.cholesky(cov)
+        except np.linalg.LinAlgError:
+            # A collapsed component: inflate its diagonal until it is positive definite.
+            scale = np.maximum(np.trace(cov, axis1=1, axis2=2) / d, 1.0)
+            cov += max(self.reg_covar, 1e-6) * scale[:, None, None] * np.eye(d)
+            lo = np.linalg.cholesky(cov)
+        return np.transpose(np.linalg.inv(lo), (0, 2, 1))
+
+    def _log_resp(self, Xc: np.ndarray) -> np.ndarray:
+        return self._e_step(Xc)[0]
+
+    def _e_step(self, Xc: np.ndarray) -> tuple[np.ndarray, float]:
+        n, d = Xc.shape
+        k = self._means_c.shape[0]
+        a, b = self._wc
+        dab = digamma(a + b)
+        e_log_v = digamma(a) - dab
+        e_log_1mv = digamma(b) - dab
+        e_log_pi = e_log_v + np.concatenate(([0.0], np.cumsum(e_log_1mv[:-1])))
+        log_det = np.log(np.diagonal(self._prec_chol, axis1=1, axis2=2)).sum(axis=1)
+        log_lambda = d * np.log(2.0) + digamma(
+            0.5 * (self._nu[:, None] - np.arange(d)[None, :])
+        ).sum(axis=1)
+        const = (
+            e_log_pi
+            + log_det
+            - 0.5 * d * np.log(2 * np.pi)
+            - 0.5 * d * np.log(self._nu)
+            + 0.5 * (log_lambda - d / self._beta)
+        )
+        dt = Xc.dtype
+        p_all = np.transpose(self._prec_chol, (1, 0, 2)).reshape(d, k * d).astype(dt)
+        mp = np.einsum("kd,kde->ke", self._means_c, self._prec_chol).reshape(1, k * d).astype(dt)
+        log_resp = np.empty((n, k), dtype=np.float64)
+        total = 0.0
+        for s in range(0, n, _CHUNK_ROWS):
+            y = Xc[s : s + _CHUNK_ROWS] @ p_all
+            y -= mp
+            y3 = y.reshape(-1, k, d)
+            quad = np.einsum("nkd,nkd->nk", y3, y3).astype(np.float64)
+            lr = const[None, :] - 0.5 * quad
+            top = lr.max(axis=1)
+            norm = top + np.log(np.exp(lr - top[:, None]).sum(axis=1))
+            log_resp[s : s + _CHUNK_ROWS] = lr - norm[:, None]
+            total += float(norm.sum())
+        return log_resp, total / n
+
+    def _finalise(self) -> None:
+        a, b = self._wc
+        ev = a / (a + b)
+        w = ev * np.concatenate(([1.0], np.cumprod(1.0 - ev[:-1])))
+        self.weights_ = w / w.sum()
+        self.means_ = self._means_c + self._center
+        self.covariances_ = self._cov.copy()
+        self.precisions_cholesky_ = self._prec_chol.copy()
+        self.weight_concentration_ = (a.copy(), b.copy())
+
+    # -------------------------------------------------------------- prediction
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "means_"):
+            raise ValueError("this DPGMM is not fitted yet: call fit(X) first")
+
+    def predict_log_proba(self, X: np.ndarray) -> np.ndarray:
+        """Log posterior responsibilities ``(n_samples, n_components)``."""
+        self._check_fitted()
+        X = _check_X(X, self.n_features_in_)
+        return self._log_resp((X - self._center).astype(self._work_dtype))
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """Posterior responsibilities ``(n_samples, n_components)``; rows sum to 1."""
+        return np.exp(self.predict_log_proba(X))
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """Most likely component of every row."""
+        return self.predict_log_proba(X).argmax(axis=1)
+
+    def fit_predict(self, X: np.ndarray, y: None = None) -> np.ndarray:
+        """Fit, then label every row of X (not only the subsample)."""
+        return self.fit(X).predict(X)

@@ -1,0 +1,75 @@
+"""DTW-aligned L2 distance between two segments (the paper's loop-compaction metric).
+
+The alignment is dtaidistance's C implementation (``dtw_ndim`` via ``warping_path`` with
+``use_c=True``); the C extension is checked once at import of this function's first call and a
+missing extension is an error rather than a silent fall back to a Python loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from dtaidistance import dtw as _dtw
+
+_C_CHECKED = False
+
+
+def _require_c() -> None:
+    global _C_CHECKED
+    if not _C_CHECKED:
+        if not _dtw.try_import_c(verbose=False):
+            raise RuntimeError(
+                "dtaidistance's C extension is not available; TSC needs it for loop compaction "
+                "(reinstall dtaidistance from a wheel that ships dtw_cc)"
+            )
+        _C_CHECKED = True
+
+
+def _downsample(s: np.ndarray, max_len: int) -> np.ndarray:
+    if s.shape[0] <= max_len:
+        return s
+    idx = np.linspace(0, s.shape[0] - 1, max_len).round().astype(np.int64)
+    return s[idx]
+
+
+def dtw_path(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Optimal DTW warping path between ``a (n, d)`` and ``b (m, d)`` as an ``(L, 2)`` array."""
+    _require_c()
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    b = np.ascontiguousarray(b, dtype=np.float64)
+    if a.ndim == 1:
+        a = a[:, None]
+    if b.ndim == 1:
+        b = b[:, None]
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"segments have different dimensions: {a.shape[1]} vs {b.shape[1]}")
+    if a.shape[0] == 0 or b.shape[0] == 0:
+        raise ValueError("cannot align an empty segment")
+    if a.shape[1] == 1:  # dtaidistance wants 1-D buffers for univariate series
+        path = _dtw.warping_path(a[:, 0], b[:, 0], use_c=True)
+    else:
+        path = _dtw.warping_path(a, b, use_c=True, use_ndim=True)
+    return np.asarray(path, dtype=np.int64).reshape(-1, 2)
+
+
+def aligned_l2(a: np.ndarray, b: np.ndarray, max_len: int = 400) -> float:
+    """The paper's d(j, j+1) = (1/T) sum_t ||s_j[t] - s_{j+1}[t*]||^2 after DTW alignment.
+
+    ``t*`` is the frame of ``b`` aligned to frame ``t`` of ``a``; where DTW maps one frame of
+    ``a`` to several of ``b`` their squared distances are averaged, so every frame of ``a``
+    counts once and T = len(a). Segments longer than ``max_len`` frames are uniformly
+    resampled first (DTW memory and time grow with n * m).
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if a.ndim == 1:
+        a = a[:, None]
+    if b.ndim == 1:
+        b = b[:, None]
+    a = _downsample(a, max_len)
+    b = _downsample(b, max_len)
+    path = dtw_path(a, b)
+    sq = np.square(a[path[:, 0]] - b[path[:, 1]]).sum(axis=1)
+    n = a.shape[0]
+    per_t = np.bincount(path[:, 0], weights=sq, minlength=n)
+    counts = np.bincount(path[:, 0], minlength=n)
+    return float((per_t / counts).mean())

@@ -1,0 +1,497 @@
+"""The Transition State Clustering estimator (Krishnan et al., Algorithm 1).
+
+Steps, in the paper's order (section 4 and Algorithm 1):
+
+1. n(t) = [x(t+w); ...; x(t)] for every frame (``window`` = w, the paper uses w = 1);
+2. a DP-GMM over all n(t) (standardised; optionally PCA) gives every frame a regime;
+   one-frame blips are removed (runs shorter than ``min_segment_frames``);
+3. transition states are frames where the regime label changes;
+4. **regime pruning**: transitions to or from regimes whose frames come from fewer than a
+   fraction ``rho`` of the demos are pruned (section 4.3);
+5. **loop compaction**: consecutive repetitions i->j ... i->j whose DTW-aligned L2 distance is
+   ``<= delta`` are compacted and later time stamps shifted back (section 4.4);
+6. a DP-GMM over the remaining transition states in state space x(t+1) (section 4.5);
+7. a DP-GMM over transition times inside each state cluster (section 4.6);
+8. clusters seen in fewer than ``rho`` of the demos are pruned (section 5.3 / Fig. 5).
+
+The authors' public code differs from the paper: it prunes state *clusters* instead of
+regimes and compacts loops *last*. We follow the paper: regimes are pruned (step 4) before
+compaction (step 5), and the cluster pruning of the experiments (step 8) comes after both.
+
+Conventions: a transition at ``frame`` t means the new segment starts at row t, and its state
+is x(t) (the x(t+1) of the last window of the old regime). Times are seconds when ``times``
+are given, else frame indices.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.stats import chi2
+from sklearn.base import BaseEstimator
+from sklearn.covariance import ledoit_wolf
+from sklearn.decomposition import PCA
+from sklearn.utils import check_random_state
+
+from tsc.compaction import compact_loops
+from tsc.dpgmm import DPGMM
+from tsc.regimes import absorb_pruned, smooth_labels, window_vectors
+from tsc.types import COMPACTED, KEPT, PRUNED, Segment, Segmentation, TransitionCluster
+from tsc.types import TransitionState as TState
+
+_SEED_MAX = np.iinfo(np.int32).max
+
+
+def _as_demo(x: object, i: int, d: int | None) -> np.ndarray:
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"demo {i} is not a numeric array: {exc}") from exc
+    if a.ndim == 1:
+        a = a[:, None]
+    if a.ndim != 2:
+        raise ValueError(f"demo {i} must be a (T, d) array, got shape {a.shape}")
+    if d is not None and a.shape[1] != d:
+        raise ValueError(f"demo {i} has dimension {a.shape[1]}, demo 0 has dimension {d}")
+    if not np.isfinite(a).all():
+        bad = int((~np.isfinite(a)).any(axis=1).sum())
+        raise ValueError(f"demo {i} contains NaN or infinite values ({bad} frames)")
+    return a
+
+
+def _as_times(t: object, i: int, n: int) -> np.ndarray:
+    a = np.asarray(t, dtype=np.float64)
+    if a.shape != (n,):
+        raise ValueError(f"times[{i}] must have shape ({n},) like demo {i}, got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"times[{i}] contains NaN or infinite values")
+    if a.size > 1 and np.any(np.diff(a) < 0):
+        raise ValueError(f"times[{i}] is not non-decreasing")
+    return a
+
+
+def _robust_cov(points: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Ledoit-Wolf covariance (well conditioned with few points); ``fallback`` for n < 2."""
+    if points.shape[0] < 2:
+        return fallback.copy()
+    cov, _ = ledoit_wolf(points)
+    d = cov.shape[0]
+    # A cluster of identical states has zero spread: keep a tiny ellipsoid, never singular.
+    floor = 1e-9 * max(float(np.trace(fallback)) / d, 1e-12)
+    return cov + floor * np.eye(d)
+
+
+class TransitionStateClustering(BaseEstimator):
+    """Transition State Clustering with scikit-learn conventions.
+
+    Parameters
+    ----------
+    window : w, n(t) stacks x(t..t+w) (paper: 1).
+    rho : pruning fraction in (0, 1]; regimes and clusters seen in fewer than ``rho`` of the
+        demos are pruned (paper: 0.8).
+    delta : compaction threshold (>= 0, may be ``inf``) on the DTW-aligned mean squared L2
+        distance, in squared units of the state: repetitions with ``d <= delta`` are loops.
+    n_regimes_max, n_clusters_max, n_time_clusters_max : DP truncation levels of the regime,
+        state-cluster and time-cluster DP-GMMs.
+    min_segment_frames : regime runs shorter than this are blips absorbed by their neighbour.
+    regime_pca_dims : if set, PCA of the standardised n(t) to this many dims before the regime
+        DP-GMM (faster at high dimension).
+    weight_concentration_prior : DP concentration of every DP-GMM (None: 1 / truncation).
+    max_fit_samples, dpgmm_tol, dpgmm_max_iter : regime DP-GMM budget (see ``tsc.dpgmm``).
+    time_sd_factor : a cluster's time interval is mean +- ``time_sd_factor`` sd of its
+        (compaction-shifted) transition times.
+    segment_chi2_quantile, segment_time_margin : rule of ``segment``: a new transition joins the
+        kept cluster of smallest Mahalanobis distance among those with d^2 under the chi2
+        quantile (d dof) and a time inside the interval widened by ``segment_time_margin``
+        times its half-width (plus one frame / sample period); otherwise it is pruned.
+    prune_regimes, compact, prune_clusters : switch the individual steps off (ablations).
+    random_state : seed; a fixed value gives the same model.
+
+    Fitted attributes: ``transitions_``, ``transition_states_``, ``clusters_``, ``segments_``,
+    ``n_regimes_`` (DESIGN.md), plus ``regime_labels_`` (per demo, per frame regime after
+    smoothing), ``pruned_regimes_``, ``regime_demo_fraction_``, ``regime_model_``.
+    """
+
+    def __init__(
+        self,
+        window: int = 1,
+        rho: float = 0.8,
+        delta: float = 1.0,
+        n_regimes_max: int = 20,
+        n_clusters_max: int = 20,
+        n_time_clusters_max: int = 5,
+        min_segment_frames: int = 3,
+        regime_pca_dims: int | None = None,
+        weight_concentration_prior: float | None = None,
+        max_fit_samples: int | None = 20000,
+        dpgmm_tol: float = 1e-3,
+        dpgmm_max_iter: int = 200,
+        time_sd_factor: float = 2.0,
+        segment_chi2_quantile: float = 0.99,
+        segment_time_margin: float = 0.5,
+        prune_regimes: bool = True,
+        compact: bool = True,
+        prune_clusters: bool = True,
+        random_state: int | np.random.RandomState | None = None,
+    ) -> None:
+        self.window = window
+        self.rho = rho
+        self.delta = delta
+        self.n_regimes_max = n_regimes_max
+        self.n_clusters_max = n_clusters_max
+        self.n_time_clusters_max = n_time_clusters_max
+        self.min_segment_frames = min_segment_frames
+        self.regime_pca_dims = regime_pca_dims
+        self.weight_concentration_prior = weight_concentration_prior
+        self.max_fit_samples = max_fit_samples
+        self.dpgmm_tol = dpgmm_tol
+        self.dpgmm_max_iter = dpgmm_max_iter
+        self.time_sd_factor = time_sd_factor
+        self.segment_chi2_quantile = segment_chi2_quantile
+        self.segment_time_margin = segment_time_margin
+        self.prune_regimes = prune_regimes
+        self.compact = compact
+        self.prune_clusters = prune_clusters
+        self.random_state = random_state
+
+    # ------------------------------------------------------------- validation
+    def _check_params(self) -> None:
+        if not isinstance(self.window, int | np.integer) or self.window < 1:
+            raise ValueError(f"window must be an integer >= 1, got {self.window!r}")
+        if not (0.0 < float(self.rho) <= 1.0):
+            raise ValueError(f"rho must be in (0, 1], got {self.rho!r}")
+        if np.isnan(self.delta) or self.delta < 0:
+            raise ValueError(f"delta must be >= 0 (or inf), got {self.delta!r}")
+        for name in ("n_regimes_max", "n_clusters_max", "n_time_clusters_max"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if int(self.min_segment_frames) < 1:
+            raise ValueError(f"min_segment_frames must be >= 1, got {self.min_segment_frames!r}")
+        if self.regime_pca_dims is not None and int(self.regime_pca_dims) < 1:
+            raise ValueError(f"regime_pca_dims must be >= 1 or None, got {self.regime_pca_dims!r}")
+        if not (0.0 < self.segment_chi2_quantile < 1.0):
+            raise ValueError("segment_chi2_quantile must be in (0, 1)")
+        if self.time_sd_factor < 0 or self.segment_time_margin < 0:
+            raise ValueError("time_sd_factor and segment_time_margin must be >= 0")
+
+    def _check_demos(
+        self, demos: Sequence[np.ndarray], times: Sequence[np.ndarray] | None
+    ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        if isinstance(demos, np.ndarray) and demos.ndim == 2:
+            raise ValueError("demos must be a list of (T_i, d) arrays, got a single 2-D array")
+        demos = list(demos)
+        if not demos:
+            raise ValueError("no demos: fit needs at least one (T, d) array")
+        xs: list[np.ndarray] = []
+        for i, x in enumerate(demos):
+            a = _as_demo(x, i, xs[0].shape[1] if xs else None)
+            if a.shape[0] < self.window + 1:
+                raise ValueError(
+                    f"demo {i} has {a.shape[0]} frames, shorter than window + 1 = {self.window + 1}"
+                )
+            xs.append(a)
+        if times is None:
+            taus = [np.arange(a.shape[0], dtype=np.float64) for a in xs]
+        else:
+            times = list(times)
+            if len(times) != len(xs):
+                raise ValueError(f"times has {len(times)} arrays for {len(xs)} demos")
+            taus = [
+                _as_times(t, i, a.shape[0]) for i, (t, a) in enumerate(zip(times, xs, strict=True))
+            ]
+        return xs, taus
+
+    # ---------------------------------------------------------------- regimes
+    def _regime_features(self, xs: list[np.ndarray]) -> np.ndarray:
+        n = np.vstack([window_vectors(x, self.window) for x in xs])
+        z = (n - self.scaler_mean_) / self.scaler_scale_
+        if self.pca_ is not None:
+            z = self.pca_.transform(z)
+        return z
+
+    def _raw_regimes(self, xs: list[np.ndarray]) -> list[np.ndarray]:
+        """Regime-model component of every frame, smoothed, per demo (length T_i - w)."""
+        comp = self.regime_model_.predict(self._regime_features(xs))
+        out, s = [], 0
+        for x in xs:
+            t = x.shape[0] - self.window
+            out.append(smooth_labels(comp[s : s + t], int(self.min_segment_frames)))
+            s += t
+        return out
+
+    def _to_regime_ids(self, comps: list[np.ndarray]) -> list[np.ndarray]:
+        return [self.regime_map_[c] for c in comps]
+
+    # ----------------------------------------------------------- transitions
+    def _demo_transitions(
+        self, demo: int, x: np.ndarray, tau: np.ndarray, labels: np.ndarray
+    ) -> tuple[list[TState], list[int]]:
+        """Candidate transitions of one demo after regime pruning and compaction.
+
+        Returns every candidate (status pruned/compacted set, survivors provisionally kept)
+        and the indices of the survivors.
+        """
+        eff = absorb_pruned(labels, self._pruned_array)
+        rows = np.flatnonzero(labels[1:] != labels[:-1]) + 1  # frame of the first new row
+        alive = [int(f) for f in rows if eff[f - 1] != eff[f]]
+        pairs = [(int(eff[f - 1]), int(eff[f])) for f in alive]
+        if self.compact and len(alive) > 1:
+            res = compact_loops(x, np.asarray(alive), pairs, tau, float(self.delta))
+            compacted = dict(zip(alive, res.compacted.tolist(), strict=True))
+            shift = res.shift
+        else:
+            compacted = dict.fromkeys(alive, False)
+            shift = np.zeros(tau.shape[0])
+        states: list[TState] = []
+        keep_idx: list[int] = []
+        alive_set = set(alive)
+        for f in rows.tolist():
+            if f in alive_set:
+                status = COMPACTED if compacted[f] else KEPT
+                r_from, r_to = int(eff[f - 1]), int(eff[f])
+            else:
+                status = PRUNED
+                r_from, r_to = int(labels[f - 1]), int(labels[f])
+            if status == KEPT:
+                keep_idx.append(len(states))
+            states.append(
+                TState(
+                    demo=demo,
+                    frame=int(f),
+                    time=float(tau[f] - shift[f]),
+                    regime_from=r_from,
+                    regime_to=r_to,
+                    status=status,
+                    cluster=None,
+                    state=x[f].copy(),
+                )
+            )
+        return states, keep_idx
+
+    # ------------------------------------------------------------------- fit
+    def fit(
+        self, demos: Sequence[np.ndarray], times: Sequence[np.ndarray] | None = None
+    ) -> TransitionStateClustering:
+        """Fit TSC on a list of (T_i, d) demonstrations (optional per-demo times in seconds)."""
+        self._check_params()
+        xs, taus = self._check_demos(demos, times)
+        rs = check_random_state(self.random_state)
+        seed_regime, seed_state, seed_time, seed_pca = (
+            int(s) for s in rs.randint(_SEED_MAX, size=4)
+        )
+        n_demos = len(xs)
+        self.n_features_in_ = xs[0].shape[1]
+        self.n_demos_ = n_demos
+        self._times_given = times is not None
+
+        # Steps 1-2: n(t), standardised, DP-GMM regimes.
+        n_all = np.vstack([window_vectors(x, self.window) for x in xs])
+        self.scaler_mean_ = n_all.mean(axis=0)
+        sd = n_all.std(axis=0)
+        self.scaler_scale_ = np.where(sd > 1e-12 * max(1.0, float(np.abs(n_all).max())), sd, 1.0)
+        z = (n_all - self.scaler_mean_) / self.scaler_scale_
+        self.pca_ = None
+        if self.regime_pca_dims is not None and int(self.regime_pca_dims) < z.shape[1]:
+            self.pca_ = PCA(n_components=int(self.regime_pca_dims), random_state=seed_pca).fit(z)
+            z = self.pca_.transform(z)
+        self.regime_model_ = DPGMM(
+            n_components=int(self.n_regimes_max),
+            weight_concentration_prior=self.weight_concentration_prior,
+            max_iter=int(self.dpgmm_max_iter),
+            tol=float(self.dpgmm_tol),
+            max_fit_samples=self.max_fit_samples,
+            random_state=seed_regime,
+        ).fit(z)
+        comp = self.regime_model_.predict(z)
+        comps, s = [], 0
+        for x in xs:
+            t = x.shape[0] - self.window
+            comps.append(smooth_labels(comp[s : s + t], int(self.min_segment_frames)))
+            s += t
+        # Regime ids: components present after smoothing, numbered by first appearance.
+        k = self.regime_model_.means_.shape[0]
+        order = list(dict.fromkeys(int(c) for lab in comps for c in lab.tolist()))
+        self.regime_map_ = np.full(k, -1, dtype=np.int64)
+        self.regime_map_[order] = np.arange(len(order))
+        unused = np.flatnonzero(self.regime_map_ < 0)
+        self.regime_map_[unused] = len(order) + np.arange(unused.size)  # never seen: pruned
+        labels = self._to_regime_ids(comps)
+        self.n_regimes_ = len(order)
+
+        # Step 4: regime pruning by the fraction of demos each regime appears in.
+        frac = np.zeros(k, dtype=np.float64)
+        for lab in labels:
+            frac[np.unique(lab)] += 1.0 / n_demos
+        self.regime_demo_fraction_ = frac[: self.n_regimes_]
+        if self.prune_regimes:
+            pruned = np.flatnonzero(frac < float(self.rho) - 1e-12)
+        else:  # only components no demo uses (they can appear in segment())
+            pruned = np.arange(self.n_regimes_, k)
+        self.pruned_regimes_ = pruned
+        self._pruned_array = pruned
+
+        # Steps 3 and 5: candidate transitions, pruning status, compaction.
+        all_states: list[TState] = []
+        survivors: list[int] = []
+        for i, (x, tau, lab) in enumerate(zip(xs, taus, labels, strict=True)):
+            st, keep = self._demo_transitions(i, x, tau, lab)
+            survivors.extend(len(all_states) + j for j in keep)
+            all_states.extend(st)
+
+        # Steps 6-8: state clusters, time sub-clusters, cluster pruning.
+        self.clusters_ = self._cluster_transitions(
+            all_states, survivors, n_demos, seed_state, seed_time
+        )
+        self.transition_states_ = all_states
+        self.regime_labels_ = [np.r_[lab, np.repeat(lab[-1:], self.window)] for lab in labels]
+        self.transitions_, self.segments_ = [], []
+        for i, x in enumerate(xs):
+            mine = [s for s in all_states if s.demo == i]
+            tr, seg = self._segments(mine, x.shape[0])
+            self.transitions_.append(tr)
+            self.segments_.append(seg)
+        self._fit_frame_period = self._frame_period(taus)
+        return self
+
+    @staticmethod
+    def _frame_period(taus: list[np.ndarray]) -> float:
+        d = np.concatenate([np.diff(t) for t in taus if t.size > 1] or [np.ones(1)])
+        d = d[d > 0]
+        return float(np.median(d)) if d.size else 1.0
+
+    def _sub_dpgmm(self, n_components: int, seed: int) -> DPGMM:
+        # Few points: run the variational EM to a tight tolerance (cheap), so that redundant
+        # components are emptied by the DP prior instead of splitting true clusters.
+        return DPGMM(
+            n_components=n_components,
+            weight_concentration_prior=self.weight_concentration_prior,
+            max_iter=2000,
+            tol=1e-7,
+            max_fit_samples=None,
+            dtype="float64",
+            random_state=seed,
+        )
+
+    def _cluster_transitions(
+        self,
+        states: list[TState],
+        survivors: list[int],
+        n_demos: int,
+        seed_state: int,
+        seed_time: int,
+    ) -> list[TransitionCluster]:
+        if not survivors:
+            return []
+        pts = np.vstack([states[j].state for j in survivors])
+        tms = np.array([states[j].time for j in survivors])
+        dms = np.array([states[j].demo for j in survivors])
+        # State clustering in standardised space (scale-free); ellipsoids reported in x units.
+        mu, sd = pts.mean(axis=0), pts.std(axis=0)
+        sd = np.where(sd > 0, sd, 1.0)
+        if len(survivors) >= 2:
+            model = self._sub_dpgmm(int(self.n_clusters_max), seed_state)
+            s_lab = model.fit_predict((pts - mu) / sd)
+        else:
+            s_lab = np.zeros(1, dtype=np.int64)
+        global_cov = _robust_cov(pts, np.diag(sd**2)) if len(pts) >= 2 else np.diag(sd**2)
+        groups: list[np.ndarray] = []
+        rs_time = check_random_state(seed_time)
+        for c in np.unique(s_lab):
+            members = np.flatnonzero(s_lab == c)
+            t = tms[members]
+            if members.size >= 2 and t.std() > 0 and int(self.n_time_clusters_max) > 1:
+                tm = self._sub_dpgmm(int(self.n_time_clusters_max), int(rs_time.randint(_SEED_MAX)))
+                t_lab = tm.fit_predict(((t - t.mean()) / t.std())[:, None])
+            else:
+                t_lab = np.zeros(members.size, dtype=np.int64)
+            for tc in np.unique(t_lab):
+                groups.append(members[t_lab == tc])
+        # Cluster ids numbered by time-interval midpoint (as the paper's figures).
+        groups.sort(key=lambda g: (float(tms[g].mean()), int(g.min())))
+        clusters: list[TransitionCluster] = []
+        for cid, g in enumerate(groups):
+            t = tms[g]
+            n_d = int(np.unique(dms[g]).size)
+            half = float(self.time_sd_factor) * float(t.std())
+            pruned = bool(self.prune_clusters and n_d / n_demos < float(self.rho) - 1e-12)
+            clusters.append(
+                TransitionCluster(
+                    cluster_id=cid,
+                    state_mean=pts[g].mean(axis=0),
+                    state_cov=_robust_cov(pts[g], global_cov),
+                    time_lo=float(t.mean()) - half,
+                    time_hi=float(t.mean()) + half,
+                    n_transitions=int(g.size),
+                    n_demos=n_d,
+                    pruned=pruned,
+                )
+            )
+            for j in g.tolist():
+                st = states[survivors[j]]
+                if pruned:
+                    st.status = PRUNED
+                else:
+                    st.cluster = cid
+        return clusters
+
+    @staticmethod
+    def _segments(states: list[TState], n_frames: int) -> tuple[np.ndarray, list[Segment]]:
+        kept = sorted((s.frame, s.cluster) for s in states if s.status == KEPT)
+        frames = np.array([f for f, _ in kept], dtype=np.int64)
+        bounds = [0, *frames.tolist(), n_frames]
+        cl: list[int | None] = [None, *(c for _, c in kept), None]
+        segs = [
+            Segment(start=bounds[k], end=bounds[k + 1], start_cluster=cl[k], end_cluster=cl[k + 1])
+            for k in range(len(bounds) - 1)
+        ]
+        return frames, segs
+
+    # --------------------------------------------------------------- segment
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "clusters_"):
+            raise ValueError("this TransitionStateClustering is not fitted yet: call fit first")
+
+    def segment(self, demo: np.ndarray, times: np.ndarray | None = None) -> Segmentation:
+        """Segment a new demonstration with the fitted model (no refit).
+
+        Regimes come from the fitted regime DP-GMM, then the same smoothing, regime pruning (the
+        fitted pruned regimes) and compaction as in ``fit``. Each surviving transition joins
+        the kept cluster of smallest Mahalanobis distance whose ellipsoid (d^2 below the
+        ``segment_chi2_quantile`` of chi2 with d dof) and widened time interval contain it;
+        a transition that fits no kept cluster is ``pruned``.
+        """
+        self._check_fitted()
+        x = _as_demo(demo, 0, self.n_features_in_)
+        if x.shape[0] < self.window + 1:
+            raise ValueError(
+                f"demo has {x.shape[0]} frames, shorter than window + 1 = {self.window + 1}"
+            )
+        tau = (
+            np.arange(x.shape[0], dtype=np.float64)
+            if times is None
+            else _as_times(times, 0, x.shape[0])
+        )
+        lab = self._to_regime_ids(self._raw_regimes([x]))[0]
+        states, keep = self._demo_transitions(0, x, tau, lab)
+        live = [c for c in self.clusters_ if not c.pruned]
+        limit = float(chi2.ppf(self.segment_chi2_quantile, df=self.n_features_in_))
+        period = self._frame_period([tau])
+        prec = [np.linalg.inv(c.state_cov) for c in live]
+        for j in keep:
+            st = states[j]
+            best, best_d2 = None, np.inf
+            for c, p in zip(live, prec, strict=True):
+                diff = st.state - c.state_mean
+                d2 = float(diff @ p @ diff)
+                half = 0.5 * (c.time_hi - c.time_lo)
+                margin = float(self.segment_time_margin) * half + period
+                inside = c.time_lo - margin <= st.time <= c.time_hi + margin
+                if d2 <= limit and inside and d2 < best_d2:
+                    best, best_d2 = c.cluster_id, d2
+            if best is None:
+                st.status = PRUNED
+            else:
+                st.cluster = best
+        transitions, segments = self._segments(states, x.shape[0])
+        return Segmentation(transition_states=states, transitions=transitions, segments=segments)
