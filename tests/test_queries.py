@@ -1,0 +1,196 @@
+"""Named queries on a small warehouse whose answers are recomputed here in Python."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import statistics
+from collections import defaultdict
+
+import pyarrow as pa
+import pytest
+
+import warehouse as wh
+from warehouse.testing import NS, populate
+
+EXPECTED_QUERIES = {
+    "segment_duration_by_skill",
+    "unusual_segment_counts",
+    "transition_cluster_traffic",
+    "procedure_timeline",
+    "loop_time_by_operator",
+    "rejections_by_reason",
+}
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    root = tmp_path_factory.mktemp("q") / "data"
+    with wh.writer(root) as con:
+        sample = populate(con)
+    con = wh.connect(root, read_only=True)
+    yield con, sample
+    con.close()
+
+
+def _current_segments(sample):
+    return [s for t in ("suturing", "knot_tying") for s in sample.segments[sample.current(t)]]
+
+
+def test_list_queries_and_descriptions():
+    assert EXPECTED_QUERIES <= set(wh.list_queries())
+    for name in wh.list_queries():
+        assert len(wh.query_description(name)) > 20, name
+    assert wh.query_params("procedure_timeline") == ["procedure_id"]
+    with pytest.raises(ValueError, match="no query named 'nope'; known queries: "):
+        wh.query_sql("nope")
+
+
+def test_every_query_runs(built):
+    con, _ = built
+    for name in wh.list_queries():
+        params = {p: "sut_01" for p in wh.query_params(name)}
+        assert isinstance(wh.run_named_query(con, name, params), pa.Table)
+
+
+def test_segment_duration_by_skill(built):
+    con, sample = built
+    procs = {p["procedure_id"]: p for p in sample.procedures}
+    groups = defaultdict(list)
+    for s in _current_segments(sample):
+        groups[(s["task"], procs[s["procedure_id"]]["skill"])].append(s["duration_s"])
+    got = {(r["task"], r["skill"]): r for r in
+           wh.run_named_query(con, "segment_duration_by_skill").to_pylist()}
+    assert set(got) == set(groups)
+    for key, durations in groups.items():
+        assert got[key]["n_segments"] == len(durations)
+        assert got[key]["mean_duration_s"] == pytest.approx(statistics.mean(durations))
+    # The superseded model (2 segments per procedure) is not counted.
+    assert got[("suturing", "novice")]["n_segments"] == 12
+
+
+def test_unusual_segment_counts_flags_the_outlier(built):
+    con, sample = built
+    rows = wh.run_named_query(con, "unusual_segment_counts").to_pylist()
+    assert [(r["task"], r["procedure_id"], r["n_segments"]) for r in rows] == [
+        ("suturing", "sut_09", 10)
+    ]
+    counts = [4] * 8 + [10]
+    z = (10 - statistics.mean(counts)) / statistics.stdev(counts)
+    assert rows[0]["z"] == pytest.approx(z)
+    assert rows[0]["z_outlier"] and rows[0]["iqr_outlier"]
+
+
+def test_transition_cluster_traffic(built):
+    con, sample = built
+    rows = wh.run_named_query(con, "transition_cluster_traffic").to_pylist()
+    got = {(r["task"], r["cluster_id"]): r for r in rows}
+    assert {r["model_id"] for r in rows} == {"sut_m2", "knot_m1"}
+    expected = defaultdict(set)
+    for task in ("suturing", "knot_tying"):
+        for t in sample.transitions[sample.current(task)]:
+            if t["status"] == "kept":
+                expected[(task, t["cluster_id"])].add(t["procedure_id"])
+    for key, r in got.items():
+        assert r["n_procedures_through"] == len(expected.get(key, ())), key
+    assert got[("suturing", 3)]["n_procedures_through"] == 0  # a cluster nobody crosses
+    assert got[("suturing", 0)]["share_of_procedures"] == pytest.approx(1.0)
+
+
+def test_procedure_timeline(built):
+    con, sample = built
+    rows = wh.run_named_query(con, "procedure_timeline", {"procedure_id": "sut_04"}).to_pylist()
+    assert [(r["segment_index"], r["start_s"], r["end_s"]) for r in rows] == [
+        (0, 0.0, 2.0), (1, 2.0, 4.0), (2, 4.0, 6.0), (3, 6.0, 13.0)
+    ]
+    assert [r["n_compacted_inside"] for r in rows] == [0, 0, 2, 1]
+    assert [r["n_pruned_inside"] for r in rows] == [0, 1, 0, 0]
+    assert {r["model_id"] for r in rows} == {"sut_m2"}
+    assert wh.run_named_query(con, "procedure_timeline", {"procedure_id": "none"}).num_rows == 0
+    with pytest.raises(ValueError, match=r"needs parameter\(s\) \$procedure_id"):
+        wh.run_named_query(con, "procedure_timeline")
+    with pytest.raises(ValueError, match="takes no parameter"):
+        wh.run_named_query(con, "rejections_by_reason", {"x": 1})
+
+
+def _loop_time(transitions, end_ns):
+    """Python restatement of the definition in loop_time_by_operator.sql."""
+    ts = sorted(transitions, key=lambda t: t["t_ns"])
+    total, i = 0, 0
+    while i < len(ts):
+        if ts[i]["status"] != "compacted":
+            i += 1
+            continue
+        start = ts[i]["t_ns"]
+        while i < len(ts) and ts[i]["status"] == "compacted":
+            i += 1
+        total += (ts[i]["t_ns"] if i < len(ts) else end_ns) - start
+    return total
+
+
+def test_loop_time_by_operator(built):
+    con, sample = built
+    procs = {p["procedure_id"]: p for p in sample.procedures}
+    per_op = defaultdict(int)
+    for task in ("suturing", "knot_tying"):
+        by_proc = defaultdict(list)
+        for t in sample.transitions[sample.current(task)]:
+            by_proc[t["procedure_id"]].append(t)
+        for pid, ts in by_proc.items():
+            per_op[procs[pid]["operator"]] += _loop_time(ts, procs[pid]["end_ns"])
+    rows = wh.run_named_query(con, "loop_time_by_operator").to_pylist()
+    assert [r["operator"] for r in rows] == ["op_a", "op_b", "op_c"]
+    assert [r["rank"] for r in rows] == [1, 2, 3]
+    for r in rows:
+        assert r["loop_time_s"] == pytest.approx(per_op[r["operator"]] / NS)
+    assert rows[0]["loop_time_s"] == pytest.approx(10.5)  # 3 loops of 1.5 s + one of 6 s
+    assert rows[0]["n_loops"] == 4
+
+
+def test_rejections_by_reason(built):
+    con, sample = built
+    rows = wh.run_named_query(con, "rejections_by_reason").to_pylist()
+    assert [(r["reason"], r["n_files"]) for r in rows] == [("empty", 2), ("not_mcap", 1)]
+    assert rows[1]["example_uri"] == "/recordings/notes.mcap"
+
+
+def test_run_sql_and_errors(built):
+    con, _ = built
+    t = wh.run_sql(con, "SELECT task, count(*) AS n FROM procedures GROUP BY task ORDER BY task")
+    assert t.to_pylist() == [{"task": "knot_tying", "n": 3}, {"task": "suturing", "n": 9}]
+    with pytest.raises(wh.QueryError, match="read-only"):
+        wh.run_sql(con, "DELETE FROM procedures")
+    with pytest.raises(wh.QueryError, match="query failed: .*no_such_table"):
+        wh.run_sql(con, "SELECT * FROM no_such_table")
+    with pytest.raises(wh.QueryError, match="empty SQL"):
+        wh.run_sql(con, "  ")
+
+
+def test_format_table_csv_json():
+    t = pa.table({
+        "name": ["a", None],
+        "x": [1.5, float("nan")],
+        "n": pa.array([1, 22], pa.int64()),
+        "v": [[1.0, 2.0], None],
+    })
+    text = wh.format_table(t, "table").splitlines()
+    assert text[0].split() == ["name", "x", "n", "v"]
+    assert text[2].split() == ["a", "1.5", "1", "[1.0,", "2.0]"]
+    assert text[3].split()[0] == "NULL"
+    assert text[-1] == "(2 rows)"
+    rows = list(csv.reader(io.StringIO(wh.format_table(t, "csv"))))
+    assert rows[0] == ["name", "x", "n", "v"] and rows[1] == ["a", "1.5", "1", "[1.0, 2.0]"]
+    assert rows[2][0] == "" and rows[2][3] == ""
+    data = json.loads(wh.format_table(t, "json"))
+    assert data[0] == {"name": "a", "x": 1.5, "n": 1, "v": [1.0, 2.0]}
+    assert data[1]["x"] is None  # NaN is not JSON
+    with pytest.raises(ValueError, match="unknown format 'xml'"):
+        wh.format_table(t, "xml")
+
+
+def test_format_table_of_a_query_result(built):
+    con, _ = built
+    out = wh.format_table(wh.run_named_query(con, "rejections_by_reason"), "json")
+    assert [r["reason"] for r in json.loads(out)] == ["empty", "not_mcap"]
+    assert "T" in json.loads(out)[0]["last_rejected_at"]  # ISO 8601 timestamps
