@@ -202,9 +202,12 @@ def angular_velocity(q: np.ndarray, t_s: np.ndarray) -> np.ndarray:
 
 
 def _frame_clock(start: int, end: int, rate_hz: float) -> np.ndarray:
+    # Frame k is at start + round(k * period) ns; keep every frame at or before ``end``. The
+    # rounding to whole ns means a recording sampled at exactly rate_hz ends on a frame.
     period = 1e9 / rate_hz
-    n = int(np.floor((end - start) / period + 1e-9)) + 1
-    return start + np.round(np.arange(n, dtype=np.float64) * period).astype(np.int64)
+    n = int(np.floor((end - start) / period)) + 2
+    frames = start + np.round(np.arange(n, dtype=np.float64) * period).astype(np.int64)
+    return frames[frames <= end]
 
 
 def align_recording(rec: RecordingData, rate_hz: float = DEFAULT_RATE_HZ) -> AlignedProcedure:

@@ -199,3 +199,14 @@ def test_unknown_topics_ignored():
     other = TopicArrays("/camera/left", T0 + np.arange(3) * MS, {})
     al = align_recording(rec_of(ta, other), rate_hz=1000.0)
     assert al.n_frames == 3
+
+
+@pytest.mark.parametrize("n", [2, 1001, 4567])
+def test_recording_at_the_clock_rate_keeps_every_sample(n):
+    # Samples at exactly 30 Hz (rounded to whole ns) must give one frame per sample, the last
+    # one included, each holding its own sample.
+    t = T0 + np.round(np.arange(n) * 1e9 / 30).astype(np.int64)
+    pos = np.stack([np.arange(n, dtype=float), np.zeros(n), np.zeros(n)], axis=1)
+    al = align_recording(rec_of(pose_topic("PSM1", t, pos)), rate_hz=30.0)
+    assert al.n_frames == n
+    np.testing.assert_array_equal(col(al.table, "psm1", "x"), np.arange(n))
