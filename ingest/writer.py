@@ -362,3 +362,57 @@ def write_demo(
         path, demo_metadata(demo, start_ns), streams, json_topics=json_topics,
         compression=compression, chunk_size=chunk_size, with_summary=with_summary,
     )
+
+
+def example_streams(
+    duration_s: float,
+    *,
+    arms: Iterable[str] = ("PSM1", "PSM2"),
+    masters: Iterable[str] = (),
+    start_ns: int = DEFAULT_START_NS,
+    seed: int = 0,
+    with_gestures: bool = True,
+) -> dict[str, TopicArrays]:
+    """Smooth synthetic contract streams of any length, without the simulator (tests and the
+    benchmarks' hour-long files). Patient arms get all five topics at the contract rates,
+    ``masters`` (MTML/MTMR) only ``measured_cp``; every topic has its own clock."""
+    rng = np.random.default_rng(seed)
+    to_ns = lambda ts: start_ns + np.round(ts * 1e9).astype(np.int64)  # noqa: E731
+    streams: dict[str, TopicArrays] = {}
+
+    def pose(arm: str) -> None:
+        ts = _topic_times(rng, duration_s, MEASURED_CP.rate_hz)
+        ph = rng.uniform(0, 2 * np.pi, 7)
+        p = [0.05 * np.sin(0.3 * (j + 1) * ts + ph[j]) for j in range(3)]
+        q = np.stack([np.sin(0.1 * ts + ph[3 + j]) for j in range(4)], axis=1)
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        vals = dict(zip(("x", "y", "z"), p, strict=True))
+        vals.update(zip(("qx", "qy", "qz", "qw"), q.T, strict=True))
+        streams[MEASURED_CP.topic(arm)] = TopicArrays(MEASURED_CP.topic(arm), to_ns(ts), vals)
+
+    for arm in arms:
+        pose(arm)
+        ts = _topic_times(rng, duration_s, MEASURED_CV.rate_hz)
+        vals = {f.suffix: 0.01 * np.cos(0.2 * (j + 1) * ts) for j, f in
+                enumerate(MEASURED_CV.fields)}
+        streams[MEASURED_CV.topic(arm)] = TopicArrays(MEASURED_CV.topic(arm), to_ns(ts), vals)
+        ts = _topic_times(rng, duration_s, JAW.rate_hz)
+        streams[JAW.topic(arm)] = TopicArrays(
+            JAW.topic(arm), to_ns(ts), {"jaw": 0.5 + 0.4 * np.sin(0.5 * ts)}
+        )
+        ts = _topic_times(rng, duration_s, GRASP.rate_hz)
+        streams[GRASP.topic(arm)] = TopicArrays(
+            GRASP.topic(arm), to_ns(ts), {"grasp": np.sin(0.5 * ts) < 0}
+        )
+        ts = _topic_times(rng, duration_s, PENETRATION.rate_hz)
+        streams[PENETRATION.topic(arm)] = TopicArrays(
+            PENETRATION.topic(arm), to_ns(ts),
+            {"penetration": np.clip(0.004 * np.sin(0.25 * ts), 0, None)},
+        )
+    for arm in masters:
+        pose(arm)
+    if with_gestures:
+        ts = np.arange(0.0, duration_s, 7.0)
+        labels = np.array([f"G{1 + i % 11}" for i in range(ts.size)], dtype=object)
+        streams[GESTURE.topic()] = TopicArrays(GESTURE.topic(), to_ns(ts), {"gesture": labels})
+    return streams
