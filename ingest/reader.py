@@ -209,6 +209,11 @@ class _HashingReader:
         return self.h.hexdigest()
 
 
+def _type_name(name: str) -> str:
+    """``pkg/msg/Type`` and ROS 1 style ``pkg/Type`` name the same message."""
+    return name.replace("/msg/", "/")
+
+
 def _path_parts(path: str) -> list[tuple[str, int | None]]:
     out: list[tuple[str, int | None]] = []
     for part in path.split("."):
@@ -416,7 +421,9 @@ class _Scanner:
                 ch.note = f"{topic}: cdr channel without a schema"
             elif schema.encoding != ROS2MSG_SCHEMA_ENCODING:
                 ch.note = f"{topic}: cdr channel with {schema.encoding!r} schema"
-            elif self.decoder == "fast" and schema.name == spec.ros_type:
+            elif _type_name(schema.name) != _type_name(spec.ros_type):
+                ch.note = f"{topic}: type {schema.name!r}, the contract says {spec.ros_type!r}"
+            elif self.decoder == "fast":
                 ch.mode = "fast"
                 self.fast[cid] = FAST_DECODERS[spec.ros_type]
             else:
@@ -621,8 +628,11 @@ class _Scanner:
             for suffix, parts in getters:
                 try:
                     v = _extract(msg, parts, json_)
-                except (KeyError, IndexError, TypeError, AttributeError):
+                except IndexError:  # an empty sequence (JointState without position)
                     v = None
+                except (KeyError, TypeError, AttributeError):  # the field does not exist
+                    good = False
+                    break
                 if dt is np.float64:
                     # a missing or null number is a non-finite sample: kept, the aligner drops it
                     try:

@@ -1,0 +1,253 @@
+"""The reader on well-formed files: values, order, sha256, the bulk decoder against the general
+one, and the unusual layouts that must fall back to mcap_ros2."""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+
+import numpy as np
+import pytest
+from mcap.writer import Writer
+from mcap_ros2._dynamic import serialize_dynamic
+
+from ingest.reader import read_recording, scan_recording
+from ingest.types import TopicArrays
+from ingest.writer import example_streams, write_demo, write_recording
+from schemas.topics import (
+    GESTURE,
+    GRASP,
+    JAW,
+    MEASURED_CP,
+    MEASURED_CV,
+    PENETRATION,
+    ROS2MSG_DEFINITIONS,
+)
+
+META = {"procedure_id": "p1", "task": "suturing"}
+CP1 = MEASURED_CP.topic("PSM1")
+
+
+def assert_same_topics(a, b):
+    assert set(a) == set(b)
+    for topic in a:
+        np.testing.assert_array_equal(a[topic].log_time_ns, b[topic].log_time_ns, err_msg=topic)
+        assert set(a[topic].values) == set(b[topic].values)
+        for k in a[topic].values:
+            x, y = a[topic].values[k], b[topic].values[k]
+            assert x.dtype == y.dtype, (topic, k)
+            np.testing.assert_array_equal(x, y, err_msg=f"{topic} {k}")
+
+
+def raw_file(path, channels, metadata=META, chunked=True, compression="zstd"):
+    """A file written message by message: channels = [(topic, ros_type, encoding, [(t, payload)])]
+    in file order (times may be out of order)."""
+    from mcap.writer import CompressionType
+
+    comp = {"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[compression]
+    with open(path, "wb") as f:
+        w = Writer(f, use_chunking=chunked, compression=comp)
+        w.start(profile="ros2", library="test")
+        if metadata is not None:
+            w.add_metadata("procedure", metadata)
+        ids = []
+        for topic, ros_type, enc, _msgs in channels:
+            sid = w.register_schema(ros_type, "ros2msg", ROS2MSG_DEFINITIONS[ros_type].encode())
+            ids.append(w.register_channel(topic, enc, sid))
+        for cid, (_t, _r, _e, msgs) in zip(ids, channels, strict=True):
+            for t, payload in msgs:
+                w.add_message(cid, t, payload, t)
+        w.finish()
+    return path
+
+
+def test_values_times_and_sha256(tmp_path):
+    streams = example_streams(4.0, masters=("MTML",), seed=3)
+    p = write_recording(tmp_path / "r.mcap", META, streams)
+    rec = read_recording(p)
+    assert rec.status == "ok" and rec.salvage_note == ""
+    assert rec.sha256 == hashlib.sha256(p.read_bytes()).hexdigest()
+    assert rec.metadata == META
+    assert rec.source_uri == str(p)
+    assert rec.n_messages == sum(len(s.log_time_ns) for s in streams.values())
+    assert_same_topics(rec.topics, streams)
+    assert rec.topics[GRASP.topic("PSM1")].values["grasp"].dtype == bool
+    assert rec.topics[GESTURE.topic()].values["gesture"].dtype == object
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_fast_decoder_equals_general_decoder(tmp_path, compression):
+    streams = example_streams(3.0, masters=("MTMR",), seed=5)
+    streams[CP1].values["x"][[2, 5]] = [np.nan, np.inf]
+    jt = {MEASURED_CP.topic("PSM2"), JAW.topic("PSM2")}
+    p = write_recording(tmp_path / "r.mcap", META, streams, json_topics=jt,
+                        compression=compression, chunk_size=8192)
+    fast = scan_recording(p, decoder="fast")
+    general = scan_recording(p, decoder="general")
+    assert fast.n_general == 0 and fast.n_fast > 0
+    assert general.n_fast == 0 and general.n_general == fast.n_fast
+    assert fast.n_json == general.n_json > 0
+    assert_same_topics(fast.topics, general.topics)
+    assert_same_topics(fast.topics, streams)
+
+
+def test_fast_equals_general_on_simulated_demo(tmp_path):
+    synthetic = pytest.importorskip("tsc.synthetic")
+    demo = synthetic.simulate_task("needle_passing", 1, seed=2)[0]
+    p = write_demo(tmp_path / "d.mcap", demo, json_topics={PENETRATION.topic("PSM1")})
+    fast = read_recording(p)
+    general = read_recording(p, decoder="general")
+    assert fast.status == general.status == "ok"
+    assert_same_topics(fast.topics, general.topics)
+    assert fast.metadata["task"] == "needle_passing"
+
+
+def _pose_be(t, vals, frame=b"base"):
+    """PoseStamped in big-endian CDR (a valid encoding the bulk decoder does not take)."""
+    fb = frame + b"\x00"
+    body = struct.pack(">iII", t // 10**9, t % 10**9, len(fb)) + fb
+    body += b"\x00" * (-len(body) % 8)
+    return b"\x00\x00\x00\x00" + body + struct.pack(">7d", *vals)
+
+
+def _ser(ros_type, msg):
+    return serialize_dynamic(ros_type, ROS2MSG_DEFINITIONS[ros_type])[ros_type](msg)
+
+
+def test_unusual_layouts_fall_back_to_general_decoder(tmp_path):
+    t0 = 1_700_000_000_000_000_000
+    le = [
+        (t0 + i, _ser(MEASURED_CP.ros_type, {
+            "header": {"stamp": {"sec": 1, "nanosec": 2}, "frame_id": "f"},
+            "pose": {"position": {"x": float(i), "y": 0.0, "z": 0.0},
+                     "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}))
+        for i in range(4)
+    ]
+    be = [(t0 + 10 + i, _pose_be(t0, [10.0 + i, 1, 2, 0, 0, 0, 1])) for i in range(3)]
+    # interleave so one chunk holds both layouts on the same channel
+    poses = [le[0], be[0], le[1], be[1], le[2], be[2], le[3]]
+
+    def js(names, pos, vel=(), eff=()):
+        return _ser(JAW.ros_type, {
+            "header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": "x"},
+            "name": list(names), "position": list(pos), "velocity": list(vel),
+            "effort": list(eff)})
+
+    jaws = [
+        (t0 + 1, js(["jaw"], [0.25])),
+        (t0 + 2, js(["jaw"], [0.5], [0.1], [0.2])),  # dVRK style: velocity and effort too
+        (t0 + 3, js(["jaw", "wrist"], [0.75, 9.0])),  # multi-joint: general decoder
+        (t0 + 4, js(["jaw"], [])),  # no position: a NaN sample, kept
+    ]
+    p = raw_file(tmp_path / "u.mcap", [
+        (CP1, MEASURED_CP.ros_type, "cdr", poses),
+        (JAW.topic("PSM1"), JAW.ros_type, "cdr", jaws),
+    ])
+    scan = scan_recording(p)
+    assert scan.n_general == 3 + 2
+    assert scan.n_fast == 4 + 2
+    x = scan.topics[CP1].values["x"]
+    np.testing.assert_array_equal(x, [0, 10, 1, 11, 2, 12, 3])
+    np.testing.assert_array_equal(scan.topics[CP1].values["qw"], np.ones(7))
+    np.testing.assert_array_equal(scan.topics[JAW.topic("PSM1")].values["jaw"],
+                                  [0.25, 0.5, 0.75, np.nan])
+    assert_same_topics(scan.topics, scan_recording(p, decoder="general").topics)
+
+
+def test_bad_samples_and_times_are_kept_as_read(tmp_path):
+    t = [5, 3, 3, 9, 1]  # out of order and duplicated
+    vals = [1.0, np.nan, np.inf, -np.inf, 2.0]
+    pen = [(ti, struct.pack("<4sd", b"\x00\x01\x00\x00", v)) for ti, v in zip(t, vals,
+                                                                              strict=True)]
+    cp = [(ti, _ser(MEASURED_CP.ros_type, {
+        "header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""},
+        "pose": {"position": {"x": v, "y": 0.0, "z": 0.0},
+                 "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}))
+        for ti, v in zip(t, vals, strict=True)]
+    p = raw_file(tmp_path / "n.mcap", [
+        (PENETRATION.topic("PSM2"), PENETRATION.ros_type, "cdr", pen),
+        (MEASURED_CP.topic("PSM2"), MEASURED_CP.ros_type, "cdr", cp),
+    ])
+    rec = read_recording(p)
+    assert rec.status == "ok"
+    for topic in (PENETRATION.topic("PSM2"), MEASURED_CP.topic("PSM2")):
+        ta = rec.topics[topic]
+        np.testing.assert_array_equal(ta.log_time_ns, t)
+        key = "penetration" if topic.endswith("depth") else "x"
+        np.testing.assert_array_equal(ta.values[key], vals)
+
+
+def test_messages_outside_chunks(tmp_path):
+    streams = example_streams(1.0)
+    msgs = {}
+    for topic in (CP1, MEASURED_CV.topic("PSM1"), GRASP.topic("PSM1")):
+        full = read_recording(write_recording(tmp_path / "ref.mcap", META, streams))
+        msgs[topic] = full.topics[topic]
+    chans = []
+    from ingest import cdr
+
+    enc = {CP1: cdr.encode_pose_stamped, MEASURED_CV.topic("PSM1"): cdr.encode_twist_stamped,
+           GRASP.topic("PSM1"): cdr.encode_bool}
+    for topic, fn in enc.items():
+        spec = {CP1: MEASURED_CP, MEASURED_CV.topic("PSM1"): MEASURED_CV,
+                GRASP.topic("PSM1"): GRASP}[topic]
+        s = streams[topic]
+        batch = fn(s.log_time_ns, s.values)
+        chans.append((topic, spec.ros_type, "cdr",
+                      list(zip(s.log_time_ns.tolist(), batch.payloads(), strict=True))))
+    p = raw_file(tmp_path / "u.mcap", chans, chunked=False)
+    rec = read_recording(p)
+    assert rec.status == "ok"
+    assert_same_topics(rec.topics, {t: streams[t] for t in enc})
+
+
+def test_ignored_topics_and_counts(tmp_path):
+    streams = example_streams(1.0, arms=("PSM1",), with_gestures=False)
+    chans = [("/camera/left/image_raw", "std_msgs/msg/String", "cdr",
+              [(10**18 + i, _ser("std_msgs/msg/String", {"data": "img"})) for i in range(7)]),
+             ("/PSM3/measured_cp", "std_msgs/msg/Float64", "cdr",  # wrong type on a contract
+              [(10**18, struct.pack("<4sd", b"\x00\x01\x00\x00", 1.0))])]
+    s = streams[CP1]
+    from ingest import cdr
+
+    b = cdr.encode_pose_stamped(s.log_time_ns, s.values)
+    chans.append((CP1, MEASURED_CP.ros_type, "cdr",
+                  list(zip(s.log_time_ns.tolist(), b.payloads(), strict=True))))
+    p = raw_file(tmp_path / "i.mcap", chans)
+    rec = read_recording(p)
+    assert "/camera/left/image_raw" in rec.ignored_topics
+    assert set(rec.topics) == {CP1}
+    scan = scan_recording(p)
+    assert scan.topic_counts["/camera/left/image_raw"] == 7
+    assert scan.topic_counts[CP1] == len(s.log_time_ns)
+    # a contract topic with the wrong type is ignored, never misread as a pose
+    assert "/PSM3/measured_cp" in rec.ignored_topics
+    assert rec.status == "ok"
+    assert any("the contract says" in n for n in scan.notes)
+
+
+def test_fresh_decoder_per_file(tmp_path):
+    """Schema id 1 is a PoseStamped in one file and a Float64 in the other."""
+    s = example_streams(0.5, arms=("PSM1",), with_gestures=False)
+    pen = PENETRATION.topic("PSM1")
+    a = write_recording(tmp_path / "a.mcap", META, {CP1: s[CP1], pen: s[pen]})
+    b = write_recording(tmp_path / "b.mcap", META, {pen: s[pen], CP1: s[CP1]})
+    for _ in range(2):
+        for p in (a, b):
+            rec = read_recording(p, decoder="general")
+            assert_same_topics(rec.topics, {CP1: s[CP1], pen: s[pen]})
+
+
+def test_decoder_argument_checked(tmp_path):
+    p = write_recording(tmp_path / "a.mcap", META, example_streams(0.2))
+    with pytest.raises(ValueError, match="decoder"):
+        read_recording(p, decoder="turbo")
+
+
+def test_empty_streams_are_absent_not_empty(tmp_path):
+    s = example_streams(0.5, arms=("PSM1",), with_gestures=False)
+    s[GRASP.topic("PSM1")] = TopicArrays(GRASP.topic("PSM1"), np.empty(0, np.int64),
+                                         {"grasp": np.empty(0, bool)})
+    rec = read_recording(write_recording(tmp_path / "a.mcap", META, s))
+    assert GRASP.topic("PSM1") not in rec.topics
+    assert CP1 in rec.topics
