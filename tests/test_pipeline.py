@@ -13,7 +13,12 @@ from ingest import lake, pipeline
 from ingest.pipeline import file_sha256, ingest_file
 from ingest.types import RecordingData, RecordingRejected, TopicArrays
 from schemas.topics import GESTURE, MEASURED_CP
-from schemas.warehouse import PROCEDURE_DETAILS, PROCEDURES, REJECTED_RECORDINGS
+from schemas.warehouse import (
+    PROCEDURE_DETAILS,
+    PROCEDURES,
+    REJECTED_RECORDINGS,
+    REJECTION_REASONS,
+)
 
 T0 = 1_700_000_000_000_000_000
 HAVE_IO = all(importlib.util.find_spec(m) for m in ("ingest.reader", "ingest.writer"))
@@ -214,3 +219,78 @@ def test_real_recordings_end_to_end(tmp_path):
         # ~ the demo's duration at 30 Hz, both patient arms present
         assert abs(tab.num_rows - d.t_s[-1] * 30) <= 3
         assert tab.column("psm1_x").null_count == 0 and tab.column("psm2_x").null_count == 0
+
+
+CONFORMANCE = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "mcap-conformance"
+
+
+@pytest.mark.skipif(not HAVE_IO, reason="ingest.reader not available yet")
+@pytest.mark.skipif(not CONFORMANCE.is_dir(), reason=f"conformance fixtures absent: {CONFORMANCE}")
+def test_conformance_files_never_escape_the_loop(tmp_path):
+    files = sorted(CONFORMANCE.rglob("*.mcap"))
+    assert files
+    seen = set()
+    for f in files:
+        out = ingest_file(f, tmp_path, known_sha256s=set(), known_procedures={},
+                          task_override="conformance")
+        assert out.status in ("ok", "salvaged", "rejected"), f
+        if out.status == "rejected":
+            assert out.rejection_row["reason"] in REJECTION_REASONS, (f, out.rejection_row)
+            assert out.rejection_row["message"], f
+        seen.add(out.status)
+    # none of them carries a dVRK pose topic
+    assert seen == {"rejected"}
+
+
+def _demo_streams(seed: int = 5):
+    from ingest.writer import demo_metadata, demo_streams
+    from tsc.synthetic import simulate_task
+
+    d = simulate_task("suturing", 1, seed=seed)[0]
+    return d, demo_metadata(d), demo_streams(d)
+
+
+@pytest.mark.skipif(not HAVE_IO, reason="ingest.reader / ingest.writer not available yet")
+def test_nan_and_duplicate_samples_are_ok_and_counted(tmp_path):
+    from ingest.writer import write_recording
+
+    d, md, streams = _demo_streams()
+    cp = streams[MEASURED_CP.topic("PSM1")]
+    cp.values["x"][[10, 20, 30]] = np.nan
+    cp.values["qw"][40] = np.inf
+    t = cp.log_time_ns.copy()
+    t[101:104] = t[100]  # three duplicates of the 100th timestamp
+    cp.log_time_ns = t
+    src = write_recording(tmp_path / "bad.mcap", md, streams)
+    out = ingest_file(src, tmp_path / "data", known_sha256s=set(), known_procedures={})
+    assert out.status == "ok"
+    assert out.details_row["n_dropped_nonfinite"] == 4
+    assert out.details_row["n_duplicate_timestamps"] == 3
+    tab = lake.read_kinematics(tmp_path / "data", "suturing", d.procedure_id)
+    assert tab.column("psm1_x").null_count == 0
+    assert np.isfinite(tab.column("psm1_x").to_numpy()).all()
+
+
+@pytest.mark.skipif(not HAVE_IO, reason="ingest.reader / ingest.writer not available yet")
+def test_truncated_is_salvaged_and_garbage_rejected(tmp_path):
+    from ingest.writer import write_recording
+
+    d, md, streams = _demo_streams()
+    full = write_recording(tmp_path / "full.mcap", md, streams, chunk_size=64 * 1024)
+    cut = tmp_path / "in" / "cut.mcap"
+    cut.parent.mkdir()
+    raw = full.read_bytes()
+    cut.write_bytes(raw[: len(raw) // 2])
+    (tmp_path / "in" / "junk.mcap").write_bytes(b"this is not an mcap file at all" * 10)
+    (tmp_path / "in" / "empty.mcap").write_bytes(b"")
+    data = tmp_path / "data"
+    got = {f.name: ingest_file(f, data, known_sha256s=set(), known_procedures={})
+           for f in sorted((tmp_path / "in").iterdir())}
+    assert got["cut.mcap"].status == "salvaged"
+    assert got["cut.mcap"].procedure_row["status"] == "salvaged"
+    assert got["cut.mcap"].details_row["salvage_note"]
+    n_cut = len(lake.read_kinematics(data, "suturing", d.procedure_id))
+    assert 0 < n_cut < d.t_s[-1] * 30
+    assert got["junk.mcap"].status == "rejected"
+    assert got["junk.mcap"].reason == "not_mcap"
+    assert got["empty.mcap"].reason == "empty"
