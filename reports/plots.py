@@ -211,8 +211,14 @@ def plot_clusters(
 def _gesture_colors(rows: Sequence[TimelineRow]) -> dict[str, str]:
     labels = sorted({g for r in rows for _, _, g in r.gestures if g},
                     key=lambda s: (len(s), s))  # G2 before G10
-    cmap = plt.get_cmap("Set3")
-    return {g: matplotlib.colors.to_hex(cmap(i % cmap.N)) for i, g in enumerate(labels)}
+    # A sequential map (not a qualitative one) so gestures never share a colour with the
+    # tab20 cluster colours of the segments above them; alternate ends for contrast.
+    cmap = plt.get_cmap("cividis")
+    n = max(1, len(labels) - 1)
+    pos = [(i / n) for i in range(len(labels))]
+    order = pos[0::2] + pos[1::2][::-1]
+    return {g: matplotlib.colors.to_hex(cmap(0.15 + 0.8 * order[i]))
+            for i, g in enumerate(labels)}
 
 
 def plot_timeline(

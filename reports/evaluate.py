@@ -1,0 +1,291 @@
+"""``tsc-pipeline evaluate``: a task's current model against the recordings' gesture annotations.
+
+Annotations (``/annotations/gesture``, the lake's gesture column) are only read here, after the
+model is fitted: they never feed the model. Measured, as in the paper's Table 1 (section 5.6):
+
+- the number of annotated surgeme segments per procedure (mean ± sd), and the number after the
+  paper's compaction/pruning of surgemes ("segments + C/P": gestures present in fewer than
+  ``rho`` of the procedures are merged into the preceding gesture, then consecutive repeats of a
+  gesture are collapsed), beside the number of TSC clusters;
+- **TSC-Surgeme**: fraction of a procedure's TSC clusters whose time window holds exactly one
+  surgeme switch; **Surgeme-TSC**: fraction of surgeme switches inside exactly one TSC cluster
+  window (``tsc.metrics.surgeme_agreement``, on the compacted/pruned switches), averaged over
+  procedures;
+- boundary precision/recall/F1 of the kept transitions against the annotated gesture switches
+  with a ± tolerance (seconds), NMI (geometric) and segmental edit score of the per-frame
+  labels (TSC label of a frame = the cluster of the transition that opened its segment).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import warehouse
+from ingest import lake
+from schemas.lake import GESTURE_COLUMN, T_NS
+from schemas.warehouse import EVALUATIONS
+from tsc import metrics
+from tsc.types import KEPT
+from warehouse import reads
+
+DEFAULT_TOLERANCE_S = 1.0
+DEFAULT_SURGEME_RHO = 0.8  # the paper's pruning threshold, applied to surgemes
+FIRST_SEGMENT_LABEL = -1
+
+
+class EvaluationError(Exception):
+    """Nothing to evaluate (no model, no annotations) or inconsistent inputs."""
+
+
+@dataclass
+class ProcedureLabels:
+    """One annotated procedure, frame by frame on its kinematics clock."""
+
+    procedure_id: str
+    times_s: np.ndarray  # (T,) seconds from the procedure's start
+    gestures: np.ndarray  # (T,) object: gesture label, "" or None = unlabelled
+    pred: np.ndarray  # (T,) int: cluster opening the frame's segment, -1 in the first one
+    kept_times_s: np.ndarray  # kept transitions, seconds from the start
+    kept_clusters: list[int]
+
+
+@dataclass
+class Evaluation:
+    """The evaluation of one model (one ``evaluations`` row plus the C/P segment counts)."""
+
+    model_id: str
+    task: str
+    n_procedures: int
+    tsc_surgeme: float
+    surgeme_tsc: float
+    boundary_precision: float
+    boundary_recall: float
+    boundary_f1: float
+    boundary_tolerance_s: float
+    nmi: float
+    edit_score: float
+    annotated_segments_mean: float
+    annotated_segments_sd: float
+    compacted_segments_mean: float
+    compacted_segments_sd: float
+    n_tsc_clusters: int
+    tsc_segments_mean: float
+
+    def row(self) -> dict[str, Any]:
+        """The ``evaluations`` row (``evaluated_at`` left to the warehouse)."""
+        d = asdict(self)
+        return {c: d.get(c) for c in EVALUATIONS.column_names}
+
+
+def filled_gestures(gestures: np.ndarray) -> np.ndarray | None:
+    """Gesture per frame with unlabelled frames given the preceding label (leading ones the
+    first label), so that gaps in the annotation are not counted as switches. None when the
+    procedure has no label at all."""
+    g = np.array(["" if v is None else str(v) for v in gestures], dtype=object)
+    labelled = np.flatnonzero(g != "")
+    if labelled.size == 0:
+        return None
+    idx = np.maximum.accumulate(np.where(g != "", np.arange(g.size), -1))
+    idx[idx < 0] = labelled[0]
+    return g[idx]
+
+
+def _runs(labels: np.ndarray) -> list[tuple[str, int, int]]:
+    if labels.size == 0:
+        return []
+    starts = np.concatenate([[0], metrics.boundaries_from_labels(labels)])
+    ends = np.concatenate([starts[1:], [labels.size]])
+    return [(labels[s], int(s), int(e)) for s, e in zip(starts, ends, strict=True)]
+
+
+def compact_surgemes(labels: Sequence[np.ndarray], rho: float) -> list[np.ndarray]:
+    """The paper's surgeme compaction/pruning: a gesture used in fewer than ``rho`` of the
+    procedures is merged into the preceding run (the next one at the start); runs of one
+    gesture are then collapsed (consecutive appearances kept once)."""
+    n = len(labels)
+    used: dict[str, int] = {}
+    for lab in labels:
+        for g in set(lab.tolist()):
+            used[g] = used.get(g, 0) + 1
+    common = {g for g, k in used.items() if k >= rho * n}
+    out = []
+    for lab in labels:
+        new = lab.copy()
+        runs = _runs(lab)
+        keep = [g in common for g, _, _ in runs]
+        if not any(keep):  # nothing common: the procedure is one segment
+            out.append(np.full(lab.size, runs[0][0] if runs else "", dtype=object))
+            continue
+        first_kept = next(r for r, k in zip(runs, keep, strict=True) if k)[0]
+        prev = first_kept
+        for (g, s, e), k in zip(runs, keep, strict=True):
+            if k:
+                prev = g
+            new[s:e] = prev
+        out.append(new)
+    return out
+
+
+def _n_segments(labels: np.ndarray) -> int:
+    return len(_runs(labels))
+
+
+def _mean_sd(values: Sequence[float]) -> tuple[float, float]:
+    a = np.asarray(values, dtype=float)
+    if a.size == 0:
+        return float("nan"), float("nan")
+    return float(a.mean()), float(a.std(ddof=1)) if a.size > 1 else 0.0
+
+
+def evaluate_labels(
+    procs: Sequence[ProcedureLabels],
+    cluster_windows: dict[int, tuple[float, float]],
+    *,
+    model_id: str,
+    task: str,
+    n_tsc_clusters: int,
+    tolerance_s: float = DEFAULT_TOLERANCE_S,
+    surgeme_rho: float = DEFAULT_SURGEME_RHO,
+) -> Evaluation:
+    """All Table 1 measures from per-frame labels (pure: no files, no database)."""
+    if tolerance_s < 0:
+        raise EvaluationError(f"tolerance must be >= 0 s, got {tolerance_s}")
+    filled, used = [], []
+    for p in procs:
+        if not (p.times_s.shape == p.gestures.shape == p.pred.shape):
+            raise EvaluationError(f"procedure {p.procedure_id}: per-frame arrays differ in length")
+        f = filled_gestures(p.gestures)
+        if f is not None:
+            filled.append(f)
+            used.append(p)
+    if not used:
+        raise EvaluationError(f"task {task!r}: no procedure of model {model_id} has gesture "
+                              "annotations (/annotations/gesture)")
+    compacted = compact_surgemes(filled, surgeme_rho)
+    true_switch_s = [metrics.switch_times(f, p.times_s) for f, p in zip(filled, used,
+                                                                          strict=True)]
+    cp_switch_s = [metrics.switch_times(c, p.times_s) for c, p in zip(compacted, used,
+                                                                        strict=True)]
+    agreement = metrics.surgeme_agreement(
+        cluster_windows, cp_switch_s, [sorted(set(p.kept_clusters)) for p in used]
+    )
+    bounds = metrics.boundary_scores(true_switch_s, [p.kept_times_s for p in used], tolerance_s)
+    vocab = {g: i for i, g in enumerate(sorted({g for f in filled for g in set(f.tolist())}))}
+    true_ids = [np.array([vocab[g] for g in f], dtype=np.int64) for f in filled]
+    pred_ids = [p.pred.astype(np.int64) for p in used]
+    nmi = metrics.nmi(true_ids, pred_ids)
+    edit = metrics.edit_score(true_ids, metrics.match_labels(true_ids, pred_ids))
+    ann_mean, ann_sd = _mean_sd([_n_segments(f) for f in filled])
+    cp_mean, cp_sd = _mean_sd([_n_segments(c) for c in compacted])
+    tsc_mean, _ = _mean_sd([len(p.kept_times_s) + 1 for p in used])
+    return Evaluation(
+        model_id=model_id, task=task, n_procedures=len(used),
+        tsc_surgeme=agreement.tsc_surgeme, surgeme_tsc=agreement.surgeme_tsc,
+        boundary_precision=bounds.precision, boundary_recall=bounds.recall,
+        boundary_f1=bounds.f1, boundary_tolerance_s=float(tolerance_s),
+        nmi=nmi, edit_score=edit,
+        annotated_segments_mean=ann_mean, annotated_segments_sd=ann_sd,
+        compacted_segments_mean=cp_mean, compacted_segments_sd=cp_sd,
+        n_tsc_clusters=int(n_tsc_clusters), tsc_segments_mean=tsc_mean,
+    )
+
+
+def frame_labels(
+    t_ns: np.ndarray, segments: Sequence[dict[str, Any]]
+) -> np.ndarray:
+    """Per frame, the cluster that opened its segment (``-1`` in the first segment)."""
+    segs = sorted(segments, key=lambda s: s["segment_index"])
+    if not segs:
+        raise EvaluationError("procedure has no segments")
+    starts = np.array([s["start_ns"] for s in segs], dtype=np.int64)
+    lab = np.array([FIRST_SEGMENT_LABEL if s["start_cluster_id"] is None
+                    else int(s["start_cluster_id"]) for s in segs], dtype=np.int64)
+    idx = np.clip(np.searchsorted(starts, np.asarray(t_ns, dtype=np.int64), "right") - 1,
+                  0, len(segs) - 1)
+    return lab[idx]
+
+
+def load_procedure_labels(
+    con: Any, data_root: str | os.PathLike[str], model_id: str, task: str
+) -> list[ProcedureLabels]:
+    """Every procedure segmented by the model, with its annotation and TSC labels per frame."""
+    segs_by: dict[str, list[dict]] = {}
+    for s in reads.model_segments(con, model_id):
+        segs_by.setdefault(s["procedure_id"], []).append(s)
+    trans_by: dict[str, list[dict]] = {}
+    for t in reads.model_transitions(con, model_id):
+        trans_by.setdefault(t["procedure_id"], []).append(t)
+    out = []
+    for proc in reads.segmented_procedures(con, model_id):
+        pid = proc["procedure_id"]
+        try:
+            kin = lake.read_kinematics(data_root, task, pid)
+        except FileNotFoundError:
+            continue  # the lake file was removed: nothing to compare with
+        t_ns = kin.column(T_NS).to_numpy().astype(np.int64)
+        kept = [t for t in trans_by.get(pid, []) if t["status"] == KEPT]
+        out.append(ProcedureLabels(
+            procedure_id=pid,
+            times_s=(t_ns - int(proc["start_ns"])) / 1e9,
+            gestures=np.asarray(kin.column(GESTURE_COLUMN).to_pylist(), dtype=object),
+            pred=frame_labels(t_ns, segs_by[pid]),
+            kept_times_s=np.array([t["t_s"] for t in kept], dtype=float),
+            kept_clusters=[int(t["cluster_id"]) for t in kept],
+        ))
+    return out
+
+
+def evaluate_task(
+    data_root: str | os.PathLike[str],
+    task: str,
+    *,
+    tolerance_s: float = DEFAULT_TOLERANCE_S,
+    store: bool = True,
+    wait_s: float = 30.0,
+) -> Evaluation:
+    """Evaluate ``task``'s current model on its annotated procedures; store the row."""
+    data_root = Path(data_root)
+    with warehouse.reader(data_root, wait_s=wait_s) as con:
+        model = warehouse.current_model(con, task)
+        if model is None:
+            raise EvaluationError(f"task {task!r} has no current model (run `tsc-pipeline run`)")
+        model_id = str(model["model_id"])
+        clusters = [c for c in reads.model_clusters(con, model_id) if not c["pruned"]]
+        procs = load_procedure_labels(con, data_root, model_id, task)
+    windows = {int(c["cluster_id"]): (float(c["time_lo_s"]), float(c["time_hi_s"]))
+               for c in clusters}
+    ev = evaluate_labels(procs, windows, model_id=model_id, task=task,
+                         n_tsc_clusters=len(clusters), tolerance_s=tolerance_s)
+    if store:
+        with warehouse.writer(data_root, wait_s=wait_s) as con:
+            warehouse.record_evaluation(con, ev.row())
+    return ev
+
+
+def _pct(v: float) -> str:
+    return "n/a" if v != v else f"{100 * v:.0f}"
+
+
+def format_evaluation(ev: Evaluation) -> str:
+    """The evaluation as the paper's Table 1 plus the boundary/NMI/edit line."""
+    head = (f"{'task':<16} {'surgeme segments':>17} {'segments + C/P':>15} {'TSC clusters':>13} "
+            f"{'TSC-Surgeme %':>14} {'Surgeme-TSC %':>14}")
+    row = (f"{ev.task:<16} {ev.annotated_segments_mean:>9.1f} ± {ev.annotated_segments_sd:<5.1f} "
+           f"{ev.compacted_segments_mean:>7.1f} ± {ev.compacted_segments_sd:<5.2f} "
+           f"{ev.n_tsc_clusters:>13d} {_pct(ev.tsc_surgeme):>14} {_pct(ev.surgeme_tsc):>14}")
+    tail = (f"boundaries ±{ev.boundary_tolerance_s:g} s: precision {ev.boundary_precision:.2f}, "
+            f"recall {ev.boundary_recall:.2f}, F1 {ev.boundary_f1:.2f}; NMI {ev.nmi:.2f}; "
+            f"edit score {ev.edit_score:.2f}; TSC segments per procedure "
+            f"{ev.tsc_segments_mean:.1f}")
+    return "\n".join([
+        f"model {ev.model_id}: {ev.n_procedures} annotated procedures",
+        head, row, tail,
+        "paper (JIGSAWS): needle passing 19.3 ± 3.2 | 14.4 ± 2.57 | 11 | 83 | 74; "
+        "suturing 20.3 ± 3.5 | 15.9 ± 3.11 | 13 | 73 | 66",
+    ])

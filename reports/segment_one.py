@@ -1,0 +1,192 @@
+"""``tsc-pipeline segment FILE.mcap``: segment one new recording with its task's current model.
+
+The recording is ingested if it is not yet in the warehouse (``ingest.pipeline.ingest_file``,
+rows recorded as a run would), its features are standardised with the *model's* standardiser
+and the fitted estimator's ``segment`` is applied without retraining. Its transitions and
+segments are stored under the current model (``warehouse.add_procedure_segmentation``, role
+``applied``), so the procedure still counts as new and the next nightly run retrains on it and
+replaces them with the refitted model's.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import warehouse
+from flows.artifacts import ProcedureClock, load_model, model_path, procedure_segments
+from ingest import lake, pipeline
+from ingest.features import TaskStandardizer
+from schemas.lake import DEFAULT_RATE_HZ, FRAME, T_NS
+from schemas.warehouse import TRANSITIONS
+from tsc.types import KEPT
+from warehouse import reads
+
+
+class SegmentError(Exception):
+    """The recording cannot be segmented (rejected, no model, unusable artifact...)."""
+
+
+@dataclass
+class SegmentResult:
+    """What ``segment`` did to one recording."""
+
+    source: str
+    procedure_id: str
+    task: str
+    model_id: str
+    ingest_status: str  # ok | salvaged | already ingested
+    transitions: list[dict[str, Any]] = field(default_factory=list)
+    segments: list[dict[str, Any]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+def artifact_parts(artifact: Mapping[str, Any], where: str) -> tuple[Any, TaskStandardizer]:
+    """The fitted estimator and the task standardiser of a model artifact dict."""
+    model = artifact.get("model")
+    if model is None or not hasattr(model, "segment"):
+        raise SegmentError(f"{where}: artifact has no fitted estimator with .segment()")
+    raw = None
+    for key in ("standardizer", "scaler", "standardiser"):
+        if artifact.get(key) is not None:
+            raw = artifact[key]
+            break
+    if raw is None:
+        raise SegmentError(f"{where}: artifact has no feature standardiser")
+    if isinstance(raw, TaskStandardizer):
+        return model, raw
+    try:
+        return model, TaskStandardizer.from_dict(raw)
+    except (ValueError, TypeError) as exc:
+        raise SegmentError(f"{where}: bad feature standardiser: {exc}") from exc
+
+
+def segmentation_rows(
+    segmentation: Any, *, model_id: str, task: str, clock: ProcedureClock
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """``transitions`` and ``segments`` rows of one ``Segmentation`` on ``clock``'s rows."""
+    transitions: list[dict[str, Any]] = []
+    kept: list[tuple[int, int | None]] = []
+    for ts in segmentation.transition_states:
+        if not 0 <= ts.frame < len(clock.t_ns):
+            raise SegmentError(f"model {model_id}: transition at row {ts.frame} outside the "
+                               f"procedure's {len(clock.t_ns)} feature rows")
+        is_kept = ts.status == KEPT
+        cluster = None if not is_kept or ts.cluster is None else int(ts.cluster)
+        t_ns = int(clock.t_ns[ts.frame])
+        values = {
+            "model_id": model_id,
+            "procedure_id": clock.procedure_id,
+            "t_ns": t_ns,
+            "t_s": (t_ns - clock.start_ns) / 1e9,
+            "frame": int(clock.frames[ts.frame]),
+            "regime_from": int(ts.regime_from),
+            "regime_to": int(ts.regime_to),
+            "cluster_id": cluster,
+            "status": ts.status,
+        }
+        transitions.append({c: values[c] for c in TRANSITIONS.column_names})
+        if is_kept:
+            kept.append((int(ts.frame), cluster))
+    return transitions, procedure_segments(model_id, task, clock, kept)
+
+
+def _ingest(path: Path, data_root: Path, con: Any, task: str | None,
+            rate_hz: float, notes: list[str]) -> tuple[dict[str, Any], str]:
+    sha = pipeline.file_sha256(path)
+    row = reads.procedure_by_sha256(con, sha)
+    if row is not None:
+        return row, "already ingested"
+    known_shas, known_procs = warehouse.known_sources(con)
+    outcome = pipeline.ingest_file(path, data_root, known_sha256s=known_shas,
+                                   known_procedures=known_procs, task_override=task,
+                                   rate_hz=rate_hz)
+    notes.extend(outcome.notes)
+    if outcome.status == "rejected":
+        warehouse.record_rejection(con, outcome.rejection_row)
+        raise SegmentError(f"{path}: rejected ({outcome.reason}): {outcome.message}")
+    if outcome.status == "skipped":
+        row = reads.procedure_row(con, str(outcome.procedure_id))
+        if row is None:
+            raise SegmentError(f"{path}: skipped by ingest ({outcome.message}) but not found "
+                               "in the procedures table")
+        return row, "already ingested"
+    warehouse.record_procedure(con, outcome.procedure_row, outcome.details_row)
+    return dict(outcome.procedure_row), outcome.status
+
+
+def segment_recording(
+    path: str | os.PathLike[str],
+    data_root: str | os.PathLike[str],
+    *,
+    task: str | None = None,
+    rate_hz: float = DEFAULT_RATE_HZ,
+    wait_s: float = 30.0,
+) -> SegmentResult:
+    """Ingest ``path`` if needed, segment it with its task's current model, store the result.
+
+    Holds the data root's run lock (a nightly run and a ``segment`` never interleave).
+    Raises :class:`SegmentError` naming the file or the task when it cannot be done.
+    """
+    path, data_root = Path(path), Path(data_root)
+    if not path.is_file():
+        raise SegmentError(f"{path}: no such recording")
+    notes: list[str] = []
+    with warehouse.run_lock(data_root, wait_s=wait_s), warehouse.writer(data_root) as con:
+        proc, status = _ingest(path, data_root, con, task, rate_hz, notes)
+        pid, ptask = str(proc["procedure_id"]), str(proc["task"])
+        model = warehouse.current_model(con, ptask)
+        if model is None:
+            raise SegmentError(f"{path}: task {ptask!r} has no current model yet; run "
+                               "`tsc-pipeline run` on a few recordings of it first")
+        model_id = str(model["model_id"])
+        apath = model_path(data_root, ptask, model_id)
+        try:
+            artifact = load_model(apath)
+        except (FileNotFoundError, ValueError) as exc:
+            raise SegmentError(f"model {model_id}: {exc}") from exc
+        estimator, scaler = artifact_parts(artifact, str(apath))
+        kin = lake.read_kinematics(data_root, ptask, pid)
+        try:
+            x = scaler.features(kin)
+        except ValueError as exc:
+            raise SegmentError(f"{path}: features do not match model {model_id} "
+                               f"(columns {scaler.columns}): {exc}") from exc
+        clock = ProcedureClock(
+            pid, int(proc["start_ns"]), int(proc["end_ns"]),
+            t_ns=kin.column(T_NS).to_numpy(), frames=kin.column(FRAME).to_numpy(),
+        )
+        seg = estimator.segment(x, times=clock.times_s())
+        transitions, segments = segmentation_rows(seg, model_id=model_id, task=ptask,
+                                                  clock=clock)
+        warehouse.add_procedure_segmentation(con, model_id, pid, transitions, segments)
+    return SegmentResult(str(path), pid, ptask, model_id, status, transitions, segments, notes)
+
+
+def format_segmentation(result: SegmentResult) -> str:
+    """The result as text: the procedure, its transitions, its segments."""
+    lines = [
+        f"{result.source}: procedure {result.procedure_id} (task {result.task}, "
+        f"{result.ingest_status})",
+        f"segmented with current model {result.model_id} (no retraining; the next run "
+        "retrains on it)",
+    ]
+    lines += [f"note: {n}" for n in result.notes]
+    n_kept = sum(t["status"] == KEPT for t in result.transitions)
+    lines.append(f"\ntransitions: {len(result.transitions)} found, {n_kept} kept")
+    lines.append(f"  {'t_s':>8}  {'frame':>6}  {'status':<9}  cluster")
+    for t in result.transitions:
+        c = "" if t["cluster_id"] is None else str(t["cluster_id"])
+        lines.append(f"  {t['t_s']:8.2f}  {t['frame']:6d}  {t['status']:<9}  {c}")
+    lines.append(f"\nsegments: {len(result.segments)}")
+    lines.append(f"  {'#':>3}  {'start_s':>8}  {'end_s':>8}  {'dur_s':>7}  from -> to cluster")
+    t0 = result.segments[0]["start_ns"] if result.segments else 0
+    for s in result.segments:
+        a = "start" if s["start_cluster_id"] is None else str(s["start_cluster_id"])
+        b = "end" if s["end_cluster_id"] is None else str(s["end_cluster_id"])
+        lines.append(f"  {s['segment_index']:3d}  {(s['start_ns'] - t0) / 1e9:8.2f}  "
+                     f"{(s['end_ns'] - t0) / 1e9:8.2f}  {s['duration_s']:7.2f}  {a} -> {b}")
+    return "\n".join(lines)
