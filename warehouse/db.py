@@ -97,7 +97,7 @@ def connect(
                 pid = int(m.group(1)) if m else None
                 raise WarehouseBusy(_busy_message(path, read_only, waited, pid), pid) from exc
             time.sleep(min(delay, max(0.0, wait_s - waited)))
-            delay = min(delay * 2, 1.0)
+            delay = min(delay * 2, 0.25)
     if read_only:
         from warehouse.views import refresh_lake_views
 

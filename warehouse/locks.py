@@ -74,7 +74,7 @@ def run_lock(data_root: str | Path, wait_s: float = 0.0) -> Iterator[Path]:
                         pid,
                     ) from None
                 time.sleep(min(delay, max(0.0, wait_s - waited)))
-                delay = min(delay * 2, 1.0)
+                delay = min(delay * 2, 0.25)
         info = {"pid": os.getpid(), "started_at": dt.datetime.now(dt.UTC).isoformat()}
         os.ftruncate(fd, 0)
         os.pwrite(fd, json.dumps(info).encode(), 0)
