@@ -122,9 +122,15 @@ def _fsync_dir(path: Path) -> None:
 
 
 def atomic_write_table(
-    table: pa.Table, path: str | os.PathLike, *, compression: str = "zstd"
+    table: pa.Table, path: str | os.PathLike, *, compression: str = "zstd",
+    exclusive: bool = False,
 ) -> Path:
-    """Write ``table`` as Parquet at ``path`` atomically (temp file, fsync, ``os.replace``)."""
+    """Write ``table`` as Parquet at ``path`` atomically (temp file, fsync, rename).
+
+    ``exclusive=True`` publishes with ``os.link`` instead of ``os.replace``: it fails with
+    ``FileExistsError`` when ``path`` already exists, so of two concurrent writers of the same
+    new file exactly one wins (falls back to ``os.replace`` where hard links are unsupported).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.parent / f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}{TMP_SUFFIX}"
@@ -133,7 +139,19 @@ def atomic_write_table(
             pq.write_table(table, fh, compression=compression)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        if exclusive:
+            try:
+                os.link(tmp, path)
+            except FileExistsError:
+                raise
+            except OSError:  # no hard links here (some network/FUSE file systems)
+                if path.exists():
+                    raise FileExistsError(f"{path} already exists") from None
+                os.replace(tmp, path)
+            finally:
+                tmp.unlink(missing_ok=True)
+        else:
+            os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -157,15 +175,19 @@ def write_kinematics(
     table: pa.Table,
     *,
     source_sha256: str | None = None,
+    exclusive: bool = False,
 ) -> Path:
-    """Store one procedure's aligned kinematics (KINEMATICS_SCHEMA) in the lake."""
+    """Store one procedure's aligned kinematics (KINEMATICS_SCHEMA) in the lake.
+
+    ``exclusive=True``: only if no file is there yet (``FileExistsError`` otherwise)."""
     if not table.schema.equals(KINEMATICS_SCHEMA, check_metadata=False):
         raise ValueError(
             f"kinematics for {task}/{procedure_id} do not match KINEMATICS_SCHEMA: "
             f"{table.schema}"
         )
     path = kinematics_path(data_root, task, procedure_id)
-    return atomic_write_table(_with_meta(table, task, procedure_id, source_sha256), path)
+    return atomic_write_table(_with_meta(table, task, procedure_id, source_sha256), path,
+                              exclusive=exclusive)
 
 
 def write_partition_table(

@@ -167,8 +167,19 @@ def ingest_file(
         skill = None
     notes.extend(aligned.notes)
 
-    lake_path = lake.write_kinematics(data_root, task, procedure_id, aligned.table,
-                                      source_sha256=sha)
+    try:
+        # A new procedure is published only if nobody else created it meanwhile (a concurrent
+        # ingest of another file with the same id); re-ingesting our own bytes may replace.
+        lake_path = lake.write_kinematics(data_root, task, procedure_id, aligned.table,
+                                          source_sha256=sha, exclusive=on_disk is None)
+    except FileExistsError:
+        winner = lake.stored_sha256(kin_path)
+        if winner != sha:
+            return _rejected(uri, sha, "conflict",
+                             f"{path.name}: procedure_id {procedure_id!r} was just written to "
+                             f"the lake from different bytes (sha256 {winner}); not "
+                             "overwritten", task=task, procedure_id=procedure_id)
+        lake_path = kin_path
     status = rec.status if rec.status in ("ok", "salvaged") else "ok"
     proc = _procedure_row(procedure_id, task, _clean_str(md.get("operator")), skill, uri, sha,
                           aligned, status)

@@ -132,3 +132,18 @@ def test_atomic_write_interrupt_also_cleans_up(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         lake.atomic_write_table(pa.table({"a": [1]}), tmp_path / "f.parquet")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_exclusive_write_refuses_existing_file(tmp_path):
+    lake.write_kinematics(tmp_path, "t", "p", small_table(5), source_sha256="1" * 64,
+                          exclusive=True)
+    target = lake.kinematics_path(tmp_path, "t", "p")
+    before = target.read_bytes()
+    with pytest.raises(FileExistsError):
+        lake.write_kinematics(tmp_path, "t", "p", small_table(7), source_sha256="2" * 64,
+                              exclusive=True)
+    assert target.read_bytes() == before
+    assert sorted(p.name for p in target.parent.iterdir()) == [KINEMATICS_FILE]
+    # the non-exclusive write replaces
+    lake.write_kinematics(tmp_path, "t", "p", small_table(7), source_sha256="2" * 64)
+    assert lake.stored_sha256(target) == "2" * 64

@@ -294,3 +294,37 @@ def test_truncated_is_salvaged_and_garbage_rejected(tmp_path):
     assert got["junk.mcap"].status == "rejected"
     assert got["junk.mcap"].reason == "not_mcap"
     assert got["empty.mcap"].reason == "empty"
+
+
+def test_concurrent_same_id_different_bytes_one_wins(tmp_path, fake_reader):
+    from concurrent.futures import ThreadPoolExecutor
+
+    data = tmp_path / "data"
+    files = [write(tmp_path, f"{i}.mcap", f"procedure_id=same;task=t;operator={i}")
+             for i in range(6)]
+    with ThreadPoolExecutor(6) as ex:
+        outs = list(ex.map(lambda f: ingest_file(f, data, known_sha256s=set(),
+                                                 known_procedures={}), files))
+    ok = [o for o in outs if o.status == "ok"]
+    assert len(ok) == 1
+    assert all(o.reason == "conflict" for o in outs if o is not ok[0])
+    assert lake.stored_sha256(ok[0].lake_path) == ok[0].sha256
+
+
+def test_race_after_check_is_a_conflict_not_an_overwrite(tmp_path, fake_reader, monkeypatch):
+    data = tmp_path / "data"
+    other = ingest_file(write(tmp_path, "a.mcap", "procedure_id=p;task=t"), data,
+                        known_sha256s=set(), known_procedures={})
+    before = other.lake_path.read_bytes()
+    real = lake.stored_sha256
+    calls = []
+
+    def stale_then_real(path):  # the pre-write check runs before the other writer finished
+        calls.append(path)
+        return None if len(calls) == 1 else real(path)
+
+    monkeypatch.setattr(lake, "stored_sha256", stale_then_real)
+    out = ingest_file(write(tmp_path, "b.mcap", "procedure_id=p;task=t;operator=X"), data,
+                      known_sha256s=set(), known_procedures={})
+    assert out.reason == "conflict" and other.sha256 in out.message
+    assert other.lake_path.read_bytes() == before
