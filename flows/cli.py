@@ -271,10 +271,16 @@ def cmd_import_jigsaws(args: argparse.Namespace) -> int:
     src = Path(args.jigsaws_dir)
     if not src.is_dir():
         raise CliError(f"JIGSAWS_DIR {src} is not a folder")
-    result = import_jigsaws(src, Path(args.out_dir))
-    written = result if isinstance(result, list | tuple) else getattr(result, "written", result)
-    count = len(written) if hasattr(written, "__len__") else written
-    print(f"wrote {count} recordings under {args.out_dir}")
+    try:
+        result = import_jigsaws(src, Path(args.out_dir))
+    except FileNotFoundError as exc:
+        raise CliError(str(exc)) from exc
+    for trial, reason in result.skipped:
+        print(f"skipped {trial}: {reason}", file=sys.stderr)
+    for note in result.notes:
+        print(f"note: {note}", file=sys.stderr)
+    print(f"wrote {len(result.written)} recordings under {args.out_dir}"
+          + (f" ({len(result.skipped)} trials skipped)" if result.skipped else ""))
     return EXIT_OK
 
 

@@ -51,9 +51,9 @@ def write_demo_recordings(
     seed: int = 0,
     bad_files: bool = True,
 ) -> list[Path]:
-    """Write ``n_per_task`` simulated recordings per task under ``out_dir/<task>/`` (plus, with
-    ``bad_files``, a truncated file, a non-MCAP file and a byte-identical copy under
-    ``out_dir/misc/``) and ``out_dir/truth.json``. Returns the ``.mcap`` paths written."""
+    """Write ``n_per_task`` simulated recordings per task under ``out_dir/<task>/`` and
+    ``out_dir/truth.json``; with ``bad_files`` also a truncated and a non-MCAP file under
+    ``out_dir/misc/`` and a byte-identical copy beside its original. Returns the paths."""
     if n_per_task < 1:
         raise ValueError(f"n_per_task must be >= 1, got {n_per_task}")
     out = Path(out_dir)
@@ -96,8 +96,9 @@ def _write_bad_files(out: Path, tasks: tuple[str, ...], seed: int) -> list[Path]
     truncated.write_bytes(data[: int(len(data) * 0.6)])
     not_mcap = misc / "notes_not_a_recording.mcap"
     not_mcap.write_text("operator notes, saved with the wrong extension\n")
+    # Beside its original and sorting after it, so the original is the one ingested.
     first = next(iter(sorted((out / tasks[0]).glob("*.mcap"))))
-    copy = misc / f"copy_of_{first.name}"
+    copy = first.with_name(f"{first.stem}_copy.mcap")
     shutil.copyfile(first, copy)
     return [truncated, not_mcap, copy]
 

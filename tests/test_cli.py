@@ -1,0 +1,122 @@
+"""tsc-pipeline command line: argument handling, errors, serve, query, the command table.
+The end-to-end `run`/`demo` paths are in test_flows.py / test_faults.py / test_demo_accuracy.py."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from flows import cli
+
+
+def test_subcommands_of_the_contract_are_registered():
+    for name in ("run", "demo", "query", "serve", "import-jigsaws"):
+        assert name in cli.COMMANDS
+    parser = cli.build_parser()
+    args = parser.parse_args(["run", "a", "b", "--data", "d", "--task", "suturing", "--rho",
+                              "0.7", "--delta", "2", "--ingest-only", "--runner", "dask",
+                              "--dask-address", "tcp://h:1", "--rate-hz", "20"])
+    assert args.paths == ["a", "b"] and args.data == "d" and args.task == "suturing"
+    assert (args.rho, args.delta, args.ingest_only) == (0.7, 2.0, True)
+    assert (args.runner, args.dask_address, args.rate_hz) == ("dask", "tcp://h:1", 20.0)
+    q = parser.parse_args(["query", "SELECT 1", "--format", "json"])
+    assert q.sql == "SELECT 1" and q.format == "json"
+
+
+def test_register_adds_a_command(capsys):
+    def add(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--n", type=int, default=1)
+
+    def run(args: argparse.Namespace) -> int:
+        print(f"hello {args.n}")
+        return 0
+
+    cli.register(cli.Command("hello-test", "say hello", add, run))
+    try:
+        assert cli.main(["hello-test", "--n", "3"]) == 0
+        assert capsys.readouterr().out.strip() == "hello 3"
+    finally:
+        del cli.COMMANDS["hello-test"]
+
+
+def test_broken_plugin_does_not_break_other_commands(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(cli.PLUGINS, "nope", "no_such_module_xyz:command")
+    assert cli.main(["query", "SELECT 1", "--data", str(tmp_path)]) == cli.EXIT_RUN_FAILED
+    err = capsys.readouterr().err
+    assert "no warehouse at" in err  # the query's own error, not an import crash
+
+
+def test_run_missing_path_fails_naming_it(tmp_path, capsys):
+    missing = tmp_path / "nowhere"
+    assert cli.main(["run", str(missing), "--data", str(tmp_path / "d")]) == cli.EXIT_RUN_FAILED
+    assert f"no such file or folder: {missing}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--dask-address", "tcp://x:1"], "--dask-address needs --runner dask"),
+        (["--rho", "1.5"], "--rho must be in (0, 1]"),
+        (["--delta", "-1"], "--delta must be >= 0"),
+        (["--rate-hz", "0"], "--rate-hz must be > 0"),
+    ],
+)
+def test_run_rejects_bad_options(tmp_path, capsys, extra, message):
+    code = cli.main(["run", str(tmp_path), "--data", str(tmp_path / "d"), *extra])
+    assert code == cli.EXIT_RUN_FAILED
+    assert message in capsys.readouterr().err
+
+
+def test_serve_without_api_url_explains_and_fails(monkeypatch, tmp_path, capsys):
+    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+    code = cli.main(["serve", "--cron", "0 3 * * *", str(tmp_path), "--data", str(tmp_path)])
+    assert code != 0
+    err = capsys.readouterr().err
+    assert "prefect server start" in err and "PREFECT_API_URL" in err
+    assert "0 3 * * * " in err and "tsc-pipeline run" in err  # the system-cron alternative
+
+
+def test_query_without_warehouse_names_it(tmp_path, capsys):
+    assert cli.main(["query", "SELECT 1", "--data", str(tmp_path)]) == cli.EXIT_RUN_FAILED
+    assert f"no warehouse at {tmp_path.resolve()}" in capsys.readouterr().err
+
+
+def test_query_formats_and_bad_sql(tmp_path, capsys):
+    import warehouse
+
+    with warehouse.writer(tmp_path):
+        pass  # creates the schema
+    assert cli.main(["query", "SELECT 1 AS a, 'x' AS b", "--data", str(tmp_path),
+                     "--format", "json"]) == 0
+    assert json.loads(capsys.readouterr().out) == [{"a": 1, "b": "x"}]
+    assert cli.main(["query", "SELECT count(*) AS n FROM procedures", "--data", str(tmp_path),
+                     "--format", "csv"]) == 0
+    assert capsys.readouterr().out.split() == ["n", "0"]
+    assert cli.main(["query", "SELECT * FROM no_such_table", "--data", str(tmp_path)]) == 2
+    assert "no_such_table" in capsys.readouterr().err
+    # read-only: writes are refused
+    assert cli.main(["query", "DELETE FROM procedures", "--data", str(tmp_path)]) == 2
+
+
+def test_default_data_root_from_env(monkeypatch):
+    monkeypatch.setenv("TSC_DATA", "/some/where")
+    assert cli.default_data_root() == "/some/where"
+    monkeypatch.delenv("TSC_DATA")
+    assert cli.default_data_root() == "data"
+
+
+def test_python_dash_m_entry_point(tmp_path):
+    env = dict(os.environ, PYTHONPATH=os.getcwd())
+    out = subprocess.run([sys.executable, "-m", "flows.cli", "--help"], capture_output=True,
+                         text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    for name in ("run", "demo", "query", "serve", "import-jigsaws"):
+        assert name in out.stdout
+    bad = subprocess.run([sys.executable, "-m", "flows.cli", "query", "SELECT 1", "--data",
+                          str(tmp_path)], capture_output=True, text=True, env=env, timeout=120)
+    assert bad.returncode == 2 and "no warehouse" in bad.stderr
