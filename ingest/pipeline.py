@@ -116,6 +116,9 @@ def ingest_file(
         rec = _read(path, require_task=task_override is None)
         aligned = align_recording(rec, rate_hz=rate_hz)
     except RecordingRejected as exc:
+        if isinstance(exc.__cause__, OSError):
+            # The reader wraps I/O failures; an I/O error is transient: the flow retries.
+            raise exc.__cause__ from exc
         return _rejected(uri, sha, exc.reason, exc.message)
     except OSError:
         raise

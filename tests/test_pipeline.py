@@ -50,6 +50,11 @@ def fake_reader(monkeypatch):
             raise RuntimeError(text[6:])
         if text.startswith("OSERROR"):
             raise OSError("stale NFS handle")
+        if text.startswith("WRAPPED"):
+            try:
+                raise OSError("input/output error")
+            except OSError as e:
+                raise RecordingRejected(str(path), "unreadable", f"read failed: {e}") from e
         if text == "":
             raise RecordingRejected(str(path), "empty", "the file is empty")
         md = dict(kv.split("=", 1) for kv in text.split(";") if kv)
@@ -133,6 +138,9 @@ def test_reader_rejection_and_unexpected_exception(tmp_path, fake_reader):
 def test_oserror_while_reading_propagates(tmp_path, fake_reader):
     with pytest.raises(OSError, match="stale NFS"):
         ingest_file(write(tmp_path, "x.mcap", "OSERROR"), tmp_path, known_sha256s=set(),
+                    known_procedures={})
+    with pytest.raises(OSError, match="input/output error"):
+        ingest_file(write(tmp_path, "y.mcap", "WRAPPED"), tmp_path, known_sha256s=set(),
                     known_procedures={})
     with pytest.raises(FileNotFoundError):
         ingest_file(tmp_path / "missing.mcap", tmp_path, known_sha256s=set(),
