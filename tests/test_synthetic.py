@@ -54,9 +54,10 @@ def test_switched_system_regimes_follow_their_dynamics_without_noise() -> None:
     data = switched_linear_system(3, noise=0.0, seed=2, process_noise=0.0)
     for x, y in zip(data.demos, data.labels, strict=True):
         r0 = x[y == 0]
-        # Regime 0 rotates about the origin (radius slowly contracting, angle decreasing).
-        radii = np.linalg.norm(r0, axis=1)
-        assert np.all(np.diff(radii) < 0) and radii[0] > 0.8
+        # Regime 0 rotates about (0, -1.5): constant radius, x_0 increasing (clockwise).
+        radii = np.linalg.norm(r0 - [0.0, -1.5], axis=1)
+        np.testing.assert_allclose(radii, radii[0], rtol=1e-9)
+        assert np.all(np.diff(r0[:, 0]) > 0)
         # Regime 1 is a constant-velocity drift: equal successive steps.
         steps = np.diff(x[y == 1], axis=0)
         np.testing.assert_allclose(steps, np.broadcast_to(steps[0], steps.shape), atol=1e-12)
@@ -83,7 +84,8 @@ def test_spurious_regimes_and_loops_are_marked() -> None:
         assert 0 <= start < end <= len(y)
         assert len(np.unique(y[start:end])) == 1
         # After a loop the state returns close to the regime's start.
-        assert np.linalg.norm(x[end] - x[start]) < 0.05
+        if not (sp[start] or sp[end]):
+            assert np.linalg.norm(x[end] - x[start]) < 0.05
     # Loops make demos longer than the loop-free ones on average.
     assert np.mean([len(v) for v in data.demos]) > np.mean([len(v) for v in n_base.demos])
 

@@ -87,16 +87,17 @@ def switched_linear_system(
     """Demonstrations of a noisy 2-regime switched linear system (paper section 5.1).
 
     ``x(t+1) = A_i x(t) + b_i + W(t)`` in the plane (the offset ``b_i`` is the homogeneous-
-    coordinate part of a linear system). Regime 0 is a stable rotation about the origin that
-    carries the state from about ``(-1, 0)`` over the top of the unit circle; the switch to
-    regime 1 happens when the state's angle crosses a noisy threshold (so it is state
-    dependent and its time varies across demos, as in the paper's ``S(x + Q)``). Regime 1 is a
-    constant-velocity drift (``A = I``) away down and to the right. ``length`` is the nominal
-    number of frames (about half in each regime).
+    coordinate part of a linear system). Regime 0 is a rotation about ``(0, -1.5)`` that carries
+    the state along a gentle arc from about ``(-1, 0)`` to ``(1, 0)``; the switch to regime 1
+    happens when ``x_0`` crosses a noisy threshold near 1 (so it is state dependent and its
+    frame varies across demos, as in the paper's ``S(x + Q)``). Regime 1 is a constant-velocity
+    drift (``A = I``) down and to the left, turning the path by about 120 degrees. Both regimes
+    move about 0.04 per frame; ``length`` is the nominal number of frames (about half in each
+    regime).
 
     Corruptions, each applied to a demo with the given probability:
 
-    * ``noise``: std of i.i.d. Gaussian observation noise (the circle has radius 1).
+    * ``noise``: std of i.i.d. Gaussian observation noise (the path spans about 2 x 2).
     * ``spurious_rate``: a stretch of 10-25 % of one regime is replaced by a random
       transition matrix (random rotation-scaling and drift); labels keep the replaced regime.
     * ``loop_rate``: part-way through one regime the state returns to that regime's start and
@@ -114,17 +115,17 @@ def switched_linear_system(
     # Observation noise has its own stream so that the clean trajectories do not depend on it.
     rng, rng_obs = np.random.default_rng(seed).spawn(2)
     half = length // 2
-    theta_switch = 0.0  # regime 0 ends near angle 0, i.e. around (1, 0)
-    omega = -np.pi / half  # clockwise from angle pi to angle 0 in about `half` frames
-    a_rot = 0.995 * _rot2(omega)
+    centre = np.array([0.0, -1.5])
+    arc = 2 * np.arctan2(1.0, 1.5)  # the angle the arc from (-1, 0) to (1, 0) subtends
+    a_rot = _rot2(-arc / half)  # clockwise, the arc in about `half` frames
+    b_rot = centre - a_rot @ centre
     a_drift = np.eye(2)
+    speed = np.hypot(1.0, 1.5) * arc / half
     out = SwitchedSystemData([], [], [], [], [])
     for _ in range(n_demos):
-        radius = 1.0 + rng.normal(0.0, 0.05)
-        angle0 = np.pi + rng.normal(0.0, 0.1)
-        x0 = radius * np.array([np.cos(angle0), np.sin(angle0)])
-        threshold = theta_switch + rng.normal(0.0, 0.1)
-        velocity = np.array([0.5, -1.0]) / np.sqrt(1.25) * (np.pi / half) * radius
+        x0 = np.array([-1.0, 0.0]) + rng.normal(0.0, 0.05, 2)
+        threshold = 1.0 + rng.normal(0.0, 0.08)
+        velocity = np.array([-0.5, -1.0]) / np.sqrt(1.25) * speed * (1 + rng.normal(0, 0.05))
         n1 = length - half + int(rng.integers(-3, 4))
         spur_regime = int(rng.integers(0, 2)) if rng.random() < spurious_rate else -1
         loop_regime = int(rng.integers(0, 2)) if rng.random() < loop_rate else -1
@@ -139,27 +140,31 @@ def switched_linear_system(
             spur_len = int(round(rng.uniform(0.10, 0.25) * half))
             spur_at = int(rng.integers(int(0.2 * half), int(0.6 * half)))
             # A random transition matrix acting about the state where the stretch starts
-            # (so the state makes a local excursion rather than jumping across the plane).
+            # (a local excursion). It replaces the observations only: the regime's own state
+            # keeps evolving underneath, so the demo resumes where it would have been.
             a_sp = rng.uniform(0.9, 1.05) * _rot2(rng.uniform(-0.3, 0.3))
             b_sp = rng.normal(0.0, 1.0, 2)
-            b_sp *= 1.5 * (np.pi / half) / max(float(np.linalg.norm(b_sp)), 1e-9)
-            x_sp = np.zeros(2)
+            b_sp *= 1.5 * speed / max(float(np.linalg.norm(b_sp)), 1e-9)
+            y = y_origin = x
             loop_at = int(rng.integers(int(0.3 * half), int(0.7 * half)))
             looped = False
             k = 0  # frames of this regime since its (latest) start
             k_all = 0  # frames of this regime in all, loops included
             while True:
                 in_spur = regime == spur_regime and spur_at <= k_all < spur_at + spur_len
-                states.append(x.copy())
+                if in_spur and k_all == spur_at:
+                    y, y_origin = x.copy(), x.copy()
+                states.append((y if in_spur else x).copy())
                 labels.append(regime)
                 spur.append(bool(in_spur))
                 k += 1
                 k_all += 1
+                if in_spur:
+                    y = y_origin + a_sp @ (y - y_origin) + b_sp + rng.normal(0, process_noise, 2)
                 if regime == 0:
-                    ang = float(np.arctan2(x[1], x[0]))
-                    # State-dependent switch: the angle crosses the noisy threshold (the
-                    # cap only guards against a spurious stretch that never gets there).
-                    if (k > 5 and -np.pi / 2 < ang <= threshold) or k > 3 * half:
+                    # State-dependent switch: x_0 crosses the noisy threshold (the cap only
+                    # guards against termination).
+                    if (k > 5 and x[0] >= threshold) or k > 3 * half:
                         break
                 elif k >= n1:
                     break
@@ -170,12 +175,8 @@ def switched_linear_system(
                     x = start_state + rng.normal(0.0, process_noise, 2)
                     continue
                 w = rng.normal(0.0, process_noise, 2)
-                if in_spur:
-                    if k_all - 1 == spur_at:
-                        x_sp = x.copy()
-                    x = x_sp + a_sp @ (x - x_sp) + b_sp + w
-                elif regime == 0:
-                    x = a_rot @ x + w
+                if regime == 0:
+                    x = a_rot @ x + b_rot + w
                 else:
                     x = a_drift @ x + velocity + w
             if regime == 0:
