@@ -16,9 +16,11 @@ Choices worth knowing:
 * Frames before an arm topic's first sample are filled *backward* with that first sample
   (rather than null) so that features never see holes; the amount filled is reported in
   ``AlignedProcedure.notes``. Topics absent from the recording stay all-null.
-* Duplicate timestamps keep the *last* sample written for that time (a re-sent message
-  supersedes the earlier one); the sort is stable so the order within equal times is the
-  file order.
+* Counters, summed over topics: ``n_dropped_nonfinite`` samples with a NaN/inf field (or a
+  zero quaternion), ``n_out_of_order`` neighbouring pairs (in file order) whose log time goes
+  backwards, ``n_duplicate_timestamps`` samples removed because another sample of the same
+  topic has the same log time. Duplicates keep the *last* sample written for that time (a
+  re-sent message supersedes the earlier one); the sort is stable, so "last" is file order.
 * Quaternions are normalised and made sign-continuous (``q`` and ``-q`` are the same rotation;
   flipping keeps ``dot(q_t, q_{t-1}) >= 0`` so orientation features do not jump).
 * Without ``measured_cv`` the velocities are derived on the common clock: central finite
