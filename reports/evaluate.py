@@ -5,12 +5,14 @@ model is fitted: they never feed the model. Measured, as in the paper's Table 1 
 
 - the number of annotated surgeme segments per procedure (mean ± sd), and the number after the
   paper's compaction/pruning of surgemes ("segments + C/P": gestures present in fewer than
-  ``rho`` of the procedures are merged into the preceding gesture, then consecutive repeats of a
-  gesture are collapsed), beside the number of TSC clusters;
-- **TSC-Surgeme**: fraction of a procedure's TSC clusters whose time window holds exactly one
+  ``rho`` of the procedures are merged into the preceding gesture, then immediately repeated
+  gesture patterns, retries, are kept once), beside the number of TSC clusters;
+- **TSC-Surgeme**: fraction of a procedure's TSC clusters whose extent holds exactly one
   surgeme switch; **Surgeme-TSC**: fraction of surgeme switches inside exactly one TSC cluster
-  window (``tsc.metrics.surgeme_agreement``, on the compacted/pruned switches), averaged over
-  procedures;
+  (on the compacted/pruned switches), averaged over procedures. A cluster's extent in a
+  procedure is its kept transitions there ± the tolerance (:func:`local_surgeme_agreement`);
+  the variant on the clusters' global time windows (``tsc.metrics.surgeme_agreement``) is
+  reported beside it;
 - boundary precision/recall/F1 of the kept transitions against the annotated gesture switches
   with a ± tolerance (seconds), NMI (geometric) and segmental edit score of the per-frame
   labels (TSC label of a frame = the cluster of the transition that opened its segment).
@@ -76,6 +78,9 @@ class Evaluation:
     compacted_segments_sd: float
     n_tsc_clusters: int
     tsc_segments_mean: float
+    # The same two fractions with the clusters' global time windows (time_lo_s..time_hi_s).
+    window_tsc_surgeme: float = float("nan")
+    window_surgeme_tsc: float = float("nan")
 
     def row(self) -> dict[str, Any]:
         """The ``evaluations`` row (``evaluated_at`` left to the warehouse)."""
@@ -104,10 +109,37 @@ def _runs(labels: np.ndarray) -> list[tuple[str, int, int]]:
     return [(labels[s], int(s), int(e)) for s, e in zip(starts, ends, strict=True)]
 
 
+def _collapse_repeats(
+    runs: list[tuple[str, int, int]], max_block: int = 2
+) -> list[tuple[str, int, int]]:
+    """Drop immediately repeated blocks of up to ``max_block`` runs (``A B A B -> A B``, a
+    retried motion), the repetition's frames going to the last run of the first copy: as TSC's
+    loop compaction, the first attempt's switches are kept and the ones inside the loop
+    disappear. Longer blocks are the task's own repetition (four throws), not a retry."""
+    out: list[tuple[str, int, int]] = []
+    for run in runs:
+        out.append(run)
+        changed = True
+        while changed:
+            changed = False
+            for k in range(1, min(max_block, len(out) // 2) + 1):
+                if [g for g, _, _ in out[-2 * k:-k]] == [g for g, _, _ in out[-k:]]:
+                    end = out[-1][2]
+                    del out[-k:]
+                    g, s, _ = out[-1]
+                    out[-1] = (g, s, end)
+                    changed = True
+                    break
+    return out
+
+
 def compact_surgemes(labels: Sequence[np.ndarray], rho: float) -> list[np.ndarray]:
-    """The paper's surgeme compaction/pruning: a gesture used in fewer than ``rho`` of the
-    procedures is merged into the preceding run (the next one at the start); runs of one
-    gesture are then collapsed (consecutive appearances kept once)."""
+    """The paper's surgeme compaction/pruning (section 5.6), per procedure.
+
+    Pruning: a gesture used in fewer than ``rho`` of the procedures is merged into the
+    preceding run (the next one at the start). Compaction: consecutive appearances of a
+    gesture pattern are kept once (``G2 G3 G2 G3 -> G2 G3``, see :func:`_collapse_repeats`).
+    """
     n = len(labels)
     used: dict[str, int] = {}
     for lab in labels:
@@ -116,18 +148,20 @@ def compact_surgemes(labels: Sequence[np.ndarray], rho: float) -> list[np.ndarra
     common = {g for g, k in used.items() if k >= rho * n}
     out = []
     for lab in labels:
-        new = lab.copy()
         runs = _runs(lab)
         keep = [g in common for g, _, _ in runs]
         if not any(keep):  # nothing common: the procedure is one segment
             out.append(np.full(lab.size, runs[0][0] if runs else "", dtype=object))
             continue
-        first_kept = next(r for r, k in zip(runs, keep, strict=True) if k)[0]
-        prev = first_kept
+        pruned = lab.copy()
+        prev = next(r for r, k in zip(runs, keep, strict=True) if k)[0]
         for (g, s, e), k in zip(runs, keep, strict=True):
             if k:
                 prev = g
-            new[s:e] = prev
+            pruned[s:e] = prev
+        new = pruned.copy()
+        for g, s, e in _collapse_repeats(_runs(pruned)):
+            new[s:e] = g
         out.append(new)
     return out
 
@@ -141,6 +175,46 @@ def _mean_sd(values: Sequence[float]) -> tuple[float, float]:
     if a.size == 0:
         return float("nan"), float("nan")
     return float(a.mean()), float(a.std(ddof=1)) if a.size > 1 else 0.0
+
+
+def local_surgeme_agreement(
+    kept: Sequence[tuple[np.ndarray, Sequence[int]]],
+    gesture_switches: Sequence[np.ndarray],
+    tolerance_s: float,
+) -> metrics.SurgemeAgreement:
+    """TSC-Surgeme / Surgeme-TSC with each cluster's extent taken *in each procedure*: the
+    times of its kept transitions there, ± ``tolerance_s``.
+
+    ``kept[i]`` = (kept transition times, their cluster ids) of procedure ``i``. Per procedure,
+    TSC-Surgeme = fraction of its clusters whose extent holds exactly one gesture switch,
+    Surgeme-TSC = fraction of its switches inside exactly one cluster's extent; both averaged
+    over the procedures where they are defined (as ``tsc.metrics.surgeme_agreement``).
+
+    Why not the clusters' ``time_lo_s``/``time_hi_s``: the estimator computes them on
+    loop-compacted time, so after a loop they no longer line up with the recording's clock,
+    and a cluster gathering transitions from different throws spans most of the procedure.
+    """
+    if len(kept) != len(gesture_switches):
+        raise EvaluationError(f"{len(kept)} procedures of transitions but "
+                              f"{len(gesture_switches)} of gesture switches")
+    ts_scores: list[float] = []
+    st_scores: list[float] = []
+    for (times, clusters), sw in zip(kept, gesture_switches, strict=True):
+        times = np.asarray(times, dtype=float)
+        sw = np.asarray(sw, dtype=float)
+        ids = sorted(set(int(c) for c in clusters))
+        if not ids:
+            if sw.size:
+                st_scores.append(0.0)
+            continue
+        cl = np.asarray(clusters, dtype=int)
+        near = np.abs(times[:, None] - sw[None, :]) <= tolerance_s  # (transitions, switches)
+        inside = np.array([near[cl == c].any(axis=0) for c in ids]).reshape(len(ids), sw.size)
+        ts_scores.append(float(np.mean(inside.sum(axis=1) == 1)))
+        if sw.size:
+            st_scores.append(float(np.mean(inside.sum(axis=0) == 1)))
+    return metrics.SurgemeAgreement(float(np.mean(ts_scores)) if ts_scores else 0.0,
+                                    float(np.mean(st_scores)) if st_scores else 0.0)
 
 
 def evaluate_labels(
@@ -172,7 +246,10 @@ def evaluate_labels(
                                                                           strict=True)]
     cp_switch_s = [metrics.switch_times(c, p.times_s) for c, p in zip(compacted, used,
                                                                         strict=True)]
-    agreement = metrics.surgeme_agreement(
+    agreement = local_surgeme_agreement(
+        [(p.kept_times_s, p.kept_clusters) for p in used], cp_switch_s, tolerance_s
+    )
+    windowed = metrics.surgeme_agreement(
         cluster_windows, cp_switch_s, [sorted(set(p.kept_clusters)) for p in used]
     )
     bounds = metrics.boundary_scores(true_switch_s, [p.kept_times_s for p in used], tolerance_s)
@@ -193,6 +270,7 @@ def evaluate_labels(
         annotated_segments_mean=ann_mean, annotated_segments_sd=ann_sd,
         compacted_segments_mean=cp_mean, compacted_segments_sd=cp_sd,
         n_tsc_clusters=int(n_tsc_clusters), tsc_segments_mean=tsc_mean,
+        window_tsc_surgeme=windowed.tsc_surgeme, window_surgeme_tsc=windowed.surgeme_tsc,
     )
 
 
@@ -283,9 +361,12 @@ def format_evaluation(ev: Evaluation) -> str:
             f"recall {ev.boundary_recall:.2f}, F1 {ev.boundary_f1:.2f}; NMI {ev.nmi:.2f}; "
             f"edit score {ev.edit_score:.2f}; TSC segments per procedure "
             f"{ev.tsc_segments_mean:.1f}")
+    windows = (f"TSC-Surgeme / Surgeme-TSC above: each cluster's extent = its transitions in "
+               f"each procedure ±{ev.boundary_tolerance_s:g} s; with the clusters' global time "
+               f"windows instead: {_pct(ev.window_tsc_surgeme)} / {_pct(ev.window_surgeme_tsc)} %")
     return "\n".join([
         f"model {ev.model_id}: {ev.n_procedures} annotated procedures",
-        head, row, tail,
+        head, row, tail, windows,
         "paper (JIGSAWS): needle passing 19.3 ± 3.2 | 14.4 ± 2.57 | 11 | 83 | 74; "
         "suturing 20.3 ± 3.5 | 15.9 ± 3.11 | 13 | 73 | 66",
     ])

@@ -29,7 +29,8 @@ from mcap.writer import CompressionType, Writer
 
 from reports.colors import cluster_rgba
 from schemas import foxglove as fg
-from schemas.topics import JSON_ENCODING, JSONSCHEMA_ENCODING, MEASURED_CP
+from schemas.lake import FRAME
+from schemas.topics import JSON_ENCODING, JSONSCHEMA_ENCODING, MEASURED_CP, PATIENT_ARMS, arm_column
 
 DEFAULT_FRAME_ID = "world"
 DEFAULT_SPHERE_DIAMETER_M = 0.006  # a few mm: visible next to a tool tip, not hiding it
@@ -349,3 +350,83 @@ def _copy_with_added(
         raise ExportError(f"{src}: not a readable MCAP file ({'; '.join(note) or 'no header'})")
     emit_added_until(writer, None)
     writer.finish()
+
+
+# --- from the warehouse and the lake --------------------------------------------------------
+
+
+def positions_at_frames(
+    kinematics, frames: Sequence[int], arms: Sequence[str] = PATIENT_ARMS
+) -> list[dict[str, tuple[float, float, float]]]:
+    """Per requested lake frame, ``{arm: (x, y, z)}`` of the arms with a finite position there
+    (``kinematics`` is a lake kinematics table; unknown frames give ``{}``)."""
+    import numpy as np
+
+    lake_frames = kinematics.column(FRAME).to_numpy()
+    order = np.argsort(lake_frames, kind="stable")
+    sorted_frames = lake_frames[order]
+    cols = {}
+    for arm in arms:
+        names = [arm_column(arm, s) for s in ("x", "y", "z")]
+        if all(n in kinematics.column_names for n in names):
+            cols[arm] = np.stack([kinematics.column(n).to_numpy(zero_copy_only=False)
+                                  .astype(float) for n in names], axis=1)
+    out: list[dict[str, tuple[float, float, float]]] = []
+    for f in frames:
+        k = int(np.searchsorted(sorted_frames, int(f)))
+        pos: dict[str, tuple[float, float, float]] = {}
+        if k < len(sorted_frames) and sorted_frames[k] == int(f):
+            row = order[k]
+            for arm, xyz in cols.items():
+                p = xyz[row]
+                if np.all(np.isfinite(p)):
+                    pos[arm] = (float(p[0]), float(p[1]), float(p[2]))
+        out.append(pos)
+    return out
+
+
+def export_procedure(
+    procedure_id: str,
+    out: str | os.PathLike[str],
+    data_root: str | os.PathLike[str],
+    *,
+    lifetime_s: float = 0.0,
+    wait_s: float = 30.0,
+) -> ExportSummary:
+    """Export ``procedure_id``'s original recording with its current segmentation added."""
+    import warehouse
+    from ingest import lake
+    from warehouse import reads
+
+    with warehouse.reader(data_root, wait_s=wait_s) as con:
+        proc = reads.procedure_row(con, procedure_id)
+        if proc is None:
+            raise ExportError(f"procedure {procedure_id!r} is not in the warehouse of "
+                              f"{data_root}")
+        task = str(proc["task"])
+        model = warehouse.current_model(con, task)
+        if model is None:
+            raise ExportError(f"procedure {procedure_id!r}: task {task!r} has no current model")
+        model_id = str(model["model_id"])
+        segs = reads.model_segments(con, model_id, procedure_id)
+        trans = reads.model_transitions(con, model_id, procedure_id)
+    if not segs:
+        raise ExportError(
+            f"procedure {procedure_id!r} has no segments under the current model {model_id} "
+            "(segment it first: tsc-pipeline segment FILE.mcap)")
+    if not proc.get("source_uri"):
+        raise ExportError(f"procedure {procedure_id!r}: no source_uri recorded")
+    kept = [t for t in trans if t["status"] == "kept"]
+    try:
+        kin = lake.read_kinematics(data_root, task, procedure_id)
+        positions = positions_at_frames(kin, [int(t["frame"]) for t in kept])
+    except FileNotFoundError:
+        positions = [{} for _ in kept]  # segments still exported; no markers without poses
+    marks = [TransitionMark(int(t["t_ns"]), t["cluster_id"], frame=int(t["frame"]),
+                            t_s=float(t["t_s"]), status="kept", positions=p)
+             for t, p in zip(kept, positions, strict=True)]
+    seg_marks = [SegmentMark(int(s["segment_index"]), int(s["start_ns"]), int(s["end_ns"]),
+                             s["start_cluster_id"], s["end_cluster_id"], s["duration_s"])
+                 for s in segs]
+    return write_export(proc["source_uri"], out, seg_marks, marks, model_id=model_id,
+                        lifetime_s=lifetime_s)

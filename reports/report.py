@@ -34,7 +34,8 @@ from ingest.features import FEATURE_ARMS, TaskStandardizer
 from reports import evaluate as ev_mod
 from reports import plots
 from reports.colors import cluster_hex
-from schemas.lake import FRAME, GESTURE_COLUMN, T_NS
+from reports.export import positions_at_frames
+from schemas.lake import GESTURE_COLUMN, T_NS
 from schemas.topics import SKILL_LEVELS, arm_column
 from tsc.types import KEPT
 from warehouse import reads
@@ -174,22 +175,13 @@ def gather(data_root: str | os.PathLike[str], task: str, *, wait_s: float = 30.0
         except FileNotFoundError as exc:
             notes.append(str(exc))
             continue
-        frames = kin.column(FRAME).to_numpy()
-        order = np.argsort(frames)
         t_s = (kin.column(T_NS).to_numpy() - int(p["start_ns"])) / 1e9
         g = kin.column(GESTURE_COLUMN).to_pylist()
         gestures[pid] = _gesture_runs(t_s, g, (int(p["end_ns"]) - int(p["start_ns"])) / 1e9)
-        cols = {arm: [kin.column(arm_column(arm, s)).to_numpy(zero_copy_only=False)
-                      for s in ("x", "y", "z")] for arm in FEATURE_ARMS}
-        for t in by_proc.get(pid, []):
-            k = np.searchsorted(frames[order], int(t["frame"]))
-            if k >= len(frames) or frames[order][k] != int(t["frame"]):
-                continue
-            row = order[k]
-            for arm, xyz in cols.items():
-                pos = tuple(float(c[row]) if c[row] is not None else float("nan") for c in xyz)
-                if all(np.isfinite(pos)):
-                    t["positions"][arm] = pos
+        mine = by_proc.get(pid, [])
+        for t, pos in zip(mine, positions_at_frames(kin, [int(t["frame"]) for t in mine],
+                                                    FEATURE_ARMS), strict=True):
+            t["positions"] = pos
     arms = [a for a in FEATURE_ARMS if any(a in t["positions"] for t in transitions)]
     source = "model"
     try:
@@ -295,8 +287,11 @@ def _evaluation_html(e: ev_mod.Evaluation) -> str:
         f"<p>Boundaries within ±{e.boundary_tolerance_s:g} s of an annotated gesture switch: "
         f"precision {e.boundary_precision:.2f}, recall {e.boundary_recall:.2f}, "
         f"F1 {e.boundary_f1:.2f}. NMI (geometric) {e.nmi:.2f}; edit score {e.edit_score:.2f}; "
-        f"TSC segments per procedure {e.tsc_segments_mean:.1f}. Annotations are used only "
-        "here, never by the model.</p>"
+        f"TSC segments per procedure {e.tsc_segments_mean:.1f}. A cluster's extent in a "
+        f"procedure is its kept transitions there ±{e.boundary_tolerance_s:g} s; with the "
+        f"clusters' global time windows instead, TSC-Surgeme {pct(e.window_tsc_surgeme)} % and "
+        f"Surgeme-TSC {pct(e.window_surgeme_tsc)} %. Annotations are used only here, never by "
+        "the model.</p>"
     )
 
 

@@ -6,7 +6,10 @@ functions but without Prefect, so the report/evaluate/segment/export tests run i
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -91,3 +94,20 @@ def build_sample_root(
         warehouse.publish_model(con, rows.model, rows.clusters, rows.transitions,
                                 rows.segments, [r["procedure_id"] for r in procs])
     return SampleRoot(root, task, model_id, train, held)
+
+
+_CACHE: dict[tuple, SampleRoot] = {}
+
+
+def sample_root_copy(dest: str | os.PathLike[str], **kwargs) -> SampleRoot:
+    """A private copy at ``dest`` of a sample root built once per process (tests share the
+    ~10 s build). Recordings stay in the cached build: ``procedures.source_uri`` points there."""
+    key = tuple(sorted(kwargs.items()))
+    if key not in _CACHE:
+        tmp = Path(tempfile.mkdtemp(prefix="tsc-sample-"))
+        atexit.register(shutil.rmtree, tmp, ignore_errors=True)
+        _CACHE[key] = build_sample_root(tmp / "data", **kwargs)
+    src = _CACHE[key]
+    dest = Path(dest)
+    shutil.copytree(src.data_root, dest, ignore=shutil.ignore_patterns(".run.lock"))
+    return SampleRoot(dest, src.task, src.model_id, list(src.recordings), list(src.held_out))
