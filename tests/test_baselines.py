@@ -1,0 +1,97 @@
+"""Baselines: the estimator's interface, and recovery of the 2-regime switch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tsc.baselines import GMMHMMSegmenter, GMMTimeSegmenter, KMeansSegmenter
+from tsc.metrics import boundary_scores, segment_scores
+from tsc.synthetic import switched_linear_system
+
+ALL = (KMeansSegmenter, GMMTimeSegmenter, GMMHMMSegmenter)
+
+
+@pytest.fixture(scope="module")
+def low_noise():
+    return switched_linear_system(8, noise=0.01, seed=3)
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_fitted_attributes_follow_the_estimator_interface(cls, low_noise) -> None:
+    m = cls(n_segments=2, random_state=0).fit(low_noise.demos)
+    assert len(m.labels_) == len(m.transitions_) == len(low_noise.demos)
+    for x, lab, tr in zip(low_noise.demos, m.labels_, m.transitions_, strict=True):
+        assert lab.shape == (x.shape[0],) and lab.dtype == np.int64
+        assert set(np.unique(lab)) <= {0, 1}
+        assert tr.dtype == np.int64 and np.all(np.diff(tr) > 0)
+        # transitions_ are exactly the frames where the label changes (first row of the new
+        # segment).
+        np.testing.assert_array_equal(tr, np.flatnonzero(lab[1:] != lab[:-1]) + 1)
+    assert m.n_segments_ == 2
+
+
+@pytest.mark.parametrize("cls", (GMMTimeSegmenter, GMMHMMSegmenter))
+def test_recovers_the_two_regime_switch_at_low_noise(cls, low_noise) -> None:
+    m = cls(n_segments=2, random_state=0).fit(low_noise.demos)
+    s = segment_scores(low_noise.labels, m.labels_)
+    assert s.f1 > 0.9, s
+    # Each demo's switch is found within 8 frames (of about 100): the Gaussians' decision
+    # boundary sits near, not exactly at, the corner of the path.
+    b = boundary_scores(low_noise.transitions, m.transitions_, tolerance=8)
+    assert b.recall >= 0.8, b
+
+
+def test_kmeans_separates_the_regimes_spatially(low_noise) -> None:
+    m = KMeansSegmenter(n_segments=2, random_state=0).fit(low_noise.demos)
+    s = segment_scores(low_noise.labels, m.labels_)
+    assert s.f1 > 0.8, s
+    # Every demo is split into exactly two runs: one switch each.
+    assert all(len(t) == 1 for t in m.transitions_)
+    # Without time or dynamics the split is spatial, well before the corner.
+    b = boundary_scores(low_noise.transitions, m.transitions_, tolerance=20)
+    assert b.f1 >= 0.8, b
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_one_segment_has_no_transitions(cls, low_noise) -> None:
+    m = cls(n_segments=1, random_state=0).fit(low_noise.demos)
+    assert all(t.size == 0 for t in m.transitions_)
+    assert segment_scores(low_noise.labels, m.labels_).recall == 1.0
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_seeded_fits_are_reproducible(cls, low_noise) -> None:
+    a = cls(n_segments=3, random_state=4).fit(low_noise.demos)
+    b = cls(n_segments=3, random_state=4).fit(low_noise.demos)
+    for la, lb in zip(a.labels_, b.labels_, strict=True):
+        np.testing.assert_array_equal(la, lb)
+
+
+def test_gmm_time_uses_times_when_given() -> None:
+    # Two demos at different rates: with times, normalised time lines them up the same way.
+    data = switched_linear_system(4, noise=0.01, seed=5)
+    times = [np.arange(len(x)) * (0.01 if i % 2 else 0.033) for i, x in enumerate(data.demos)]
+    m = GMMTimeSegmenter(2, random_state=0).fit(data.demos, times=times)
+    assert segment_scores(data.labels, m.labels_).f1 > 0.9
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_bad_input_is_rejected_clearly(cls) -> None:
+    good = [np.zeros((10, 2)), np.ones((10, 2))]
+    with pytest.raises(ValueError, match="demos is empty"):
+        cls().fit([])
+    with pytest.raises(ValueError, match="wrap it in a list"):
+        cls().fit(np.zeros((10, 2)))
+    with pytest.raises(ValueError, match="demo 1 has 3 features but demo 0 has 2"):
+        cls().fit([np.zeros((10, 2)), np.zeros((10, 3))])
+    bad = np.zeros((10, 2))
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="demo 0 contains NaN"):
+        cls().fit([bad])
+    with pytest.raises(ValueError, match="n_segments must be a positive int"):
+        cls(n_segments=0).fit(good)
+    with pytest.raises(ValueError, match="exceeds the 20 frames"):
+        cls(n_segments=21).fit(good)
+    with pytest.raises(ValueError, match="times has 1 entries but demos has 2"):
+        cls().fit(good, times=[np.arange(10)])
