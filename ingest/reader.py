@@ -315,6 +315,9 @@ class _Scanner:
             op, length = _REC_HDR.unpack(hdr)
             left = size - rd.pos
             name = _OPNAMES.get(op, f"opcode 0x{op:02x}")
+            if at == len(MAGIC) and op != OP_HEADER:
+                # the spec puts the Header first; anything else is garbage after a magic
+                scan.damage.append(f"first record is {name}, not a Header")
             if length > left:
                 scan.truncated = True
                 scan.damage.append(
@@ -657,10 +660,17 @@ class _Scanner:
         scan = self.scan
         if scan.n_undecodable:
             scan.damage.append(f"{scan.n_undecodable} contract messages undecodable, dropped")
-        if scan.expected_messages is not None and scan.damaged_chunks:
-            lost = scan.expected_messages - scan.n_read
-            if lost > 0:
-                scan.damage.append(f"{lost} messages lost in damaged chunks (per the statistics)")
+        if scan.expected_messages is None or scan.truncated:
+            return
+        lost = scan.expected_messages - scan.n_read
+        if lost and scan.damaged_chunks:
+            scan.damage.append(f"{lost} messages lost in damaged chunks (per the statistics)")
+        elif lost:
+            # e.g. a damaged opcode made a chunk look like a record to skip
+            scan.damage.append(
+                f"the file's statistics count {scan.expected_messages} messages, "
+                f"{scan.n_read} were found"
+            )
 
 
 def scan_recording(

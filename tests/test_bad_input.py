@@ -1,0 +1,362 @@
+"""Every class of bad recording (CONTRACT.md section 1, "Bad recordings"): truncated, damaged
+chunks, gigantic records, compression bombs, empty, not MCAP, no pose topic, no task; and a
+byte-flip fuzz that must never raise anything but RecordingRejected nor return damaged data as
+"ok"."""
+
+from __future__ import annotations
+
+import struct
+import tracemalloc
+import zlib
+
+import numpy as np
+import pytest
+import zstandard
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mcap.exceptions import EndOfFile
+from mcap.reader import make_reader
+from mcap.records import Chunk, Message
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import Writer
+
+from ingest import cdr
+from ingest.reader import read_recording, scan_recording
+from ingest.types import RecordingRejected
+from ingest.writer import example_streams, write_recording
+from schemas.topics import GRASP, JAW, MEASURED_CP, ROS2MSG_DEFINITIONS
+from schemas.warehouse import REJECTION_REASONS
+
+META = {"procedure_id": "p1", "task": "suturing"}
+CP1 = MEASURED_CP.topic("PSM1")
+
+
+@pytest.fixture(scope="module")
+def streams():
+    return example_streams(6.0, seed=11)
+
+
+@pytest.fixture(scope="module")
+def chunked(tmp_path_factory, streams):
+    """A file of many small zstd chunks and its clean read."""
+    p = tmp_path_factory.mktemp("bad") / "ok.mcap"
+    write_recording(p, META, streams, chunk_size=16 * 1024)
+    return p, read_recording(p)
+
+
+def chunk_layout(path):
+    """[(offset, length, n_messages)] of every chunk record, from mcap's own reader."""
+    with open(path, "rb") as f:
+        idx = make_reader(f).get_summary().chunk_indexes
+    out = []
+    data = path.read_bytes()
+    for ci in idx:
+        with open(path, "rb") as f:
+            f.seek(ci.chunk_start_offset)
+            rec = next(iter(StreamReader(f, skip_magic=True, emit_chunks=True).records))
+        assert isinstance(rec, Chunk)
+        n = sum(isinstance(r, Message) for r in breakup_chunk(rec))
+        out.append((ci.chunk_start_offset, ci.chunk_length, n))
+    assert out and len(data) > out[-1][0]
+    return out
+
+
+def reference_prefix_count(path):
+    """Messages mcap's linear StreamReader yields before the file ends (the oracle)."""
+    n = 0
+    try:
+        for rec in StreamReader(str(path)).records:
+            n += isinstance(rec, Message)
+    except (EndOfFile, struct.error):  # the library's two ways of hitting the cut
+        pass
+    return n
+
+
+def assert_prefix(rec, full):
+    for topic, ta in rec.topics.items():
+        ref = full.topics[topic]
+        k = len(ta.log_time_ns)
+        np.testing.assert_array_equal(ta.log_time_ns, ref.log_time_ns[:k])
+        for key, v in ta.values.items():
+            np.testing.assert_array_equal(v, ref.values[key][:k])
+
+
+def rejected(path, reason, **kw):
+    with pytest.raises(RecordingRejected) as ei:
+        read_recording(path, **kw)
+    assert ei.value.reason == reason, ei.value
+    assert ei.value.reason in REJECTION_REASONS
+    assert ei.value.source == str(path)
+    return ei.value
+
+
+# ------------------------------------------------------------------ truncation
+
+
+@pytest.mark.parametrize("frac", [0.2, 0.5, 0.77, 0.999])
+def test_truncated_file_keeps_everything_before_the_cut(tmp_path, chunked, frac):
+    p, full = chunked
+    data = p.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * frac)])
+    rec = read_recording(cut)
+    assert rec.status == "salvaged"
+    assert "truncated" in rec.salvage_note
+    assert 0 < rec.n_messages <= full.n_messages
+    scan = scan_recording(cut)
+    assert scan.n_read == reference_prefix_count(cut)
+    assert_prefix(rec, full)
+    assert rec.metadata == META
+
+
+def test_cut_after_the_data_section_keeps_every_message(tmp_path, chunked):
+    p, full = chunked
+    data = p.read_bytes()
+    # the footer says where the summary starts; cut there (the recorder died while closing)
+    summary_start = struct.unpack_from("<Q", data, len(data) - 8 - 20)[0]
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:summary_start])
+    rec = read_recording(cut)
+    assert rec.status == "salvaged" and "truncated" in rec.salvage_note
+    assert rec.n_messages == full.n_messages
+
+
+def test_cut_before_any_message_is_rejected(tmp_path, chunked):
+    p, _ = chunked
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(p.read_bytes()[:120])
+    e = rejected(cut, "no_messages")
+    assert "truncated" in e.message
+
+
+def test_truncated_inside_the_magic(tmp_path):
+    p = tmp_path / "m.mcap"
+    p.write_bytes(b"\x89MCA")
+    assert "magic" in rejected(p, "corrupt").message
+
+
+# ------------------------------------------------------------------ damaged chunks
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_damaged_chunk_is_skipped_and_counted(tmp_path, streams, compression):
+    p = write_recording(tmp_path / "a.mcap", META, streams, compression=compression,
+                        chunk_size=16 * 1024)
+    full = read_recording(p)
+    layout = chunk_layout(p)
+    k = len(layout) // 2
+    off, length, n_lost = layout[k]
+    data = bytearray(p.read_bytes())
+    # a few flipped bytes deep inside the chunk's data (floats, for an uncompressed chunk:
+    # only the CRC can tell)
+    for d in (length // 2, length // 2 + 37, length - 40):
+        data[off + d] ^= 0x5A
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    rec = read_recording(bad)
+    assert rec.status == "salvaged"
+    assert f"chunk #{k + 1} at byte {off}" in rec.salvage_note
+    assert f"{n_lost} messages lost" in rec.salvage_note
+    assert rec.n_messages == full.n_messages - n_lost
+    # everything outside that chunk is intact
+    scan = scan_recording(bad)
+    assert scan.damaged_chunks == 1 and scan.n_read == sum(n for *_x, n in layout) - n_lost
+
+
+def test_damaged_opcode_never_passes_silently(tmp_path, chunked):
+    p, full = chunked
+    off, _len, n = chunk_layout(p)[3]
+    data = bytearray(p.read_bytes())
+    data[off] = 0x7F  # the chunk now looks like an unknown record, which readers skip
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    rec = read_recording(bad)
+    assert rec.status == "salvaged"
+    assert "statistics count" in rec.salvage_note
+    assert rec.n_messages == full.n_messages - n
+
+
+def test_every_chunk_damaged_is_corrupt(tmp_path, streams):
+    p = write_recording(tmp_path / "a.mcap", META, streams, compression="none")
+    data = bytearray(p.read_bytes())
+    for off, length, _n in chunk_layout(p):
+        data[off + length - 20] ^= 0xFF
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    e = rejected(bad, "corrupt")
+    assert "crc mismatch" in e.message
+
+
+# ------------------------------------------------------------------ sizes
+
+
+def test_gigantic_record_length_is_not_believed(tmp_path, chunked):
+    p, full = chunked
+    layout = chunk_layout(p)
+    off = layout[2][0]
+    data = bytearray(p.read_bytes())
+    data[off + 1:off + 9] = struct.pack("<Q", 2**62)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    tracemalloc.start()
+    try:
+        rec = read_recording(bad)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 64 * 2**20
+    assert rec.status == "salvaged" and f"claims {2**62} bytes" in rec.salvage_note
+    assert rec.n_messages == layout[0][2] + layout[1][2]
+    assert_prefix(rec, full)
+
+
+def test_records_over_the_limits_are_too_large(tmp_path, chunked):
+    p, _ = chunked
+    e = rejected(p, "too_large", max_record_bytes=1024)
+    assert "over the 1024-byte limit" in e.message
+    e = rejected(p, "too_large", max_chunk_bytes=2048)
+    assert "over the 2048-byte limit" in e.message
+
+
+def _chunk_record(payload_records: bytes, usize: int, comp: str, data: bytes) -> bytes:
+    body = struct.pack("<QQQI", 0, 0, usize, zlib.crc32(payload_records))
+    body += struct.pack("<I", len(comp)) + comp.encode() + struct.pack("<Q", len(data)) + data
+    return struct.pack("<BQ", 0x06, len(body)) + body
+
+
+def test_compression_bomb_is_never_inflated(tmp_path, chunked):
+    """A chunk whose zstd frame inflates to 1 GiB while its header claims 4 KiB."""
+    p, full = chunked
+    cobj = zstandard.ZstdCompressor(level=1).compressobj(size=2**30)
+    zero = bytes(2**20)
+    bomb = b"".join(cobj.compress(zero) for _ in range(1024)) + cobj.flush()
+    assert len(bomb) < 2**20
+    data = p.read_bytes()
+    first = chunk_layout(p)[0][0]
+    rec_bytes = _chunk_record(b"", 4096, "zstd", bomb)
+    bad = tmp_path / "bomb.mcap"
+    bad.write_bytes(data[:first] + rec_bytes + data[first:])
+    tracemalloc.start()
+    try:
+        rec = read_recording(bad)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 64 * 2**20
+    assert rec.status == "salvaged"
+    assert "decompressed to 4097 bytes, header says 4096" in rec.salvage_note
+    assert rec.n_messages == full.n_messages
+
+
+# ------------------------------------------------------------------ not recordings
+
+
+def test_empty_file(tmp_path):
+    p = tmp_path / "e.mcap"
+    p.write_bytes(b"")
+    rejected(p, "empty")
+
+
+@pytest.mark.parametrize("content", [
+    b"hello, this is a text file\n",
+    b"\x89PNG\r\n\x1a\n" + bytes(99),
+    b"#ROSBAG V2.0\n" + bytes(50),
+])
+def test_not_mcap(tmp_path, content):
+    p = tmp_path / "x.mcap"
+    p.write_bytes(content)
+    assert "not an MCAP file" in rejected(p, "not_mcap").message
+
+
+def test_garbage_after_the_magic_is_corrupt(tmp_path):
+    rng = np.random.default_rng(0)
+    p = tmp_path / "g.mcap"
+    p.write_bytes(b"\x89MCAP0\r\n" + rng.integers(0, 256, 5000, dtype=np.uint8).tobytes())
+    assert "not a Header" in rejected(p, "corrupt").message
+
+
+def test_missing_file_and_directory_are_unreadable(tmp_path):
+    rejected(tmp_path / "nope.mcap", "unreadable")
+    rejected(tmp_path, "unreadable")
+
+
+# ------------------------------------------------------------------ contract violations
+
+
+def test_no_measured_cp_topic(tmp_path, streams):
+    s = {t: v for t, v in streams.items() if not t.endswith("measured_cp")}
+    p = write_recording(tmp_path / "n.mcap", META, s)
+    e = rejected(p, "no_pose_topics")
+    assert JAW.topic("PSM1") in e.message and "measured_cp" in e.message
+
+
+def test_missing_task(tmp_path, streams):
+    s = {CP1: streams[CP1], GRASP.topic("PSM1"): streams[GRASP.topic("PSM1")]}
+    p = write_recording(tmp_path / "t.mcap", {"procedure_id": "p9"}, s)
+    e = rejected(p, "missing_task")
+    assert "'procedure' metadata record has no 'task'" in e.message
+    rec = read_recording(p, require_task=False)
+    assert rec.status == "ok" and rec.metadata == {"procedure_id": "p9"}
+    q = tmp_path / "nometa.mcap"
+    with open(q, "wb") as f:
+        w = Writer(f)
+        w.start("ros2", "test")
+        w.finish()
+    rejected(q, "no_messages")
+
+
+def test_no_metadata_record_at_all(tmp_path, streams):
+    q = tmp_path / "nometa.mcap"
+    s = streams[CP1]
+    b = cdr.encode_pose_stamped(s.log_time_ns, s.values)
+    with open(q, "wb") as f:
+        w = Writer(f)
+        w.start("ros2", "test")
+        sid = w.register_schema(MEASURED_CP.ros_type, "ros2msg",
+                                ROS2MSG_DEFINITIONS[MEASURED_CP.ros_type].encode())
+        cid = w.register_channel(CP1, "cdr", sid)
+        for i, t in enumerate(s.log_time_ns.tolist()):
+            w.add_message(cid, t, b.payload(i), t)
+        w.finish()
+    assert "no 'procedure' metadata record" in rejected(q, "missing_task").message
+    assert read_recording(q, require_task=False).n_messages == len(s.log_time_ns)
+
+
+# ------------------------------------------------------------------ fuzz
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    p = tmp_path_factory.mktemp("fuzz") / "s.mcap"
+    s = example_streams(0.6, seed=2)
+    write_recording(p, META, s, chunk_size=2048)
+    return p.read_bytes(), read_recording(p)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                   HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_flipped_bytes_never_crash_or_pass_as_ok(tmp_path, small, data):
+    raw, full = small
+    buf = bytearray(raw)
+    n = data.draw(st.integers(1, 4))
+    for _ in range(n):
+        i = data.draw(st.integers(0, len(buf) - 1))
+        buf[i] ^= data.draw(st.integers(1, 255))
+    cut = data.draw(st.sampled_from([len(buf), len(buf), len(buf) // 2]))
+    p = tmp_path / "f.mcap"
+    p.write_bytes(bytes(buf[:cut]))
+    try:
+        rec = read_recording(p)
+    except RecordingRejected as e:
+        assert e.reason in REJECTION_REASONS
+        return
+    assert rec.status in ("ok", "salvaged")
+    if rec.status == "ok":
+        # unnoticed damage may only touch what no one reads (indexes, header strings);
+        # the samples are exactly the original ones
+        assert set(rec.topics) <= set(full.topics)
+        for topic, ta in rec.topics.items():
+            np.testing.assert_array_equal(ta.log_time_ns, full.topics[topic].log_time_ns)
+            for k, v in ta.values.items():
+                np.testing.assert_array_equal(v, full.topics[topic].values[k])
