@@ -36,10 +36,12 @@ def test_recovers_the_two_regime_switch_at_low_noise(cls, low_noise) -> None:
     m = cls(n_segments=2, random_state=0).fit(low_noise.demos)
     s = segment_scores(low_noise.labels, m.labels_)
     assert s.f1 > 0.9, s
-    # Each demo's switch is found within 8 frames (of about 100): the Gaussians' decision
+    # One switch per demo, near the true one (demos are ~100 frames): the Gaussians' decision
     # boundary sits near, not exactly at, the corner of the path.
-    b = boundary_scores(low_noise.transitions, m.transitions_, tolerance=8)
-    assert b.recall >= 0.8, b
+    assert all(len(t) == 1 for t in m.transitions_)
+    err = np.array([p[0] - t[0] for p, t in zip(m.transitions_, low_noise.transitions,
+                                                 strict=True)])
+    assert np.median(np.abs(err)) <= 6 and np.abs(err).max() <= 15, err
 
 
 def test_kmeans_separates_the_regimes_spatially(low_noise) -> None:
