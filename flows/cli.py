@@ -45,7 +45,12 @@ class Command:
 COMMANDS: dict[str, Command] = {}
 
 #: Lazily imported commands: name -> "module:attribute" naming a :class:`Command`.
-PLUGINS: dict[str, str] = {}
+PLUGINS: dict[str, str] = {
+    "report": "reports.cli:REPORT_COMMAND",
+    "evaluate": "reports.cli:EVALUATE_COMMAND",
+    "segment": "reports.cli:SEGMENT_COMMAND",
+    "export": "reports.cli:EXPORT_COMMAND",
+}
 
 
 def register(command: Command) -> Command:

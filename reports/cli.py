@@ -1,0 +1,136 @@
+"""The reports' subcommands for ``tsc-pipeline``: report, evaluate, segment, export.
+
+Registered through ``flows.cli.PLUGINS`` (``"name": "reports.cli:REPORT_COMMAND"`` ...), so a
+problem here never breaks the other commands.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from flows.cli import EXIT_OK, CliError, Command, default_data_root
+
+
+def _data(args: argparse.Namespace) -> Path:
+    return Path(args.data or default_data_root())
+
+
+def _add_data(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", default=None, metavar="DIR",
+                   help="data root (default: $TSC_DATA, else ./data)")
+
+
+# --- report --------------------------------------------------------------------------------
+
+
+def _report_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", required=True, help="task whose current model is reported")
+    _add_data(p)
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for index.html + PNGs")
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """Write the HTML report of a task's current model."""
+    from reports.report import ReportError, build_report
+
+    try:
+        page = build_report(_data(args), args.task, args.out)
+    except ReportError as exc:
+        raise CliError(str(exc)) from exc
+    print(f"report of {args.task}: {page}")
+    return EXIT_OK
+
+
+REPORT_COMMAND = Command("report", "HTML report (figures, segments, clusters) of a task's model",
+                         _report_args, cmd_report)
+
+
+# --- evaluate ------------------------------------------------------------------------------
+
+
+def _evaluate_args(p: argparse.ArgumentParser) -> None:
+    from reports.evaluate import DEFAULT_TOLERANCE_S
+
+    p.add_argument("--task", required=True, help="task whose current model is evaluated")
+    _add_data(p)
+    p.add_argument("--tolerance-s", type=float, default=DEFAULT_TOLERANCE_S, metavar="S",
+                   help=f"boundary tolerance in seconds (default {DEFAULT_TOLERANCE_S:g})")
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """Evaluate a task's current model against gesture annotations; store and print."""
+    from reports.evaluate import EvaluationError, evaluate_task, format_evaluation
+
+    if args.tolerance_s < 0:
+        raise CliError(f"--tolerance-s must be >= 0, got {args.tolerance_s}")
+    try:
+        ev = evaluate_task(_data(args), args.task, tolerance_s=args.tolerance_s)
+    except EvaluationError as exc:
+        raise CliError(str(exc)) from exc
+    print(format_evaluation(ev))
+    return EXIT_OK
+
+
+EVALUATE_COMMAND = Command("evaluate", "score a task's model against gesture annotations",
+                           _evaluate_args, cmd_evaluate)
+
+
+# --- segment -------------------------------------------------------------------------------
+
+
+def _segment_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", metavar="FILE.mcap", help="recording to segment")
+    _add_data(p)
+    p.add_argument("--task", default=None,
+                   help="task for a recording whose metadata names none")
+
+
+def cmd_segment(args: argparse.Namespace) -> int:
+    """Segment one recording with its task's current model (no retraining)."""
+    from reports.segment_one import SegmentError, format_segmentation, segment_recording
+
+    try:
+        result = segment_recording(args.file, _data(args), task=args.task)
+    except SegmentError as exc:
+        raise CliError(str(exc)) from exc
+    print(format_segmentation(result))
+    return EXIT_OK
+
+
+SEGMENT_COMMAND = Command("segment", "segment one recording with its task's current model",
+                          _segment_args, cmd_segment)
+
+
+# --- export --------------------------------------------------------------------------------
+
+
+def _export_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("procedure_id", metavar="PROCEDURE_ID")
+    p.add_argument("--out", required=True, metavar="FILE.mcap", help="the export to write")
+    _add_data(p)
+    p.add_argument("--lifetime-s", type=float, default=0.0, metavar="S",
+                   help="how long each transition marker stays (0: until the end, default)")
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """Copy a procedure's recording with /tsc/segments and /tsc/transitions added."""
+    from reports.export import ExportError, export_procedure
+
+    if args.lifetime_s < 0:
+        raise CliError(f"--lifetime-s must be >= 0, got {args.lifetime_s}")
+    try:
+        s = export_procedure(args.procedure_id, args.out, _data(args),
+                             lifetime_s=args.lifetime_s)
+    except ExportError as exc:
+        raise CliError(str(exc)) from exc
+    print(f"{s.path}: {s.n_messages_copied} original messages copied, {s.n_segment_logs} "
+          f"segments on /tsc/segments (foxglove.Log), {s.n_transition_updates} transition "
+          "states on /tsc/transitions (foxglove.SceneUpdate)")
+    if s.source_note:
+        print(f"note: {s.source_note}")
+    return EXIT_OK
+
+
+EXPORT_COMMAND = Command("export", "copy a recording with its segments as Foxglove channels",
+                         _export_args, cmd_export)
