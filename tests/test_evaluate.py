@@ -1,0 +1,146 @@
+"""Evaluation against gesture annotations: the paper's Table 1 measures, exact on small cases."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import warehouse
+from reports.evaluate import (
+    EvaluationError,
+    ProcedureLabels,
+    compact_surgemes,
+    evaluate_labels,
+    evaluate_task,
+    filled_gestures,
+    format_evaluation,
+    frame_labels,
+    local_surgeme_agreement,
+)
+from reports.sample import sample_root_copy
+from warehouse import reads
+
+RATE = 10.0  # frames per second in the hand-made cases
+
+
+def _proc(pid: str, spans: list[tuple[float, float, str]], kept: list[tuple[float, int]],
+          ) -> ProcedureLabels:
+    """A procedure whose gestures are ``spans`` and whose kept transitions are ``kept``."""
+    end = spans[-1][1]
+    t = np.arange(0.0, end, 1.0 / RATE)
+    g = np.empty(t.size, dtype=object)
+    for s, e, lab in spans:
+        g[(t >= s) & (t < e)] = lab
+    pred = np.full(t.size, -1, dtype=np.int64)
+    for tt, c in kept:
+        pred[t >= tt] = c
+    return ProcedureLabels(pid, t, g, pred, np.array([k[0] for k in kept], dtype=float),
+                           [k[1] for k in kept])
+
+
+THREE = [(0.0, 10.0, "G1"), (10.0, 20.0, "G2"), (20.0, 30.0, "G3")]
+WINDOWS = {0: (9.0, 11.0), 1: (19.0, 21.0)}
+
+
+def _evaluate(procs, windows=WINDOWS, **kw):
+    return evaluate_labels(procs, windows, model_id="m", task="suturing", n_tsc_clusters=2, **kw)
+
+
+def test_a_segmentation_matching_the_annotation_scores_one_everywhere():
+    procs = [_proc(f"p{i}", THREE, [(10.0 + 0.05 * i, 0), (20.0, 1)]) for i in range(3)]
+    ev = _evaluate(procs)
+    assert ev.n_procedures == 3
+    assert ev.tsc_surgeme == 1.0 and ev.surgeme_tsc == 1.0
+    assert ev.window_tsc_surgeme == 1.0 and ev.window_surgeme_tsc == 1.0
+    assert (ev.boundary_precision, ev.boundary_recall, ev.boundary_f1) == (1.0, 1.0, 1.0)
+    assert ev.nmi == pytest.approx(1.0, abs=0.02)
+    assert ev.edit_score == 1.0
+    assert (ev.annotated_segments_mean, ev.annotated_segments_sd) == (3.0, 0.0)
+    assert ev.tsc_segments_mean == 3.0
+    row = ev.row()
+    assert row["n_tsc_clusters"] == 2 and row["boundary_tolerance_s"] == 1.0
+    assert "window_tsc_surgeme" not in row  # not a column of the evaluations table
+
+
+def test_a_boundary_outside_the_tolerance_is_missed():
+    # second transition 2.5 s late: one of two boundaries matched within +-1 s, not within 0.5
+    procs = [_proc("p0", THREE, [(10.0, 0), (22.5, 1)])]
+    ev = _evaluate(procs)
+    assert (ev.boundary_precision, ev.boundary_recall) == (0.5, 0.5)
+    # cluster 1's extent (22.5 +- 1 s) holds no switch; the switch at 20 s is in no cluster
+    assert ev.tsc_surgeme == 0.5 and ev.surgeme_tsc == 0.5
+    assert _evaluate(procs, tolerance_s=3.0).boundary_recall == 1.0
+
+
+def test_one_cluster_holding_two_switches_is_not_a_match():
+    kept = [(np.array([10.0, 20.0]), [0, 0])]  # the same cluster at both switches
+    agreement = local_surgeme_agreement(kept, [np.array([10.0, 20.0])], 1.0)
+    assert agreement.tsc_surgeme == 0.0  # its one cluster holds two switches
+    assert agreement.surgeme_tsc == 1.0  # each switch is in exactly one cluster
+    overlapping = [(np.array([10.0, 10.5]), [0, 1])]
+    agreement = local_surgeme_agreement(overlapping, [np.array([10.2, 30.0])], 1.0)
+    assert agreement.surgeme_tsc == 0.0  # 10.2 in two clusters, 30 in none
+    # each cluster holds exactly one switch (the shared one): TSC-Surgeme counts per cluster
+    assert agreement.tsc_surgeme == 1.0
+
+
+def test_unlabelled_frames_take_the_previous_gesture():
+    g = np.array(["", None, "G1", "", "G2", None], dtype=object)
+    assert filled_gestures(g).tolist() == ["G1", "G1", "G1", "G1", "G2", "G2"]
+    assert filled_gestures(np.array(["", None], dtype=object)) is None
+
+
+def test_surgeme_compaction_and_pruning_as_in_the_paper():
+    a = np.array("G1 G2 G3 G2 G3 G6 G4".split(), dtype=object)  # a retried G2 G3
+    b = np.array("G1 G2 G3 G9 G6 G4".split(), dtype=object)  # G9 used once
+    c = np.array("G1 G2 G3 G6 G4".split(), dtype=object)
+    out = compact_surgemes([a, b, c], rho=0.8)
+    assert out[0].tolist() == "G1 G2 G3 G3 G3 G6 G4".split()  # loop folded into G3
+    assert out[1].tolist() == "G1 G2 G3 G3 G6 G4".split()  # rare G9 merged into G3
+    assert out[2].tolist() == c.tolist()
+    # the task's own repetition (a 4-gesture throw, twice) is not a retry
+    throws = np.array("G2 G3 G6 G4 G2 G3 G6 G4".split(), dtype=object)
+    assert compact_surgemes([throws], rho=0.8)[0].tolist() == throws.tolist()
+
+
+def test_frame_labels_follow_the_segments():
+    segs = [
+        {"segment_index": 0, "start_ns": 0, "start_cluster_id": None},
+        {"segment_index": 1, "start_ns": 100, "start_cluster_id": 4},
+        {"segment_index": 2, "start_ns": 200, "start_cluster_id": 2},
+    ]
+    assert frame_labels(np.array([0, 99, 100, 150, 200, 999]), segs).tolist() == [
+        -1, -1, 4, 4, 2, 2]
+
+
+def test_no_annotation_is_a_clear_error():
+    p = _proc("p0", THREE, [(10.0, 0)])
+    p.gestures[:] = ""
+    with pytest.raises(EvaluationError, match="no procedure of model m has gesture annotations"):
+        _evaluate([p])
+
+
+def test_evaluate_task_stores_the_row_in_the_warehouse(tmp_path: Path):
+    s = sample_root_copy(tmp_path / "data")
+    ev = evaluate_task(s.data_root, s.task)
+    assert ev.model_id == s.model_id and ev.n_procedures == len(s.recordings)
+    with warehouse.reader(s.data_root) as con:
+        row = reads.latest_evaluation(con, s.model_id)
+        n_kept = sum(not c["pruned"] for c in reads.model_clusters(con, s.model_id))
+    assert row is not None and row["task"] == s.task
+    for key in ("tsc_surgeme", "surgeme_tsc", "boundary_precision", "boundary_recall",
+                "boundary_f1", "nmi", "edit_score"):
+        assert 0.0 <= row[key] <= 1.0, key
+        assert row[key] == pytest.approx(getattr(ev, key))
+    assert row["n_tsc_clusters"] == n_kept
+    assert row["annotated_segments_mean"] > 10  # the simulator annotates every gesture
+    text = format_evaluation(ev)
+    assert "TSC-Surgeme" in text and f"{100 * ev.tsc_surgeme:.0f}" in text
+
+
+def test_evaluate_without_a_model_names_the_task(tmp_path: Path):
+    s = sample_root_copy(tmp_path / "data")
+    with pytest.raises(EvaluationError, match="'knot_tying' has no current model"):
+        evaluate_task(s.data_root, "knot_tying", store=False)
