@@ -53,14 +53,21 @@ def test_switched_system_ground_truth_is_two_contiguous_regimes() -> None:
 def test_switched_system_regimes_follow_their_dynamics_without_noise() -> None:
     data = switched_linear_system(3, noise=0.0, seed=2, process_noise=0.0)
     for x, y in zip(data.demos, data.labels, strict=True):
+        # Regime 0 spirals into the origin: a constant contraction and rotation per step.
         r0 = x[y == 0]
-        # Regime 0 rotates about (0, -1.5): constant radius, x_0 increasing (clockwise).
-        radii = np.linalg.norm(r0 - [0.0, -1.5], axis=1)
-        np.testing.assert_allclose(radii, radii[0], rtol=1e-9)
-        assert np.all(np.diff(r0[:, 0]) > 0)
-        # Regime 1 is a constant-velocity drift: equal successive steps.
-        steps = np.diff(x[y == 1], axis=0)
-        np.testing.assert_allclose(steps, np.broadcast_to(steps[0], steps.shape), atol=1e-12)
+        ratio = np.linalg.norm(r0[1:], axis=1) / np.linalg.norm(r0[:-1], axis=1)
+        np.testing.assert_allclose(ratio, ratio[0], rtol=1e-9)
+        assert ratio[0] < 1
+        turn = np.arctan2(r0[1:, 1], r0[1:, 0]) - np.arctan2(r0[:-1, 1], r0[:-1, 0])
+        np.testing.assert_allclose(np.mod(turn, 2 * np.pi), 2 * np.pi - 0.25, atol=1e-9)
+        # The switch happens near the origin; regime 1 then heads straight for (2.5, -1.5).
+        assert np.linalg.norm(r0[-1]) < 0.6
+        d1 = x[y == 1] - [2.5, -1.5]
+        ratio1 = np.linalg.norm(d1[1:], axis=1) / np.linalg.norm(d1[:-1], axis=1)
+        np.testing.assert_allclose(ratio1, ratio1[0], rtol=1e-9)
+        cos = np.sum(d1[1:] * d1[:-1], axis=1) / np.linalg.norm(d1[1:], axis=1) \
+            / np.linalg.norm(d1[:-1], axis=1)
+        np.testing.assert_allclose(cos, 1.0, atol=1e-9)
 
 
 def test_switched_system_noise_level_is_the_observation_std() -> None:

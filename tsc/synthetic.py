@@ -86,20 +86,20 @@ def switched_linear_system(
 ) -> SwitchedSystemData:
     """Demonstrations of a noisy 2-regime switched linear system (paper section 5.1).
 
-    ``x(t+1) = A_i x(t) + b_i + W(t)`` in the plane (the offset ``b_i`` is the homogeneous-
-    coordinate part of a linear system). Regime 0 is a rotation about ``(0, -1.5)`` that carries
-    the state along a gentle arc from about ``(-1, 0)`` to ``(1, 0)``; the switch to regime 1
-    happens when ``x_0`` crosses a noisy threshold near 1 (so it is state dependent and its
-    frame varies across demos, as in the paper's ``S(x + Q)``). Regime 1 is a constant-velocity
-    drift (``A = I``) down and to the left, turning the path by about 120 degrees. Both regimes
-    move about 0.04 per frame; ``length`` is the nominal number of frames (about half in each
-    regime).
+    ``x(t+1) = c_i + A_i (x(t) - c_i) + W(t)`` in the plane: linear about each regime's fixed
+    point ``c_i`` (an affine system is linear in homogeneous coordinates). Regime 0 is a stable
+    rotation (a spiral, ``A_0 = a_0 R(-0.25 rad)``) from about ``(-1.5, 1)`` into ``c_0 = 0``;
+    the switch to regime 1 happens when ``|x - c_0|`` falls below a noisy radius near 0.3, so it
+    is state dependent and its frame varies across demos (the paper's ``S(x + Q)``). Regime 1
+    is a stable node (``A_1 = a_1 I``) that carries the state to ``c_1 = (2.5, -1.5)``. ``length``
+    is the nominal number of frames, about half in each regime (``a_0``, ``a_1`` scale with it).
 
     Corruptions, each applied to a demo with the given probability:
 
-    * ``noise``: std of i.i.d. Gaussian observation noise (the path spans about 2 x 2).
-    * ``spurious_rate``: a stretch of 10-25 % of one regime is replaced by a random
-      transition matrix (random rotation-scaling and drift); labels keep the replaced regime.
+    * ``noise``: std of i.i.d. Gaussian observation noise (the path spans about 4 x 2.5).
+    * ``spurious_rate``: for 10-25 % of one regime, the observations follow a random transition
+      matrix (random rotation-scaling with drift) from where the stretch starts, while the
+      regime's own state evolves underneath; labels keep the replaced regime.
     * ``loop_rate``: part-way through one regime the state returns to that regime's start and
       the regime repeats (the demo gets longer); labels keep the regime.
     """
@@ -115,17 +115,18 @@ def switched_linear_system(
     # Observation noise has its own stream so that the clean trajectories do not depend on it.
     rng, rng_obs = np.random.default_rng(seed).spawn(2)
     half = length // 2
-    centre = np.array([0.0, -1.5])
-    arc = 2 * np.arctan2(1.0, 1.5)  # the angle the arc from (-1, 0) to (1, 0) subtends
-    a_rot = _rot2(-arc / half)  # clockwise, the arc in about `half` frames
-    b_rot = centre - a_rot @ centre
-    a_drift = np.eye(2)
-    speed = np.hypot(1.0, 1.5) * arc / half
+    c0, c1 = np.array([0.0, 0.0]), np.array([2.5, -1.5])
+    start, r_switch = np.array([-1.5, 1.0]), 0.3
+    # Contractions chosen so that each regime takes about `half` frames.
+    a0 = (r_switch / float(np.linalg.norm(start - c0))) ** (1.0 / half)
+    a1 = 0.93 ** (50.0 / half)
+    mats = (a0 * _rot2(-0.25), a1 * np.eye(2))
+    centres = (c0, c1)
+    step = 0.05  # a typical step length, for the spurious drift
     out = SwitchedSystemData([], [], [], [], [])
     for _ in range(n_demos):
-        x0 = np.array([-1.0, 0.0]) + rng.normal(0.0, 0.05, 2)
-        threshold = 1.0 + rng.normal(0.0, 0.08)
-        velocity = np.array([-0.5, -1.0]) / np.sqrt(1.25) * speed * (1 + rng.normal(0, 0.05))
+        x = start + rng.normal(0.0, 0.1, 2)
+        radius = r_switch + rng.normal(0.0, 0.05)
         n1 = length - half + int(rng.integers(-3, 4))
         spur_regime = int(rng.integers(0, 2)) if rng.random() < spurious_rate else -1
         loop_regime = int(rng.integers(0, 2)) if rng.random() < loop_rate else -1
@@ -133,18 +134,17 @@ def switched_linear_system(
         labels: list[int] = []
         spur: list[bool] = []
         loops: list[tuple[int, int]] = []
-        x = x0.copy()
+        switch = 0
         for regime in (0, 1):
+            if regime == 1:
+                switch = len(states)
             start_state, seg_start = x.copy(), len(states)
             # Where, within the regime's own clock, the corruptions happen.
             spur_len = int(round(rng.uniform(0.10, 0.25) * half))
             spur_at = int(rng.integers(int(0.2 * half), int(0.6 * half)))
-            # A random transition matrix acting about the state where the stretch starts
-            # (a local excursion). It replaces the observations only: the regime's own state
-            # keeps evolving underneath, so the demo resumes where it would have been.
             a_sp = rng.uniform(0.9, 1.05) * _rot2(rng.uniform(-0.3, 0.3))
             b_sp = rng.normal(0.0, 1.0, 2)
-            b_sp *= 1.5 * speed / max(float(np.linalg.norm(b_sp)), 1e-9)
+            b_sp *= step / max(float(np.linalg.norm(b_sp)), 1e-9)
             y = y_origin = x
             loop_at = int(rng.integers(int(0.3 * half), int(0.7 * half)))
             looped = False
@@ -162,9 +162,9 @@ def switched_linear_system(
                 if in_spur:
                     y = y_origin + a_sp @ (y - y_origin) + b_sp + rng.normal(0, process_noise, 2)
                 if regime == 0:
-                    # State-dependent switch: x_0 crosses the noisy threshold (the cap only
-                    # guards against termination).
-                    if (k > 5 and x[0] >= threshold) or k > 3 * half:
+                    # State-dependent switch (the cap only guarantees termination).
+                    near = float(np.linalg.norm(x - c0)) < radius
+                    if (k > 5 and near) or k > 3 * half:
                         break
                 elif k >= n1:
                     break
@@ -174,14 +174,10 @@ def switched_linear_system(
                     looped, k = True, 0
                     x = start_state + rng.normal(0.0, process_noise, 2)
                     continue
-                w = rng.normal(0.0, process_noise, 2)
-                if regime == 0:
-                    x = a_rot @ x + b_rot + w
-                else:
-                    x = a_drift @ x + velocity + w
+                x = centres[regime] + mats[regime] @ (x - centres[regime])
+                x = x + rng.normal(0.0, process_noise, 2)
             if regime == 0:
-                switch = len(states)
-                x = a_drift @ x + velocity
+                x = c1 + mats[1] @ (x - c1)
         arr = np.asarray(states)
         if noise > 0:
             arr = arr + rng_obs.normal(0.0, noise, arr.shape)
