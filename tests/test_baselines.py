@@ -35,24 +35,23 @@ def test_fitted_attributes_follow_the_estimator_interface(cls, low_noise) -> Non
 def test_recovers_the_two_regime_switch_at_low_noise(cls, low_noise) -> None:
     m = cls(n_segments=2, random_state=0).fit(low_noise.demos)
     s = segment_scores(low_noise.labels, m.labels_)
-    assert s.f1 > 0.9, s
-    # One switch per demo, near the true one (demos are ~100 frames): the Gaussians' decision
-    # boundary sits near, not exactly at, the corner of the path.
+    assert s.f1 > 0.85, s
+    # One switch per demo, near the true one (demos are ~100 frames). It comes late: the
+    # first frames of regime 1 leave the spiral's centre fast and still look like regime 0.
     assert all(len(t) == 1 for t in m.transitions_)
     err = np.array([p[0] - t[0] for p, t in zip(m.transitions_, low_noise.transitions,
                                                  strict=True)])
-    assert np.median(np.abs(err)) <= 6 and np.abs(err).max() <= 15, err
+    assert np.median(np.abs(err)) <= 12 and np.abs(err).max() <= 25, err
+    assert boundary_scores(low_noise.transitions, m.transitions_, tolerance=25).f1 == 1.0
 
 
 def test_kmeans_separates_the_regimes_spatially(low_noise) -> None:
     m = KMeansSegmenter(n_segments=2, random_state=0).fit(low_noise.demos)
     s = segment_scores(low_noise.labels, m.labels_)
-    assert s.f1 > 0.8, s
-    # Every demo is split into exactly two runs: one switch each.
-    assert all(len(t) == 1 for t in m.transitions_)
-    # Without time or dynamics the split is spatial, well before the corner.
-    b = boundary_scores(low_noise.transitions, m.transitions_, tolerance=20)
-    assert b.f1 >= 0.8, b
+    assert s.f1 > 0.85, s
+    # Without time or dynamics the split is purely spatial: the spiral's far start can land
+    # in the other cluster, so K-Means may cut a demo more than once.
+    assert all(len(t) >= 1 for t in m.transitions_)
 
 
 @pytest.mark.parametrize("cls", ALL)
