@@ -141,8 +141,15 @@ def _insert(con: duckdb.DuckDBPyConnection, table: W.Table, data: pa.Table) -> N
     """Bulk insert an arrow table (columns of ``table``) via a registered view."""
     if data.num_rows == 0:
         return
-    name = f"_tsc_insert_{table.name}"
     cols = ", ".join(quote(c) for c in table.column_names)
+    if data.num_rows == 1:
+        # One row (a procedure, a rejection): binding parameters is cheaper than registering.
+        marks = ", ".join("?" for _ in table.columns)
+        row = data.to_pylist()[0]
+        con.execute(f"INSERT INTO {quote(table.name)} ({cols}) VALUES ({marks})",
+                    [row[c] for c in table.column_names])
+        return
+    name = f"_tsc_insert_{table.name}"
     con.register(name, data)
     try:
         con.execute(f"INSERT INTO {quote(table.name)} ({cols}) SELECT {cols} FROM {name}")

@@ -43,7 +43,9 @@ def _empty_select(schema: pa.Schema | None) -> str:
     return "SELECT " + ", ".join(cols) + " WHERE false"
 
 
-def _view_sql(name: str, glob: str, schema: pa.Schema | None, temporary: bool) -> str:
+def _view_sql(
+    name: str, glob: str, schema: pa.Schema | None, temporary: bool, union_by_name: bool
+) -> str:
     kind = "TEMP VIEW" if temporary else "VIEW"
     head = f"CREATE OR REPLACE {kind} {quote(name)} AS "
     if not globmod.glob(glob):
@@ -52,7 +54,8 @@ def _view_sql(name: str, glob: str, schema: pa.Schema | None, temporary: bool) -
     types = ", ".join(f"{_sql_literal(c)}: VARCHAR" for c in L.PARTITION_COLUMNS)
     return (
         head + f"SELECT {parts}, * EXCLUDE ({parts}) FROM read_parquet({_sql_literal(glob)}, "
-        f"hive_partitioning = true, hive_types = {{{types}}}, union_by_name = true)"
+        f"hive_partitioning = true, hive_types = {{{types}}}"
+        + (", union_by_name = true)" if union_by_name else ")")
     )
 
 
@@ -72,10 +75,12 @@ def refresh_lake_views(
     """
     con.execute(
         _view_sql(KINEMATICS_VIEW, lake_glob(data_root, L.KINEMATICS_DIR),
-                  L.KINEMATICS_SCHEMA, temporary)
+                  L.KINEMATICS_SCHEMA, temporary, union_by_name=False)
     )
-    # The feature columns depend on the feature builder; an empty lake exposes only the keys.
+    # Kinematics files all have KINEMATICS_SCHEMA: binding reads one footer, not every file's.
+    # Feature columns depend on the task's feature builder, so they are unioned by name; an
+    # empty features lake exposes only the keys.
     con.execute(
         _view_sql(FEATURES_VIEW, lake_glob(data_root, L.FEATURES_DIR),
-                  getattr(L, "FEATURES_SCHEMA", None), temporary)
+                  getattr(L, "FEATURES_SCHEMA", None), temporary, union_by_name=True)
     )
