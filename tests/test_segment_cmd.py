@@ -1,0 +1,102 @@
+"""``tsc-pipeline segment``: a new recording segmented by the current model, stored, printed."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import warehouse
+from flows.artifacts import load_model, model_path
+from flows.cli import main
+from ingest import lake
+from ingest.features import TaskStandardizer
+from reports.sample import sample_root_copy
+from reports.segment_one import SegmentError, segment_recording
+from schemas.lake import T_NS
+from warehouse import reads
+
+
+@pytest.fixture
+def sample(tmp_path: Path):
+    return sample_root_copy(tmp_path / "data")
+
+
+def test_segment_ingests_applies_the_model_and_stores_its_segments(sample):
+    path = sample.held_out[0]
+    result = segment_recording(path, sample.data_root)
+    assert result.ingest_status == "ok" and result.model_id == sample.model_id
+    with warehouse.reader(sample.data_root) as con:
+        proc = reads.procedure_row(con, result.procedure_id)
+        segs = reads.model_segments(con, sample.model_id, result.procedure_id)
+        trans = reads.model_transitions(con, sample.model_id, result.procedure_id)
+        current = warehouse.current_model(con, sample.task)
+        retrain = warehouse.tasks_with_new_procedures(con)
+    assert current["model_id"] == sample.model_id  # no retraining, no new model
+    assert sample.task in retrain  # ... but the next run retrains on it
+    assert proc is not None and proc["source_sha256"]
+    # segments tile the procedure; inner boundaries are exactly the kept transitions
+    assert segs[0]["start_ns"] == proc["start_ns"] and segs[-1]["end_ns"] == proc["end_ns"]
+    assert all(a["end_ns"] == b["start_ns"] for a, b in zip(segs, segs[1:], strict=False))
+    kept = sorted(t["t_ns"] for t in trans if t["status"] == "kept")
+    assert [s["start_ns"] for s in segs[1:]] == kept
+    assert len(segs) == len(result.segments) and len(trans) == len(result.transitions)
+
+    # the stored result is the model's own .segment() on features put on the model's scale
+    art = load_model(model_path(sample.data_root, sample.task, sample.model_id))
+    scaler = TaskStandardizer.from_dict(art["standardizer"])
+    kin = lake.read_kinematics(sample.data_root, sample.task, result.procedure_id)
+    t_s = (kin.column(T_NS).to_numpy() - proc["start_ns"]) / 1e9
+    direct = art["model"].segment(scaler.features(kin), times=t_s)
+    assert [t["status"] for t in trans] == [ts.status for ts in direct.transition_states]
+    assert [t["cluster_id"] for t in trans] == [ts.cluster for ts in direct.transition_states]
+    assert np.array_equal([t["frame"] for t in trans],
+                          [ts.frame for ts in direct.transition_states])
+
+
+def test_segmenting_again_replaces_instead_of_duplicating(sample):
+    first = segment_recording(sample.held_out[0], sample.data_root)
+    again = segment_recording(sample.held_out[0], sample.data_root)
+    assert again.ingest_status == "already ingested"
+    with warehouse.reader(sample.data_root) as con:
+        segs = reads.model_segments(con, sample.model_id, first.procedure_id)
+        n_procs = len(warehouse.procedures_for_task(con, sample.task))
+    assert len(segs) == len(first.segments)
+    assert n_procs == len(sample.recordings) + 1
+
+
+def test_a_training_recording_is_resegmented_without_a_new_procedure(sample):
+    result = segment_recording(sample.recordings[0], sample.data_root)
+    assert result.ingest_status == "already ingested"
+    with warehouse.reader(sample.data_root) as con:
+        assert len(warehouse.procedures_for_task(con, sample.task)) == len(sample.recordings)
+
+
+def test_a_bad_recording_is_rejected_with_its_name(sample, tmp_path: Path):
+    bad = tmp_path / "garbage.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 50)
+    with pytest.raises(SegmentError, match=r"garbage\.mcap: rejected"):
+        segment_recording(bad, sample.data_root)
+    with warehouse.reader(sample.data_root) as con:
+        rows = con.execute("SELECT source_uri FROM rejected_recordings").fetchall()
+    assert any(r[0].endswith("garbage.mcap") for r in rows)
+    with pytest.raises(SegmentError, match="no such recording"):
+        segment_recording(tmp_path / "absent.mcap", sample.data_root)
+
+
+def test_a_task_without_a_model_is_a_clear_error(sample, tmp_path: Path):
+    copy = tmp_path / "other.mcap"
+    shutil.copy(sample.held_out[0], copy)
+    with pytest.raises(SegmentError, match="task 'knot_tying' has no current model"):
+        segment_recording(copy, sample.data_root, task="knot_tying")
+
+
+def test_cli_segment_prints_the_segments(sample, capsys):
+    assert main(["segment", str(sample.held_out[0]), "--data", str(sample.data_root)]) == 0
+    out = capsys.readouterr().out
+    assert f"current model {sample.model_id}" in out
+    assert "segments:" in out and "start ->" in out and "-> end" in out
+    assert main(["segment", "/nonexistent.mcap", "--data", str(sample.data_root)]) == 2
+    assert "no such recording" in capsys.readouterr().err
