@@ -452,3 +452,34 @@ def test_lake_views_empty_then_filled(tmp_path):
                                                    ("procedure_id", "VARCHAR")]
         assert [c for c, _ in _columns(con, "kinematics")] == _expected_kinematics_columns()
         assert _count(con, "kinematics", "procedure_id = '001'") == 5
+
+
+# --- reads (the reports' lookups) and same-process modes ----------------------------------------
+
+
+def test_reads_return_one_models_rows(con):
+    from warehouse import reads
+
+    sample = populate(con)
+    assert reads.model_row(con, "sut_m2")["task"] == "suturing"
+    assert reads.model_row(con, "nope") is None
+    assert [c["cluster_id"] for c in reads.model_clusters(con, "sut_m2")] == [0, 1, 2, 3]
+    segs = reads.model_segments(con, "sut_m2")
+    assert len(segs) == len(sample.segments["sut_m2"])
+    assert [s["segment_index"] for s in reads.model_segments(con, "sut_m2", "sut_01")] == [0, 1,
+                                                                                           2, 3]
+    ts = reads.model_transitions(con, "sut_m2", "sut_01")
+    assert [t["t_ns"] for t in ts] == sorted(t["t_ns"] for t in ts)
+    assert [p["procedure_id"] for p in reads.segmented_procedures(con, "sut_m1")] == [
+        "sut_01", "sut_02", "sut_03", "sut_04"]
+    p = sample.procedures[0]
+    assert reads.procedure_by_sha256(con, p["source_sha256"])["procedure_id"] == "sut_01"
+    assert reads.procedure_row(con, "knot_02")["operator"] == "op_b"
+    wh.record_evaluation(con, {"model_id": "sut_m2", "nmi": 0.5})
+    assert reads.latest_evaluation(con, "sut_m2")["nmi"] == 0.5
+
+
+def test_same_process_other_mode_is_a_clear_error(tmp_path):
+    with wh.writer(tmp_path):
+        with pytest.raises(wh.WarehouseBusy, match="already open in this process"):
+            wh.connect(tmp_path, read_only=True, wait_s=0)
