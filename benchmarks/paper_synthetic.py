@@ -1,0 +1,297 @@
+"""Reproduce the paper's section 5.1 (Fig. 3): segment F1 of TSC against K-Means, GMM+T and
+GMM+HMM on the 2-regime switched linear system, in four studies (noise, number of demos,
+spurious-regime rate, loop rate). All methods run in this process on the same data.
+
+    .venv/bin/python benchmarks/paper_synthetic.py            # full run, ~10 min on 2 cores
+    .venv/bin/python benchmarks/paper_synthetic.py --quick    # 1 seed, fewer points (smoke)
+
+Writes ``benchmarks/results/paper_synthetic.md`` (tables, the paper's claims checked against
+the numbers) and ``benchmarks/results/paper_synthetic.png`` (4 panels like Fig. 3).
+
+TSC runs with the paper's settings: ``rho = 0.8`` and "delta = 0, merge all repeated
+transitions". Our estimator compacts a repetition when its DTW distance ``d <= delta``
+(the paper's rule in section 4.4), so "merge all" is ``delta = inf`` here. "TSC (no pruning)"
+is ``rho = 1e-6``. ``k = 1`` is one segment for every method (the same F1 for all), so it is
+run once. Frame labels for TSC: each segment is labelled by the transition cluster that starts
+it (the first segment by -1), so segments are comparable across demos.
+"""
+
+from __future__ import annotations
+
+import os
+
+# One BLAS thread per process: the machine has 2 cores and the fits are small.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from tsc import TransitionStateClustering  # noqa: E402
+from tsc.baselines import GMMHMMSegmenter, GMMTimeSegmenter, KMeansSegmenter  # noqa: E402
+from tsc.metrics import segment_scores  # noqa: E402
+from tsc.synthetic import switched_linear_system  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+BASE = {"n_demos": 10, "noise": 0.1, "spurious_rate": 0.0, "loop_rate": 0.0}
+STUDIES: dict[str, tuple[str, list[float], dict]] = {
+    # name: (varied parameter, values, fixed parameters)
+    "noise": ("noise", [0.02, 0.05, 0.1, 0.2, 0.3, 0.5], {}),
+    "demos": ("n_demos", [2, 4, 6, 10, 15, 20], {}),
+    "spurious": ("spurious_rate", [0.0, 0.2, 0.4, 0.6, 0.8], {"noise": 0.05}),
+    "loops": ("loop_rate", [0.0, 0.2, 0.4, 0.6, 0.8], {"noise": 0.05}),
+}
+QUICK = {"noise": [0.05, 0.3], "demos": [4, 10], "spurious": [0.0, 0.6], "loops": [0.0, 0.6]}
+
+
+def tsc_labels(model: TransitionStateClustering, demos: list[np.ndarray]) -> list[np.ndarray]:
+    """Per-frame labels from TSC segments: the id of the cluster that starts the segment."""
+    out = []
+    for segs, x in zip(model.segments_, demos, strict=True):
+        lab = np.empty(len(x), dtype=np.int64)
+        for s in segs:
+            lab[s.start:s.end] = -1 if s.start_cluster is None else s.start_cluster
+        out.append(lab)
+    return out
+
+
+def _tsc(rho: float) -> Callable[[list[np.ndarray], int], list[np.ndarray]]:
+    def run(demos: list[np.ndarray], seed: int) -> list[np.ndarray]:
+        m = TransitionStateClustering(rho=rho, delta=np.inf, random_state=seed).fit(demos)
+        return tsc_labels(m, demos)
+    return run
+
+
+def _baseline(cls: type, k: int) -> Callable[[list[np.ndarray], int], list[np.ndarray]]:
+    def run(demos: list[np.ndarray], seed: int) -> list[np.ndarray]:
+        return cls(n_segments=k, random_state=seed).fit(demos).labels_
+    return run
+
+
+def _one_segment(demos: list[np.ndarray], seed: int) -> list[np.ndarray]:
+    return [np.zeros(len(x), dtype=np.int64) for x in demos]
+
+
+METHODS: dict[str, Callable[[list[np.ndarray], int], list[np.ndarray]]] = {
+    "TSC": _tsc(0.8),
+    "TSC (no pruning)": _tsc(1e-6),
+    "K-Means k=2": _baseline(KMeansSegmenter, 2),
+    "K-Means k=3": _baseline(KMeansSegmenter, 3),
+    "GMM+T k=2": _baseline(GMMTimeSegmenter, 2),
+    "GMM+T k=3": _baseline(GMMTimeSegmenter, 3),
+    "GMM+HMM k=2": _baseline(GMMHMMSegmenter, 2),
+    "GMM+HMM k=3": _baseline(GMMHMMSegmenter, 3),
+    "k=1 (one segment)": _one_segment,
+}
+STYLE = {  # colour, line style for the plot
+    "TSC": ("black", "-"), "TSC (no pruning)": ("black", ":"),
+    "K-Means k=2": ("tab:green", "-"), "K-Means k=3": ("tab:green", "--"),
+    "GMM+T k=2": ("tab:blue", "-"), "GMM+T k=3": ("tab:blue", "--"),
+    "GMM+HMM k=2": ("tab:red", "-"), "GMM+HMM k=3": ("tab:red", "--"),
+    "k=1 (one segment)": ("gray", "-."),
+}
+
+
+def run_study(name: str, values: list[float], seeds: list[int],
+              times: dict[str, float]) -> dict[str, np.ndarray]:
+    """F1 per method, value and seed: ``{method: (len(values), len(seeds))}``."""
+    param, _, fixed = STUDIES[name]
+    f1 = {m: np.zeros((len(values), len(seeds))) for m in METHODS}
+    for i, v in enumerate(values):
+        for j, seed in enumerate(seeds):
+            kw = {**BASE, **fixed, param: v}
+            kw["n_demos"] = int(kw["n_demos"])
+            # Distinct data per study, value and seed; every method sees the same data.
+            data = switched_linear_system(
+                seed=1000 * seed + 17 * i + list(STUDIES).index(name), **kw)
+            for m, fn in METHODS.items():
+                t0 = time.perf_counter()
+                labels = fn(data.demos, seed)
+                times[m] = times.get(m, 0.0) + time.perf_counter() - t0
+                f1[m][i, j] = segment_scores(data.labels, labels).f1
+        line = "  ".join(f"{m.split(' ')[0]}{m[-1] if 'k=' in m else ''}="
+                         f"{f1[m][i].mean():.3f}" for m in METHODS if "one" not in m)
+        print(f"[{name}] {param}={v}: {line}", flush=True)
+    return f1
+
+
+def _fmt(a: np.ndarray) -> str:
+    return f"{a.mean():.3f} ± {a.std():.3f}" if a.size > 1 else f"{a.mean():.3f}"
+
+
+def check_claims(res: dict[str, tuple[list[float], dict[str, np.ndarray]]]) -> list[str]:
+    """The paper's claims, each with the numbers that decide it and a verdict."""
+    out = []
+
+    def mean(study: str, method: str, sel: Callable[[float], bool] = lambda v: True) -> float:
+        values, f1 = res[study]
+        rows = [i for i, v in enumerate(values) if sel(v)]
+        return float(f1[method][rows].mean()) if rows else float("nan")
+
+    k3 = [m for m in METHODS if m.endswith("k=3")]
+    others = [m for m in METHODS if not m.startswith("TSC")]
+
+    if "noise" in res:
+        low = lambda v: v <= 0.1  # noqa: E731
+        t, g = mean("noise", "TSC", low), mean("noise", "GMM+T k=2", low)
+        best3 = max(mean("noise", m, low) for m in k3)
+        ok = t >= g - 0.05 and t > best3
+        out.append(f"- **Low noise (<= 0.1): TSC ~ GMM with the right k (not worse by more "
+                   f"than 0.05), better than k = 3.** "
+                   f"TSC {t:.3f}, GMM+T k=2 {g:.3f}, GMM+HMM k=2 "
+                   f"{mean('noise', 'GMM+HMM k=2', low):.3f}, best k=3 {best3:.3f}: "
+                   f"{'holds' if ok else 'does NOT hold'}.")
+        high = lambda v: v >= 0.3  # noqa: E731
+        tp, tn = mean("noise", "TSC", high), mean("noise", "TSC (no pruning)", high)
+        out.append(f"- **Pruning helps at high noise (>= 0.3).** TSC {tp:.3f} vs without "
+                   f"pruning {tn:.3f}: {'holds' if tp > tn + 0.005 else 'does NOT hold'}"
+                   f"{' (no difference)' if abs(tp - tn) <= 0.005 else ''}.")
+    if "demos" in res:
+        few = lambda v: v <= 4  # noqa: E731
+        vals = {m: mean("demos", m, few) for m in ("TSC", "GMM+T k=2", "GMM+HMM k=2")}
+        order = sorted(vals, key=vals.get, reverse=True)
+        ok = order == ["GMM+T k=2", "TSC", "GMM+HMM k=2"]
+        out.append("- **With few demos (<= 4) GMM+T converges fastest, TSC next, GMM+HMM "
+                   "needs the most data.** " + ", ".join(f"{m} {vals[m]:.3f}" for m in vals)
+                   + f": {'holds' if ok else 'does NOT hold'} (order: {' > '.join(order)}).")
+    if "spurious" in res:
+        sp = lambda v: v > 0  # noqa: E731
+        t = mean("spurious", "TSC", sp)
+        best = max(others, key=lambda m: mean("spurious", m, sp))
+        b = mean("spurious", best, sp)
+        out.append(f"- **Under spurious regimes TSC is the most accurate.** TSC {t:.3f}, best "
+                   f"other {best} {b:.3f}: {'holds' if t > b else 'does NOT hold'}.")
+    if "loops" in res:
+        values, _ = res["loops"]
+        lo, hi = min(values), max(values)
+        drop = {m: mean("loops", m, lambda v: v == lo) - mean("loops", m, lambda v: v == hi)
+                for m in ("TSC", "GMM+T k=2", "GMM+HMM k=2")}
+        # "Robust where GMM+T is not": GMM+T must lose clearly more (0.02) than TSC.
+        ok = drop["TSC"] + 0.02 < drop["GMM+T k=2"]
+        out.append(f"- **TSC is robust to loops where GMM+T is not.** F1 drop from loop rate "
+                   f"{lo} to {hi}: " + ", ".join(f"{m} {d:+.3f}" for m, d in drop.items())
+                   + f": {'holds' if ok else 'does NOT hold'}"
+                   + (" (GMM+T is not hurt by these loops either)"
+                      if not ok and drop["GMM+T k=2"] < 0.03 else "") + ".")
+    if "noise" in res and "spurious" in res:
+        values, f1 = res["noise"]
+        i = values.index(0.1) if 0.1 in values else len(values) // 2
+        t, g = f1["TSC"][i].mean(), f1["GMM+T k=2"][i].mean()
+        best3 = max(f1[m][i].mean() for m in k3)
+        sv, sf = res["spurious"]
+        sp_rows = [r for r, v in enumerate(sv) if v > 0]
+        ts = sf["TSC"][sp_rows].mean()
+        bs = max(sf[m][sp_rows].mean() for m in others)
+        # "Within 0.05" read as "not worse by more than 0.05": TSC may also be better.
+        ok1 = t >= g - 0.05 and t > best3
+        out.append(f"- **Issue acceptance** (10 demos, noise {values[i]}): TSC {t:.3f} not "
+                   f"below GMM+T k=2 {g:.3f} by more than 0.05 (difference {t - g:+.3f}) and "
+                   f"above every k=3 (best {best3:.3f}): "
+                   f"{'yes' if ok1 else 'NO'}; under spurious regimes TSC best "
+                   f"({ts:.3f} vs {bs:.3f}): {'yes' if ts > bs else 'NO'}.")
+    return out
+
+
+def write_markdown(path: Path, res: dict, claims: list[str], seeds: list[int],
+                   times: dict[str, float], elapsed: float, argv: list[str]) -> None:
+    lines = [
+        "# Paper section 5.1 reproduced: segment F1 on the 2-regime switched system",
+        "",
+        f"Regenerate: `{' '.join(['.venv/bin/python benchmarks/paper_synthetic.py', *argv])}`",
+        "",
+        f"Seeds per point: {len(seeds)}; mean ± std over seeds of the segment F1 "
+        "(`tsc.metrics.segment_scores`: pooled frames, unweighted means over predicted "
+        "segments / true regimes). Defaults: 10 demos, noise 0.1 (0.05 in the spurious and "
+        "loop studies), ~100 frames per demo. Data: `tsc.synthetic.switched_linear_system`.",
+        f"Total wall time {elapsed:.0f} s on this machine.",
+        "",
+        "## The paper's claims",
+        "",
+        *claims,
+        "",
+    ]
+    for name, (values, f1) in res.items():
+        param = STUDIES[name][0]
+        lines += [f"## Study: {name} (varying `{param}`)", "",
+                  "| method | " + " | ".join(f"{param}={v}" for v in values) + " |",
+                  "|---|" + "---|" * len(values)]
+        for m in METHODS:
+            lines.append(f"| {m} | " + " | ".join(_fmt(f1[m][i]) for i in range(len(values)))
+                         + " |")
+        lines.append("")
+    lines += ["## Fit time per method (s, summed over all runs)", "",
+              "| method | seconds |", "|---|---|"]
+    lines += [f"| {m} | {t:.1f} |" for m, t in times.items()]
+    lines.append("")
+    path.write_text("\n".join(lines))
+
+
+def plot(path: Path, res: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    titles = {"noise": "(a) F1 vs observation noise", "demos": "(b) F1 vs number of demos",
+              "spurious": "(c) F1 vs spurious-regime rate", "loops": "(d) F1 vs loop rate"}
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8.5), sharey=True)
+    for ax, (name, (values, f1)) in zip(axes.flat, res.items(), strict=False):
+        for m in METHODS:
+            c, ls = STYLE[m]
+            mu, sd = f1[m].mean(axis=1), f1[m].std(axis=1)
+            lw = 2.2 if m == "TSC" else 1.3
+            ax.errorbar(values, mu, yerr=sd, color=c, ls=ls, lw=lw, marker="o", ms=3,
+                        capsize=2, label=m)
+        ax.set_title(titles[name])
+        ax.set_xlabel(STUDIES[name][0])
+        ax.set_ylim(0.3, 1.02)
+        ax.grid(alpha=0.3)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("segment F1")
+    axes[0, 0].legend(fontsize=8, loc="lower left")
+    fig.suptitle("TSC vs K-Means, GMM+T, GMM+HMM on the 2-regime switched system "
+                 "(cf. paper Fig. 3)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seeds", type=int, default=5, help="seeds per point (default 5)")
+    p.add_argument("--quick", action="store_true", help="1 seed, 2 points per study")
+    p.add_argument("--studies", nargs="*", default=list(STUDIES), choices=list(STUDIES))
+    p.add_argument("--out", type=Path, default=RESULTS, help="results folder")
+    args = p.parse_args(argv)
+    raw = sys.argv[1:] if argv is None else argv
+    seeds = [0] if args.quick else list(range(args.seeds))
+    args.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    times: dict[str, float] = {}
+    res = {}
+    for name in args.studies:
+        values = QUICK[name] if args.quick else STUDIES[name][1]
+        res[name] = (values, run_study(name, values, seeds, times))
+    elapsed = time.perf_counter() - t0
+    claims = check_claims(res)
+    print("\n".join(claims))
+    # The in-process comparison as a ratio: TSC's mean F1 over the best baseline's, per study.
+    for name, (_values, f1) in res.items():
+        best = max((m for m in METHODS if not m.startswith("TSC")),
+                   key=lambda m: f1[m].mean())
+        print(f"[{name}] TSC / {best}: {f1['TSC'].mean() / f1[best].mean():.3f}")
+    write_markdown(args.out / "paper_synthetic.md", res, claims, seeds, times, elapsed, raw)
+    plot(args.out / "paper_synthetic.png", res)
+    print(f"wrote {args.out / 'paper_synthetic.md'} and {args.out / 'paper_synthetic.png'} "
+          f"in {elapsed:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
