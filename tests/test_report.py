@@ -1,0 +1,149 @@
+"""``tsc-pipeline report``: the page, its figures and the numbers behind them."""
+
+from __future__ import annotations
+
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+import warehouse
+from flows.cli import main
+from ingest.features import TaskStandardizer
+from reports import plots
+from reports.report import (
+    CLUSTERS_PNG,
+    HTML_FILE,
+    STATES_PNG,
+    TIMELINE_PNG,
+    ReportError,
+    build_report,
+    position_ellipsoids,
+    sort_by_skill,
+)
+from reports.sample import sample_root_copy
+from warehouse import reads
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+class _Page(HTMLParser):
+    """Collects text, image sources and checks that every opened tag is closed in order."""
+
+    VOID = {"meta", "img", "br", "hr", "link", "input"}
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.stack: list[str] = []
+        self.text: list[str] = []
+        self.images: list[str] = []
+        self.errors: list[str] = []
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "img":
+            self.images.append(dict(attrs).get("src", ""))
+        if tag not in self.VOID:
+            self.stack.append(tag)
+
+    def handle_endtag(self, tag):
+        if not self.stack or self.stack[-1] != tag:
+            self.errors.append(f"unexpected </{tag}> (open: {self.stack[-3:]})")
+        else:
+            self.stack.pop()
+
+    def handle_data(self, data):
+        self.text.append(data)
+
+
+def test_report_writes_a_page_with_every_cluster_and_valid_pngs(tmp_path: Path):
+    s = sample_root_copy(tmp_path / "data")
+    out = tmp_path / "report"
+    page = build_report(s.data_root, s.task, out)
+    assert page == out / HTML_FILE
+    for name in (STATES_PNG, CLUSTERS_PNG, TIMELINE_PNG):
+        data = (out / name).read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 10_000, name
+    parser = _Page()
+    parser.feed(page.read_text(encoding="utf-8"))
+    parser.close()
+    assert parser.errors == [] and parser.stack == []
+    text = " ".join(parser.text)
+    assert len(parser.images) == 3
+    assert all(src.startswith("data:image/png;base64,") for src in parser.images)  # standalone
+    with warehouse.reader(s.data_root) as con:
+        clusters = reads.model_clusters(con, s.model_id)
+        procs = reads.segmented_procedures(con, s.model_id)
+    assert clusters
+    for c in clusters:
+        assert f"cluster {c['cluster_id']}" in text
+    assert s.model_id in text
+    assert "(e) Evaluation against the gesture annotations" in text  # the sample is annotated
+    assert "TSC-Surgeme" in text and "Notes" not in text  # ellipsoids came from the model
+    assert len(procs) == len(s.recordings)
+
+
+def test_ellipsoids_are_mapped_back_from_the_standardised_space():
+    cols = ["psm1_x", "psm1_y", "psm1_z", "psm1_jaw", "psm2_x", "psm2_y", "psm2_z"]
+    mean = np.array([0.1, 0.2, 0.3, 1.0, -0.1, -0.2, -0.3])
+    scale = np.array([0.01, 0.02, 0.03, 0.5, 0.04, 0.05, 0.06])
+    scaler = TaskStandardizer(cols, mean, scale)
+    m = np.arange(7, dtype=float)
+    a = np.random.default_rng(0).normal(size=(7, 7))
+    cov = a @ a.T
+    cluster = {"cluster_id": 3, "pruned": False, "state_mean": m.tolist(),
+               "state_cov": cov.ravel().tolist()}
+    pruned = dict(cluster, cluster_id=4, pruned=True)
+    ell = position_ellipsoids([cluster, pruned], scaler, ["PSM1", "PSM2"])
+    assert [e.cluster_id for e in ell["PSM2"]] == [3]  # pruned clusters are not drawn
+    idx = [4, 5, 6]
+    e = ell["PSM2"][0]
+    np.testing.assert_allclose(e.mean, m[idx] * scale[idx] + mean[idx])
+    np.testing.assert_allclose(e.cov, np.diag(scale[idx]) @ cov[np.ix_(idx, idx)]
+                               @ np.diag(scale[idx]))
+    with pytest.raises(ReportError, match="state has 7 dims but the model's standardiser has 3"):
+        position_ellipsoids([cluster], TaskStandardizer(cols[:3], mean[:3], scale[:3]), ["PSM1"])
+
+
+def test_the_ellipsoid_surface_is_the_75_percent_contour():
+    mean = np.array([0.01, -0.02, 0.03])
+    cov = np.array([[4e-5, 1e-5, 0], [1e-5, 2e-5, 0], [0, 0, 1e-6]])
+    X, Y, Z = plots.ellipsoid_surface(mean, cov, 0.75)
+    p = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1) - mean
+    d2 = np.einsum("ni,ij,nj->n", p, np.linalg.inv(cov), p)
+    np.testing.assert_allclose(d2, chi2.ppf(0.75, 3), rtol=1e-9)
+    assert plots.confidence_radius(0.75) == pytest.approx(np.sqrt(chi2.ppf(0.75, 3)))
+    with pytest.raises(ValueError, match="confidence must be in"):
+        plots.confidence_radius(1.5)
+
+
+def test_procedures_are_sorted_by_skill():
+    procs = [{"procedure_id": "a", "skill": "expert", "operator": "x"},
+             {"procedure_id": "b", "skill": None, "operator": "x"},
+             {"procedure_id": "c", "skill": "novice", "operator": "y"},
+             {"procedure_id": "d", "skill": "intermediate", "operator": "x"},
+             {"procedure_id": "e", "skill": "novice", "operator": "x"}]
+    assert [p["procedure_id"] for p in sort_by_skill(procs)] == ["e", "c", "d", "a", "b"]
+
+
+def test_plots_reject_mismatched_arrays(tmp_path: Path):
+    with pytest.raises(ValueError, match=r"PSM1: positions must have shape \(2, 3\)"):
+        plots.plot_transition_states({"PSM1": np.zeros((3, 3))}, ["kept", "pruned"], [0, None],
+                                     tmp_path / "x.png")
+    with pytest.raises(ValueError, match="at least one procedure"):
+        plots.plot_timeline([], tmp_path / "t.png")
+
+
+def test_cli_report_and_its_errors(tmp_path: Path, capsys):
+    s = sample_root_copy(tmp_path / "data")
+    out = tmp_path / "r"
+    assert main(["report", "--task", s.task, "--data", str(s.data_root), "--out", str(out)]) == 0
+    assert (out / HTML_FILE).is_file() and str(out / HTML_FILE) in capsys.readouterr().out
+    assert main(["report", "--task", "knot_tying", "--data", str(s.data_root),
+                 "--out", str(out)]) == 2
+    assert "task 'knot_tying' has no current model" in capsys.readouterr().err
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["report", "--task", s.task, "--data", str(s.data_root), "--out", str(f)]) == 2
+    assert "exists and is not a folder" in capsys.readouterr().err
