@@ -19,6 +19,7 @@ import json
 import os
 import pickle
 import tempfile
+import uuid
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -30,6 +31,7 @@ from schemas.warehouse import MODELS, SEGMENTS, TRANSITION_CLUSTERS, TRANSITIONS
 from tsc.types import KEPT
 
 MODELS_DIR = "models"
+DATA_ID_FILE = ".tsc-data-id"
 
 
 @dataclass
@@ -218,6 +220,27 @@ def _check_columns(model_row, clusters, transitions, segments) -> None:
         for r in rows[:1]:
             if list(r) != table.column_names:
                 raise AssertionError(f"{table.name} row keys {list(r)} != {table.column_names}")
+
+
+def data_root_id(data_root: str | os.PathLike[str]) -> str:
+    """A random id stored in the data root (created on first use). Cache keys use it instead
+    of the root's path, so results never leak between data roots and survive a move."""
+    root = Path(data_root)
+    root.mkdir(parents=True, exist_ok=True)
+    path = root / DATA_ID_FILE
+    try:
+        return path.read_text().strip()
+    except FileNotFoundError:
+        value = uuid.uuid4().hex
+        tmp = path.with_suffix(f".{value}.tmp")
+        tmp.write_text(value)
+        try:
+            os.link(tmp, path)  # atomic create-if-absent: a concurrent creator wins once
+        except FileExistsError:
+            pass
+        finally:
+            tmp.unlink(missing_ok=True)
+        return path.read_text().strip()
 
 
 # --- model artifact files ------------------------------------------------------------------

@@ -13,8 +13,6 @@
 
 from __future__ import annotations
 
-import os
-import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,11 +21,11 @@ from prefect import flow, task
 from prefect.futures import as_completed
 
 import warehouse
+from flows.artifacts import data_root_id
 from flows.summary import Rejection, progress
 from ingest import pipeline
 from schemas.lake import DEFAULT_RATE_HZ
 
-DATA_ID_FILE = ".tsc-data-id"
 INGEST_RETRIES = 2
 
 
@@ -45,27 +43,6 @@ def find_recordings(paths: list[str]) -> list[Path]:
         else:
             raise FileNotFoundError(f"no such file or folder: {p}")
     return list(found)
-
-
-def data_root_id(data_root: str | os.PathLike[str]) -> str:
-    """A random id stored in the data root (created on first use). Cache keys use it instead
-    of the root's path, so results never leak between data roots and survive a move."""
-    root = Path(data_root)
-    root.mkdir(parents=True, exist_ok=True)
-    path = root / DATA_ID_FILE
-    try:
-        return path.read_text().strip()
-    except FileNotFoundError:
-        value = uuid.uuid4().hex
-        tmp = path.with_suffix(f".{value}.tmp")
-        tmp.write_text(value)
-        try:
-            os.link(tmp, path)  # atomic create-if-absent: a concurrent creator wins once
-        except FileExistsError:
-            pass
-        finally:
-            tmp.unlink(missing_ok=True)
-        return path.read_text().strip()
 
 
 def _retry_on_oserror(task: Any, task_run: Any, state: Any) -> bool:

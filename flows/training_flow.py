@@ -14,7 +14,9 @@ Parameters (CLI ``--rho`` / ``--delta``):
 
 The fit task's cache key is the model parameters plus the sorted sha256s of the task's
 procedures (content, not paths): rerunning after a crash between training and publishing
-reuses the fit. Model ids are derived from the same key, so publishing is idempotent.
+reuses the fit. The key also holds the data root's id (``flows.artifacts.data_root_id``) so
+a fit never leaks into another data root. Model ids are derived from the content alone, so
+publishing is idempotent.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from flows.artifacts import (
     ModelRows,
     ProcedureClock,
     content_key,
+    data_root_id,
     model_id_for,
     model_path,
     model_to_rows,
@@ -68,7 +71,8 @@ class FittedTask:
 
 def _fit_cache_key(context: Any, params: dict[str, Any]) -> str:
     shas = [p["source_sha256"] for p in params["procedures"]]
-    return f"fit-{params['task_name']}-{content_key(params['params'], shas)}"
+    # The data root's id keeps fits (and their artifact files) from leaking between roots.
+    return f"fit-{params['data_id']}-{params['task_name']}-{content_key(params['params'], shas)}"
 
 
 def _test_pause(stage: str) -> None:
@@ -87,6 +91,7 @@ def _estimator(params: dict[str, Any]) -> Any:
 @task(name="fit-tsc", cache_key_fn=_fit_cache_key, task_run_name="fit {task_name}")
 def fit_task_model(
     data_root: str,
+    data_id: str,
     task_name: str,
     procedures: list[dict[str, Any]],
     params: dict[str, Any],
@@ -126,12 +131,13 @@ def training_flow(
     """Fit, store and publish the model of one task; ``procedures`` are its ``procedures``
     rows (``procedure_id``, ``source_sha256``, ``start_ns``, ``end_ns``)."""
     progress(f"train: {task_name} on {len(procedures)} procedures")
-    fitted = fit_task_model(data_root, task_name, procedures, params, standardizer)
-    if not os.path.exists(fitted.path):
+    data_id = data_root_id(data_root)
+    fitted = fit_task_model(data_root, data_id, task_name, procedures, params, standardizer)
+    if not model_path(data_root, task_name, fitted.model_id).exists():
         # A cached fit whose artifact was deleted since: refit rather than publish a model
         # without its file.
         fitted = fit_task_model.with_options(refresh_cache=True)(
-            data_root, task_name, procedures, params, standardizer)
+            data_root, data_id, task_name, procedures, params, standardizer)
     rows = fitted.rows
     with warehouse.writer(data_root) as con:
         current = warehouse.current_model(con, task_name)

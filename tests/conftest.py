@@ -45,3 +45,35 @@ def cli_env(prefect_harness: str) -> dict[str, str]:
     env["PREFECT_API_URL"] = prefect_harness
     env.pop("TSC_DATA", None)
     return env
+
+
+# --- simulator recordings ------------------------------------------------------------------
+
+#: Kinematics rate of the end-to-end tests: lower than the product's 30 Hz default so the TSC
+#: fits stay quick on 2 cores (the flows are what is under test here, not TSC's accuracy).
+TEST_RATE_HZ = 10.0
+TWO_TASKS = ("suturing", "circle_cutting")
+
+
+@pytest.fixture(scope="session")
+def sim_recordings(tmp_path_factory: pytest.TempPathFactory):
+    """Simulator recordings of two tasks (3 procedures each) plus the demo's bad files
+    (truncated -> salvaged, not MCAP -> rejected, a byte-identical copy -> skipped).
+    Read-only for tests: copy before changing."""
+    from flows.demo import write_demo_recordings
+
+    out = tmp_path_factory.mktemp("recordings")
+    write_demo_recordings(out, n_per_task=3, tasks=TWO_TASKS, seed=7)
+    return out
+
+
+@pytest.fixture(scope="session")
+def extra_suturing_recording(tmp_path_factory: pytest.TempPathFactory):
+    """One more suturing recording (another seed: a new procedure id), in its own folder."""
+    from ingest.writer import write_demo
+    from tsc.synthetic import simulate_task
+
+    out = tmp_path_factory.mktemp("extra")
+    (demo,) = simulate_task("suturing", 1, seed=99)
+    demo.procedure_id = "suturing_extra_001"
+    return write_demo(out / "suturing_extra_001.mcap", demo, seed=99)

@@ -192,3 +192,153 @@ def test_env_defaults_set_before_prefect():
 
     for key in flows.PREFECT_ENV_DEFAULTS:
         assert key in os.environ
+
+
+# --- the real flows under Prefect, end to end ------------------------------------------------
+
+from tests.conftest import TEST_RATE_HZ  # noqa: E402
+
+
+def _run(paths, data, **kw):
+    from flows.nightly import run_pipeline
+
+    kw.setdefault("rate_hz", TEST_RATE_HZ)
+    return run_pipeline(paths=[str(p) for p in paths], data_root=str(data), **kw)
+
+
+def _q(data, sql, params=None):
+    import warehouse
+
+    with warehouse.reader(data) as con:
+        return con.execute(sql, params or []).fetchall()
+
+
+def _check_segments_cover_procedures(data):
+    procs = dict((p, (s, e)) for p, s, e in _q(
+        data, "SELECT procedure_id, start_ns, end_ns FROM procedures"))
+    rows = _q(data, "SELECT procedure_id, segment_index, start_ns, end_ns, start_cluster_id, "
+                    "end_cluster_id FROM current_segments ORDER BY procedure_id, segment_index")
+    by = {}
+    for r in rows:
+        by.setdefault(r[0], []).append(r[1:])
+    assert set(by) == set(procs)  # every procedure is segmented by its task's current model
+    for pid, segs in by.items():
+        start, end = procs[pid]
+        assert [s[0] for s in segs] == list(range(len(segs)))
+        assert segs[0][1] == start and segs[-1][2] == end
+        assert all(a[2] == b[1] for a, b in zip(segs, segs[1:], strict=False))
+        assert segs[0][3] is None and segs[-1][4] is None
+
+
+@pytest.mark.slow
+def test_nightly_end_to_end_two_tasks(prefect_harness, sim_recordings, tmp_path):
+    from flows.artifacts import load_model, model_path
+    from ingest import features as F
+    from ingest import lake
+
+    data = tmp_path / "data"
+    s = _run([sim_recordings], data)
+    assert s.ok, (s.failed, s.failed_tasks)
+    assert s.n_files == 9  # 3 + 3 + truncated + not-MCAP + copy
+    assert len(s.ingested) == 6 and len(s.salvaged) == 1 and len(s.skipped) == 1
+    assert [r.reason for r in s.rejected] == ["not_mcap"]
+    assert sorted(s.tasks_retrained) == ["circle_cutting", "suturing"]
+
+    assert _q(data, "SELECT task, count(*) FROM procedures GROUP BY task ORDER BY task") == [
+        ("circle_cutting", 3), ("suturing", 4)]
+    assert _q(data, "SELECT count(*) FROM rejected_recordings") == [(1,)]
+    models = _q(data, "SELECT task, model_id, n_procedures FROM models WHERE is_current "
+                      "ORDER BY task")
+    assert [(t, n) for t, _, n in models] == [("circle_cutting", 3), ("suturing", 4)]
+    _check_segments_cover_procedures(data)
+    # kept transitions carry a cluster of their model, others none
+    assert _q(data, "SELECT count(*) FROM transitions WHERE (status = 'kept') "
+                    "!= (cluster_id IS NOT NULL)") == [(0,)]
+    for task, model_id, _ in models:
+        art = load_model(model_path(data, task, model_id))
+        assert art["model_id"] == model_id and len(art["procedure_ids"]) == len(
+            art["model"].transitions_)
+        scaler = F.TaskStandardizer.from_dict(art["standardizer"])
+        for pid in lake.list_procedures(data, task):
+            ff = F.read_features(data, task, pid)
+            assert ff.columns == scaler.columns
+            assert ff.X.shape[0] == lake.read_kinematics(data, task, pid).num_rows
+
+    # Same folder again: nothing new is ingested or published.
+    again = _run([sim_recordings], data)
+    assert again.ok and not again.ingested and not again.salvaged and not again.trained
+    assert len(again.skipped) == 8
+    assert _q(data, "SELECT task, model_id, n_procedures FROM models WHERE is_current "
+                    "ORDER BY task") == models
+    assert _q(data, "SELECT count(*) FROM models") == [(2,)]
+    assert _q(data, "SELECT count(*) FROM rejected_recordings") == [(1,)]
+
+
+@pytest.mark.slow
+def test_new_procedure_retrains_only_its_task(prefect_harness, sim_recordings,
+                                              extra_suturing_recording, tmp_path):
+    data = tmp_path / "data"
+    assert _run([sim_recordings], data).ok
+    before = dict(_q(data, "SELECT task, model_id FROM models WHERE is_current"))
+    s = _run([sim_recordings, extra_suturing_recording], data)
+    assert s.ok and s.ingested == ["suturing_extra_001"]
+    assert s.tasks_retrained == ["suturing"]
+    after = dict(_q(data, "SELECT task, model_id FROM models WHERE is_current"))
+    assert after["circle_cutting"] == before["circle_cutting"]
+    assert after["suturing"] != before["suturing"]
+    assert _q(data, "SELECT is_current FROM models WHERE model_id = ?",
+              [before["suturing"]]) == [(False,)]
+    assert _q(data, "SELECT n_procedures FROM models WHERE model_id = ?",
+              [after["suturing"]]) == [(5,)]
+    _check_segments_cover_procedures(data)
+
+
+@pytest.mark.slow
+def test_ingest_only_stops_before_training(prefect_harness, sim_recordings, tmp_path):
+    from ingest import lake
+
+    data = tmp_path / "data"
+    s = _run([sim_recordings], data, ingest_only=True)
+    assert s.ok and len(s.ingested) == 6 and not s.trained
+    assert _q(data, "SELECT count(*) FROM procedures") == [(7,)]
+    assert _q(data, "SELECT count(*) FROM models") == [(0,)]
+    assert not (data / "lake" / "features").exists()
+    assert sorted(lake.list_tasks(data)) == ["circle_cutting", "suturing"]
+
+
+@pytest.mark.slow
+def test_fit_task_is_cached_by_content(prefect_harness, sim_recordings, tmp_path):
+    """The fit's cache key is the parameters + sorted sha256s: the same content hits the
+    cache (even from another path), other parameters do not."""
+    from prefect import flow
+
+    import warehouse
+    from flows.artifacts import data_root_id
+    from flows.features_flow import build_task_features
+    from flows.ingest_flow import ingest_flow
+    from flows.training_flow import fit_task_model, model_params
+
+    data = tmp_path / "data"
+    ingest_flow([str(sim_recordings / "circle_cutting")], str(data), None, TEST_RATE_HZ)
+    with warehouse.reader(data) as con:
+        procs = warehouse.procedures_for_task(con, "circle_cutting")
+
+    data_id = data_root_id(data)
+
+    @flow
+    def fit_twice(params_a, params_b):
+        tf = build_task_features(str(data), "circle_cutting",
+                                 [p["procedure_id"] for p in procs])
+        s1 = fit_task_model(str(data), data_id, "circle_cutting", procs, params_a, tf.standardizer,
+                            return_state=True)
+        # same content, procedures listed in another order and with other source paths
+        moved = [dict(p, source_uri="/elsewhere/" + p["procedure_id"]) for p in procs[::-1]]
+        s2 = fit_task_model(str(data), data_id, "circle_cutting", moved, params_a, tf.standardizer,
+                            return_state=True)
+        s3 = fit_task_model(str(data), data_id, "circle_cutting", procs, params_b, tf.standardizer,
+                            return_state=True)
+        return s1, s2, s3
+
+    s1, s2, s3 = fit_twice(model_params(rho=0.8), model_params(rho=0.6))
+    assert s1.name == "Completed" and s2.name == "Cached" and s3.name == "Completed"
+    assert s1.result().model_id == s2.result().model_id != s3.result().model_id
