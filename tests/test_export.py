@@ -183,3 +183,43 @@ def test_export_rejects_bad_inputs_with_the_file_named(tmp_path: Path):
         write_export(src, src, SEGMENTS, [])
     with pytest.raises(ExportError, match="output directory does not exist"):
         write_export(src, tmp_path / "nope" / "o.mcap", SEGMENTS, [])
+
+
+def test_export_procedure_from_the_warehouse_and_the_cli(tmp_path: Path, capsys):
+    import warehouse
+    from flows.cli import main
+    from reports.export import export_procedure
+    from reports.sample import sample_root_copy
+    from warehouse import reads
+
+    s = sample_root_copy(tmp_path / "data")
+    with warehouse.reader(s.data_root) as con:
+        pid = reads.segmented_procedures(con, s.model_id)[0]["procedure_id"]
+        proc = reads.procedure_row(con, pid)
+        segs = reads.model_segments(con, s.model_id, pid)
+        kept = [t for t in reads.model_transitions(con, s.model_id, pid)
+                if t["status"] == "kept"]
+    out = tmp_path / "export.mcap"
+    summary = export_procedure(pid, out, s.data_root)
+    assert summary.n_segment_logs == len(segs)
+    assert summary.n_transition_updates == len(kept)
+    orig, orig_meta, _, _ = _read_all(Path(proc["source_uri"]))
+    got, meta, _, _ = _read_all(out)
+    key = lambda ch, m: (ch.topic, m.log_time, m.data)  # noqa: E731
+    assert sorted(key(c, m) for _, c, m in got if not c.topic.startswith("/tsc/")) == \
+        sorted(key(c, m) for _, c, m in orig)
+    assert meta == orig_meta
+    logs = [json.loads(m.data) for _, c, m in got if c.topic == fg.TSC_SEGMENTS_TOPIC]
+    assert [log["line"] for log in logs] == list(range(len(segs)))
+    assert all(log["file"] == s.model_id for log in logs)
+    scenes = [(m.log_time, json.loads(m.data)) for _, c, m in got
+              if c.topic == fg.TSC_TRANSITIONS_TOPIC]
+    assert [t for t, _ in scenes] == sorted(t["t_ns"] for t in kept)
+    frames = {e["frame_id"] for _, sc in scenes for e in sc["entities"]}
+    assert frames == {"PSM1_base", "PSM2_base"}  # the pose topics' frames, per arm
+
+    out2 = tmp_path / "cli.mcap"
+    assert main(["export", pid, "--out", str(out2), "--data", str(s.data_root)]) == 0
+    assert "foxglove.Log" in capsys.readouterr().out and out2.is_file()
+    assert main(["export", "nope", "--out", str(out2), "--data", str(s.data_root)]) == 2
+    assert "procedure 'nope' is not in the warehouse" in capsys.readouterr().err
