@@ -10,6 +10,8 @@ import duckdb
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import warehouse as wh
 from schemas import lake as L
@@ -483,3 +485,26 @@ def test_same_process_other_mode_is_a_clear_error(tmp_path):
     with wh.writer(tmp_path):
         with pytest.raises(wh.WarehouseBusy, match="already open in this process"):
             wh.connect(tmp_path, read_only=True, wait_s=0)
+
+
+# --- property: the segment validator accepts every well-formed segmentation, and no other ------
+
+@settings(max_examples=40, deadline=None)
+@given(
+    times=st.lists(st.integers(1, 299), unique=True, max_size=12).map(sorted),
+    data=st.data(),
+)
+def test_segment_validator_property(times, data):
+    proc = procedure_row("p", "suturing", start_ns=10 * NS, duration_s=10.0)
+    kept = [(t / 30, k % 3) for k, t in enumerate(times)]
+    trans, segs = segmentation_rows(proc, kept)
+    store._check_procedure_segmentation(proc, copy.deepcopy(segs), trans, {0, 1, 2})
+    # Move one boundary by 1 ns (a gap or overlap), or drop one segment: always refused.
+    i = data.draw(st.integers(0, len(segs) - 1))
+    broken = copy.deepcopy(segs)
+    if data.draw(st.booleans()) or len(segs) == 1:
+        broken[i]["start_ns"] += 1 if i else -1
+    else:
+        del broken[i]
+    with pytest.raises(ValueError, match="procedure 'p'"):
+        store._check_procedure_segmentation(proc, broken, trans, {0, 1, 2})
