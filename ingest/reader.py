@@ -250,13 +250,17 @@ class _TopicAcc:
             lst.append(vals[k])
 
     def result(self) -> TopicArrays:
+        """Concatenate field by field, dropping each field's pieces at once: the peak stays
+        near the result size instead of twice it."""
         t = np.concatenate(self.times) if self.times else np.empty(0, np.int64)
+        self.times = []
         vals = {}
         for f in self.spec.fields:
             pieces = self.values[f.suffix]
             vals[f.suffix] = (
                 np.concatenate(pieces) if pieces else np.empty(0, _dtype(self.spec))
             )
+            pieces.clear()
         return TopicArrays(self.topic, t, vals)
 
 
@@ -294,8 +298,8 @@ class _Scanner:
         finally:
             scan.sha256 = rd.hexdigest()
         self._flush_loose()
-        for topic, acc in self.accs.items():
-            scan.topics[topic] = acc.result()
+        for topic in list(self.accs):
+            scan.topics[topic] = self.accs.pop(topic).result()
         self._account_losses()
         return scan
 
