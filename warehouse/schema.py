@@ -108,26 +108,38 @@ def schema_version(con: duckdb.DuckDBPyConnection) -> int:
     return int(rows[0][0])
 
 
-def _reconcile(con: duckdb.DuckDBPyConnection) -> list[str]:
-    """Create missing tables and add missing columns; return what was changed."""
-    changes: list[str] = []
+def _all_columns(con: duckdb.DuckDBPyConnection) -> dict[str, dict[str, str]]:
+    """table or view name -> {column: type}, for everything in ``main`` (one query)."""
+    out: dict[str, dict[str, str]] = {}
+    for t, c, typ in con.execute(
+        "SELECT table_name, column_name, data_type FROM information_schema.columns "
+        "WHERE table_schema = 'main' ORDER BY table_name, ordinal_position"
+    ).fetchall():
+        out.setdefault(t, {})[c] = typ
+    return out
+
+
+def _reconcile_plan(con: duckdb.DuckDBPyConnection) -> list[str]:
+    """Statements that bring the database to the current column lists (empty: up to date)."""
+    have = _all_columns(con)
+    plan: list[str] = []
     for table in W.ALL_TABLES:
-        if not _table_exists(con, table.name):
-            con.execute(create_table_sql(table))
-            changes.append(f"created table {table.name}")
+        cols = have.get(table.name)
+        if cols is None:
+            plan.append(create_table_sql(table))
             continue
-        have = dict(table_columns(con, table.name))
         for col, typ in table.columns:
-            if col not in have:
-                con.execute(f"ALTER TABLE {quote(table.name)} ADD COLUMN {quote(col)} {typ}")
-                changes.append(f"added column {table.name}.{col}")
-            elif have[col] != typ and table in W.CONTRACT_TABLES:
+            if col not in cols:
+                plan.append(f"ALTER TABLE {quote(table.name)} ADD COLUMN {quote(col)} {typ}")
+            elif cols[col] != typ and table in W.CONTRACT_TABLES:
                 raise RuntimeError(
-                    f"warehouse table {table.name}.{col} has type {have[col]}, the contract "
+                    f"warehouse table {table.name}.{col} has type {cols[col]}, the contract "
                     f"says {typ}: this database was not made by tsc-pipeline"
                 )
-    con.execute(current_segments_view_sql())
-    return changes
+    view = have.get(W.CURRENT_SEGMENTS_VIEW)
+    if plan or view is None or list(view.items()) != list(W.SEGMENTS.columns):
+        plan.append(current_segments_view_sql())
+    return plan
 
 
 def ensure_schema(con: duckdb.DuckDBPyConnection, *, target_version: int | None = None) -> int:
@@ -155,8 +167,11 @@ def ensure_schema(con: duckdb.DuckDBPyConnection, *, target_version: int | None 
                 )
             version = mig.version
     if target_version is None:
-        with transaction(con):
-            _reconcile(con)
+        plan = _reconcile_plan(con)
+        if plan:  # an up-to-date warehouse is opened without writing anything
+            with transaction(con):
+                for stmt in plan:
+                    con.execute(stmt)
     return version
 
 
