@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -87,11 +88,19 @@ def procs():
         p.wait()
 
 
-@pytest.fixture
-def root(tmp_path):
-    r = tmp_path / "data"
+@pytest.fixture(scope="module")
+def template(tmp_path_factory):
+    r = tmp_path_factory.mktemp("template") / "data"
     with wh.writer(r) as con:
         populate(con)
+    return r
+
+
+@pytest.fixture
+def root(template, tmp_path):
+    """A copy of the populated warehouse (closed, so the file is complete)."""
+    r = tmp_path / "data"
+    shutil.copytree(template, r)
     return r
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import re
+import shutil
 from pathlib import Path
 
 import duckdb
@@ -28,8 +29,18 @@ from warehouse.testing import (
 CONTRACT_MD = Path(__file__).resolve().parents[1].parent / "shared" / "CONTRACT.md"
 
 
+@pytest.fixture(scope="module")
+def empty_root(tmp_path_factory):
+    r = tmp_path_factory.mktemp("empty") / "data"
+    with wh.writer(r):
+        pass
+    return r
+
+
 @pytest.fixture
-def con(tmp_path):
+def con(empty_root, tmp_path):
+    """A fresh warehouse with the current schema (a copy of one made once per module)."""
+    shutil.copytree(empty_root, tmp_path / "data")
     with wh.writer(tmp_path / "data") as c:
         yield c
 
