@@ -21,6 +21,7 @@ EXPECTED_QUERIES = {
     "procedure_timeline",
     "loop_time_by_operator",
     "rejections_by_reason",
+    "model_history",
 }
 
 
@@ -194,3 +195,17 @@ def test_format_table_of_a_query_result(built):
     out = wh.format_table(wh.run_named_query(con, "rejections_by_reason"), "json")
     assert [r["reason"] for r in json.loads(out)] == ["empty", "not_mcap"]
     assert "T" in json.loads(out)[0]["last_rejected_at"]  # ISO 8601 timestamps
+
+
+def test_model_history(tmp_path):
+    with wh.writer(tmp_path) as con:
+        populate(con)
+        wh.record_evaluation(con, {"model_id": "sut_m2", "boundary_f1": 0.5})
+        wh.record_evaluation(con, {"model_id": "sut_m2", "boundary_f1": 0.75})
+        rows = wh.run_named_query(con, "model_history").to_pylist()
+    assert [(r["task"], r["model_id"], r["is_current"]) for r in rows] == [
+        ("knot_tying", "knot_m1", True), ("suturing", "sut_m2", True),
+        ("suturing", "sut_m1", False),
+    ]
+    assert rows[1]["boundary_f1"] == 0.75  # the latest evaluation
+    assert (rows[2]["n_segmented"], rows[2]["boundary_f1"]) == (4, None)
