@@ -19,7 +19,7 @@ makes it fast on the long, highly autocorrelated n(t) series of TSC:
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import digamma
+from scipy.special import digamma, gammaln
 from sklearn.base import BaseEstimator
 from sklearn.cluster import KMeans, kmeans_plusplus
 from sklearn.utils import check_random_state
@@ -57,11 +57,16 @@ class DPGMM(BaseEstimator):
     max_fit_samples : EM runs on at most this many randomly chosen rows (``None``: all rows).
     n_init_kmeans_iter : Lloyd iterations after k-means++ seeding.
     dtype : "float32" (fast) or "float64" for the big per-sample products.
+    merge, max_merge_rounds : after EM converges, greedy merge moves on the components'
+        sufficient statistics (accepted when the evidence plus DP partition term rises), then
+        EM again; repeated up to ``max_merge_rounds`` times. ``merge=False`` is plain VB.
     random_state : seed for the subsample and the seeding.
 
     Fitted attributes: ``means_``, ``covariances_``, ``weights_``, ``precisions_cholesky_``,
     ``n_active_`` (components that win at least one training row), ``converged_``,
-    ``n_iter_``, ``lower_bound_`` (mean log normaliser of the last E-step).
+    ``weight_concentration_`` (Beta posteriors of the sticks), ``mean_precision_``,
+    ``degrees_of_freedom_`` (as scikit-learn names them), ``n_iter_`` (all EM iterations), ``n_merges_``, ``lower_bound_`` (mean log normaliser of the
+    last E-step).
     """
 
     def __init__(
@@ -74,9 +79,11 @@ class DPGMM(BaseEstimator):
         reg_covar: float = 1e-6,
         max_iter: int = 200,
         tol: float = 1e-3,
-        max_fit_samples: int | None = 20000,
+        max_fit_samples: int | None = 8000,
         n_init_kmeans_iter: int = 10,
         dtype: str = "float32",
+        merge: bool = True,
+        max_merge_rounds: int = 3,
         random_state: int | np.random.RandomState | None = None,
     ) -> None:
         self.n_components = n_components
@@ -90,6 +97,8 @@ class DPGMM(BaseEstimator):
         self.max_fit_samples = max_fit_samples
         self.n_init_kmeans_iter = n_init_kmeans_iter
         self.dtype = dtype
+        self.merge = merge
+        self.max_merge_rounds = max_merge_rounds
         self.random_state = random_state
 
     # ------------------------------------------------------------------ fitting
@@ -156,22 +165,110 @@ class DPGMM(BaseEstimator):
         k = int(min(self.n_components, nf))
         resp = self._init_resp(Xc, k, rng)
         self._m_step(Xc, resp)
-        prev = -np.inf
-        self.converged_ = False
         self.n_iter_ = 0
-        for it in range(1, int(self.max_iter) + 1):
-            log_resp, mean_norm = self._e_step(Xc)
-            self._m_step(Xc, np.exp(log_resp))
-            self.n_iter_ = it
-            if abs(mean_norm - prev) < self.tol:
-                self.converged_ = True
+        self.n_merges_ = 0
+        log_resp = self._run_em(Xc)
+        for _ in range(int(self.max_merge_rounds) if self.merge else 0):
+            groups = self._merge_plan()
+            if len(groups) == self._nk.size:
                 break
-            prev = mean_norm
-        self.lower_bound_ = float(mean_norm) if self.n_iter_ else float("nan")
+            self.n_merges_ += self._nk.size - len(groups)
+            r = np.exp(log_resp)
+            merged = np.stack([r[:, g].sum(axis=1) for g in groups], axis=1)
+            merged /= np.maximum(merged.sum(axis=1, keepdims=True), 1e-300)
+            self._m_step(Xc, merged)
+            log_resp = self._run_em(Xc)
         self._finalise()
         labels = self._log_resp(Xc).argmax(axis=1)
         self.n_active_ = int(np.unique(labels).size)
         return self
+
+    def _run_em(self, Xc: np.ndarray) -> np.ndarray:
+        """Variational EM from the current posterior until the tolerance; last log resp."""
+        prev = -np.inf
+        self.converged_ = False
+        log_resp, mean_norm = self._e_step(Xc)
+        for _ in range(int(self.max_iter)):
+            self._m_step(Xc, np.exp(log_resp))
+            self.n_iter_ += 1
+            log_resp, mean_norm = self._e_step(Xc)
+            if abs(mean_norm - prev) < self.tol:
+                self.converged_ = True
+                break
+            prev = mean_norm
+        self.lower_bound_ = float(mean_norm)
+        return log_resp
+
+    def _log_evidence(self, nk: np.ndarray, sx: np.ndarray, sxx: np.ndarray) -> np.ndarray:
+        """Normal-Wishart log marginal likelihood of components given their statistics."""
+        d = sx.shape[-1]
+        xbar = sx / nk[:, None]
+        scatter = sxx - nk[:, None, None] * xbar[:, :, None] * xbar[:, None, :]
+        beta = self._beta0 + nk
+        nu = self._nu0 + nk
+        winv = (
+            self._cov_prior[None]
+            + scatter
+            + (self._beta0 * nk / beta)[:, None, None] * xbar[:, :, None] * xbar[:, None, :]
+        )
+        _, ld = np.linalg.slogdet(winv)
+        _, ld0 = np.linalg.slogdet(self._cov_prior)
+
+        def mvgammaln(a: np.ndarray) -> np.ndarray:
+            return gammaln(a[:, None] - 0.5 * np.arange(d)[None, :]).sum(axis=1) + 0.25 * d * (
+                d - 1
+            ) * np.log(np.pi)
+
+        return (
+            -0.5 * nk * d * np.log(np.pi)
+            + 0.5 * d * (np.log(self._beta0) - np.log(beta))
+            + 0.5 * self._nu0 * ld0
+            - 0.5 * nu * ld
+            + mvgammaln(0.5 * nu)
+            - mvgammaln(np.array([0.5 * self._nu0]))
+        )
+
+    def _merge_plan(self) -> list[list[int]]:
+        """Greedy merge moves: groups of components whose union raises the evidence.
+
+        Two components are merged when the Normal-Wishart evidence of the union plus the DP
+        partition term (log G(N_i + N_j) - log G(N_i) - log G(N_j) - log alpha) beats keeping
+        them apart. Variational EM started from k-means++ seeds only empties redundant
+        components very slowly (each split of a regime is a local optimum); these moves let
+        the DP prior act. Near-empty components (< 0.5 expected points) are dropped.
+        """
+        nk, sx, sxx = (a.copy() for a in self._stats)
+        keep = [j for j in range(nk.size) if nk[j] >= 0.5]
+        if not keep:
+            keep = [int(np.argmax(nk))]
+        groups = {j: [j] for j in keep}
+        ev = dict(zip(keep, self._log_evidence(nk[keep], sx[keep], sxx[keep]), strict=True))
+        log_alpha = np.log(self._alpha)
+        while len(groups) > 1:
+            ids = sorted(groups)
+            ii, jj = np.triu_indices(len(ids), 1)
+            a, b = np.asarray(ids)[ii], np.asarray(ids)[jj]
+            ev_ab = self._log_evidence(nk[a] + nk[b], sx[a] + sx[b], sxx[a] + sxx[b])
+            gain = (
+                ev_ab
+                - np.array([ev[i] for i in a])
+                - np.array([ev[j] for j in b])
+                + gammaln(nk[a] + nk[b])
+                - gammaln(nk[a])
+                - gammaln(nk[b])
+                - log_alpha
+            )
+            best = int(np.argmax(gain))
+            if gain[best] <= 0:
+                break
+            i, j = int(a[best]), int(b[best])
+            nk[i] += nk[j]
+            sx[i] += sx[j]
+            sxx[i] += sxx[j]
+            ev[i] = float(ev_ab[best])
+            groups[i].extend(groups.pop(j))
+            ev.pop(j)
+        return [sorted(g) for _, g in sorted(groups.items())]
 
     def _init_resp(self, Xc: np.ndarray, k: int, rng: np.random.RandomState) -> np.ndarray:
         n = Xc.shape[0]
@@ -232,6 +329,7 @@ class DPGMM(BaseEstimator):
         cov = 0.5 * (cov + np.transpose(cov, (0, 2, 1)))
         prec_chol = self._precision_cholesky(cov)
         self._nk, self._beta, self._nu = nk, beta, nu
+        self._stats = (nk, sx, sxx)
         self._means_c, self._cov, self._prec_chol = means, cov, prec_chol
         # Stick-breaking Beta posteriors: v_k ~ Beta(1 + N_k, alpha + sum_{j>k} N_j).
         tail = np.concatenate((np.cumsum(nk[::-1])[::-1][1:], [0.0]))
@@ -297,6 +395,8 @@ class DPGMM(BaseEstimator):
         self.covariances_ = self._cov.copy()
         self.precisions_cholesky_ = self._prec_chol.copy()
         self.weight_concentration_ = (a.copy(), b.copy())
+        self.mean_precision_ = self._beta.copy()
+        self.degrees_of_freedom_ = self._nu.copy()
 
     # -------------------------------------------------------------- prediction
     def _check_fitted(self) -> None:

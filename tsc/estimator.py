@@ -124,7 +124,7 @@ class TransitionStateClustering(BaseEstimator):
         min_segment_frames: int = 3,
         regime_pca_dims: int | None = None,
         weight_concentration_prior: float | None = None,
-        max_fit_samples: int | None = 20000,
+        max_fit_samples: int | None = 8000,
         dpgmm_tol: float = 1e-3,
         dpgmm_max_iter: int = 200,
         time_sd_factor: float = 2.0,

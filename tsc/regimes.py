@@ -79,3 +79,4 @@ def absorb_pruned(labels: np.ndarray, pruned: np.ndarray) -> np.ndarray:
     first = int(np.flatnonzero(~is_pruned)[0])
     idx[idx < 0] = first
     return labels[idx]
+

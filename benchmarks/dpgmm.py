@@ -1,0 +1,155 @@
+"""Regime DP-GMM of TSC: tsc.dpgmm.DPGMM against scikit-learn's BayesianGaussianMixture.
+
+Both fit the same standardised n(t) = [x(t+1); x(t)] vectors of simulated suturing
+demonstrations (``tsc.synthetic.simulate_task``, 14 kinematic features per frame: per arm the
+tool-tip position, the rotation vector relative to the first frame and the jaw angle,
+resampled to about 2,000 frames per demo), side by side in one process. The competitor is
+scikit-learn's default configuration with a Dirichlet-process prior and the truncation we
+use (``n_components=30``, ``weight_concentration_prior_type="dirichlet_process"``, defaults
+otherwise: k-means init, ``max_iter=100``, ``tol=1e-3``). Printed: wall time of each, the
+ratio, and each one's accuracy against the simulator's true sub-task regimes (NMI, ARI of the
+per-frame labels, and boundary F1 within +-1 s of the boundaries of the label sequences after
+TSC's blip smoothing). ``--quick`` uses 10 demos, ``--out`` writes the markdown results.
+
+    .venv/bin/python benchmarks/dpgmm.py                 # full size (takes a few minutes)
+    .venv/bin/python benchmarks/dpgmm.py --quick
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
+from sklearn.mixture import BayesianGaussianMixture
+
+from tsc.dpgmm import DPGMM
+from tsc.metrics import boundaries_from_labels, boundary_scores
+from tsc.regimes import smooth_labels, window_vectors
+from tsc.synthetic import simulate_task
+
+RESULTS = Path(__file__).with_name("RESULTS-dpgmm.md")
+
+
+def demo_features(demo, frames: int) -> tuple[np.ndarray, np.ndarray, float]:  # noqa: ANN001
+    """14 features per frame, resampled to about ``frames`` frames; returns x, regimes, Hz."""
+    step = max(1, int(round(demo.n_frames / frames)))
+    cols = []
+    for arm in ("PSM1", "PSM2"):
+        a = demo.arms[arm]
+        q = a["orientation"]
+        rel = (Rotation.from_quat(q[0]).inv() * Rotation.from_quat(q)).as_rotvec()
+        cols += [a["position"], rel, a["jaw"][:, None]]
+    x = np.hstack(cols)[::step]
+    return x, np.asarray(demo.regimes)[::step], demo.rate_hz / step
+
+
+def build(n_demos: int, frames: int, seed: int) -> tuple[list[np.ndarray], list[np.ndarray], float]:
+    demos = simulate_task("suturing", n_demos, seed=seed)
+    xs, ys, hz = [], [], 0.0
+    for d in demos:
+        x, y, hz = demo_features(d, frames)
+        xs.append(x)
+        ys.append(y)
+    allx = np.vstack(xs)
+    mu, sd = allx.mean(axis=0), allx.std(axis=0)
+    xs = [(x - mu) / np.where(sd > 0, sd, 1.0) for x in xs]
+    return xs, ys, hz
+
+
+def score(labels: np.ndarray, ys: list[np.ndarray], lengths: list[int], hz: float) -> dict:
+    # n(t) row t belongs to frame t; the true label of frame t is ys[i][t].
+    truth = np.concatenate([y[:n] for y, n in zip(ys, lengths, strict=True)])
+    per_demo = np.split(labels, np.cumsum(lengths)[:-1])
+    pred_b = [boundaries_from_labels(smooth_labels(p, 3)) / hz for p in per_demo]
+    true_b = [boundaries_from_labels(y[:n]) / hz for y, n in zip(ys, lengths, strict=True)]
+    return {
+        "nmi": normalized_mutual_info_score(truth, labels, average_method="geometric"),
+        "ari": adjusted_rand_score(truth, labels),
+        "bf1": boundary_scores(true_b, pred_b, tolerance=1.0).f1,
+        "k": int(np.unique(labels).size),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="10 demos instead of 40")
+    ap.add_argument("--demos", type=int, default=None)
+    ap.add_argument("--frames", type=int, default=2000)
+    ap.add_argument("--components", type=int, default=30)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=None, help=f"write markdown (e.g. {RESULTS})")
+    args = ap.parse_args(argv)
+    n_demos = args.demos or (10 if args.quick else 40)
+
+    xs, ys, hz = build(n_demos, args.frames, args.seed)
+    ns = [window_vectors(x, 1) for x in xs]
+    z = np.vstack(ns)
+    z = (z - z.mean(axis=0)) / z.std(axis=0)
+    lengths = [n.shape[0] for n in ns]
+    print(f"data: {n_demos} suturing demos, {z.shape[0]} n(t) vectors x {z.shape[1]} dims, "
+          f"{hz:.1f} Hz, {args.components} components")
+
+    rows = []
+    t0 = time.perf_counter()
+    ours = DPGMM(n_components=args.components, random_state=args.seed).fit(z)
+    lab = ours.predict(z)
+    t_ours = time.perf_counter() - t0
+    s = score(lab, ys, lengths, hz)
+    rows.append(("tsc.dpgmm.DPGMM (defaults)", t_ours, s, ours.converged_, ours.n_iter_))
+    print(f"ours:    {t_ours:7.2f} s  iters={ours.n_iter_} merges={ours.n_merges_} "
+          f"k={s['k']} NMI={s['nmi']:.3f} ARI={s['ari']:.3f} boundaryF1={s['bf1']:.3f}")
+
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        sk = BayesianGaussianMixture(
+            n_components=args.components,
+            weight_concentration_prior_type="dirichlet_process",
+            random_state=args.seed,
+        ).fit(z)
+        lab_sk = sk.predict(z)
+    t_sk = time.perf_counter() - t0
+    s_sk = score(lab_sk, ys, lengths, hz)
+    conv = not any(issubclass(w.category, ConvergenceWarning) for w in caught)
+    rows.append(("sklearn BayesianGaussianMixture (DP, defaults)", t_sk, s_sk, conv, sk.n_iter_))
+    print(f"sklearn: {t_sk:7.2f} s  iters={sk.n_iter_} converged={conv} k={s_sk['k']} "
+          f"NMI={s_sk['nmi']:.3f} ARI={s_sk['ari']:.3f} boundaryF1={s_sk['bf1']:.3f}")
+    ratio = t_sk / t_ours
+    print(f"speed-up: {ratio:.1f}x")
+
+    if args.out:
+        cmd = "benchmarks/dpgmm.py" + (" --quick" if args.quick else "")
+        lines = [
+            "# Regime DP-GMM: tsc.dpgmm.DPGMM vs scikit-learn BayesianGaussianMixture",
+            "",
+            f"Command: `.venv/bin/python {cmd} --out benchmarks/RESULTS-dpgmm.md`",
+            f"Machine: {platform.machine()}, {platform.python_version()}, "
+            f"{len(__import__('os').sched_getaffinity(0))} cores",
+            "",
+            f"Data: {n_demos} simulated suturing demos (`tsc.synthetic.simulate_task`, seed "
+            f"{args.seed}), {z.shape[0]} n(t) vectors x {z.shape[1]} dims, {hz:.1f} Hz; "
+            f"{args.components} components; accuracy against the true sub-task regimes.",
+            "",
+            "| model | wall s | converged | EM iters | clusters used | NMI | ARI | "
+            "boundary F1 (+-1 s) |",
+            "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |",
+        ]
+        for name, t, sc, c, it in rows:
+            lines.append(f"| {name} | {t:.2f} | {c} | {it} | {sc['k']} | {sc['nmi']:.3f} | "
+                         f"{sc['ari']:.3f} | {sc['bf1']:.3f} |")
+        lines += ["", f"**Speed-up: {ratio:.1f}x** (same process, same data).", ""]
+        args.out.write_text("\n".join(lines))
+        print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
