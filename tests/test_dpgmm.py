@@ -44,7 +44,9 @@ def test_e_step_matches_scikit_learn_given_the_same_posterior() -> None:
     x, _ = blobs(n=1500, k=3, d=3, seed=3)
     m = DPGMM(n_components=6, merge=False, dtype="float64", random_state=0).fit(x)
     k = m.weights_.size
-    sk = BayesianGaussianMixture(n_components=k, weight_concentration_prior_type="dirichlet_process")
+    sk = BayesianGaussianMixture(
+        n_components=k, weight_concentration_prior_type="dirichlet_process"
+    )
     sk.weight_concentration_ = m.weight_concentration_
     sk.mean_precision_ = m.mean_precision_
     sk.means_ = m.means_

@@ -65,8 +65,8 @@ class DPGMM(BaseEstimator):
     Fitted attributes: ``means_``, ``covariances_``, ``weights_``, ``precisions_cholesky_``,
     ``n_active_`` (components that win at least one training row), ``converged_``,
     ``weight_concentration_`` (Beta posteriors of the sticks), ``mean_precision_``,
-    ``degrees_of_freedom_`` (as scikit-learn names them), ``n_iter_`` (all EM iterations), ``n_merges_``, ``lower_bound_`` (mean log normaliser of the
-    last E-step).
+    ``degrees_of_freedom_`` (as scikit-learn names them), ``n_iter_`` (all EM iterations),
+    ``n_merges_``, ``lower_bound_`` (mean log normaliser of the last E-step).
     """
 
     def __init__(
