@@ -21,6 +21,7 @@ chunk is skipped and reported; a truncated file keeps everything before the cut.
 
 from __future__ import annotations
 
+import bisect
 import hashlib
 import json
 import os
@@ -287,6 +288,51 @@ class _Scanner:
         self.factory = DecoderFactory()  # fresh per file, on purpose
         self.loose = bytearray()
         self.chunk_index = 0
+        self.index: dict[int, int] = {}  # chunk offset -> record length, from the summary
+        self._offsets: list[int] = []
+        self.summary_ok = True
+
+    def use_summary(self, fh: IO[bytes]) -> None:
+        """Load the chunk index from a sound summary (footer, magic and summary CRC check),
+        so a damaged record header does not end the pass: the index says where the next chunk
+        starts. A missing or damaged summary just means no index."""
+        size = self.scan.size
+        tail_len = 9 + 20 + len(MAGIC)
+        if size < len(MAGIC) + tail_len:
+            return
+        fh.seek(size - tail_len)
+        tail = fh.read(tail_len)
+        fh.seek(0)
+        if tail[-8:] != MAGIC or tail[0] != OP_FOOTER or _REC_HDR.unpack_from(tail)[1] != 20:
+            return
+        start, _offsets_start, crc = struct.unpack_from("<QQI", tail, 9)
+        end = size - tail_len
+        if not (len(MAGIC) < start < end) or end - start > self.max_record_bytes:
+            return
+        fh.seek(start)
+        section = fh.read(end - start)
+        fh.seek(0)
+        if crc != 0 and zlib.crc32(tail[:9 + 16], zlib.crc32(section)) != crc:
+            self.summary_ok = False
+            self.scan.notes.append("summary CRC mismatch: summary and statistics not used")
+            return
+        pos, out = 0, {}
+        try:
+            while pos + 9 <= len(section):
+                op, length = _REC_HDR.unpack_from(section, pos)
+                if op == 0x08:  # ChunkIndex: start, end time, then offset and length
+                    off, ln = struct.unpack_from("<QQ", section, pos + 9 + 16)
+                    if len(MAGIC) <= off < start and 9 < ln <= start - off:
+                        out[off] = ln
+                pos += 9 + length
+        except struct.error:
+            return
+        self.index = out
+        self._offsets = sorted(out)
+
+    def _next_chunk(self, at: int) -> int | None:
+        i = bisect.bisect_right(self._offsets, at)
+        return self._offsets[i] if i < len(self._offsets) else None
 
     # ------------------------------------------------------------------ top level
     def run(self, fh: IO[bytes]) -> RecordingScan:
@@ -322,6 +368,25 @@ class _Scanner:
             if at == len(MAGIC) and op != OP_HEADER:
                 # the spec puts the Header first; anything else is garbage after a magic
                 scan.damage.append(f"first record is {name}, not a Header")
+            known = self.index.get(at)
+            if known is not None and (op != OP_CHUNK or length != known - 9) and known - 9 <= left:
+                # the summary's chunk index knows this chunk: its length beats a damaged prefix
+                scan.damage.append(
+                    f"{name} record at byte {at} (length {length}) is a Chunk of "
+                    f"{known} bytes per the summary's chunk index: header repaired"
+                )
+                op, length, name = OP_CHUNK, known - 9, "Chunk"
+            if length > left and self.index:
+                nxt = self._next_chunk(at)
+                scan.damage.append(
+                    f"{name} record at byte {at} claims {length} bytes, {left} left: damaged; "
+                    + (f"resumed at the chunk at byte {nxt} (summary's chunk index)"
+                       if nxt is not None else "nothing readable after it")
+                )
+                if nxt is None:
+                    return
+                rd.skip(nxt - rd.pos)
+                continue
             if length > left:
                 scan.truncated = True
                 scan.damage.append(
@@ -664,7 +729,7 @@ class _Scanner:
         scan = self.scan
         if scan.n_undecodable:
             scan.damage.append(f"{scan.n_undecodable} contract messages undecodable, dropped")
-        if scan.expected_messages is None or scan.truncated:
+        if scan.expected_messages is None or scan.truncated or not self.summary_ok:
             return
         lost = scan.expected_messages - scan.n_read
         if lost and scan.damaged_chunks:
@@ -714,10 +779,11 @@ def scan_recording(
             raise RecordingRejected(
                 source, "not_mcap", f"not an MCAP file: starts with {head[:8]!r}"
             )
-        fh.seek(0)
         scanner = _Scanner(source, size, decoder=decoder, max_chunk_bytes=max_chunk_bytes,
                            max_record_bytes=max_record_bytes)
         try:
+            scanner.use_summary(fh)
+            fh.seek(0)
             return scanner.run(fh)
         except OSError as e:
             raise RecordingRejected(source, "unreadable", f"read failed: {e}") from e

@@ -18,7 +18,7 @@ from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
-from mcap.writer import Writer
+from mcap.writer import IndexType, Writer
 
 from ingest import cdr
 from ingest.reader import read_recording, scan_recording
@@ -79,6 +79,12 @@ def assert_prefix(rec, full):
         np.testing.assert_array_equal(ta.log_time_ns, ref.log_time_ns[:k])
         for key, v in ta.values.items():
             np.testing.assert_array_equal(v, ref.values[key][:k])
+
+
+def assert_same(rec, full):
+    assert rec.n_messages == full.n_messages
+    assert set(rec.topics) == set(full.topics)
+    assert_prefix(rec, full)
 
 
 def rejected(path, reason, **kw):
@@ -163,17 +169,61 @@ def test_damaged_chunk_is_skipped_and_counted(tmp_path, streams, compression):
     assert scan.damaged_chunks == 1 and scan.n_read == sum(n for *_x, n in layout) - n_lost
 
 
-def test_damaged_opcode_never_passes_silently(tmp_path, chunked):
+def top_records(data: bytes) -> list[tuple[int, int, int]]:
+    """(opcode, offset, length) of every top-level record, walked by hand."""
+    out, pos = [], 8
+    while pos + 9 <= len(data) - 8:
+        op, ln = struct.unpack_from("<BQ", data, pos)
+        out.append((op, pos, ln))
+        pos += 9 + ln
+    return out
+
+
+@pytest.fixture(scope="module")
+def stats_only(tmp_path_factory, streams):
+    """Small chunks, statistics but no chunk index (some writers do this)."""
+    p = tmp_path_factory.mktemp("stats") / "s.mcap"
+    s = streams[CP1]
+    b = cdr.encode_pose_stamped(s.log_time_ns, s.values)
+    with open(p, "wb") as f:
+        w = Writer(f, chunk_size=8192, index_types=IndexType.NONE)
+        w.start("ros2", "test")
+        w.add_metadata("procedure", META)
+        sid = w.register_schema(MEASURED_CP.ros_type, "ros2msg",
+                                ROS2MSG_DEFINITIONS[MEASURED_CP.ros_type].encode())
+        cid = w.register_channel(CP1, "cdr", sid)
+        for i, t in enumerate(s.log_time_ns.tolist()):
+            w.add_message(cid, t, b.payload(i), t)
+        w.finish()
+    return p, read_recording(p)
+
+
+def test_damaged_chunk_opcode_is_repaired_from_the_chunk_index(tmp_path, chunked):
     p, full = chunked
-    off, _len, n = chunk_layout(p)[3]
+    off, _len, _n = chunk_layout(p)[3]
     data = bytearray(p.read_bytes())
     data[off] = 0x7F  # the chunk now looks like an unknown record, which readers skip
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
     rec = read_recording(bad)
     assert rec.status == "salvaged"
+    assert f"record at byte {off} (length" in rec.salvage_note
+    assert "header repaired" in rec.salvage_note
+    assert_same(rec, full)
+
+
+def test_damaged_opcode_without_index_is_caught_by_the_statistics(tmp_path, stats_only):
+    p, full = stats_only
+    data = bytearray(p.read_bytes())
+    chunks = [(off, ln) for op, off, ln in top_records(bytes(data)) if op == 0x06]
+    assert len(chunks) > 4
+    data[chunks[2][0]] = 0x7F
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    rec = read_recording(bad)
+    assert rec.status == "salvaged"
     assert "statistics count" in rec.salvage_note
-    assert rec.n_messages == full.n_messages - n
+    assert 0 < rec.n_messages < full.n_messages
 
 
 def test_every_chunk_damaged_is_corrupt(tmp_path, streams):
@@ -190,11 +240,8 @@ def test_every_chunk_damaged_is_corrupt(tmp_path, streams):
 # ------------------------------------------------------------------ sizes
 
 
-def test_gigantic_record_length_is_not_believed(tmp_path, chunked):
-    p, full = chunked
-    layout = chunk_layout(p)
-    off = layout[2][0]
-    data = bytearray(p.read_bytes())
+def _gigantic(tmp_path, data: bytes, off: int):
+    data = bytearray(data)
     data[off + 1:off + 9] = struct.pack("<Q", 2**62)
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
@@ -205,8 +252,31 @@ def test_gigantic_record_length_is_not_believed(tmp_path, chunked):
     finally:
         tracemalloc.stop()
     assert peak < 64 * 2**20
+    return rec
+
+
+def test_gigantic_record_length_is_not_believed(tmp_path, chunked):
+    p, full = chunked
+    layout = chunk_layout(p)
+    # a chunk's length: the chunk index has the true one
+    rec = _gigantic(tmp_path, p.read_bytes(), layout[2][0])
+    assert rec.status == "salvaged" and "header repaired" in rec.salvage_note
+    assert_same(rec, full)
+    # a message index's length: resume at the next chunk, nothing lost
+    data = p.read_bytes()
+    mx = next(off for op, off, _ln in top_records(data) if op == 0x07 and off > layout[4][0])
+    rec = _gigantic(tmp_path, data, mx)
+    assert rec.status == "salvaged" and "resumed at the chunk at byte" in rec.salvage_note
+    assert_same(rec, full)
+
+
+def test_gigantic_record_length_without_index(tmp_path, stats_only):
+    p, full = stats_only
+    data = p.read_bytes()
+    chunks = [off for op, off, _ln in top_records(data) if op == 0x06]
+    rec = _gigantic(tmp_path, data, chunks[2])
     assert rec.status == "salvaged" and f"claims {2**62} bytes" in rec.salvage_note
-    assert rec.n_messages == layout[0][2] + layout[1][2]
+    assert 0 < rec.n_messages < full.n_messages
     assert_prefix(rec, full)
 
 
