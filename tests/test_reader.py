@@ -251,3 +251,49 @@ def test_empty_streams_are_absent_not_empty(tmp_path):
     rec = read_recording(write_recording(tmp_path / "a.mcap", META, s))
     assert GRASP.topic("PSM1") not in rec.topics
     assert CP1 in rec.topics
+
+
+def test_json_nulls_and_missing_fields(tmp_path):
+    import json as _json
+
+    t0 = 1_700_000_000_000_000_000
+
+    def pose(x, drop=None):
+        m = {"header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": ""},
+             "pose": {"position": {"x": x, "y": 0.0, "z": 0.0},
+                      "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}
+        if drop:
+            del m["pose"][drop]
+        return _json.dumps(m).encode()
+
+    msgs = [(t0, pose(1.0)), (t0 + 1, pose(None)), (t0 + 2, pose(2.0, drop="orientation")),
+            (t0 + 3, b"{not json"), (t0 + 4, pose(3.0))]
+    p = raw_file(tmp_path / "j.mcap", [(CP1, MEASURED_CP.ros_type, "json", msgs)])
+    rec = read_recording(p)
+    # null is a NaN sample (kept, the aligner drops it); a message without the field or
+    # not JSON at all cannot be read: dropped and reported
+    np.testing.assert_array_equal(rec.topics[CP1].values["x"], [1.0, np.nan, 3.0])
+    np.testing.assert_array_equal(rec.topics[CP1].log_time_ns, [t0, t0 + 1, t0 + 4])
+    assert rec.status == "salvaged" and "2 contract messages undecodable" in rec.salvage_note
+
+
+def test_padded_payloads_take_the_fast_path(tmp_path):
+    """Some middlewares pad serialised messages to 4 or 8 bytes."""
+    t0 = 10**18
+    grasp = [(t0 + i, b"\x00\x01\x00\x00" + bytes([i % 2]) + b"\x00\x00\x00") for i in range(5)]
+    s = example_streams(0.2, arms=("PSM1",), with_gestures=False)[CP1]
+    from ingest import cdr
+
+    b = cdr.encode_pose_stamped(s.log_time_ns, s.values)
+    p = raw_file(tmp_path / "p.mcap", [
+        (GRASP.topic("PSM1"), GRASP.ros_type, "cdr", grasp),
+        (CP1, MEASURED_CP.ros_type, "cdr",
+         [(t, pl + b"\x00" * 4) for t, pl in zip(s.log_time_ns.tolist(), b.payloads(),
+                                                  strict=True)]),
+    ])
+    scan = scan_recording(p)
+    assert scan.n_general == 0
+    np.testing.assert_array_equal(scan.topics[GRASP.topic("PSM1")].values["grasp"],
+                                  [False, True, False, True, False])
+    assert_same_topics(scan.topics, scan_recording(p, decoder="general").topics)
+    np.testing.assert_array_equal(scan.topics[CP1].values["qw"], s.values["qw"])
