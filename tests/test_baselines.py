@@ -96,3 +96,55 @@ def test_bad_input_is_rejected_clearly(cls) -> None:
         cls(n_segments=21).fit(good)
     with pytest.raises(ValueError, match="times has 1 entries but demos has 2"):
         cls().fit(good, times=[np.arange(10)])
+
+
+# --- the issue's acceptance: TSC against the baselines on the paper's system ---------------
+
+
+def _mean_f1(method, kw: dict, seeds: range) -> float:
+    """Mean segment F1 of ``method(demos, seed) -> labels`` over seeded data sets."""
+    scores = []
+    for seed in seeds:
+        data = switched_linear_system(seed=100 + seed, **kw)
+        scores.append(segment_scores(data.labels, method(data.demos, seed)).f1)
+    return float(np.mean(scores))
+
+
+def _tsc(demos, seed):
+    from tsc import TransitionStateClustering
+
+    # The paper's settings: rho = 0.8, "delta = 0: merge all repeated transitions", which is
+    # delta = inf under the estimator's d <= delta compaction rule.
+    m = TransitionStateClustering(rho=0.8, delta=np.inf, random_state=seed).fit(demos)
+    out = []
+    for segs, x in zip(m.segments_, demos, strict=True):
+        lab = np.empty(len(x), dtype=np.int64)
+        for s in segs:  # label a segment by the transition cluster that starts it
+            lab[s.start:s.end] = -1 if s.start_cluster is None else s.start_cluster
+        out.append(lab)
+    return out
+
+
+def _base(cls, k):
+    return lambda demos, seed: cls(n_segments=k, random_state=seed).fit(demos).labels_
+
+
+@pytest.mark.slow
+def test_tsc_matches_gmm_k2_and_beats_k3_at_moderate_noise() -> None:
+    kw = {"n_demos": 10, "noise": 0.1}
+    seeds = range(3)
+    tsc = _mean_f1(_tsc, kw, seeds)
+    gmm_t2 = _mean_f1(_base(GMMTimeSegmenter, 2), kw, seeds)
+    k3 = {cls.__name__: _mean_f1(_base(cls, 3), kw, seeds) for cls in ALL}
+    assert tsc >= gmm_t2 - 0.05, (tsc, gmm_t2)
+    assert tsc > max(k3.values()), (tsc, k3)
+
+
+@pytest.mark.slow
+def test_tsc_is_best_under_spurious_regimes() -> None:
+    kw = {"n_demos": 10, "noise": 0.05, "spurious_rate": 0.6}
+    seeds = range(3)
+    tsc = _mean_f1(_tsc, kw, seeds)
+    others = {f"{cls.__name__} k={k}": _mean_f1(_base(cls, k), kw, seeds)
+              for cls in ALL for k in (2, 3)}
+    assert tsc > max(others.values()), (tsc, others)
