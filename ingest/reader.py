@@ -68,6 +68,8 @@ _OPNAMES = {
     0x0E: "SummaryOffset", 0x0F: "DataEnd",
 }
 
+_NEEDED = frozenset({OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK,
+                     OP_METADATA, OP_STATISTICS})
 _REC_HDR = struct.Struct("<BQ")
 _CHUNK_HDR = struct.Struct("<QQQI")
 
@@ -394,6 +396,11 @@ class _Scanner:
                     f"bytes, {left} left (messages after byte {at} lost)"
                 )
                 return
+            if op not in _NEEDED:
+                # indexes, attachments (a video can be gigabytes), unknown records: hashed
+                # on the way past, never held
+                rd.skip(length)
+                continue
             if length > self.max_record_bytes:
                 rd.skip(length)
                 scan.too_large = True

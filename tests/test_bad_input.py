@@ -5,6 +5,7 @@ byte-flip fuzz that must never raise anything but RecordingRejected nor return d
 
 from __future__ import annotations
 
+import hashlib
 import struct
 import tracemalloc
 import zlib
@@ -430,3 +431,26 @@ def test_flipped_bytes_never_crash_or_pass_as_ok(tmp_path, small, data):
             np.testing.assert_array_equal(ta.log_time_ns, full.topics[topic].log_time_ns)
             for k, v in ta.values.items():
                 np.testing.assert_array_equal(v, full.topics[topic].values[k])
+
+
+def test_big_attachment_is_skipped_not_too_large(tmp_path, streams):
+    """Records the reader does not use (here a 3 MiB attachment) are hashed past, never held,
+    so they do not count against max_record_bytes."""
+    s = streams[CP1]
+    b = cdr.encode_pose_stamped(s.log_time_ns, s.values)
+    p = tmp_path / "att.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f, chunk_size=16 * 1024)
+        w.start("ros2", "test")
+        w.add_metadata("procedure", META)
+        w.add_attachment(0, 0, "endoscope.mp4", "video/mp4", bytes(3 * 2**20))
+        sid = w.register_schema(MEASURED_CP.ros_type, "ros2msg",
+                                ROS2MSG_DEFINITIONS[MEASURED_CP.ros_type].encode())
+        cid = w.register_channel(CP1, "cdr", sid)
+        for i, t in enumerate(s.log_time_ns.tolist()):
+            w.add_message(cid, t, b.payload(i), t)
+        w.finish()
+    rec = read_recording(p, max_record_bytes=2**20)
+    assert rec.status == "ok"
+    assert rec.n_messages == len(s.log_time_ns)
+    assert rec.sha256 == hashlib.sha256(p.read_bytes()).hexdigest()
