@@ -237,33 +237,55 @@ def _extract(obj: Any, parts: list[tuple[str, int | None]], from_dict: bool) -> 
 
 
 class _TopicAcc:
-    """Per-topic arrays collected chunk by chunk (numpy pieces, concatenated once)."""
+    """Per-topic arrays filled chunk by chunk into preallocated buffers.
 
-    def __init__(self, topic: str, spec: TopicSpec):
+    The capacity comes from the summary's statistics when the file has them (exact, no
+    regrowth), else it doubles as needed. Few large buffers rather than one small array per
+    chunk: freed small arrays stay in the heap and would double the process's peak RSS.
+    """
+
+    def __init__(self, topic: str, spec: TopicSpec, capacity: int = 0):
         self.topic = topic
         self.spec = spec
-        self.times: list[np.ndarray] = []
-        self.values: dict[str, list[np.ndarray]] = {f.suffix: [] for f in spec.fields}
+        self.n = 0
+        cap = max(int(capacity), 0)
+        self.t = np.empty(cap, np.int64)
+        self.v = {f.suffix: np.empty(cap, _dtype(spec)) for f in spec.fields}
+
+    def _grow(self, need: int) -> None:
+        cap = max(need, 2 * len(self.t), 1024)
+        for name in ("t", *self.v):
+            old = self.t if name == "t" else self.v[name]
+            new = np.empty(cap, old.dtype)
+            new[:self.n] = old[:self.n]
+            if name == "t":
+                self.t = new
+            else:
+                self.v[name] = new
 
     def add(self, t: np.ndarray, vals: dict[str, np.ndarray]) -> None:
-        if len(t) == 0:
+        k = len(t)
+        if k == 0:
             return
-        self.times.append(t)
-        for k, lst in self.values.items():
-            lst.append(vals[k])
+        if self.n + k > len(self.t):
+            self._grow(self.n + k)
+        self.t[self.n:self.n + k] = t
+        for name, arr in self.v.items():
+            arr[self.n:self.n + k] = vals[name]
+        self.n += k
 
     def result(self) -> TopicArrays:
-        """Concatenate field by field, dropping each field's pieces at once: the peak stays
-        near the result size instead of twice it."""
-        t = np.concatenate(self.times) if self.times else np.empty(0, np.int64)
-        self.times = []
+        """Trim to the samples read, field by field (one spare field at a time)."""
+        n = self.n
+
+        def trim(a: np.ndarray) -> np.ndarray:
+            return a if len(a) == n else a[:n].copy()
+
+        t = trim(self.t)
+        self.t = t
         vals = {}
-        for f in self.spec.fields:
-            pieces = self.values[f.suffix]
-            vals[f.suffix] = (
-                np.concatenate(pieces) if pieces else np.empty(0, _dtype(self.spec))
-            )
-            pieces.clear()
+        for name in list(self.v):
+            vals[name] = trim(self.v.pop(name))
         return TopicArrays(self.topic, t, vals)
 
 
@@ -291,6 +313,7 @@ class _Scanner:
         self.loose = bytearray()
         self.chunk_index = 0
         self.index: dict[int, int] = {}  # chunk offset -> record length, from the summary
+        self.expected_counts: dict[int, int] = {}  # channel id -> messages, from the summary
         self._offsets: list[int] = []
         self.summary_ok = True
 
@@ -326,8 +349,14 @@ class _Scanner:
                     off, ln = struct.unpack_from("<QQ", section, pos + 9 + 16)
                     if len(MAGIC) <= off < start and 9 < ln <= start - off:
                         out[off] = ln
+                elif op == OP_STATISTICS:
+                    counts = self._statistics(_Cursor(section, pos + 9, pos + 9 + length))[1]
+                    # only a capacity hint, and only if the file could hold that many
+                    # messages (31 bytes is the smallest message record)
+                    if sum(counts.values()) <= size // 31:
+                        self.expected_counts = counts
                 pos += 9 + length
-        except struct.error:
+        except (struct.error, _Damage):
             return
         self.index = out
         self._offsets = sorted(out)
@@ -450,18 +479,21 @@ class _Scanner:
             if name == PROCEDURE_METADATA_NAME:
                 self.scan.metadata.update(data)
         elif op == OP_STATISTICS:
-            msgs = c.u8()
-            c.take(2 + 4 + 4 + 4 + 4 + 8 + 8)
-            n = c.u4()
-            if n % 10:
-                raise _Damage("channel message counts not a multiple of 10 bytes")
-            counts = {}
-            for _ in range(n // 10):
-                cid = c.u2()
-                counts[cid] = c.u8()
-            self.scan.expected_messages = msgs
-            self.scan.expected_counts = counts
+            self.scan.expected_messages, self.scan.expected_counts = self._statistics(c)
         # everything else (indexes, attachments, data end, unknown opcodes) is not needed
+
+    @staticmethod
+    def _statistics(c: _Cursor) -> tuple[int, dict[int, int]]:
+        msgs = c.u8()
+        c.take(2 + 4 + 4 + 4 + 4 + 8 + 8)
+        n = c.u4()
+        if n % 10:
+            raise _Damage("channel message counts not a multiple of 10 bytes")
+        counts = {}
+        for _ in range(n // 10):
+            cid = c.u2()
+            counts[cid] = c.u8()
+        return msgs, counts
 
     # ------------------------------------------------------------------ schemas/channels
     def _schema(self, c: _Cursor) -> None:
@@ -514,7 +546,7 @@ class _Scanner:
         if ch.mode != "ignore":
             self.chan_spec[cid] = (spec, arm)
             if topic not in self.accs:
-                self.accs[topic] = _TopicAcc(topic, spec)
+                self.accs[topic] = _TopicAcc(topic, spec, self.expected_counts.get(cid, 0))
 
     # ------------------------------------------------------------------ chunks
     def _chunk(self, body: bytes, at: int) -> None:
