@@ -25,6 +25,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import logging  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
@@ -38,6 +39,8 @@ from tsc.metrics import segment_scores  # noqa: E402
 from tsc.synthetic import switched_linear_system  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
+# hmmlearn logs every EM run that stops improving; the F1 tables say what matters.
+logging.getLogger("hmmlearn").setLevel(logging.ERROR)
 
 BASE = {"n_demos": 10, "noise": 0.1, "spurious_rate": 0.0, "loop_rate": 0.0}
 STUDIES: dict[str, tuple[str, list[float], dict]] = {
@@ -172,8 +175,9 @@ def check_claims(res: dict[str, tuple[list[float], dict[str, np.ndarray]]]) -> l
         lo, hi = min(values), max(values)
         drop = {m: mean("loops", m, lambda v: v == lo) - mean("loops", m, lambda v: v == hi)
                 for m in ("TSC", "GMM+T k=2", "GMM+HMM k=2")}
-        # "Robust where GMM+T is not": GMM+T must lose clearly more (0.02) than TSC.
-        ok = drop["TSC"] + 0.02 < drop["GMM+T k=2"]
+        # "Robust where GMM+T is not": GMM+T must actually be hurt (>= 0.03) and lose
+        # clearly more (0.02) than TSC.
+        ok = drop["GMM+T k=2"] >= 0.03 and drop["TSC"] + 0.02 < drop["GMM+T k=2"]
         out.append(f"- **TSC is robust to loops where GMM+T is not.** F1 drop from loop rate "
                    f"{lo} to {hi}: " + ", ".join(f"{m} {d:+.3f}" for m, d in drop.items())
                    + f": {'holds' if ok else 'does NOT hold'}"
@@ -198,6 +202,29 @@ def check_claims(res: dict[str, tuple[list[float], dict[str, np.ndarray]]]) -> l
     return out
 
 
+NOTES = [
+    "## Notes",
+    "",
+    "- \"Drop\" is F1 at the lowest rate minus F1 at the highest: negative means F1 rose.",
+    "- `k = 1` scores F1 ~0.67 here, not the paper's 0.4: with our definition one segment "
+    "has precision ~0.5 (the majority regime's share) and recall 1. The paper does not give "
+    "its exact formula.",
+    "- The paper's \"delta = 0, merge all repeated transitions\" is `delta = inf` in our "
+    "estimator (it compacts when the DTW distance is `<= delta`, the rule of section 4.4).",
+    "- The system is a stable spiral into one fixed point, then a stable node to another "
+    "(`tsc.synthetic.switched_linear_system`). A first design (a constant-speed arc then a "
+    "constant-velocity line, points spread uniformly along each) made the DP-GMM split one "
+    "regime in every demo, and TSC trailed GMM+T k=2 by about 0.1 at low noise; the states "
+    "of a stable linear regime pile up near its fixed point, which the Gaussian regime model "
+    "of section 4.2 fits better.",
+    "- Spurious stretches here are local excursions (10-25 % of a regime, a random "
+    "rotation-scaling matrix from where the stretch starts) and loops jump back to the "
+    "regime's start. Both stay near the regime in space, which is why the K-Means and GMM "
+    "baselines lose little under them.",
+    "",
+]
+
+
 def write_markdown(path: Path, res: dict, claims: list[str], seeds: list[int],
                    times: dict[str, float], elapsed: float, argv: list[str]) -> None:
     lines = [
@@ -216,6 +243,7 @@ def write_markdown(path: Path, res: dict, claims: list[str], seeds: list[int],
         *claims,
         "",
     ]
+    lines += NOTES
     for name, (values, f1) in res.items():
         param = STUDIES[name][0]
         lines += [f"## Study: {name} (varying `{param}`)", "",
