@@ -1,0 +1,250 @@
+"""Faults: bad recordings never stop a run, transient I/O is retried, a run killed (SIGKILL)
+during training or publishing leaves the previous models and the lake readable, and the next
+run completes the work."""
+
+from __future__ import annotations
+
+import os
+import queue
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import TEST_RATE_HZ
+
+pytestmark = pytest.mark.slow
+
+
+def _run(paths, data, **kw):
+    from flows.nightly import run_pipeline
+
+    kw.setdefault("rate_hz", TEST_RATE_HZ)
+    return run_pipeline(paths=[str(p) for p in paths], data_root=str(data), **kw)
+
+
+def _q(data, sql, params=None):
+    import warehouse
+
+    with warehouse.reader(data) as con:
+        return con.execute(sql, params or []).fetchall()
+
+
+def _current(data) -> dict[str, str]:
+    return dict(_q(data, "SELECT task, model_id FROM models WHERE is_current"))
+
+
+def _bad_folder(tmp_path: Path, good: Path) -> Path:
+    """One good recording and several that must be rejected, each for its own reason."""
+    from ingest.writer import demo_metadata, demo_streams, write_recording
+    from tsc.synthetic import simulate_task
+
+    folder = tmp_path / "incoming"
+    folder.mkdir()
+    shutil.copy(good, folder / good.name)
+    (folder / "empty.mcap").write_bytes(b"")
+    (folder / "text.mcap").write_text("not a recording\n")
+    (demo,) = simulate_task("circle_cutting", 1, seed=5)
+    meta = demo_metadata(demo)
+    del meta["task"]
+    write_recording(folder / "no_task.mcap", meta, demo_streams(demo))
+    return folder
+
+
+def test_rejected_recordings_never_stop_the_run(prefect_harness, sim_recordings, tmp_path):
+    good = next((sim_recordings / "circle_cutting").glob("*.mcap"))
+    folder = _bad_folder(tmp_path, good)
+    data = tmp_path / "data"
+    s = _run([folder], data)
+    assert s.ok and s.ingested == [good.stem]
+    assert sorted((Path(r.source_uri).name, r.reason) for r in s.rejected) == [
+        ("empty.mcap", "empty"), ("no_task.mcap", "missing_task"), ("text.mcap", "not_mcap")]
+    assert s.tasks_retrained == ["circle_cutting"]
+    assert _q(data, "SELECT count(*) FROM rejected_recordings") == [(3,)]
+    # The CLI exits 0: every file was ingested or rejected with a reason.
+    from flows import cli
+
+    assert cli.main(["run", str(folder), "--data", str(data), "--rate-hz", "10"]) == 0
+    assert _q(data, "SELECT count(*) FROM rejected_recordings") == [(3,)]  # no duplicates
+
+
+def test_transient_oserror_is_retried(prefect_harness, sim_recordings, tmp_path, monkeypatch):
+    from ingest import pipeline
+
+    real = pipeline.ingest_file
+    calls: list[str] = []
+
+    def flaky(path, *a, **kw):
+        calls.append(Path(path).name)
+        if calls.count(Path(path).name) == 1:
+            raise OSError(5, "Input/output error (NFS hiccup)")
+        return real(path, *a, **kw)
+
+    monkeypatch.setattr(pipeline, "ingest_file", flaky)
+    good = next((sim_recordings / "circle_cutting").glob("*.mcap"))
+    s = _run([good], tmp_path / "data", ingest_only=True)
+    assert s.ok and s.ingested == [good.stem]
+    assert calls == [good.name, good.name]
+
+
+def test_persistent_oserror_fails_that_file_not_the_run(prefect_harness, sim_recordings,
+                                                        tmp_path, monkeypatch):
+    from flows.ingest_flow import INGEST_RETRIES
+    from ingest import pipeline
+
+    real = pipeline.ingest_file
+    files = sorted((sim_recordings / "circle_cutting").glob("*.mcap"))
+    broken = files[0]
+    calls: list[str] = []
+
+    def disk_gone(path, *a, **kw):
+        calls.append(Path(path).name)
+        if Path(path).name == broken.name:
+            raise PermissionError(13, "Permission denied", str(path))
+        return real(path, *a, **kw)
+
+    monkeypatch.setattr(pipeline, "ingest_file", disk_gone)
+    s = _run(files, tmp_path / "data", ingest_only=True)
+    assert not s.ok
+    assert [Path(f.source_uri).name for f in s.failed] == [broken.name]
+    assert "Permission denied" in s.failed[0].message
+    assert sorted(s.ingested) == sorted(f.stem for f in files[1:])
+    assert calls.count(broken.name) == 1 + INGEST_RETRIES
+
+
+def test_a_bug_is_not_retried(prefect_harness, sim_recordings, tmp_path, monkeypatch):
+    from ingest import pipeline
+
+    calls = []
+
+    def buggy(path, *a, **kw):
+        calls.append(path)
+        raise KeyError("a bug, not I/O")
+
+    monkeypatch.setattr(pipeline, "ingest_file", buggy)
+    good = next((sim_recordings / "circle_cutting").glob("*.mcap"))
+    s = _run([good], tmp_path / "data", ingest_only=True)
+    assert len(calls) == 1 and [f.reason for f in s.failed] == ["KeyError"]
+
+
+def test_one_task_failing_to_train_does_not_stop_the_others(prefect_harness, sim_recordings,
+                                                            tmp_path, monkeypatch):
+    from flows import training_flow
+
+    monkeypatch.setattr(training_flow, "_estimator", lambda params: _FailsOnFourDemos(**params))
+    data = tmp_path / "data"
+    s = _run([sim_recordings], data)
+    assert not s.ok
+    assert list(s.failed_tasks) == ["suturing"], s.failed_tasks
+    assert "singular covariance" in s.failed_tasks["suturing"]
+    assert s.tasks_retrained == ["circle_cutting"]
+    assert set(_current(data)) == {"circle_cutting"}
+
+
+class _FailsOnFourDemos:
+    """Stands in for TSC: suturing (3 + the salvaged one) fails, circle_cutting (3) fits.
+    Module level, so the fitted model pickles into the artifact like the real one."""
+
+    def __init__(self, **params):
+        from tsc import TransitionStateClustering
+
+        self._est = TransitionStateClustering(**params)
+
+    def fit(self, demos, times=None):
+        if len(demos) == 4:
+            raise FloatingPointError("singular covariance")
+        self._est.fit(demos, times=times)
+        self.__dict__.update({k: v for k, v in vars(self._est).items() if k.endswith("_")})
+        return self
+
+
+# --- SIGKILL during training and during publishing ------------------------------------------
+
+
+def _kill_at_marker(cmd, env, marker: str, timeout_s: float = 400) -> str:
+    """Start ``cmd``; SIGKILL its process group when ``marker`` appears on its stderr."""
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    lines: queue.Queue[str | None] = queue.Queue()
+
+    def pump():
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            lines.put(line)
+        lines.put(None)
+
+    threading.Thread(target=pump, daemon=True).start()
+    seen = []
+    try:
+        while True:
+            line = lines.get(timeout=timeout_s)
+            if line is None:
+                raise AssertionError(f"process ended before {marker!r}:\n{''.join(seen)}")
+            seen.append(line)
+            if marker in line:
+                os.killpg(proc.pid, signal.SIGKILL)
+                break
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    return "".join(seen)
+
+
+def _lake_readable(data: Path) -> int:
+    from ingest import features as F
+    from ingest import lake
+
+    n = 0
+    for task in lake.list_tasks(data):
+        for pid in lake.list_procedures(data, task):
+            assert lake.read_kinematics(data, task, pid).num_rows > 0
+            n += 1
+        for pid in lake.list_feature_procedures(data, task):
+            assert F.read_features(data, task, pid).X.shape[0] > 0
+    return n
+
+
+def test_killed_run_leaves_previous_models_and_next_run_completes(
+        prefect_harness, cli_env, sim_recordings, extra_suturing_recording, tmp_path):
+    from flows.artifacts import load_model, model_path
+    from flows.training_flow import TEST_SLEEP_ENV as TRAIN_HOOK
+    from warehouse import TEST_SLEEP_ENV as PUBLISH_HOOK
+
+    data = tmp_path / "data"
+    assert _run([sim_recordings], data).ok
+    before = _current(data)
+    n_models = _q(data, "SELECT count(*) FROM models")
+    cmd = [sys.executable, "-m", "flows.cli", "run", str(sim_recordings),
+           str(extra_suturing_recording), "--data", str(data), "--rate-hz", str(TEST_RATE_HZ)]
+
+    for hook in (TRAIN_HOOK, PUBLISH_HOOK):
+        _kill_at_marker(cmd, dict(cli_env, **{hook: "300"}), marker=hook)
+        # The previous current models are still current, nothing half-published is visible.
+        assert _current(data) == before, hook
+        assert _q(data, "SELECT count(*) FROM models") == n_models, hook
+        assert _q(data, "SELECT count(*) FROM segments WHERE model_id NOT IN "
+                        "(SELECT model_id FROM models)") == [(0,)], hook
+        assert _lake_readable(data) == 8, hook  # 7 + the new one, ingested before training
+        for task, model_id in before.items():
+            load_model(model_path(data, task, model_id))
+
+    done = subprocess.run(cmd, env=cli_env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    after = _current(data)
+    assert after["circle_cutting"] == before["circle_cutting"]
+    assert after["suturing"] != before["suturing"]
+    assert _q(data, "SELECT n_procedures FROM models WHERE model_id = ?",
+              [after["suturing"]]) == [(5,)]
+    assert _q(data, "SELECT count(DISTINCT procedure_id) FROM current_segments") == [(8,)]
+    load_model(model_path(data, "suturing", after["suturing"]))
+    # And once more: nothing new.
+    again = subprocess.run(cmd, env=cli_env, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr
+    assert "tasks retrained             none" in again.stdout
+    assert _current(data) == after
