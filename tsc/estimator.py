@@ -99,6 +99,9 @@ class TransitionStateClustering(BaseEstimator):
         DP-GMM (faster at high dimension).
     weight_concentration_prior : DP concentration of every DP-GMM (None: 1 / truncation).
     max_fit_samples, dpgmm_tol, dpgmm_max_iter : regime DP-GMM budget (see ``tsc.dpgmm``).
+    cluster_covariance_prior : Wishart scale of the state and time DP-GMMs as a fraction of
+        the data covariance. These see few points (tens per cluster), where scikit-learn's
+        default (the full data covariance) swamps tight clusters and merges distinct ones.
     time_sd_factor : a cluster's time interval is mean +- ``time_sd_factor`` sd of its
         (compaction-shifted) transition times.
     segment_chi2_quantile, segment_time_margin : rule of ``segment``: a new transition joins the
@@ -127,6 +130,7 @@ class TransitionStateClustering(BaseEstimator):
         max_fit_samples: int | None = 8000,
         dpgmm_tol: float = 1e-3,
         dpgmm_max_iter: int = 200,
+        cluster_covariance_prior: float = 0.1,
         time_sd_factor: float = 2.0,
         segment_chi2_quantile: float = 0.99,
         segment_time_margin: float = 0.5,
@@ -147,6 +151,7 @@ class TransitionStateClustering(BaseEstimator):
         self.max_fit_samples = max_fit_samples
         self.dpgmm_tol = dpgmm_tol
         self.dpgmm_max_iter = dpgmm_max_iter
+        self.cluster_covariance_prior = cluster_covariance_prior
         self.time_sd_factor = time_sd_factor
         self.segment_chi2_quantile = segment_chi2_quantile
         self.segment_time_margin = segment_time_margin
@@ -172,6 +177,8 @@ class TransitionStateClustering(BaseEstimator):
             raise ValueError(f"regime_pca_dims must be >= 1 or None, got {self.regime_pca_dims!r}")
         if not (0.0 < self.segment_chi2_quantile < 1.0):
             raise ValueError("segment_chi2_quantile must be in (0, 1)")
+        if not self.cluster_covariance_prior > 0:
+            raise ValueError("cluster_covariance_prior must be > 0")
         if self.time_sd_factor < 0 or self.segment_time_margin < 0:
             raise ValueError("time_sd_factor and segment_time_margin must be >= 0")
 
@@ -369,6 +376,7 @@ class TransitionStateClustering(BaseEstimator):
             max_iter=2000,
             tol=1e-7,
             max_fit_samples=None,
+            covariance_prior=float(self.cluster_covariance_prior),
             dtype="float64",
             random_state=seed,
         )

@@ -1,0 +1,409 @@
+"""TransitionStateClustering: every step of Algorithm 1, invariants, bad input."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from sklearn.base import clone
+
+from tsc import (
+    Segment,
+    Segmentation,
+    TransitionCluster,
+    TransitionState,
+    TransitionStateClustering,
+)
+from tsc.compaction import compact_loops
+from tsc.regimes import absorb_pruned, smooth_labels, window_vectors
+
+WAYPOINTS = np.array([[0.0, 0, 0], [4, 0, 0], [4, 4, 0], [0, 4, 2], [0, 0, 4]])
+
+
+def reach(points: np.ndarray, lengths: list[int], rng: np.random.Generator, noise: float):
+    """Straight constant-velocity moves through ``points``; returns x and the move starts."""
+    segs, starts, t = [], [], 0
+    for a, b, n in zip(points[:-1], points[1:], lengths, strict=True):
+        s = np.linspace(0.0, 1.0, n, endpoint=False)[:, None]
+        segs.append(a + s * (b - a))
+        starts.append(t)
+        t += n
+    x = np.vstack(segs)
+    return x + rng.normal(0.0, noise, x.shape), np.array(starts[1:])
+
+
+def reach_demos(n_demos: int = 8, seed: int = 0, noise: float = 0.05):
+    rng = np.random.default_rng(seed)
+    demos, truth = [], []
+    for _ in range(n_demos):
+        lengths = [int(v) for v in rng.integers(25, 35, size=len(WAYPOINTS) - 1)]
+        pts = WAYPOINTS + rng.normal(0, 0.1, WAYPOINTS.shape)
+        x, tr = reach(pts, lengths, rng, noise)
+        demos.append(x)
+        truth.append(tr)
+    return demos, truth
+
+
+def near(found: np.ndarray, target: int, tol: int) -> bool:
+    return bool(np.any(np.abs(np.asarray(found) - target) <= tol))
+
+
+def check_invariants(m: TransitionStateClustering, demos: list[np.ndarray]) -> None:
+    assert len(m.segments_) == len(demos) == len(m.transitions_)
+    for i, (x, segs, tr) in enumerate(zip(demos, m.segments_, m.transitions_, strict=True)):
+        assert segs[0].start == 0 and segs[-1].end == x.shape[0]
+        for a, b in zip(segs[:-1], segs[1:], strict=False):
+            assert a.end == b.start and a.end_cluster == b.start_cluster
+        assert all(s.start < s.end for s in segs)
+        assert segs[0].start_cluster is None and segs[-1].end_cluster is None
+        np.testing.assert_array_equal(tr, [s.start for s in segs[1:]])
+        kept = sorted(s.frame for s in m.transition_states_ if s.demo == i and s.status == "kept")
+        assert tr.tolist() == kept
+    live = {c.cluster_id for c in m.clusters_ if not c.pruned}
+    for s in m.transition_states_:
+        assert s.status in ("kept", "pruned", "compacted")
+        if s.status == "kept":
+            assert s.cluster in live
+        else:
+            assert s.cluster is None
+
+
+# ------------------------------------------------------------------ step by step
+
+
+def test_window_vectors_stack_newest_first() -> None:
+    x = np.arange(10.0).reshape(5, 2)
+    n1 = window_vectors(x, 1)
+    np.testing.assert_array_equal(n1[0], [2, 3, 0, 1])  # [x(1); x(0)]
+    assert n1.shape == (4, 4)
+    n2 = window_vectors(x, 2)
+    np.testing.assert_array_equal(n2[0], [4, 5, 2, 3, 0, 1])
+    assert n2.shape == (3, 6)
+    with pytest.raises(ValueError, match="shorter than window"):
+        window_vectors(x[:2], 2)
+
+
+def test_smoothing_removes_blips_and_keeps_real_changes() -> None:
+    assert smooth_labels(np.array([0, 0, 0, 1, 0, 0, 0]), 3).tolist() == [0] * 7
+    # a chattering boundary moves to the first long run of the new regime
+    lab = np.array([0, 0, 0, 0, 1, 0, 1, 1, 1, 1])
+    assert smooth_labels(lab, 3).tolist() == [0] * 6 + [1] * 4
+    assert smooth_labels(np.array([2, 0, 0, 0, 0]), 3).tolist() == [0] * 5
+    assert smooth_labels(lab, 1).tolist() == lab.tolist()
+
+
+def test_absorb_pruned_regimes() -> None:
+    lab = np.array([5, 5, 0, 0, 3, 3, 1, 1, 3, 0])
+    assert absorb_pruned(lab, np.array([3, 5])).tolist() == [0, 0, 0, 0, 0, 0, 1, 1, 1, 0]
+    assert absorb_pruned(np.array([3, 3]), np.array([3])).tolist() == [-1, -1]
+
+
+def test_compaction_merges_a_repeated_attempt_and_shifts_later_times() -> None:
+    rng = np.random.default_rng(0)
+    a = np.linspace(0, 1, 20)[:, None] * np.ones((1, 2))
+    back = a[::-1]
+    tail = 3.0 + np.linspace(0, 1, 15)[:, None] * np.ones((1, 2))
+    # regimes: 0 (start) | 1 (move a) | 0 (back) | 1 (move a again) | 2
+    x = np.vstack([np.zeros((10, 2)), a, back, a + 0.01, tail]) + rng.normal(0, 1e-3, (85, 2))
+    frames = np.array([10, 30, 50, 70])
+    pairs = [(0, 1), (1, 0), (0, 1), (1, 2)]
+    tau = np.arange(85, dtype=float)
+    res = compact_loops(x, frames, pairs, tau, delta=0.01)
+    assert res.compacted.tolist() == [True, True, False, False]
+    # frames from the kept repetition on are shifted back by the removed attempt (40 frames)
+    assert res.shift[49] == 0 and res.shift[50] == 40 and res.shift[84] == 40
+    assert compact_loops(x, frames, pairs, tau, delta=0.0).compacted.sum() == 0
+    far = np.vstack([np.zeros((10, 2)), a, back, a + 5.0, tail])
+    assert compact_loops(far, frames, pairs, tau, delta=0.01).compacted.sum() == 0
+    assert compact_loops(far, frames, pairs, tau, delta=np.inf).compacted.tolist()[:2] == [
+        True,
+        True,
+    ]
+
+
+# ------------------------------------------------------------------ the estimator
+
+
+def test_fit_finds_the_moves_and_fills_the_documented_attributes() -> None:
+    demos, truth = reach_demos()
+    m = TransitionStateClustering(random_state=0).fit(demos)
+    assert m.n_regimes_ >= 4
+    assert all(isinstance(s, TransitionState) for s in m.transition_states_)
+    assert all(isinstance(c, TransitionCluster) for c in m.clusters_)
+    assert all(isinstance(s, Segment) for segs in m.segments_ for s in segs)
+    check_invariants(m, demos)
+    # every true move boundary is found (within 5 frames: a GMM boundary between two
+    # elongated moves is fuzzy at the corner) in every demo, and nothing else
+    for tr, found in zip(truth, m.transitions_, strict=True):
+        assert len(found) == len(tr)
+        for t in tr:
+            assert near(found, int(t), 5), (tr, found)
+    for c in m.clusters_:
+        assert c.state_mean.shape == (3,) and c.state_cov.shape == (3, 3)
+        assert np.all(np.linalg.eigvalsh(c.state_cov) > 0)
+        assert c.time_lo <= c.time_hi and 1 <= c.n_demos <= len(demos)
+        assert c.n_transitions >= c.n_demos
+    # clusters are numbered by time
+    mids = [0.5 * (c.time_lo + c.time_hi) for c in m.clusters_]
+    assert mids == sorted(mids)
+    assert len(m.regime_labels_) == len(demos)
+    assert all(r.shape == (x.shape[0],) for r, x in zip(m.regime_labels_, demos, strict=True))
+
+
+def test_two_regime_switched_linear_system_finds_the_single_true_switch() -> None:
+    from tsc.baselines import GMMTimeSegmenter
+    from tsc.metrics import labels_from_boundaries, segment_scores
+    from tsc.synthetic import switched_linear_system
+
+    data = switched_linear_system(10, noise=0.05, seed=0)
+    m = TransitionStateClustering(delta=0.0, random_state=0).fit(data.demos)
+    check_invariants(m, data.demos)
+    switch_clusters = set()
+    for tr, found, demo in zip(data.transitions, m.transitions_, range(10), strict=True):
+        hits = [f for f in found if abs(int(f) - int(tr[0])) <= 8]
+        assert hits, (tr, found)
+        st_ = [s for s in m.transition_states_ if s.demo == demo and s.frame == hits[0]]
+        switch_clusters.add(st_[0].cluster)
+    assert len(switch_clusters) == 1  # the true switch is one transition state cluster
+
+    def f1(transitions: list[np.ndarray]) -> float:
+        pred = [labels_from_boundaries(t, len(x)) for t, x in
+                zip(transitions, data.demos, strict=True)]
+        return segment_scores(data.labels, pred).f1
+
+    gmm = GMMTimeSegmenter(n_segments=2, random_state=0).fit(data.demos)
+    assert f1(m.transitions_) >= f1(gmm.transitions_) - 0.1
+
+
+def test_regime_pruning_removes_a_spurious_regime_seen_in_one_demo() -> None:
+    demos, truth = reach_demos(n_demos=10, seed=1)
+    x = demos[3]
+    # demo 3 makes an excursion to a far place in the middle of its second move
+    mid = int(truth[3][0]) + 12
+    x = np.vstack([x[:mid], x[mid] + np.linspace(0, 1, 15)[:, None] * [[0, 0, 12.0]],
+                   x[mid:]])
+    demos[3] = x
+    m = TransitionStateClustering(rho=0.8, random_state=0).fit(demos)
+    check_invariants(m, demos)
+    assert m.pruned_regimes_.size >= 1
+    assert np.all(m.regime_demo_fraction_[m.pruned_regimes_[m.pruned_regimes_ < m.n_regimes_]]
+                  < 0.8)
+    exc = [s for s in m.transition_states_ if s.demo == 3 and mid - 2 <= s.frame <= mid + 17]
+    assert exc and all(s.status == "pruned" for s in exc)
+    off = TransitionStateClustering(rho=0.8, prune_regimes=False, random_state=0).fit(demos)
+    assert off.pruned_regimes_.size < m.pruned_regimes_.size or any(
+        s.status != "pruned" for s in off.transition_states_ if s.demo == 3 and
+        mid - 2 <= s.frame <= mid + 17
+    )
+
+
+def test_loop_compaction_in_fit_with_time_shift() -> None:
+    rng = np.random.default_rng(5)
+    demos = []
+    for i in range(8):
+        pts = WAYPOINTS + rng.normal(0, 0.05, WAYPOINTS.shape)
+        x, _ = reach(pts, [30, 30, 30, 30], rng, 0.03)
+        if i == 0:
+            # a failed attempt, as the paper's synthetic loops: two thirds of move 1 -> 2, then
+            # the state returns to the start of move 0 -> 1 and both moves are done again
+            first, _ = reach(np.vstack([pts[0], pts[1], pts[1] + (pts[2] - pts[1]) * 2 / 3]),
+                             [30, 20], rng, 0.03)
+            x = np.vstack([first, x])
+        demos.append(x)
+    m = TransitionStateClustering(delta=0.5, random_state=0).fit(demos)
+    check_invariants(m, demos)
+    comp = [s for s in m.transition_states_ if s.demo == 0 and s.status == "compacted"]
+    assert comp, "the failed attempt must be compacted"
+    assert all(s.frame < 55 for s in comp)
+    # demo 0 now segments like the others, and its later transition times are shifted back
+    # by the removed 50 frames, into the other demos' time intervals
+    assert len(m.transitions_[0]) == len(m.transitions_[1]) == 3
+    kept0 = [s for s in m.transition_states_ if s.demo == 0 and s.status == "kept"]
+    for s, ref in zip(kept0, m.transitions_[1], strict=True):
+        assert abs(s.frame - 50 - ref) <= 5 and abs(s.time - ref) <= 5
+    none = TransitionStateClustering(delta=0.5, compact=False, random_state=0).fit(demos)
+    assert not any(s.status == "compacted" for s in none.transition_states_)
+    tight = TransitionStateClustering(delta=0.0, random_state=0).fit(demos)
+    assert not any(s.status == "compacted" for s in tight.transition_states_)
+
+
+def test_cluster_pruning_with_rho() -> None:
+    demos, _ = reach_demos(n_demos=10, seed=2)
+    # only half the demos make the last move
+    demos = [x if i % 2 else x[:-28] for i, x in enumerate(demos)]
+    m = TransitionStateClustering(rho=0.8, random_state=0).fit(demos)
+    check_invariants(m, demos)
+    assert any(c.pruned for c in m.clusters_) or m.pruned_regimes_.size > 0
+    for c in m.clusters_:
+        assert c.pruned == (c.n_demos / 10 < 0.8)
+    loose = TransitionStateClustering(rho=0.4, random_state=0).fit(demos)
+    assert sum(map(len, loose.transitions_)) > sum(map(len, m.transitions_))
+
+
+def test_times_in_seconds() -> None:
+    demos, _ = reach_demos(n_demos=6, seed=3)
+    times = [np.arange(x.shape[0]) / 30.0 + 100.0 for x in demos]
+    m = TransitionStateClustering(compact=False, random_state=0).fit(demos, times=times)
+    for s in m.transition_states_:
+        assert s.time == pytest.approx(times[s.demo][s.frame])
+    for c in m.clusters_:
+        assert 100.0 <= 0.5 * (c.time_lo + c.time_hi) <= 100.0 + 200 / 30
+
+
+def test_segment_a_new_demo_without_refitting() -> None:
+    demos, truth = reach_demos(n_demos=11, seed=4)
+    m = TransitionStateClustering(random_state=0).fit(demos[:10])
+    before = [c.state_mean.copy() for c in m.clusters_]
+    seg = m.segment(demos[10])
+    assert isinstance(seg, Segmentation)
+    assert seg.segments[0].start == 0 and seg.segments[-1].end == demos[10].shape[0]
+    for t in truth[10]:
+        assert near(seg.transitions, int(t), 5)
+    live = {c.cluster_id for c in m.clusters_ if not c.pruned}
+    for s in seg.transition_states:
+        assert s.demo == 0
+        assert (s.cluster in live) if s.status == "kept" else s.cluster is None
+    assert all(np.array_equal(a, c.state_mean) for a, c in zip(before, m.clusters_, strict=True))
+    # a training demo is segmented like fit did
+    again = m.segment(demos[0])
+    assert again.transitions.tolist() == m.transitions_[0].tolist()
+    with pytest.raises(ValueError, match="dimension 2"):
+        m.segment(demos[0][:, :2])
+    with pytest.raises(ValueError, match="not fitted"):
+        TransitionStateClustering().segment(demos[0])
+
+
+def test_far_away_demo_gets_no_kept_transitions() -> None:
+    demos, _ = reach_demos(n_demos=8, seed=6)
+    m = TransitionStateClustering(random_state=0).fit(demos)
+    seg = m.segment(demos[0] + 100.0)
+    assert all(s.status != "kept" for s in seg.transition_states)
+    assert len(seg.segments) == 1
+
+
+# ------------------------------------------------------------------ conventions
+
+
+def test_sklearn_conventions_and_pickle() -> None:
+    m = TransitionStateClustering(rho=0.7, delta=2.0, random_state=3)
+    p = m.get_params()
+    assert p["rho"] == 0.7 and p["delta"] == 2.0 and p["random_state"] == 3
+    assert clone(m).set_params(window=2).get_params()["window"] == 2
+    assert not hasattr(m, "transitions_")
+    demos, _ = reach_demos(n_demos=4)
+    m.fit(demos)
+    m2 = pickle.loads(pickle.dumps(m))
+    assert [t.tolist() for t in m2.transitions_] == [t.tolist() for t in m.transitions_]
+    assert m2.segment(demos[1]).transitions.tolist() == m.segment(demos[1]).transitions.tolist()
+
+
+def test_window_parameter() -> None:
+    demos, truth = reach_demos(n_demos=6, seed=8)
+    m = TransitionStateClustering(window=3, random_state=0).fit(demos)
+    check_invariants(m, demos)
+    for tr, found in zip(truth, m.transitions_, strict=True):
+        for t in tr:
+            assert near(found, int(t), 4)
+
+
+@pytest.mark.parametrize(
+    ("demos", "kwargs", "match"),
+    [
+        ([], {}, "no demos"),
+        ([np.zeros((1, 2))], {}, "demo 0 has 1 frames, shorter than window"),
+        ([np.zeros((5, 2))], {"window": 5}, "shorter than window"),
+        ([np.zeros((5, 2)), np.zeros((5, 3))], {}, "demo 1 has dimension 3, demo 0 has dim"),
+        ([np.array([[0.0, np.nan], [1, 1], [2, 2]])], {}, "demo 0 contains NaN or infinite"),
+        ([np.array([[0.0, np.inf], [1, 1], [2, 2]])], {}, "NaN or infinite"),
+        ([np.zeros((5, 2))], {"rho": 0.0}, "rho must be in"),
+        ([np.zeros((5, 2))], {"rho": 1.5}, "rho must be in"),
+        ([np.zeros((5, 2))], {"delta": -1.0}, "delta must be >= 0"),
+        ([np.zeros((5, 2))], {"window": 0}, "window must be"),
+        ([np.zeros((5, 2, 2))], {}, "must be a \\(T, d\\) array"),
+    ],
+)
+def test_bad_input(demos: list, kwargs: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        TransitionStateClustering(**kwargs).fit(demos)
+
+
+def test_bad_times() -> None:
+    demos = [np.random.default_rng(0).normal(size=(10, 2))]
+    with pytest.raises(ValueError, match="times has 2 arrays for 1 demos"):
+        TransitionStateClustering().fit(demos, times=[np.arange(10.0)] * 2)
+    with pytest.raises(ValueError, match="must have shape"):
+        TransitionStateClustering().fit(demos, times=[np.arange(9.0)])
+    with pytest.raises(ValueError, match="non-decreasing"):
+        TransitionStateClustering().fit(demos, times=[np.arange(10.0)[::-1]])
+
+
+@pytest.mark.parametrize(
+    "demos",
+    [
+        [np.ones((50, 3)) for _ in range(4)],  # constant signal
+        [np.zeros((2, 1))],  # the shortest valid demo
+        [np.outer(np.arange(60.0), [1.0, 0.5]) for _ in range(3)],  # one regime, identical
+    ],
+    ids=["constant", "shortest", "one-regime"],
+)
+def test_degenerate_input_gives_one_segment_per_demo(demos: list[np.ndarray]) -> None:
+    m = TransitionStateClustering(random_state=0).fit(demos)
+    check_invariants(m, demos)
+    assert all(len(s) == 1 for s in m.segments_)
+    assert m.n_regimes_ >= 1
+
+
+def test_identical_demos_give_identical_segmentations() -> None:
+    demos, _ = reach_demos(n_demos=1, seed=9)
+    m = TransitionStateClustering(random_state=0).fit(demos * 5)
+    check_invariants(m, demos * 5)
+    assert all(t.tolist() == m.transitions_[0].tolist() for t in m.transitions_)
+
+
+# ------------------------------------------------------------------ properties
+
+
+@st.composite
+def demo_sets(draw):  # noqa: ANN201
+    n_demos = draw(st.integers(1, 4))
+    d = draw(st.integers(1, 3))
+    seed = draw(st.integers(0, 2**16))
+    rng = np.random.default_rng(seed)
+    demos = []
+    for _ in range(n_demos):
+        n_pts = draw(st.integers(1, 4))
+        pts = rng.normal(0, 3, size=(n_pts + 1, d))
+        lengths = [draw(st.integers(2, 25)) for _ in range(n_pts)]
+        segs = [a + np.linspace(0, 1, n, endpoint=False)[:, None] * (b - a)
+                for a, b, n in zip(pts[:-1], pts[1:], lengths, strict=True)]
+        noise = draw(st.sampled_from([0.0, 0.01, 0.3]))
+        x = np.vstack(segs) + rng.normal(0, noise, (sum(lengths), d))
+        demos.append(x)
+    return demos
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    demos=demo_sets(),
+    rho=st.sampled_from([0.3, 0.8, 1.0]),
+    delta=st.sampled_from([0.0, 0.5, np.inf]),
+    window=st.integers(1, 2),
+)
+def test_invariants_hold_for_any_input(demos, rho, delta, window) -> None:  # noqa: ANN001
+    demos = [x for x in demos if x.shape[0] >= window + 1] or [np.zeros((window + 1, 1))]
+    if len({x.shape[1] for x in demos}) > 1:
+        demos = [x for x in demos if x.shape[1] == demos[0].shape[1]]
+    m = TransitionStateClustering(rho=rho, delta=delta, window=window, random_state=1)
+    m.fit(demos)
+    check_invariants(m, demos)
+    again = clone(m).fit(demos)
+    assert [t.tolist() for t in again.transitions_] == [t.tolist() for t in m.transitions_]
+    assert [s.status for s in again.transition_states_] == [
+        s.status for s in m.transition_states_
+    ]
+    assert [c.n_transitions for c in again.clusters_] == [c.n_transitions for c in m.clusters_]
+    seg = m.segment(demos[0])
+    assert seg.segments[0].start == 0 and seg.segments[-1].end == demos[0].shape[0]
