@@ -12,6 +12,7 @@ started once for the whole run and every sub-flow's ``DaskTaskRunner`` connects 
 from __future__ import annotations
 
 import contextlib
+import logging
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -23,6 +24,7 @@ from flows.ingest_flow import ingest_flow
 from flows.runners import DEFAULT_RUNNER, default_workers, make_task_runner
 from flows.summary import RunSummary, progress
 from flows.training_flow import DEFAULT_DELTA, DEFAULT_RHO, model_params, training_flow
+from schemas.lake import DEFAULT_RATE_HZ
 
 
 @contextlib.contextmanager
@@ -36,7 +38,7 @@ def task_runners(
         n = workers or default_workers()
         # Worker processes (the ingest and feature work holds the GIL), one thread each.
         with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                          dashboard_address=None) as cluster:
+                          dashboard_address=None, silence_logs=logging.ERROR) as cluster:
             progress(f"dask: local cluster {cluster.scheduler_address} with {n} workers")
             yield lambda: make_task_runner("dask", cluster.scheduler_address)
         return
@@ -78,7 +80,8 @@ def nightly_flow(
         feats = features_flow.with_options(task_runner=new_runner())(
             data_root, {t: [p["procedure_id"] for p in procs] for t, procs in procedures.items()})
         summary.failed_tasks.update(feats.failed)
-        params = model_params(rho=rho, delta=delta)
+        # The kinematics rate shapes the features: part of the model's identity and cache key.
+        params = model_params(rho=rho, delta=delta, rate_hz=float(rate_hz or DEFAULT_RATE_HZ))
         for i, t in enumerate(sorted(feats.built), 1):
             progress(f"train: task {i}/{len(feats.built)}: {t}")
             try:
