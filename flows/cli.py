@@ -158,7 +158,13 @@ def _demo_args(p: argparse.ArgumentParser) -> None:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Write synthetic recordings for several tasks, run on them, show example queries."""
-    from flows.demo import DEFAULT_PROCEDURES, DEMO_QUERIES, write_demo_recordings
+    from flows.demo import (
+        DEFAULT_PROCEDURES,
+        DEMO_QUERIES,
+        DEMO_TASKS,
+        truth_boundary_scores,
+        write_demo_recordings,
+    )
     from flows.nightly import run_pipeline
     from flows.summary import format_summary, progress, set_progress
 
@@ -174,6 +180,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     for title, sql in DEMO_QUERIES:
         print(f"\n-- {title}\n$ tsc-pipeline query \"{sql}\" --data {data}")
         print(_query_text(data, sql, "table"))
+    print("\n-- boundaries found vs the simulator's true transitions (±1 s, tsc.metrics)")
+    for task in DEMO_TASKS:
+        if task in summary.failed_tasks:
+            continue
+        prf, n = truth_boundary_scores(data, incoming, task)
+        print(f"{task:16s} precision {prf.precision:.2f}  recall {prf.recall:.2f}  "
+              f"F1 {prf.f1:.2f}  ({n} procedures)")
     return EXIT_OK if summary.ok else EXIT_FILES_FAILED
 
 

@@ -14,6 +14,7 @@ import json
 import os
 import shutil
 from pathlib import Path
+from typing import Any
 
 from ingest.writer import DEFAULT_START_NS, write_demo
 from tsc.synthetic import simulate_task
@@ -110,3 +111,32 @@ def read_truth(out_dir: str | os.PathLike[str]) -> dict[str, dict]:
         return json.loads(path.read_text())
     except FileNotFoundError:
         raise FileNotFoundError(f"no {TRUTH_FILE} in {out_dir}: not a demo folder") from None
+
+
+def truth_boundary_scores(
+    data_root: str | os.PathLike[str], incoming: str | os.PathLike[str], task: str,
+    tolerance_s: float = 1.0,
+) -> tuple[Any, int]:
+    """Boundary precision/recall/F1 (``tsc.metrics.boundary_scores``, ±``tolerance_s``) of
+    ``task``'s current model's kept transitions against the simulator's true transitions in
+    ``incoming/truth.json``. Returns ``(PRF, number of procedures compared)``."""
+    import warehouse
+    from tsc.metrics import boundary_scores
+    from warehouse.reads import model_transitions
+
+    truth = {pid: t for pid, t in read_truth(incoming).items() if t["task"] == task}
+    with warehouse.reader(data_root) as con:
+        current = warehouse.current_model(con, task)
+        if current is None:
+            raise ValueError(f"task {task!r} has no current model in {data_root}")
+        rows = model_transitions(con, current["model_id"])
+        trained = set(warehouse.model_procedure_ids(con, current["model_id"]))
+    pred: dict[str, list[float]] = {}
+    for r in rows:
+        if r["status"] == "kept" and r["procedure_id"] in truth:
+            pred.setdefault(r["procedure_id"], []).append(r["t_ns"] / 1e9)
+    ids = sorted(pid for pid in truth if pid in trained)  # a procedure with none counts too
+    true_s = [[t / 1e9 for t in truth[pid]["transitions_ns"]] for pid in ids]
+    pred_s = [pred.get(pid, []) for pid in ids]
+    return boundary_scores(true_s, pred_s, tolerance_s), len(ids)
+
