@@ -182,7 +182,7 @@ def test_true_transitions_are_the_regime_changes_outside_loops(demos_by_task: di
     n_steps = len(task_steps(task))
     for d in demos_by_task[task]:
         changes = np.flatnonzero(np.diff(d.regimes) != 0) + 1
-        inside = {int(c) for lo, hi in d.loops for c in changes if lo < c <= hi}
+        inside = {int(c) for lo, hi in d.loops for c in changes if lo <= c < hi}
         assert d.true_transitions.dtype.kind == "i"
         assert np.all(np.diff(d.true_transitions) > 0)
         assert set(d.true_transitions.tolist()) == set(changes.tolist()) - inside
@@ -190,6 +190,9 @@ def test_true_transitions_are_the_regime_changes_outside_loops(demos_by_task: di
         assert len(d.true_transitions) == n_steps - 1
         kept = d.regimes[np.concatenate([[0], d.true_transitions])]
         np.testing.assert_array_equal(kept, np.arange(n_steps))
+        # The retry (the loop's end) is the transition kept; the failed attempt's is not.
+        for lo, hi in d.loops:
+            assert hi in d.true_transitions and lo not in d.true_transitions
 
 
 def test_suturing_scale_and_skill_effects(demos_by_task: dict) -> None:

@@ -204,8 +204,9 @@ class SurgicalDemo:
     ``t``; ``true_transitions`` are the frames where the sub-task changes, except those that
     loop compaction removes: each ``loops`` entry ``(start, end)`` spans a failed attempt and
     the re-positioning after it (``start`` = first frame of the failed attempt, ``end`` = first
-    frame of the successful retry); the changes at frames in ``(start, end]`` are compacted
-    away and ``start`` itself stays a true transition.
+    frame of the successful retry); the changes at frames in ``[start, end)`` are compacted
+    away and ``end`` stays a true transition. This matches the estimator's compaction, where
+    the last repetition stands for the whole loop.
     """
 
     task: str
@@ -584,7 +585,7 @@ def _render(plan: list[_Step], failed_at: list[int], rng: np.random.Generator, s
     for i in failed_at:
         # failed attempt at plan[i], re-position at plan[i + 1], retry at plan[i + 2].
         loops.append((starts[i], starts[i + 2]))
-    compacted = {c for lo, hi in loops for c in changes if lo < c <= hi}
+    compacted = {c for lo, hi in loops for c in changes if lo <= c < hi}
     true_tr = np.array([c for c in changes if c not in compacted], dtype=np.int64)
     return {"arms": arms, "gesture": np.concatenate(gestures), "regimes": regime_arr,
             "true_transitions": true_tr, "loops": loops, "n": total}
