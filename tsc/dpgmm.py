@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import digamma, gammaln
 from sklearn.base import BaseEstimator
-from sklearn.cluster import KMeans, kmeans_plusplus
+from sklearn.cluster import kmeans_plusplus
 from sklearn.utils import check_random_state
 
 _CHUNK_ROWS = 8192
@@ -281,18 +281,22 @@ class DPGMM(BaseEstimator):
             labels = np.zeros(n, dtype=np.int64)
         else:
             centers, _ = kmeans_plusplus(Xc, k_eff, random_state=seed)
-            if self.n_init_kmeans_iter > 0:
-                km = KMeans(
-                    n_clusters=k_eff,
-                    init=centers,
-                    n_init=1,
-                    max_iter=int(self.n_init_kmeans_iter),
-                    random_state=seed,
-                )
-                labels = km.fit_predict(Xc)
-            else:
-                d2 = (Xc**2).sum(1)[:, None] - 2 * Xc @ centers.T + (centers**2).sum(1)[None, :]
+            # A few vectorised Lloyd steps (sklearn's KMeans costs more in thread-pool set-up
+            # than the work itself at these sizes).
+            x2 = np.einsum("nd,nd->n", Xc, Xc)
+            labels = np.zeros(n, dtype=np.int64)
+            for _ in range(max(1, int(self.n_init_kmeans_iter))):
+                d2 = x2[:, None] - 2.0 * (Xc @ centers.T) + (centers**2).sum(axis=1)[None, :]
                 labels = d2.argmin(axis=1)
+                counts = np.bincount(labels, minlength=k_eff)
+                sums = np.zeros_like(centers)
+                np.add.at(sums, labels, Xc)
+                used = counts > 0
+                new = centers.copy()
+                new[used] = sums[used] / counts[used, None]
+                if np.allclose(new, centers):
+                    break
+                centers = new
         resp = np.zeros((n, k), dtype=np.float64)
         resp[np.arange(n), labels] = 1.0
         return resp
