@@ -83,9 +83,12 @@ def _test_pause(stage: str) -> None:
 
 
 def _estimator(params: dict[str, Any]) -> Any:
+    """TSC with the estimator's own parameters from ``params``; the others (e.g. the
+    kinematics rate) are provenance recorded with the model."""
     from tsc import TransitionStateClustering
 
-    return TransitionStateClustering(**params)
+    known = TransitionStateClustering().get_params()
+    return TransitionStateClustering(**{k: v for k, v in params.items() if k in known})
 
 
 @task(name="fit-tsc", cache_key_fn=_fit_cache_key, task_run_name="fit {task_name}")
