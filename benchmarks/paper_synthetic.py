@@ -225,6 +225,22 @@ NOTES = [
 ]
 
 
+def _tsc_version() -> str:
+    """The commit the estimator was run at, and whether ``tsc/`` had local edits."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "log", "-1", "--format=%h", "--", "tsc/estimator.py",
+                               "tsc/dpgmm.py", "tsc/regimes.py", "tsc/compaction.py"],
+                              cwd=root, capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "tsc/"], cwd=root,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown (no git)"
+    return f"last tsc commit {head}" + (" + uncommitted edits in tsc/" if dirty else "")
+
+
 def write_markdown(path: Path, res: dict, claims: list[str], seeds: list[int],
                    times: dict[str, float], elapsed: float, argv: list[str]) -> None:
     lines = [
@@ -236,7 +252,7 @@ def write_markdown(path: Path, res: dict, claims: list[str], seeds: list[int],
         "(`tsc.metrics.segment_scores`: pooled frames, unweighted means over predicted "
         "segments / true regimes). Defaults: 10 demos, noise 0.1 (0.05 in the spurious and "
         "loop studies), ~100 frames per demo. Data: `tsc.synthetic.switched_linear_system`.",
-        f"Total wall time {elapsed:.0f} s on this machine.",
+        f"Total wall time {elapsed:.0f} s on this machine. Estimator: {_tsc_version()}.",
         "",
         "## The paper's claims",
         "",

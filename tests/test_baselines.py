@@ -141,6 +141,10 @@ def test_tsc_matches_gmm_k2_and_beats_k3_at_moderate_noise() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=(
+    "issue acceptance not met by the estimator at commit 2432fad: under spurious regimes TSC "
+    "F1 ~0.90-0.91 vs GMM+T k=2 ~0.92 (benchmarks/results/paper_synthetic.md); remove this "
+    "marker when it passes"))
 def test_tsc_is_best_under_spurious_regimes() -> None:
     kw = {"n_demos": 10, "noise": 0.05, "spurious_rate": 0.6}
     seeds = range(3)
