@@ -13,6 +13,9 @@ parameter-list CDR, multi-joint JointState, odd lengths) are left to the general
 CDR layout reminder: a 4-byte encapsulation header (``00 01 00 00`` = plain CDR little endian),
 then the body; primitives are aligned to their size *relative to the body start*; a string is a
 uint32 length (including the NUL) followed by its bytes and the NUL.
+
+Decoder precondition: every payload in ``buf`` is preceded by at least 31 bytes (its MCAP
+message record header), so rows the decoder refuses can safely read from offset 0.
 """
 
 from __future__ import annotations
@@ -228,7 +231,7 @@ def decode_joint_state1(buf: np.ndarray, starts: np.ndarray, lengths: np.ndarray
     ok, o = _checked(ok, b, o, ends, 8)
     n_names = _u4(buf, o)
     ok = ok & (n_names == 1)
-    o, ok = o + 8 + _u4(buf, o + 4), ok  # skip the single name string
+    o = o + 8 + _u4(buf, o + 4)  # skip the single name string
     o = b + _align(o - b, 4)
     ok, o = _checked(ok, b, o, ends, 4)
     n_pos = _u4(buf, o)
@@ -244,8 +247,8 @@ def decode_joint_state1(buf: np.ndarray, starts: np.ndarray, lengths: np.ndarray
         o = o + 4
         o = np.where(cnt > 0, b + _align(o - b, 8), o) + 8 * np.minimum(cnt, 2**31)
     ok = ok & (o <= ends) & (ends - o < 8)
-    pos_off = np.where(ok, pos_off, b)
-    jaw = _f8(buf, np.where(ok, pos_off, starts), 1)[:, 0].copy()
+    # refused rows read offset 0, always inside the buffer (their payload may be tiny)
+    jaw = _f8(buf, np.where(ok, pos_off, 0), 1)[:, 0].copy()
     return {JAW.fields[0].suffix: jaw}, ok
 
 

@@ -297,3 +297,103 @@ def test_padded_payloads_take_the_fast_path(tmp_path):
                                   [False, True, False, True, False])
     assert_same_topics(scan.topics, scan_recording(p, decoder="general").topics)
     np.testing.assert_array_equal(scan.topics[CP1].values["qw"], s.values["qw"])
+
+
+# ------------------------------------------------------------------ fast vs general, fuzzed
+
+_TYPES = [MEASURED_CP.ros_type, MEASURED_CV.ros_type, JAW.ros_type, GRASP.ros_type,
+          PENETRATION.ros_type, GESTURE.ros_type]
+
+
+def _valid_payload(ros_type, draw):
+    from hypothesis import strategies as st
+
+    f = st.floats(allow_nan=False, width=64)
+    txt = st.text(max_size=10)
+    hdr = {"stamp": {"sec": draw(st.integers(0, 2**31 - 1)),
+                     "nanosec": draw(st.integers(0, 10**9 - 1))}, "frame_id": draw(txt)}
+    if ros_type == MEASURED_CP.ros_type:
+        m = {"header": hdr, "pose": {"position": {k: draw(f) for k in "xyz"},
+                                     "orientation": {k: draw(f) for k in "xyzw"}}}
+    elif ros_type == MEASURED_CV.ros_type:
+        m = {"header": hdr, "twist": {"linear": {k: draw(f) for k in "xyz"},
+                                      "angular": {k: draw(f) for k in "xyz"}}}
+    elif ros_type == JAW.ros_type:
+        n = draw(st.integers(0, 3))
+        m = {"header": hdr, "name": [draw(txt) for _ in range(n)],
+             "position": [draw(f) for _ in range(draw(st.integers(0, 3)))],
+             "velocity": [draw(f) for _ in range(draw(st.integers(0, 2)))],
+             "effort": [draw(f) for _ in range(draw(st.integers(0, 2)))]}
+    elif ros_type == GRASP.ros_type:
+        m = {"data": draw(st.booleans())}
+    elif ros_type == PENETRATION.ros_type:
+        m = {"data": draw(f)}
+    else:
+        m = {"data": draw(txt)}
+    return _ser(ros_type, m)
+
+
+def test_bulk_decoders_agree_with_mcap_ros2_on_arbitrary_payloads():
+    """Valid, truncated, extended and bit-flipped payloads: the bulk decoder never raises,
+    and every row it accepts decodes to exactly what mcap_ros2 gives."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+    from mcap_ros2._dynamic import generate_dynamic
+
+    from ingest.cdr import FAST_DECODERS
+    from ingest.reader import _extract, _path_parts
+    from schemas.topics import parse_topic
+
+    specs = {MEASURED_CP.ros_type: MEASURED_CP, MEASURED_CV.ros_type: MEASURED_CV,
+             JAW.ros_type: JAW, GRASP.ros_type: GRASP, PENETRATION.ros_type: PENETRATION,
+             GESTURE.ros_type: GESTURE}
+    assert parse_topic(GESTURE.topic()) is not None
+
+    @settings(max_examples=120, deadline=None)
+    @given(data=st.data())
+    def check(data):
+        ros_type = data.draw(st.sampled_from(_TYPES))
+        general = generate_dynamic(ros_type, ROS2MSG_DEFINITIONS[ros_type])[ros_type]
+        payloads, kinds = [], []
+        for _ in range(data.draw(st.integers(1, 6))):
+            p = bytearray(_valid_payload(ros_type, data.draw))
+            how = data.draw(st.sampled_from(["valid", "valid", "cut", "extend", "flip", "be"]))
+            if how == "cut":
+                p = p[:data.draw(st.integers(0, len(p)))]
+            elif how == "extend":
+                p += bytes(data.draw(st.integers(1, 12)))
+            elif how == "flip" and p:
+                i = data.draw(st.integers(0, len(p) - 1))
+                p[i] ^= data.draw(st.integers(1, 255))
+            elif how == "be" and len(p) > 1:
+                p[1] = 0
+            payloads.append(bytes(p))
+            kinds.append(how)
+        # in a chunk every payload follows its 31-byte message record header
+        lead = data.draw(st.integers(31, 60))
+        buf = bytearray(bytes(lead))
+        starts = []
+        for p in payloads:
+            starts.append(len(buf))
+            buf += p + bytes(31)
+        arr = np.frombuffer(bytes(buf), np.uint8)
+        vals, ok = FAST_DECODERS[ros_type](arr, np.array(starts, np.int64),
+                                           np.array([len(p) for p in payloads], np.int64))
+        spec = specs[ros_type]
+        for i, how in enumerate(kinds):
+            if how == "valid" and ros_type != JAW.ros_type:
+                assert ok[i], ("a valid fixed-layout message was refused", payloads[i])
+        for i in np.flatnonzero(ok):
+            try:
+                msg = general(payloads[i])
+            except UnicodeDecodeError:
+                # documented leniency: the bulk decoder never reads header.frame_id, so a
+                # damaged frame name does not cost the sample
+                assert ros_type != GESTURE.ros_type
+                continue
+            for f in spec.fields:
+                want = _extract(msg, _path_parts(f.path), False)
+                got = vals[f.suffix][i]
+                assert got == want or (got != got and want != want), (ros_type, payloads[i])
+
+    check()
