@@ -120,3 +120,46 @@ def test_python_dash_m_entry_point(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "flows.cli", "query", "SELECT 1", "--data",
                           str(tmp_path)], capture_output=True, text=True, env=env, timeout=120)
     assert bad.returncode == 2 and "no warehouse" in bad.stderr
+
+
+@pytest.mark.slow
+def test_serve_registers_a_cron_deployment(cli_env, tmp_path):
+    """With a Prefect server (here the test harness), `serve` creates the nightly deployment
+    with the cron schedule and its parameters; the serving process is then stopped."""
+    import signal
+    import time
+
+    from prefect.client.orchestration import get_client
+
+    from flows.cli import DEPLOYMENT_NAME
+
+    incoming = tmp_path / "incoming"
+    incoming.mkdir()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "flows.cli", "serve", "--cron", "15 3 * * *", str(incoming),
+         "--data", str(tmp_path / "data"), "--rho", "0.7"],
+        env=cli_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)
+    try:
+        deadline = time.monotonic() + 180
+        dep = None
+        with get_client(sync_client=True) as client:
+            while dep is None:
+                assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+                assert time.monotonic() < deadline, "deployment never appeared"
+                try:
+                    dep = client.read_deployment_by_name(f"tsc-nightly/{DEPLOYMENT_NAME}")
+                except Exception:  # not there yet (ObjectNotFound)
+                    time.sleep(1)
+            crons = [s.schedule.cron for s in dep.schedules]
+        assert crons == ["15 3 * * *"]
+        assert dep.parameters["paths"] == [str(incoming.resolve())]
+        assert dep.parameters["rho"] == 0.7
+        assert dep.parameters["data_root"] == str(tmp_path / "data")
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)

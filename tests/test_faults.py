@@ -114,6 +114,12 @@ def test_persistent_oserror_fails_that_file_not_the_run(prefect_harness, sim_rec
     assert "Permission denied" in s.failed[0].message
     assert sorted(s.ingested) == sorted(f.stem for f in files[1:])
     assert calls.count(broken.name) == 1 + INGEST_RETRIES
+    # The CLI says so with a non-zero status (and the file is retried on the next run).
+    from flows import cli
+
+    assert cli.main(["run", *map(str, files), "--data", str(tmp_path / "data"),
+                     "--ingest-only", "--rate-hz", "10"]) == cli.EXIT_FILES_FAILED
+    assert calls.count(broken.name) == 2 * (1 + INGEST_RETRIES)
 
 
 def test_a_bug_is_not_retried(prefect_harness, sim_recordings, tmp_path, monkeypatch):
