@@ -163,3 +163,19 @@ def test_serve_registers_a_cron_deployment(cli_env, tmp_path):
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(timeout=30)
+
+
+def test_import_jigsaws_command(tmp_path, capsys):
+    from ingest.jigsaws import write_jigsaws_layout
+    from tsc.synthetic import simulate_task
+
+    root = tmp_path / "JIGSAWS"
+    write_jigsaws_layout(simulate_task("suturing", 2, seed=3), root)
+    out = tmp_path / "mcap"
+    assert cli.main(["import-jigsaws", str(root), str(out)]) == 0
+    assert f"wrote 2 recordings under {out}" in capsys.readouterr().out
+    assert len(list(out.rglob("*.mcap"))) == 2
+    assert cli.main(["import-jigsaws", str(tmp_path / "nope"), str(out)]) == 2
+    assert "is not a folder" in capsys.readouterr().err
+    assert cli.main(["import-jigsaws", str(out), str(tmp_path / "o2")]) == 2
+    assert "AllGestures" in capsys.readouterr().err  # not a JIGSAWS root: says what it wants
