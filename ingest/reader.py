@@ -626,23 +626,24 @@ class _Scanner:
         msg_pos: list[int] = []
         append = msg_pos.append
         pos = 0
-        # The hot loop: only locate message records; every field is gathered with numpy.
-        while pos < n:
-            if pos + 9 > n:
-                raise _Damage(f"record header cut at byte {pos} of {n}")
-            op, length = unpack(data, pos)
-            end = pos + 9 + length
-            if end > n:
-                raise _Damage(f"record at byte {pos} runs past the chunk end")
-            if op == OP_MESSAGE:
-                if length < 22:
-                    raise _Damage(f"message record at byte {pos} too short")
-                append(pos)
-            elif op == OP_SCHEMA:
-                self._schema(_Cursor(data, pos + 9, end))
-            elif op == OP_CHANNEL:
-                self._channel(_Cursor(data, pos + 9, end))
-            pos = end
+        # The hot loop: only locate message records; every field is gathered with numpy and
+        # every bound is checked after the walk (the walk must land exactly on the end).
+        try:
+            while pos < n:
+                op, length = unpack(data, pos)
+                if op == OP_MESSAGE:
+                    append(pos)
+                elif op == OP_SCHEMA or op == OP_CHANNEL:
+                    end = pos + 9 + length
+                    if end > n:
+                        raise _Damage(f"record at byte {pos} runs past the chunk end")
+                    (self._schema if op == OP_SCHEMA else self._channel)(
+                        _Cursor(data, pos + 9, end))
+                pos += 9 + length
+        except struct.error as e:
+            raise _Damage(f"record header cut at byte {pos} of {n}") from e
+        if pos != n:
+            raise _Damage(f"the last record runs past the chunk end ({pos} > {n})")
         if not msg_pos:
             return
         buf = np.frombuffer(data, dtype=np.uint8)
@@ -651,6 +652,8 @@ class _Scanner:
         cids = np.ascontiguousarray(buf[(p + 9)[:, None] + np.arange(2)]).view("<u2").ravel()
         times = np.ascontiguousarray(buf[(p + 15)[:, None] + np.arange(8)]).view("<u8").ravel()
         starts = p + 31
+        if (lengths < 22).any():
+            raise _Damage("a message record is shorter than its fixed fields")
         plen = lengths.astype(np.int64) - 22
         order = np.argsort(cids, kind="stable")  # group by channel, file order kept inside
         sc = cids[order]
