@@ -23,7 +23,7 @@ from prefect.futures import as_completed
 import warehouse
 from flows.artifacts import data_root_id
 from flows.summary import Rejection, progress
-from ingest import pipeline
+from ingest import lake, pipeline
 from schemas.lake import DEFAULT_RATE_HZ
 
 INGEST_RETRIES = 2
@@ -195,6 +195,17 @@ def ingest_flow(
     # files are being read). In path order, so which of two conflicting files wins is stable.
     claimed = dict(known_procs)
     with warehouse.writer(data_root) as con:
-        for _, outcome in sorted(outcomes, key=lambda fo: str(fo[0])):
+        for outcome in _winners_first([o for _, o in sorted(outcomes, key=lambda fo: str(fo[0]))]):
             _record(con, outcome, claimed, report)
     return report
+
+
+def _winners_first(outcomes: list[pipeline.IngestOutcome]) -> list[pipeline.IngestOutcome]:
+    """Order outcomes so that, of several new files of this run claiming one procedure_id with
+    different bytes, the one whose bytes the lake file holds (the last writer) is recorded
+    first and the others become conflicts: the warehouse row then matches the lake."""
+
+    def holds_lake(o: pipeline.IngestOutcome) -> bool:
+        return o.lake_path is not None and lake.stored_sha256(o.lake_path) == o.sha256
+
+    return sorted(outcomes, key=lambda o: not (o.ingested and holds_lake(o)))

@@ -254,3 +254,25 @@ def test_killed_run_leaves_previous_models_and_next_run_completes(
     assert again.returncode == 0, again.stderr
     assert "tasks retrained             none" in again.stdout
     assert _current(data) == after
+
+
+def test_two_new_files_with_one_procedure_id_give_one_procedure_and_a_conflict(
+        prefect_harness, tmp_path):
+    from ingest import lake
+    from ingest.writer import write_demo
+    from tsc.synthetic import simulate_task
+
+    folder = tmp_path / "incoming"
+    for i, seed in enumerate((11, 12)):
+        (demo,) = simulate_task("circle_cutting", 1, seed=seed)
+        demo.procedure_id = "same_id"
+        write_demo(folder / f"take{i}.mcap", demo, seed=seed)
+    data = tmp_path / "data"
+    s = _run([folder], data, ingest_only=True)
+    assert s.ok and s.ingested == ["same_id"]
+    assert [r.reason for r in s.rejected] == ["conflict"]
+    ((sha,),) = _q(data, "SELECT source_sha256 FROM procedures")
+    # the warehouse row describes the bytes the lake file holds
+    assert lake.stored_sha256(lake.kinematics_path(data, "circle_cutting", "same_id")) == sha
+    assert _q(data, "SELECT reason FROM rejected_recordings WHERE source_sha256 != ?",
+              [sha]) == [("conflict",)]
