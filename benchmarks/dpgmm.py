@@ -1,17 +1,18 @@
 """Regime DP-GMM of TSC: tsc.dpgmm.DPGMM against scikit-learn's BayesianGaussianMixture.
 
 Both fit the same standardised n(t) = [x(t+1); x(t)] vectors of simulated suturing
-demonstrations (``tsc.synthetic.simulate_task``, 14 kinematic features per frame: per arm the
-tool-tip position, the rotation vector relative to the first frame and the jaw angle,
-resampled to about 2,000 frames per demo), side by side in one process. The competitor is
-scikit-learn's default configuration with a Dirichlet-process prior and the truncation we
-use (``n_components=30``, ``weight_concentration_prior_type="dirichlet_process"``, defaults
-otherwise: k-means init, ``max_iter=100``, ``tol=1e-3``). Printed: wall time of each, the
-ratio, and each one's accuracy against the simulator's true sub-task regimes (NMI, ARI of the
-per-frame labels, and boundary F1 within +-1 s of the boundaries of the label sequences after
-TSC's blip smoothing). ``--quick`` uses 10 demos, ``--out`` writes the markdown results.
+demonstrations (``tsc.synthetic.simulate_task``; 14 features per frame: per arm the tool-tip
+position, the rotation angle from the first frame, the jaw angle, and the paper's two vision
+features grasp and penetration depth; resampled to about 2,000 frames per demo), side by side
+in one process. The competitor is scikit-learn's default configuration with a
+Dirichlet-process prior and our truncation (``n_components=30``,
+``weight_concentration_prior_type="dirichlet_process"``; k-means init, ``max_iter=100``,
+``tol=1e-3``). Printed: wall time of each, the ratio, and each one's accuracy against the
+simulator's true sub-task regimes (NMI, ARI of the per-frame labels, and boundary F1 within
++-1 s of the label sequences after TSC's blip smoothing). ``--quick`` uses 10 demos;
+``--out`` writes the markdown results.
 
-    .venv/bin/python benchmarks/dpgmm.py                 # full size (takes a few minutes)
+    .venv/bin/python benchmarks/dpgmm.py --out benchmarks/RESULTS-dpgmm.md   # minutes
     .venv/bin/python benchmarks/dpgmm.py --quick
 """
 
@@ -39,14 +40,22 @@ RESULTS = Path(__file__).with_name("RESULTS-dpgmm.md")
 
 
 def demo_features(demo, frames: int) -> tuple[np.ndarray, np.ndarray, float]:  # noqa: ANN001
-    """14 features per frame, resampled to about ``frames`` frames; returns x, regimes, Hz."""
+    """14 features per frame (7 per arm), about ``frames`` frames; returns x, regimes, Hz."""
     step = max(1, int(round(demo.n_frames / frames)))
     cols = []
     for arm in ("PSM1", "PSM2"):
         a = demo.arms[arm]
         q = a["orientation"]
-        rel = (Rotation.from_quat(q[0]).inv() * Rotation.from_quat(q)).as_rotvec()
-        cols += [a["position"], rel, a["jaw"][:, None]]
+        angle = np.linalg.norm(
+            (Rotation.from_quat(q[0]).inv() * Rotation.from_quat(q)).as_rotvec(), axis=1
+        )
+        cols += [
+            a["position"],
+            angle[:, None],
+            a["jaw"][:, None],
+            a["grasp"].astype(np.float64)[:, None],
+            a["penetration"][:, None],
+        ]
     x = np.hstack(cols)[::step]
     return x, np.asarray(demo.regimes)[::step], demo.rate_hz / step
 

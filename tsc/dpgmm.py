@@ -308,18 +308,20 @@ class DPGMM(BaseEstimator):
         r = resp.astype(Xc.dtype, copy=False)
         sx = (r.T @ Xc).astype(np.float64)  # (k, d)
         xbar = sx / nk[:, None]
-        # Weighted second moments. Responsibilities are nearly one-hot, so each component only
-        # needs the rows it holds noticeably: ~2 N d^2 work instead of K N d^2.
-        sxx = np.empty((k, d, d), dtype=np.float64)
+        # Weighted scatter about each component's mean. Responsibilities are nearly one-hot,
+        # so each component only needs the rows it holds noticeably: ~2 N d^2 work instead of
+        # K N d^2. Centring before the product keeps it positive semi-definite even when
+        # n(t) is nearly collinear ([x(t+1); x(t)] with x(t+1) ~ x(t)) in float32.
+        scatter = np.zeros((k, d, d), dtype=np.float64)
         for j in range(k):
             rows = np.flatnonzero(r[:, j] > 1e-6)
             if rows.size == 0:
-                sxx[j] = 0.0
                 continue
-            xj = Xc[rows]
-            sxx[j] = ((xj * r[rows, j, None]).T @ xj).astype(np.float64)
-        sk = sxx / nk[:, None, None] - xbar[:, :, None] * xbar[:, None, :]
-        sk += self.reg_covar * np.eye(d)
+            xj = Xc[rows] - xbar[j].astype(Xc.dtype)
+            scatter[j] = ((xj * r[rows, j, None]).T @ xj).astype(np.float64)
+        scatter = 0.5 * (scatter + np.transpose(scatter, (0, 2, 1)))
+        sk = scatter / nk[:, None, None] + self.reg_covar * np.eye(d)
+        sxx = scatter + nk[:, None, None] * xbar[:, :, None] * xbar[:, None, :]
         beta = self._beta0 + nk
         means = (nk[:, None] * xbar) / beta[:, None]  # mean prior is 0 after centring
         diff = xbar  # xbar - m0 with m0 = 0
@@ -341,13 +343,15 @@ class DPGMM(BaseEstimator):
 
     def _precision_cholesky(self, cov: np.ndarray) -> np.ndarray:
         """Batched ``inv(chol(cov)).T`` so that ``x^T cov^-1 x = ||x @ P||^2``."""
-        d = cov.shape[-1]
         try:
             lo = np.linalg.cholesky(cov)
         except np.linalg.LinAlgError:
-            # A collapsed component: inflate its diagonal until it is positive definite.
-            scale = np.maximum(np.trace(cov, axis1=1, axis2=2) / d, 1.0)
-            cov += max(self.reg_covar, 1e-6) * scale[:, None, None] * np.eye(d)
+            # Rounding made a nearly singular component indefinite: floor its eigenvalues.
+            for j in range(cov.shape[0]):
+                w, v = np.linalg.eigh(cov[j])
+                floor = max(self.reg_covar, 1e-10 * max(float(w.max()), 1e-12))
+                cov[j] = (v * np.maximum(w, floor)) @ v.T
+                cov[j] = 0.5 * (cov[j] + cov[j].T)
             lo = np.linalg.cholesky(cov)
         return np.transpose(np.linalg.inv(lo), (0, 2, 1))
 
