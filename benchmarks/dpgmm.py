@@ -32,6 +32,7 @@ from sklearn.metrics import adjusted_rand_score, normalized_mutual_info_score
 from sklearn.mixture import BayesianGaussianMixture
 
 from tsc.dpgmm import DPGMM
+from tsc.estimator import TransitionStateClustering
 from tsc.metrics import boundaries_from_labels, boundary_scores
 from tsc.regimes import smooth_labels, window_vectors
 from tsc.synthetic import simulate_task
@@ -134,6 +135,15 @@ def main(argv: list[str] | None = None) -> int:
     ratio = t_sk / t_ours
     print(f"speed-up: {ratio:.1f}x")
 
+    # The whole TSC fit (all of Algorithm 1) on the same demos, for the "well under a minute"
+    # budget of the issue.
+    t0 = time.perf_counter()
+    tsc_model = TransitionStateClustering(random_state=args.seed).fit(xs)
+    t_tsc = time.perf_counter() - t0
+    n_kept = sum(len(t) for t in tsc_model.transitions_)
+    print(f"TSC fit (all steps): {t_tsc:.2f} s, {tsc_model.n_regimes_} regimes, "
+          f"{len(tsc_model.clusters_)} clusters, {n_kept} kept transitions")
+
     if args.out:
         cmd = "benchmarks/dpgmm.py" + (" --quick" if args.quick else "")
         lines = [
@@ -154,7 +164,17 @@ def main(argv: list[str] | None = None) -> int:
         for name, t, sc, c, it in rows:
             lines.append(f"| {name} | {t:.2f} | {c} | {it} | {sc['k']} | {sc['nmi']:.3f} | "
                          f"{sc['ari']:.3f} | {sc['bf1']:.3f} |")
-        lines += ["", f"**Speed-up: {ratio:.1f}x** (same process, same data).", ""]
+        lines += [
+            "",
+            f"**Speed-up: {ratio:.1f}x** (same process, same data).",
+            "",
+            f"Whole `TransitionStateClustering().fit` (every step of Algorithm 1) on the same "
+            f"{n_demos} demos x 14 dims: {t_tsc:.2f} s wall.",
+            "",
+            "Wall times depend on the machine's load (other jobs share its 2 cores); the ratio "
+            "is measured in one process on the same data.",
+            "",
+        ]
         args.out.write_text("\n".join(lines))
         print(f"wrote {args.out}")
     return 0
