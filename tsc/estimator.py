@@ -120,11 +120,11 @@ class TransitionStateClustering(BaseEstimator):
         self,
         window: int = 1,
         rho: float = 0.8,
-        delta: float = 1.0,
+        delta: float = 0.01,
         n_regimes_max: int = 20,
         n_clusters_max: int = 20,
         n_time_clusters_max: int = 5,
-        min_segment_frames: int = 3,
+        min_segment_frames: int = 6,
         regime_pca_dims: int | None = None,
         weight_concentration_prior: float | None = None,
         max_fit_samples: int | None = 8000,
@@ -466,8 +466,10 @@ class TransitionStateClustering(BaseEstimator):
         Regimes come from the fitted regime DP-GMM, then the same smoothing, regime pruning (the
         fitted pruned regimes) and compaction as in ``fit``. Each surviving transition joins
         the kept cluster of smallest Mahalanobis distance whose ellipsoid (d^2 below the
-        ``segment_chi2_quantile`` of chi2 with d dof) and widened time interval contain it;
-        a transition that fits no kept cluster is ``pruned``.
+        ``segment_chi2_quantile`` of chi2 with d dof, for the state at the transition or at
+        most ``min_segment_frames // 2`` frames from it, the precision of its location) and
+        widened time interval contain it; a transition that fits no kept cluster is
+        ``pruned``.
         """
         self._check_fitted()
         x = _as_demo(demo, 0, self.n_features_in_)
@@ -486,12 +488,16 @@ class TransitionStateClustering(BaseEstimator):
         limit = float(chi2.ppf(self.segment_chi2_quantile, df=self.n_features_in_))
         period = self._frame_period([tau])
         prec = [np.linalg.inv(c.state_cov) for c in live]
+        # A transition is located only to within the blip guard, so the states of the frames
+        # within +-jitter of it are all candidates for the ellipsoid test.
+        jitter = max(1, int(self.min_segment_frames) // 2)
         for j in keep:
             st = states[j]
+            near = x[max(0, st.frame - jitter) : st.frame + jitter + 1]
             best, best_d2 = None, np.inf
             for c, p in zip(live, prec, strict=True):
-                diff = st.state - c.state_mean
-                d2 = float(diff @ p @ diff)
+                diff = near - c.state_mean
+                d2 = float(np.einsum("nd,de,ne->n", diff, p, diff).min())
                 half = 0.5 * (c.time_hi - c.time_lo)
                 margin = float(self.segment_time_margin) * half + period
                 inside = c.time_lo - margin <= st.time <= c.time_hi + margin
