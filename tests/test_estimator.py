@@ -407,3 +407,45 @@ def test_invariants_hold_for_any_input(demos, rho, delta, window) -> None:  # no
     assert [c.n_transitions for c in again.clusters_] == [c.n_transitions for c in m.clusters_]
     seg = m.segment(demos[0])
     assert seg.segments[0].start == 0 and seg.segments[-1].end == demos[0].shape[0]
+
+
+# ------------------------------------------------------------------ surgical scale
+
+
+def suturing_features(n_demos: int, seed: int) -> tuple[list, list, list]:
+    """Per arm: position, rotation angle from the start, jaw, grasp, penetration (14 dims)."""
+    from scipy.spatial.transform import Rotation
+
+    from tsc.synthetic import simulate_task
+
+    xs, times, truth = [], [], []
+    for d in simulate_task("suturing", n_demos, seed=seed):
+        step = 6  # 100 Hz -> 16.7 Hz
+        cols = []
+        for arm in ("PSM1", "PSM2"):
+            a = d.arms[arm]
+            q = Rotation.from_quat(a["orientation"])
+            angle = np.linalg.norm((q[0].inv() * q).as_rotvec(), axis=1)
+            cols += [a["position"], angle[:, None], a["jaw"][:, None],
+                     a["grasp"].astype(float)[:, None], a["penetration"][:, None]]
+        xs.append(np.hstack(cols)[::step])
+        times.append(d.t_s[::step])
+        reg = np.asarray(d.regimes)[::step]
+        truth.append(times[-1][np.flatnonzero(reg[1:] != reg[:-1]) + 1])
+    allx = np.vstack(xs)
+    mu, sd = allx.mean(axis=0), allx.std(axis=0)
+    return [(x - mu) / np.where(sd > 0, sd, 1) for x in xs], times, truth
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+def test_simulated_suturing_boundaries(seed: int) -> None:
+    from tsc.metrics import boundary_scores
+
+    xs, times, truth = suturing_features(10, seed)
+    m = TransitionStateClustering(random_state=0).fit(xs, times=times)
+    check_invariants(m, xs)
+    pred = [times[i][t] for i, t in enumerate(m.transitions_)]
+    score = boundary_scores(truth, pred, tolerance=1.0)
+    assert score.f1 >= 0.55, score
+    assert sum(not c.pruned for c in m.clusters_) >= 4
