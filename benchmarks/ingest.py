@@ -242,9 +242,12 @@ def main(argv: list[str] | None = None) -> int:
 
     if not args.quick:
         out = Path(__file__).with_name("RESULTS-ingest.md")
+        cmd = " ".join(["benchmarks/ingest.py", *(argv if argv is not None else sys.argv[1:])])
         out.write_text(
-            "# Ingest benchmark\n\nMeasured by `.venv/bin/python benchmarks/ingest.py` "
-            "(2-core machine; writes this file).\n\n" + "\n".join(lines) + "\n"
+            f"# Ingest benchmark\n\nMeasured by `.venv/bin/python {cmd}` (writes this file). "
+            "2-core machine shared with other jobs: absolute rates vary by 2-4x between runs, "
+            "the ratio is measured within one run on the same files.\n\n"
+            + "\n".join(lines) + "\n"
         )
         print(f"wrote {out}")
     return 0

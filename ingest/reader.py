@@ -2,9 +2,10 @@
 
 One linear pass over the file, record by record, in file order (the lean path: at most one
 chunk is held decompressed at a time, and the file's sha256 is computed from the same bytes).
-The summary section, when present, is used to cross-check what was read (how many messages the
-file says it holds, so lost ones can be counted); it is never required, so files without a
-summary, truncated files and files with a damaged index read the same way.
+A sound summary (footer, magic and summary CRC check) is used but never required: its chunk
+index repairs a damaged chunk header or says where to resume after a damaged record, its
+statistics size the output arrays up front and count the messages lost to damage. Files
+without a summary, truncated files and files with a damaged summary read the same way.
 
 Inside a chunk, message records are located with a tight loop and their channel ids, log times
 and payload offsets gathered with numpy; the contract's fixed-layout CDR messages are then
@@ -316,6 +317,7 @@ class _Scanner:
         self.expected_counts: dict[int, int] = {}  # channel id -> messages, from the summary
         self._offsets: list[int] = []
         self.summary_ok = True
+        self.footer_ok = False  # the file ends with a footer record and the magic
 
     def use_summary(self, fh: IO[bytes]) -> None:
         """Load the chunk index from a sound summary (footer, magic and summary CRC check),
@@ -330,6 +332,7 @@ class _Scanner:
         fh.seek(0)
         if tail[-8:] != MAGIC or tail[0] != OP_FOOTER or _REC_HDR.unpack_from(tail)[1] != 20:
             return
+        self.footer_ok = True
         start, _offsets_start, crc = struct.unpack_from("<QQI", tail, 9)
         end = size - tail_len
         if not (len(MAGIC) < start < end) or end - start > self.max_record_bytes:
@@ -418,6 +421,14 @@ class _Scanner:
                     return
                 rd.skip(nxt - rd.pos)
                 continue
+            if length > left and self.footer_ok:
+                # a whole file (footer and magic at the end) without a usable chunk index
+                scan.damage.append(
+                    f"{name} record at byte {at} claims {length} bytes, {left} left: damaged "
+                    f"(the file ends with a footer, so it is not a truncation); messages "
+                    f"after byte {at} lost"
+                )
+                return
             if length > left:
                 scan.truncated = True
                 scan.damage.append(

@@ -277,6 +277,7 @@ def test_gigantic_record_length_without_index(tmp_path, stats_only):
     chunks = [off for op, off, _ln in top_records(data) if op == 0x06]
     rec = _gigantic(tmp_path, data, chunks[2])
     assert rec.status == "salvaged" and f"claims {2**62} bytes" in rec.salvage_note
+    assert "not a truncation" in rec.salvage_note
     assert 0 < rec.n_messages < full.n_messages
     assert_prefix(rec, full)
 
