@@ -85,6 +85,10 @@ def _robust_cov(points: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 class TransitionStateClustering(BaseEstimator):
     """Transition State Clustering with scikit-learn conventions.
 
+    Follows the paper's Algorithm 1 where the authors' public code differs: regimes (not
+    state clusters) are pruned by ``rho``, and pruning comes before loop compaction (the
+    code compacts last); see the module docstring for the order of the steps.
+
     Parameters
     ----------
     window : w, n(t) stacks x(t..t+w) (paper: 1).
@@ -166,7 +170,11 @@ class TransitionStateClustering(BaseEstimator):
             raise ValueError(f"window must be an integer >= 1, got {self.window!r}")
         if not (0.0 < float(self.rho) <= 1.0):
             raise ValueError(f"rho must be in (0, 1], got {self.rho!r}")
-        if np.isnan(self.delta) or self.delta < 0:
+        try:
+            delta = float(self.delta)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"delta must be a number >= 0 (or inf), got {self.delta!r}") from exc
+        if np.isnan(delta) or delta < 0:
             raise ValueError(f"delta must be >= 0 (or inf), got {self.delta!r}")
         for name in ("n_regimes_max", "n_clusters_max", "n_time_clusters_max"):
             if int(getattr(self, name)) < 1:
@@ -290,7 +298,6 @@ class TransitionStateClustering(BaseEstimator):
         n_demos = len(xs)
         self.n_features_in_ = xs[0].shape[1]
         self.n_demos_ = n_demos
-        self._times_given = times is not None
 
         # Steps 1-2: n(t), standardised, DP-GMM regimes.
         n_all = np.vstack([window_vectors(x, self.window) for x in xs])
@@ -358,7 +365,6 @@ class TransitionStateClustering(BaseEstimator):
             tr, seg = self._segments(mine, x.shape[0])
             self.transitions_.append(tr)
             self.segments_.append(seg)
-        self._fit_frame_period = self._frame_period(taus)
         return self
 
     @staticmethod
