@@ -77,6 +77,7 @@ def _add_data(p: argparse.ArgumentParser) -> None:
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
+    from flows.ingest_flow import PIPELINE_RATE_HZ
     from flows.runners import DEFAULT_RUNNER, RUNNERS
     from flows.training_flow import DEFAULT_DELTA, DEFAULT_RHO
 
@@ -92,7 +93,8 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ingest-only", action="store_true",
                    help="stop after the lake and the procedures/rejected_recordings tables")
     p.add_argument("--rate-hz", type=float, default=None,
-                   help="common clock rate of the aligned kinematics (default 30)")
+                   help="common clock rate of the aligned kinematics, Hz "
+                        f"(default {PIPELINE_RATE_HZ:g})")
     p.add_argument("--runner", choices=RUNNERS, default=DEFAULT_RUNNER,
                    help="task runner: threads (default) or dask")
     p.add_argument("--dask-address", default=None, metavar="ADDR",

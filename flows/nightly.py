@@ -20,11 +20,10 @@ from prefect import flow
 
 import warehouse
 from flows.features_flow import features_flow
-from flows.ingest_flow import ingest_flow
+from flows.ingest_flow import PIPELINE_RATE_HZ, ingest_flow
 from flows.runners import DEFAULT_RUNNER, default_workers, make_task_runner
 from flows.summary import RunSummary, progress
 from flows.training_flow import DEFAULT_DELTA, DEFAULT_RHO, model_params, training_flow
-from schemas.lake import DEFAULT_RATE_HZ
 
 
 @contextlib.contextmanager
@@ -81,7 +80,7 @@ def nightly_flow(
             data_root, {t: [p["procedure_id"] for p in procs] for t, procs in procedures.items()})
         summary.failed_tasks.update(feats.failed)
         # The kinematics rate shapes the features: part of the model's identity and cache key.
-        params = model_params(rho=rho, delta=delta, rate_hz=float(rate_hz or DEFAULT_RATE_HZ))
+        params = model_params(rho=rho, delta=delta, rate_hz=float(rate_hz or PIPELINE_RATE_HZ))
         for i, t in enumerate(sorted(feats.built), 1):
             progress(f"train: task {i}/{len(feats.built)}: {t}")
             try:

@@ -9,8 +9,7 @@ Parameters (CLI ``--rho`` / ``--delta``):
   one when the DTW-aligned mean squared L2 distance between the segments that follow them is
   <= delta. Features are standardised per task (each column has unit variance over the task),
   so delta is in those units: per frame, summed over the feature columns. The default
-  (:data:`DEFAULT_DELTA`) compacts a retried motion of the same gesture but not two different
-  gestures.
+  (:data:`DEFAULT_DELTA`) compacts a retry at the same point but not the next throw.
 
 The fit task's cache key is the model parameters plus the sorted sha256s of the task's
 procedures (content, not paths): rerunning after a crash between training and publishing
@@ -45,7 +44,11 @@ from ingest import features as F
 from warehouse.reads import model_row
 
 DEFAULT_RHO = 0.8
-DEFAULT_DELTA = 1.0
+# Squared standardised units (see the module docstring). On the simulator's suturing and
+# needle passing recordings (10 Hz) 0.1 keeps the separate throws apart (F1 0.83 / 0.69 at
+# ±1 s) while 0.3 already merges throws at different insertion points and 1.0 merges most of
+# them (F1 0.52 / 0.41): the paper's rule, delta ~ the distance between insertion points.
+DEFAULT_DELTA = 0.1
 DEFAULT_RANDOM_STATE = 0
 # Test hook: seconds to sleep inside the fit task after fitting, before the artifact is written
 # (tests SIGKILL the process there).

@@ -49,8 +49,8 @@ def cli_env(prefect_harness: str) -> dict[str, str]:
 
 # --- simulator recordings ------------------------------------------------------------------
 
-#: Kinematics rate of the end-to-end tests: lower than the product's 30 Hz default so the TSC
-#: fits stay quick on 2 cores (the flows are what is under test here, not TSC's accuracy).
+#: Kinematics rate of the end-to-end tests: the pipeline's own default (flows.ingest_flow
+#: .PIPELINE_RATE_HZ), spelled out so the tests do not change if that default does.
 TEST_RATE_HZ = 10.0
 TWO_TASKS = ("suturing", "circle_cutting")
 
