@@ -95,6 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=2000)
     ap.add_argument("--components", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--our-seeds", type=int, default=3,
+                    help="also fit ours with this many other seeds (accuracy spread)")
     ap.add_argument("--out", type=Path, default=None, help=f"write markdown (e.g. {RESULTS})")
     args = ap.parse_args(argv)
     n_demos = args.demos or (10 if args.quick else 40)
@@ -116,6 +118,15 @@ def main(argv: list[str] | None = None) -> int:
     rows.append(("tsc.dpgmm.DPGMM (defaults)", t_ours, s, ours.converged_, ours.n_iter_))
     print(f"ours:    {t_ours:7.2f} s  iters={ours.n_iter_} merges={ours.n_merges_} "
           f"k={s['k']} NMI={s['nmi']:.3f} ARI={s['ari']:.3f} boundaryF1={s['bf1']:.3f}")
+
+    spread = [s]
+    for extra in range(1, args.our_seeds + 1):
+        other = DPGMM(n_components=args.components, random_state=args.seed + extra).fit(z)
+        spread.append(score(other.predict(z), ys, lengths, hz))
+    nmis = [sc["nmi"] for sc in spread]
+    aris = [sc["ari"] for sc in spread]
+    print(f"ours over {len(spread)} seeds: NMI {min(nmis):.3f}..{max(nmis):.3f}, "
+          f"ARI {min(aris):.3f}..{max(aris):.3f}")
 
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
@@ -167,6 +178,10 @@ def main(argv: list[str] | None = None) -> int:
         lines += [
             "",
             f"**Speed-up: {ratio:.1f}x** (same process, same data).",
+            "",
+            f"Ours with {len(spread)} seeds ({args.seed}..{args.seed + args.our_seeds}): NMI "
+            f"{min(nmis):.3f}..{max(nmis):.3f}, ARI {min(aris):.3f}..{max(aris):.3f} (the "
+            "scikit-learn run takes minutes, so it is run with one seed).",
             "",
             f"Whole `TransitionStateClustering().fit` (every step of Algorithm 1) on the same "
             f"{n_demos} demos x 14 dims: {t_tsc:.2f} s wall.",
