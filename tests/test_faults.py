@@ -141,7 +141,8 @@ def test_one_task_failing_to_train_does_not_stop_the_others(prefect_harness, sim
                                                             tmp_path, monkeypatch):
     from flows import training_flow
 
-    monkeypatch.setattr(training_flow, "_estimator", lambda params: _FailsOnFourDemos(**params))
+    real = training_flow._estimator
+    monkeypatch.setattr(training_flow, "_estimator", lambda params: _FailsOnFourDemos(real(params)))
     data = tmp_path / "data"
     s = _run([sim_recordings], data)
     assert not s.ok
@@ -155,10 +156,8 @@ class _FailsOnFourDemos:
     """Stands in for TSC: suturing (3 + the salvaged one) fails, circle_cutting (3) fits.
     Module level, so the fitted model pickles into the artifact like the real one."""
 
-    def __init__(self, **params):
-        from tsc import TransitionStateClustering
-
-        self._est = TransitionStateClustering(**params)
+    def __init__(self, est):
+        self._est = est
 
     def fit(self, demos, times=None):
         if len(demos) == 4:
