@@ -153,18 +153,22 @@ def test_fit_finds_the_moves_and_fills_the_documented_attributes() -> None:
     assert all(r.shape == (x.shape[0],) for r, x in zip(m.regime_labels_, demos, strict=True))
 
 
-def test_two_regime_switched_linear_system_finds_the_single_true_switch() -> None:
+@pytest.mark.parametrize("noise", [0.05, 0.1])
+def test_two_regime_switched_linear_system_finds_the_single_true_switch(noise: float) -> None:
     from tsc.baselines import GMMTimeSegmenter
     from tsc.metrics import labels_from_boundaries, segment_scores
     from tsc.synthetic import switched_linear_system
 
-    data = switched_linear_system(10, noise=0.05, seed=0)
+    data = switched_linear_system(10, noise=noise, seed=0)
     m = TransitionStateClustering(delta=0.0, random_state=0).fit(data.demos)
     check_invariants(m, data.demos)
     switch_clusters = set()
     for tr, found, demo in zip(data.transitions, m.transitions_, range(10), strict=True):
-        hits = [f for f in found if abs(int(f) - int(tr[0])) <= 8]
+        # the state-dependent switch, up to the offset of a Gaussian boundary (~10 % of a demo)
+        hits = [f for f in found if abs(int(f) - int(tr[0])) <= 12]
         assert hits, (tr, found)
+        if noise >= 0.1:  # moderate noise: the switch and nothing else
+            assert len(found) == 1, found
         st_ = [s for s in m.transition_states_ if s.demo == demo and s.frame == hits[0]]
         switch_clusters.add(st_[0].cluster)
     assert len(switch_clusters) == 1  # the true switch is one transition state cluster
@@ -175,7 +179,7 @@ def test_two_regime_switched_linear_system_finds_the_single_true_switch() -> Non
         return segment_scores(data.labels, pred).f1
 
     gmm = GMMTimeSegmenter(n_segments=2, random_state=0).fit(data.demos)
-    assert f1(m.transitions_) >= f1(gmm.transitions_) - 0.1
+    assert f1(m.transitions_) >= f1(gmm.transitions_) - 0.05
 
 
 def test_regime_pruning_removes_a_spurious_regime_seen_in_one_demo() -> None:

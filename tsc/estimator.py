@@ -106,6 +106,8 @@ class TransitionStateClustering(BaseEstimator):
     cluster_covariance_prior : Wishart scale of the state and time DP-GMMs as a fraction of
         the data covariance. These see few points (tens per cluster), where scikit-learn's
         default (the full data covariance) swamps tight clusters and merges distinct ones.
+    time_covariance_prior : the same for the 1-D time DP-GMM inside each state cluster
+        (default 1.0: the spread of the cluster's times, so jitter is not split).
     time_sd_factor : a cluster's time interval is mean +- ``time_sd_factor`` sd of its
         (compaction-shifted) transition times.
     segment_chi2_quantile, segment_time_margin : rule of ``segment``: a new transition joins the
@@ -134,7 +136,8 @@ class TransitionStateClustering(BaseEstimator):
         max_fit_samples: int | None = 8000,
         dpgmm_tol: float = 1e-3,
         dpgmm_max_iter: int = 200,
-        cluster_covariance_prior: float = 0.1,
+        cluster_covariance_prior: float = 0.3,
+        time_covariance_prior: float = 1.0,
         time_sd_factor: float = 2.0,
         segment_chi2_quantile: float = 0.99,
         segment_time_margin: float = 0.5,
@@ -156,6 +159,7 @@ class TransitionStateClustering(BaseEstimator):
         self.dpgmm_tol = dpgmm_tol
         self.dpgmm_max_iter = dpgmm_max_iter
         self.cluster_covariance_prior = cluster_covariance_prior
+        self.time_covariance_prior = time_covariance_prior
         self.time_sd_factor = time_sd_factor
         self.segment_chi2_quantile = segment_chi2_quantile
         self.segment_time_margin = segment_time_margin
@@ -185,8 +189,8 @@ class TransitionStateClustering(BaseEstimator):
             raise ValueError(f"regime_pca_dims must be >= 1 or None, got {self.regime_pca_dims!r}")
         if not (0.0 < self.segment_chi2_quantile < 1.0):
             raise ValueError("segment_chi2_quantile must be in (0, 1)")
-        if not self.cluster_covariance_prior > 0:
-            raise ValueError("cluster_covariance_prior must be > 0")
+        if not (self.cluster_covariance_prior > 0 and self.time_covariance_prior > 0):
+            raise ValueError("cluster_covariance_prior and time_covariance_prior must be > 0")
         if self.time_sd_factor < 0 or self.segment_time_margin < 0:
             raise ValueError("time_sd_factor and segment_time_margin must be >= 0")
 
@@ -373,7 +377,7 @@ class TransitionStateClustering(BaseEstimator):
         d = d[d > 0]
         return float(np.median(d)) if d.size else 1.0
 
-    def _sub_dpgmm(self, n_components: int, seed: int) -> DPGMM:
+    def _sub_dpgmm(self, n_components: int, seed: int, covariance_prior: float) -> DPGMM:
         # Few points: run the variational EM to a tight tolerance (cheap), so that redundant
         # components are emptied by the DP prior instead of splitting true clusters.
         return DPGMM(
@@ -382,7 +386,7 @@ class TransitionStateClustering(BaseEstimator):
             max_iter=2000,
             tol=1e-7,
             max_fit_samples=None,
-            covariance_prior=float(self.cluster_covariance_prior),
+            covariance_prior=covariance_prior,
             dtype="float64",
             random_state=seed,
         )
@@ -404,7 +408,9 @@ class TransitionStateClustering(BaseEstimator):
         mu, sd = pts.mean(axis=0), pts.std(axis=0)
         sd = np.where(sd > 0, sd, 1.0)
         if len(survivors) >= 2:
-            model = self._sub_dpgmm(int(self.n_clusters_max), seed_state)
+            model = self._sub_dpgmm(
+                int(self.n_clusters_max), seed_state, float(self.cluster_covariance_prior)
+            )
             s_lab = model.fit_predict((pts - mu) / sd)
         else:
             s_lab = np.zeros(1, dtype=np.int64)
@@ -415,7 +421,14 @@ class TransitionStateClustering(BaseEstimator):
             members = np.flatnonzero(s_lab == c)
             t = tms[members]
             if members.size >= 2 and t.std() > 0 and int(self.n_time_clusters_max) > 1:
-                tm = self._sub_dpgmm(int(self.n_time_clusters_max), int(rs_time.randint(_SEED_MAX)))
+                # Time sub-clusters separate distinct visits of one state region (circle
+                # cutting passes a point twice), not the timing jitter of one transition:
+                # the Wishart prior is the full spread of the cluster's times.
+                tm = self._sub_dpgmm(
+                    int(self.n_time_clusters_max),
+                    int(rs_time.randint(_SEED_MAX)),
+                    float(self.time_covariance_prior),
+                )
                 t_lab = tm.fit_predict(((t - t.mean()) / t.std())[:, None])
             else:
                 t_lab = np.zeros(members.size, dtype=np.int64)
