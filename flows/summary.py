@@ -11,19 +11,22 @@ from dataclasses import dataclass, field
 # flows stays quiet.
 _progress_enabled = False
 _progress_lock = threading.Lock()
+_progress_t0 = time.monotonic()
 
 
 def set_progress(enabled: bool) -> None:
     """Switch progress lines on stderr on or off (the CLI switches them on)."""
-    global _progress_enabled
+    global _progress_enabled, _progress_t0
     _progress_enabled = enabled
+    _progress_t0 = time.monotonic()
 
 
 def progress(message: str) -> None:
     """Print one progress line to stderr when progress is on."""
     if _progress_enabled:
         with _progress_lock:
-            print(f"[tsc-pipeline] {message}", file=sys.stderr, flush=True)
+            elapsed = time.monotonic() - _progress_t0
+            print(f"[tsc-pipeline {elapsed:6.1f}s] {message}", file=sys.stderr, flush=True)
 
 
 @dataclass
