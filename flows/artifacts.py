@@ -14,7 +14,9 @@ procedure's kinematics clock, so the warehouse speaks in ns since the epoch:
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import importlib.util
 import json
 import os
 import pickle
@@ -83,6 +85,24 @@ def model_id_for(task: str, params: dict[str, Any], source_sha256s: list[str]) -
     sha256s of its procedures. Retraining on the same content gives the same id, which makes
     publishing idempotent (a rerun publishes nothing new)."""
     return f"{task}-{content_key(params, source_sha256s)[:16]}"
+
+
+@functools.cache
+def code_version(*modules: str) -> str:
+    """sha256 (16 hex) of the source files of ``modules`` (packages or modules, importable
+    names). Part of the task cache keys, so a cached result never outlives the code that
+    produced it (e.g. a reader fix re-reads a file it had rejected)."""
+    h = hashlib.sha256()
+    for name in modules:
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.origin is None:
+            raise ModuleNotFoundError(f"no module {name!r} to version")
+        origin = Path(spec.origin)
+        files = sorted(origin.parent.rglob("*.py")) if origin.name == "__init__.py" else [origin]
+        for f in files:
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def content_key(params: dict[str, Any], source_sha256s: list[str]) -> str:

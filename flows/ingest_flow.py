@@ -3,10 +3,10 @@
 - Retries only transient I/O (``OSError``); a bad recording is a *rejected outcome* (a row in
   ``rejected_recordings``), never a task failure, so it cannot stop the run.
 - The task's cache key is the recording's content (sha256) plus what changes the result
-  (rate, task override, the data root's identity), never its path: a renamed or moved file
-  hits the cache, an edited one does not. The cache only matters when a run died after writing
-  the lake but before recording the row; files already in the warehouse are skipped before any
-  task is submitted.
+  (rate, task override, the data root's identity, the ingest code's version), never its
+  path: a renamed or moved file hits the cache, an edited one does not. The cache only
+  matters when a run died after writing the lake but before recording the row; files already
+  in the warehouse are skipped before any task is submitted.
 - Only the flow's own thread touches DuckDB, after the files are read (one short writer
   session), so ``tsc-pipeline query`` is not blocked while recordings are being read.
 """
@@ -21,7 +21,7 @@ from prefect import flow, task
 from prefect.futures import as_completed
 
 import warehouse
-from flows.artifacts import data_root_id
+from flows.artifacts import code_version, data_root_id
 from flows.summary import Rejection, progress
 from ingest import lake, pipeline
 
@@ -63,7 +63,7 @@ def _retry_on_oserror(task: Any, task_run: Any, state: Any) -> bool:
 def _ingest_cache_key(context: Any, params: dict[str, Any]) -> str:
     return "ingest-" + "-".join(
         str(x) for x in (params["sha256"], params["rate_hz"], params["task_override"] or "",
-                         params["data_id"])
+                         params["data_id"], code_version("ingest", "schemas"))
     )
 
 
@@ -192,7 +192,7 @@ def ingest_flow(
             report.failed.append(Rejection(str(f), type(exc).__name__, str(exc)))
             progress(f"ingest: {done}/{len(files)} {f.name}: FAILED ({exc})")
             continue
-        outcomes.append((f, outcome))
+        outcomes.append((f, _at_path(outcome, f)))
         progress(f"ingest: {done}/{len(files)} {f.name}: {outcome.status}"
                  + (f" ({outcome.task})" if outcome.task else ""))
     # The write connection is held only for this short recording step (queries can run while
@@ -202,6 +202,18 @@ def ingest_flow(
         for outcome in _winners_first([o for _, o in sorted(outcomes, key=lambda fo: str(fo[0]))]):
             _record(con, outcome, claimed, report)
     return report
+
+
+def _at_path(outcome: pipeline.IngestOutcome, path: Path) -> pipeline.IngestOutcome:
+    """The outcome with its rows naming ``path``: a cached outcome (same bytes) may come from
+    the file's earlier location."""
+    uri = str(path)
+    if outcome.source_uri != uri:
+        outcome.source_uri = uri
+        for row in (outcome.procedure_row, outcome.rejection_row):
+            if row is not None:
+                row["source_uri"] = uri
+    return outcome
 
 
 def _winners_first(outcomes: list[pipeline.IngestOutcome]) -> list[pipeline.IngestOutcome]:

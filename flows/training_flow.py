@@ -32,6 +32,7 @@ import warehouse
 from flows.artifacts import (
     ModelRows,
     ProcedureClock,
+    code_version,
     content_key,
     data_root_id,
     model_id_for,
@@ -74,8 +75,11 @@ class FittedTask:
 
 def _fit_cache_key(context: Any, params: dict[str, Any]) -> str:
     shas = [p["source_sha256"] for p in params["procedures"]]
-    # The data root's id keeps fits (and their artifact files) from leaking between roots.
-    return f"fit-{params['data_id']}-{params['task_name']}-{content_key(params['params'], shas)}"
+    # The data root's id keeps fits (and their artifact files) from leaking between roots; the
+    # code version keeps a fit from outliving the TSC / feature code that made it.
+    code = code_version("tsc", "ingest.features", "flows.artifacts")
+    return (f"fit-{params['data_id']}-{code}-{params['task_name']}-"
+            f"{content_key(params['params'], shas)}")
 
 
 def _test_pause(stage: str) -> None:

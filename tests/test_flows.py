@@ -342,3 +342,53 @@ def test_fit_task_is_cached_by_content(prefect_harness, sim_recordings, tmp_path
     s1, s2, s3 = fit_twice(model_params(rho=0.8), model_params(rho=0.6))
     assert s1.name == "Completed" and s2.name == "Cached" and s3.name == "Completed"
     assert s1.result().model_id == s2.result().model_id != s3.result().model_id
+
+
+def test_code_version_follows_the_source(tmp_path, monkeypatch):
+    from flows.artifacts import code_version
+
+    pkg = tmp_path / "tscv_pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("X = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    v1 = code_version("tscv_pkg")
+    code_version.cache_clear()
+    assert code_version("tscv_pkg") == v1
+    (pkg / "a.py").write_text("X = 2\n")
+    code_version.cache_clear()
+    assert code_version("tscv_pkg") != v1
+    with pytest.raises(ModuleNotFoundError, match="no_such_pkg_xyz"):
+        code_version("no_such_pkg_xyz")
+
+
+@pytest.mark.slow
+def test_ingest_task_is_cached_by_content_not_path(prefect_harness, sim_recordings, tmp_path,
+                                                   monkeypatch):
+    """A run that died after writing the lake but before recording the row: the next run
+    (here with the file moved and renamed) reuses the cached outcome instead of re-reading."""
+    import shutil
+
+    import warehouse
+    from flows.ingest_flow import ingest_flow
+    from ingest import pipeline
+
+    src = next((sim_recordings / "circle_cutting").glob("*.mcap"))
+    first = tmp_path / "a" / src.name
+    first.parent.mkdir()
+    shutil.copy(src, first)
+    data = tmp_path / "data"
+    rep = ingest_flow([str(first)], str(data), None, TEST_RATE_HZ)
+    assert rep.ingested == [src.stem]
+    warehouse.warehouse_path(data).unlink()  # the row is lost, the lake file stays
+
+    moved = tmp_path / "b" / "renamed.mcap"
+    moved.parent.mkdir()
+    shutil.move(first, moved)
+    calls = []
+    real = pipeline.ingest_file
+    monkeypatch.setattr(pipeline, "ingest_file", lambda *a, **k: calls.append(a) or real(*a, **k))
+    rep = ingest_flow([str(moved)], str(data), None, TEST_RATE_HZ)
+    assert rep.ingested == [src.stem] and calls == []
+    assert _q(data, "SELECT procedure_id, source_uri FROM procedures") == [
+        (src.stem, str(moved.resolve()))]
