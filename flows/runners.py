@@ -24,6 +24,10 @@ def make_task_runner(
     ``threads``: ``ThreadPoolTaskRunner(max_workers)``. ``dask``: ``prefect_dask.DaskTaskRunner``
     connected to ``dask_address`` (an existing ``tcp://host:port`` scheduler) or, without an
     address, to a temporary local cluster of ``max_workers`` single-threaded worker processes.
+
+    Workers of an existing cluster run the ingest and feature tasks themselves: they need this
+    package installed and the recordings and the data root at the same paths (a shared
+    filesystem). The warehouse is only ever written by the flow's own process.
     """
     if kind not in RUNNERS:
         raise ValueError(f"unknown task runner {kind!r}; choose one of {', '.join(RUNNERS)}")

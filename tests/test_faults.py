@@ -275,3 +275,17 @@ def test_two_new_files_with_one_procedure_id_give_one_procedure_and_a_conflict(
     assert lake.stored_sha256(lake.kinematics_path(data, "circle_cutting", "same_id")) == sha
     assert _q(data, "SELECT reason FROM rejected_recordings WHERE source_sha256 != ?",
               [sha]) == [("conflict",)]
+
+
+def test_second_concurrent_run_is_refused_naming_the_first(prefect_harness, sim_recordings,
+                                                           tmp_path, capsys):
+    import warehouse
+    from flows import cli
+
+    data = tmp_path / "data"
+    with warehouse.run_lock(data):
+        code = cli.main(["run", str(sim_recordings), "--data", str(data)])
+    assert code == cli.EXIT_RUN_FAILED
+    err = capsys.readouterr().err
+    assert "another tsc-pipeline run" in err and f"pid {os.getpid()}" in err
+    assert not warehouse.warehouse_path(data).exists()  # refused before touching anything
