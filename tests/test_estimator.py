@@ -234,6 +234,32 @@ def test_loop_compaction_in_fit_with_time_shift() -> None:
     assert not any(s.status == "compacted" for s in tight.transition_states_)
 
 
+def test_loop_with_a_rare_return_motion_is_pruned_then_compacted() -> None:
+    # The paper's order (section 4.4): the return motion of a failed attempt is an outlier
+    # regime, pruned first; the repeated transitions around it are then compacted.
+    rng = np.random.default_rng(6)
+    demos = []
+    for i in range(8):
+        pts = WAYPOINTS + rng.normal(0, 0.05, WAYPOINTS.shape)
+        x, _ = reach(pts, [30, 30, 30, 30], rng, 0.03)
+        if i == 0:
+            part = pts[1] + (pts[2] - pts[1]) * 2 / 3
+            first, _ = reach(np.vstack([pts[0], pts[1], part, pts[0] + [0, -3.0, 0]]),
+                             [30, 20, 25], rng, 0.03)
+            back, _ = reach(np.vstack([pts[0] + [0, -3.0, 0], pts[0]]), [10], rng, 0.03)
+            x = np.vstack([first, back, x])
+        demos.append(x)
+    m = TransitionStateClustering(delta=0.5, random_state=0).fit(demos)
+    check_invariants(m, demos)
+    d0 = [s for s in m.transition_states_ if s.demo == 0]
+    assert any(s.status == "pruned" for s in d0)  # into/out of the return motion
+    assert any(s.status == "compacted" for s in d0)  # the failed attempt
+    assert len(m.transitions_[0]) == len(m.transitions_[1])
+    kept0 = [s for s in d0 if s.status == "kept"]
+    for s, ref in zip(kept0, m.transitions_[1], strict=True):
+        assert abs(s.time - ref) <= 6  # shifted back by the removed attempt
+
+
 def test_cluster_pruning_with_rho() -> None:
     demos, _ = reach_demos(n_demos=10, seed=2)
     # only half the demos make the last move

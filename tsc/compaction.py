@@ -18,6 +18,14 @@ class CompactionResult:
     distances: list[tuple[int, int, float]]
 
 
+def _valid_part(x: np.ndarray, a: int, b: int, valid: np.ndarray | None) -> np.ndarray:
+    seg = x[a:b]
+    if valid is None:
+        return seg
+    keep = valid[a:b]
+    return seg[keep] if keep.any() else seg
+
+
 def compact_loops(
     x: np.ndarray,
     frames: np.ndarray,
@@ -25,6 +33,7 @@ def compact_loops(
     tau: np.ndarray,
     delta: float,
     max_len: int = 400,
+    valid: np.ndarray | None = None,
 ) -> CompactionResult:
     """Compact repeated regime transitions of one demo.
 
@@ -36,7 +45,10 @@ def compact_loops(
     transitions ``a .. b-1`` are marked compacted, ``b`` stands for the whole repetition, and
     every frame from ``b`` on is shifted back in time by ``tau[b] - tau[a]`` (the removed
     length). Scanning resumes at ``b``, so three tries of the same move compact into the last.
-    ``delta = inf`` compacts every repetition.
+    ``delta = inf`` compacts every repetition. ``valid`` (bool per frame) marks the frames
+    of non-pruned regimes: only those are compared, so a pruned return motion absorbed into a
+    failed attempt does not hide the repetition (pruning comes first "to take advantage of
+    the removal of outlier regimes during the looping process", section 4.4).
     """
     frames = np.asarray(frames, dtype=np.int64)
     n = frames.size
@@ -51,8 +63,8 @@ def compact_loops(
         if b is None:
             i += 1
             continue
-        seg_a = x[bounds[i] : bounds[i + 1]]
-        seg_b = x[bounds[b] : bounds[b + 1]]
+        seg_a = _valid_part(x, bounds[i], bounds[i + 1], valid)
+        seg_b = _valid_part(x, bounds[b], bounds[b + 1], valid)
         if np.isinf(delta):  # compact every repetition: no need to measure
             d, loop = float("nan"), True
         else:

@@ -256,7 +256,11 @@ class TransitionStateClustering(BaseEstimator):
         alive = [int(f) for f in rows if eff[f - 1] != eff[f]]
         pairs = [(int(eff[f - 1]), int(eff[f])) for f in alive]
         if self.compact and len(alive) > 1:
-            res = compact_loops(x, np.asarray(alive), pairs, tau, float(self.delta))
+            ok = ~np.isin(labels, self._pruned_array)
+            valid = np.r_[ok, np.repeat(ok[-1:], x.shape[0] - labels.size)]
+            res = compact_loops(
+                x, np.asarray(alive), pairs, tau, float(self.delta), valid=valid
+            )
             compacted = dict(zip(alive, res.compacted.tolist(), strict=True))
             shift = res.shift
         else:
