@@ -77,3 +77,22 @@ def extra_suturing_recording(tmp_path_factory: pytest.TempPathFactory):
     (demo,) = simulate_task("suturing", 1, seed=99)
     demo.procedure_id = "suturing_extra_001"
     return write_demo(out / "suturing_extra_001.mcap", demo, seed=99)
+
+
+# --- helpers of the end-to-end tests -------------------------------------------------------
+
+
+def run_flows(paths, data, **kw):
+    """``flows.nightly.run_pipeline`` on ``paths`` into ``data`` at the tests' rate."""
+    from flows.nightly import run_pipeline
+
+    kw.setdefault("rate_hz", TEST_RATE_HZ)
+    return run_pipeline(paths=[str(p) for p in paths], data_root=str(data), **kw)
+
+
+def sql_rows(data, sql: str, params: list | None = None) -> list[tuple]:
+    """Rows of a read-only query on ``data``'s warehouse (connection closed afterwards)."""
+    import warehouse
+
+    with warehouse.reader(data) as con:
+        return con.execute(sql, params or []).fetchall()

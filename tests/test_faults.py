@@ -15,27 +15,15 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import TEST_RATE_HZ
+from tests.conftest import TEST_RATE_HZ, run_flows, sql_rows
 
 pytestmark = pytest.mark.slow
 
 
-def _run(paths, data, **kw):
-    from flows.nightly import run_pipeline
-
-    kw.setdefault("rate_hz", TEST_RATE_HZ)
-    return run_pipeline(paths=[str(p) for p in paths], data_root=str(data), **kw)
-
-
-def _q(data, sql, params=None):
-    import warehouse
-
-    with warehouse.reader(data) as con:
-        return con.execute(sql, params or []).fetchall()
 
 
 def _current(data) -> dict[str, str]:
-    return dict(_q(data, "SELECT task, model_id FROM models WHERE is_current"))
+    return dict(sql_rows(data, "SELECT task, model_id FROM models WHERE is_current"))
 
 
 def _bad_folder(tmp_path: Path, good: Path) -> Path:
@@ -59,17 +47,17 @@ def test_rejected_recordings_never_stop_the_run(prefect_harness, sim_recordings,
     good = next((sim_recordings / "circle_cutting").glob("*.mcap"))
     folder = _bad_folder(tmp_path, good)
     data = tmp_path / "data"
-    s = _run([folder], data)
+    s = run_flows([folder], data)
     assert s.ok and s.ingested == [good.stem]
     assert sorted((Path(r.source_uri).name, r.reason) for r in s.rejected) == [
         ("empty.mcap", "empty"), ("no_task.mcap", "missing_task"), ("text.mcap", "not_mcap")]
     assert s.tasks_retrained == ["circle_cutting"]
-    assert _q(data, "SELECT count(*) FROM rejected_recordings") == [(3,)]
+    assert sql_rows(data, "SELECT count(*) FROM rejected_recordings") == [(3,)]
     # The CLI exits 0: every file was ingested or rejected with a reason.
     from flows import cli
 
     assert cli.main(["run", str(folder), "--data", str(data), "--rate-hz", "10"]) == 0
-    assert _q(data, "SELECT count(*) FROM rejected_recordings") == [(3,)]  # no duplicates
+    assert sql_rows(data, "SELECT count(*) FROM rejected_recordings") == [(3,)]  # no duplicates
 
 
 def test_transient_oserror_is_retried(prefect_harness, sim_recordings, tmp_path, monkeypatch):
@@ -86,7 +74,7 @@ def test_transient_oserror_is_retried(prefect_harness, sim_recordings, tmp_path,
 
     monkeypatch.setattr(pipeline, "ingest_file", flaky)
     good = next((sim_recordings / "circle_cutting").glob("*.mcap"))
-    s = _run([good], tmp_path / "data", ingest_only=True)
+    s = run_flows([good], tmp_path / "data", ingest_only=True)
     assert s.ok and s.ingested == [good.stem]
     assert calls == [good.name, good.name]
 
@@ -108,7 +96,7 @@ def test_persistent_oserror_fails_that_file_not_the_run(prefect_harness, sim_rec
         return real(path, *a, **kw)
 
     monkeypatch.setattr(pipeline, "ingest_file", disk_gone)
-    s = _run(files, tmp_path / "data", ingest_only=True)
+    s = run_flows(files, tmp_path / "data", ingest_only=True)
     assert not s.ok
     assert [Path(f.source_uri).name for f in s.failed] == [broken.name]
     assert "Permission denied" in s.failed[0].message
@@ -133,7 +121,7 @@ def test_a_bug_is_not_retried(prefect_harness, sim_recordings, tmp_path, monkeyp
 
     monkeypatch.setattr(pipeline, "ingest_file", buggy)
     good = next((sim_recordings / "circle_cutting").glob("*.mcap"))
-    s = _run([good], tmp_path / "data", ingest_only=True)
+    s = run_flows([good], tmp_path / "data", ingest_only=True)
     assert len(calls) == 1 and [f.reason for f in s.failed] == ["KeyError"]
 
 
@@ -144,7 +132,7 @@ def test_one_task_failing_to_train_does_not_stop_the_others(prefect_harness, sim
     real = training_flow._estimator
     monkeypatch.setattr(training_flow, "_estimator", lambda params: _FailsOnFourDemos(real(params)))
     data = tmp_path / "data"
-    s = _run([sim_recordings], data)
+    s = run_flows([sim_recordings], data)
     assert not s.ok
     assert list(s.failed_tasks) == ["suturing"], s.failed_tasks
     assert "singular covariance" in s.failed_tasks["suturing"]
@@ -222,9 +210,9 @@ def test_killed_run_leaves_previous_models_and_next_run_completes(
     from warehouse import TEST_SLEEP_ENV as PUBLISH_HOOK
 
     data = tmp_path / "data"
-    assert _run([sim_recordings], data).ok
+    assert run_flows([sim_recordings], data).ok
     before = _current(data)
-    n_models = _q(data, "SELECT count(*) FROM models")
+    n_models = sql_rows(data, "SELECT count(*) FROM models")
     cmd = [sys.executable, "-m", "flows.cli", "run", str(sim_recordings),
            str(extra_suturing_recording), "--data", str(data), "--rate-hz", str(TEST_RATE_HZ)]
 
@@ -232,8 +220,8 @@ def test_killed_run_leaves_previous_models_and_next_run_completes(
         _kill_at_marker(cmd, dict(cli_env, **{hook: "300"}), marker=hook)
         # The previous current models are still current, nothing half-published is visible.
         assert _current(data) == before, hook
-        assert _q(data, "SELECT count(*) FROM models") == n_models, hook
-        assert _q(data, "SELECT count(*) FROM segments WHERE model_id NOT IN "
+        assert sql_rows(data, "SELECT count(*) FROM models") == n_models, hook
+        assert sql_rows(data, "SELECT count(*) FROM segments WHERE model_id NOT IN "
                         "(SELECT model_id FROM models)") == [(0,)], hook
         assert _lake_readable(data) == 8, hook  # 7 + the new one, ingested before training
         for task, model_id in before.items():
@@ -244,9 +232,9 @@ def test_killed_run_leaves_previous_models_and_next_run_completes(
     after = _current(data)
     assert after["circle_cutting"] == before["circle_cutting"]
     assert after["suturing"] != before["suturing"]
-    assert _q(data, "SELECT n_procedures FROM models WHERE model_id = ?",
+    assert sql_rows(data, "SELECT n_procedures FROM models WHERE model_id = ?",
               [after["suturing"]]) == [(5,)]
-    assert _q(data, "SELECT count(DISTINCT procedure_id) FROM current_segments") == [(8,)]
+    assert sql_rows(data, "SELECT count(DISTINCT procedure_id) FROM current_segments") == [(8,)]
     load_model(model_path(data, "suturing", after["suturing"]))
     # And once more: nothing new.
     again = subprocess.run(cmd, env=cli_env, capture_output=True, text=True, timeout=600)
@@ -267,13 +255,13 @@ def test_two_new_files_with_one_procedure_id_give_one_procedure_and_a_conflict(
         demo.procedure_id = "same_id"
         write_demo(folder / f"take{i}.mcap", demo, seed=seed)
     data = tmp_path / "data"
-    s = _run([folder], data, ingest_only=True)
+    s = run_flows([folder], data, ingest_only=True)
     assert s.ok and s.ingested == ["same_id"]
     assert [r.reason for r in s.rejected] == ["conflict"]
-    ((sha,),) = _q(data, "SELECT source_sha256 FROM procedures")
+    ((sha,),) = sql_rows(data, "SELECT source_sha256 FROM procedures")
     # the warehouse row describes the bytes the lake file holds
     assert lake.stored_sha256(lake.kinematics_path(data, "circle_cutting", "same_id")) == sha
-    assert _q(data, "SELECT reason FROM rejected_recordings WHERE source_sha256 != ?",
+    assert sql_rows(data, "SELECT reason FROM rejected_recordings WHERE source_sha256 != ?",
               [sha]) == [("conflict",)]
 
 

@@ -196,27 +196,13 @@ def test_env_defaults_set_before_prefect():
 
 # --- the real flows under Prefect, end to end ------------------------------------------------
 
-from tests.conftest import TEST_RATE_HZ  # noqa: E402
-
-
-def _run(paths, data, **kw):
-    from flows.nightly import run_pipeline
-
-    kw.setdefault("rate_hz", TEST_RATE_HZ)
-    return run_pipeline(paths=[str(p) for p in paths], data_root=str(data), **kw)
-
-
-def _q(data, sql, params=None):
-    import warehouse
-
-    with warehouse.reader(data) as con:
-        return con.execute(sql, params or []).fetchall()
+from tests.conftest import TEST_RATE_HZ, run_flows, sql_rows  # noqa: E402
 
 
 def _check_segments_cover_procedures(data):
-    procs = dict((p, (s, e)) for p, s, e in _q(
+    procs = dict((p, (s, e)) for p, s, e in sql_rows(
         data, "SELECT procedure_id, start_ns, end_ns FROM procedures"))
-    rows = _q(data, "SELECT procedure_id, segment_index, start_ns, end_ns, start_cluster_id, "
+    rows = sql_rows(data, "SELECT procedure_id, segment_index, start_ns, end_ns, start_cluster_id, "
                     "end_cluster_id FROM current_segments ORDER BY procedure_id, segment_index")
     by = {}
     for r in rows:
@@ -237,22 +223,22 @@ def test_nightly_end_to_end_two_tasks(prefect_harness, sim_recordings, tmp_path)
     from ingest import lake
 
     data = tmp_path / "data"
-    s = _run([sim_recordings], data)
+    s = run_flows([sim_recordings], data)
     assert s.ok, (s.failed, s.failed_tasks)
     assert s.n_files == 9  # 3 + 3 + truncated + not-MCAP + copy
     assert len(s.ingested) == 6 and len(s.salvaged) == 1 and len(s.skipped) == 1
     assert [r.reason for r in s.rejected] == ["not_mcap"]
     assert sorted(s.tasks_retrained) == ["circle_cutting", "suturing"]
 
-    assert _q(data, "SELECT task, count(*) FROM procedures GROUP BY task ORDER BY task") == [
+    assert sql_rows(data, "SELECT task, count(*) FROM procedures GROUP BY task ORDER BY task") == [
         ("circle_cutting", 3), ("suturing", 4)]
-    assert _q(data, "SELECT count(*) FROM rejected_recordings") == [(1,)]
-    models = _q(data, "SELECT task, model_id, n_procedures FROM models WHERE is_current "
+    assert sql_rows(data, "SELECT count(*) FROM rejected_recordings") == [(1,)]
+    models = sql_rows(data, "SELECT task, model_id, n_procedures FROM models WHERE is_current "
                       "ORDER BY task")
     assert [(t, n) for t, _, n in models] == [("circle_cutting", 3), ("suturing", 4)]
     _check_segments_cover_procedures(data)
     # kept transitions carry a cluster of their model, others none
-    assert _q(data, "SELECT count(*) FROM transitions WHERE (status = 'kept') "
+    assert sql_rows(data, "SELECT count(*) FROM transitions WHERE (status = 'kept') "
                     "!= (cluster_id IS NOT NULL)") == [(0,)]
     for task, model_id, _ in models:
         art = load_model(model_path(data, task, model_id))
@@ -265,30 +251,30 @@ def test_nightly_end_to_end_two_tasks(prefect_harness, sim_recordings, tmp_path)
             assert ff.X.shape[0] == lake.read_kinematics(data, task, pid).num_rows
 
     # Same folder again: nothing new is ingested or published.
-    again = _run([sim_recordings], data)
+    again = run_flows([sim_recordings], data)
     assert again.ok and not again.ingested and not again.salvaged and not again.trained
     assert len(again.skipped) == 8
-    assert _q(data, "SELECT task, model_id, n_procedures FROM models WHERE is_current "
+    assert sql_rows(data, "SELECT task, model_id, n_procedures FROM models WHERE is_current "
                     "ORDER BY task") == models
-    assert _q(data, "SELECT count(*) FROM models") == [(2,)]
-    assert _q(data, "SELECT count(*) FROM rejected_recordings") == [(1,)]
+    assert sql_rows(data, "SELECT count(*) FROM models") == [(2,)]
+    assert sql_rows(data, "SELECT count(*) FROM rejected_recordings") == [(1,)]
 
 
 @pytest.mark.slow
 def test_new_procedure_retrains_only_its_task(prefect_harness, sim_recordings,
                                               extra_suturing_recording, tmp_path):
     data = tmp_path / "data"
-    assert _run([sim_recordings], data).ok
-    before = dict(_q(data, "SELECT task, model_id FROM models WHERE is_current"))
-    s = _run([sim_recordings, extra_suturing_recording], data)
+    assert run_flows([sim_recordings], data).ok
+    before = dict(sql_rows(data, "SELECT task, model_id FROM models WHERE is_current"))
+    s = run_flows([sim_recordings, extra_suturing_recording], data)
     assert s.ok and s.ingested == ["suturing_extra_001"]
     assert s.tasks_retrained == ["suturing"]
-    after = dict(_q(data, "SELECT task, model_id FROM models WHERE is_current"))
+    after = dict(sql_rows(data, "SELECT task, model_id FROM models WHERE is_current"))
     assert after["circle_cutting"] == before["circle_cutting"]
     assert after["suturing"] != before["suturing"]
-    assert _q(data, "SELECT is_current FROM models WHERE model_id = ?",
+    assert sql_rows(data, "SELECT is_current FROM models WHERE model_id = ?",
               [before["suturing"]]) == [(False,)]
-    assert _q(data, "SELECT n_procedures FROM models WHERE model_id = ?",
+    assert sql_rows(data, "SELECT n_procedures FROM models WHERE model_id = ?",
               [after["suturing"]]) == [(5,)]
     _check_segments_cover_procedures(data)
 
@@ -298,10 +284,10 @@ def test_ingest_only_stops_before_training(prefect_harness, sim_recordings, tmp_
     from ingest import lake
 
     data = tmp_path / "data"
-    s = _run([sim_recordings], data, ingest_only=True)
+    s = run_flows([sim_recordings], data, ingest_only=True)
     assert s.ok and len(s.ingested) == 6 and not s.trained
-    assert _q(data, "SELECT count(*) FROM procedures") == [(7,)]
-    assert _q(data, "SELECT count(*) FROM models") == [(0,)]
+    assert sql_rows(data, "SELECT count(*) FROM procedures") == [(7,)]
+    assert sql_rows(data, "SELECT count(*) FROM models") == [(0,)]
     assert not (data / "lake" / "features").exists()
     assert sorted(lake.list_tasks(data)) == ["circle_cutting", "suturing"]
 
@@ -390,5 +376,5 @@ def test_ingest_task_is_cached_by_content_not_path(prefect_harness, sim_recordin
     monkeypatch.setattr(pipeline, "ingest_file", lambda *a, **k: calls.append(a) or real(*a, **k))
     rep = ingest_flow([str(moved)], str(data), None, TEST_RATE_HZ)
     assert rep.ingested == [src.stem] and calls == []
-    assert _q(data, "SELECT procedure_id, source_uri FROM procedures") == [
+    assert sql_rows(data, "SELECT procedure_id, source_uri FROM procedures") == [
         (src.stem, str(moved.resolve()))]
