@@ -170,14 +170,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from flows.nightly import run_pipeline
     from flows.summary import format_summary, progress, set_progress
 
+    kwargs = _pipeline_kwargs(args)  # bad options fail before anything is written
+    n_per_task = DEFAULT_PROCEDURES if args.procedures is None else args.procedures
+    if n_per_task < 1:
+        raise CliError(f"--procedures must be >= 1, got {n_per_task}")
     set_progress(True)
     data = _data_root(args)
     incoming = data / "incoming"
-    n = args.procedures or DEFAULT_PROCEDURES
     progress(f"demo: writing synthetic recordings under {incoming}")
-    written = write_demo_recordings(incoming, n_per_task=n)
+    written = write_demo_recordings(incoming, n_per_task=n_per_task)
     progress(f"demo: {len(written)} files written; running the pipeline on them")
-    summary = run_pipeline(paths=[str(incoming)], **_pipeline_kwargs(args))
+    summary = run_pipeline(paths=[str(incoming)], **kwargs)
     print(format_summary(summary))
     for title, sql in DEMO_QUERIES:
         print(f"\n-- {title}\n$ tsc-pipeline query \"{sql}\" --data {data}")
@@ -186,9 +189,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     for task in DEMO_TASKS:
         if task in summary.failed_tasks:
             continue
-        prf, n = truth_boundary_scores(data, incoming, task)
+        prf, n_compared = truth_boundary_scores(data, incoming, task)
         print(f"{task:16s} precision {prf.precision:.2f}  recall {prf.recall:.2f}  "
-              f"F1 {prf.f1:.2f}  ({n} procedures)")
+              f"F1 {prf.f1:.2f}  ({n_compared} procedures)")
     return EXIT_OK if summary.ok else EXIT_FILES_FAILED
 
 

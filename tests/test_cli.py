@@ -179,3 +179,10 @@ def test_import_jigsaws_command(tmp_path, capsys):
     assert "is not a folder" in capsys.readouterr().err
     assert cli.main(["import-jigsaws", str(out), str(tmp_path / "o2")]) == 2
     assert "AllGestures" in capsys.readouterr().err  # not a JIGSAWS root: says what it wants
+
+
+def test_demo_rejects_bad_options_before_writing(tmp_path, capsys):
+    assert cli.main(["demo", "--data", str(tmp_path / "d"), "--procedures", "0"]) == 2
+    assert "--procedures must be >= 1" in capsys.readouterr().err
+    assert cli.main(["demo", "--data", str(tmp_path / "d"), "--rho", "0"]) == 2
+    assert not (tmp_path / "d").exists()

@@ -2,8 +2,10 @@
 simulator's true transitions with boundary F1 >= 0.6 at ±1 s (tsc.metrics.boundary_scores).
 
 The recordings are exactly the ones ``tsc-pipeline demo`` writes for suturing (same seed, same
-start times: suturing is the demo's first task), run through the same pipeline at the same
-rate and parameters (the CLI defaults). The figure is printed (``pytest -s``) either way.
+start times, the same salvaged truncated recording: suturing is the demo's first task), run
+through the same pipeline at the same rate and parameters (the CLI defaults); scored on the 9
+complete recordings, whose truth the simulator knows. The figure is printed (``pytest -s``)
+either way.
 """
 
 from __future__ import annotations
@@ -22,8 +24,8 @@ def test_demo_suturing_boundaries_match_simulator_truth(prefect_harness, tmp_pat
     from flows.training_flow import DEFAULT_DELTA, DEFAULT_RHO
 
     incoming = tmp_path / "incoming"
-    write_demo_recordings(incoming, n_per_task=DEFAULT_PROCEDURES, tasks=("suturing",),
-                          bad_files=False)
+    # With the bad files: the truncated recording is a suturing one in the demo too.
+    write_demo_recordings(incoming, n_per_task=DEFAULT_PROCEDURES, tasks=("suturing",))
     data = tmp_path / "data"
     summary = run_pipeline([str(incoming)], str(data), rho=DEFAULT_RHO, delta=DEFAULT_DELTA)
     assert summary.ok, summary.failed_tasks
