@@ -46,10 +46,11 @@ from warehouse.reads import model_row
 
 DEFAULT_RHO = 0.8
 # Squared standardised units (see the module docstring). On the simulator's suturing and
-# needle passing recordings (10 Hz) 0.1 keeps the separate throws apart (F1 0.83 / 0.69 at
-# ±1 s) while 0.3 already merges throws at different insertion points and 1.0 merges most of
-# them (F1 0.52 / 0.41): the paper's rule, delta ~ the distance between insertion points.
-DEFAULT_DELTA = 0.1
+# needle passing recordings (10 Hz, 9 procedures each) every delta in 0.01 .. 0.1 keeps the
+# separate throws apart (boundary F1 0.83 / 0.69 at ±1 s); 0.3 already merges throws at
+# different insertion points (0.67 / 0.61) and 1.0 most of them (0.52 / 0.41): the paper's
+# rule, delta below the distance between insertion points. 0.05 sits inside that plateau.
+DEFAULT_DELTA = 0.05
 DEFAULT_RANDOM_STATE = 0
 # Test hook: seconds to sleep inside the fit task after fitting, before the artifact is written
 # (tests SIGKILL the process there).
