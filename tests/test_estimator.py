@@ -227,11 +227,54 @@ def test_loop_compaction_in_fit_with_time_shift() -> None:
     assert len(m.transitions_[0]) == len(m.transitions_[1]) == 3
     kept0 = [s for s in m.transition_states_ if s.demo == 0 and s.status == "kept"]
     for s, ref in zip(kept0, m.transitions_[1], strict=True):
-        assert abs(s.frame - 50 - ref) <= 5 and abs(s.time - ref) <= 5
+        assert abs(s.frame - 50 - ref) <= 5 and abs(s.shifted_time - ref) <= 5
+        assert s.time == s.frame  # recorded time: the frame index, unshifted
     none = TransitionStateClustering(delta=0.5, compact=False, random_state=0).fit(demos)
     assert not any(s.status == "compacted" for s in none.transition_states_)
     tight = TransitionStateClustering(delta=0.0, random_state=0).fit(demos)
     assert not any(s.status == "compacted" for s in tight.transition_states_)
+
+
+def test_cluster_windows_on_the_recorded_and_the_shifted_clock() -> None:
+    # Half the demos start with a failed attempt (50 frames) that compaction removes: their
+    # later transitions are recorded 50 frames late but shifted back into line.
+    rng = np.random.default_rng(5)
+    demos = []
+    for i in range(8):
+        pts = WAYPOINTS + rng.normal(0, 0.05, WAYPOINTS.shape)
+        x, _ = reach(pts, [30, 30, 30, 30], rng, 0.03)
+        if i < 4:
+            first, _ = reach(np.vstack([pts[0], pts[1], pts[1] + (pts[2] - pts[1]) * 2 / 3]),
+                             [30, 20], rng, 0.03)
+            x = np.vstack([first, x])
+        demos.append(x)
+    times = [np.arange(len(x)) / 10.0 for x in demos]
+    m = TransitionStateClustering(delta=0.5, random_state=0).fit(demos, times=times)
+    looped = {s.demo for s in m.transition_states_ if s.status == "compacted"}
+    assert looped == {0, 1, 2, 3}
+    live = [c for c in m.clusters_ if not c.pruned]
+    assert len(live) >= 3
+    late = 0
+    for c in live:
+        mem = [s for s in m.transition_states_ if s.cluster == c.cluster_id]
+        rec = np.array([s.time for s in mem])
+        sh = np.array([s.shifted_time for s in mem])
+        for s in mem:
+            assert s.time == times[s.demo][s.frame]
+        # the documented rule, on each clock
+        assert c.time_lo == pytest.approx(sh.mean() - 2 * sh.std())
+        assert c.time_hi == pytest.approx(sh.mean() + 2 * sh.std())
+        assert c.time_lo_recorded == pytest.approx(rec.mean() - 2 * rec.std())
+        assert c.time_hi_recorded == pytest.approx(rec.mean() + 2 * rec.std())
+        # the recorded window holds the members' recorded times
+        assert np.all((c.time_lo_recorded <= rec) & (rec <= c.time_hi_recorded)), (c, rec)
+        if np.any(rec - sh > 4.0):  # a cluster after the loops: the clocks disagree
+            late += 1
+            assert not np.all((c.time_lo <= rec) & (rec <= c.time_hi))
+    assert late >= 2
+    # segment() still matches on the shifted clock: a looped demo segments like the others
+    seg = m.segment(demos[0], times=times[0])
+    assert len(seg.transitions) == len(m.transitions_[0])
 
 
 def test_loop_with_a_rare_return_motion_is_pruned_then_compacted() -> None:
@@ -257,7 +300,7 @@ def test_loop_with_a_rare_return_motion_is_pruned_then_compacted() -> None:
     assert len(m.transitions_[0]) == len(m.transitions_[1])
     kept0 = [s for s in d0 if s.status == "kept"]
     for s, ref in zip(kept0, m.transitions_[1], strict=True):
-        assert abs(s.time - ref) <= 6  # shifted back by the removed attempt
+        assert abs(s.shifted_time - ref) <= 6  # shifted back by the removed attempt
 
 
 def test_cluster_pruning_with_rho() -> None:

@@ -20,7 +20,10 @@ compaction (step 5), and the cluster pruning of the experiments (step 8) comes a
 
 Conventions: a transition at ``frame`` t means the new segment starts at row t, and its state
 is x(t) (the x(t+1) of the last window of the old regime). Times are seconds when ``times``
-are given, else frame indices.
+are given, else frame indices. Each transition carries its recorded ``time`` and its
+compaction-``shifted_time``; steps 7-8 and ``segment`` work on the shifted times, and each
+cluster reports its window on both clocks (``time_lo``/``time_hi`` shifted,
+``time_lo_recorded``/``time_hi_recorded`` recorded).
 """
 
 from __future__ import annotations
@@ -109,7 +112,10 @@ class TransitionStateClustering(BaseEstimator):
     time_covariance_prior : the same for the 1-D time DP-GMM inside each state cluster
         (default 1.0: the spread of the cluster's times, so jitter is not split).
     time_sd_factor : a cluster's time interval is mean +- ``time_sd_factor`` sd of its
-        (compaction-shifted) transition times.
+        transition times: ``time_lo``/``time_hi`` on the compaction-shifted times
+        (``TransitionState.shifted_time``, the algorithm's time axis, used by ``segment``),
+        ``time_lo_recorded``/``time_hi_recorded`` on the recorded times
+        (``TransitionState.time``, the recordings' clock, for reports and SQL users).
     segment_chi2_quantile, segment_time_margin : rule of ``segment``: a new transition joins the
         kept cluster of smallest Mahalanobis distance among those with d^2 under the chi2
         quantile (d dof) and a time inside the interval widened by ``segment_time_margin``
@@ -282,12 +288,13 @@ class TransitionStateClustering(BaseEstimator):
                 TState(
                     demo=demo,
                     frame=int(f),
-                    time=float(tau[f] - shift[f]),
+                    time=float(tau[f]),
                     regime_from=r_from,
                     regime_to=r_to,
                     status=status,
                     cluster=None,
                     state=x[f].copy(),
+                    shifted_time=float(tau[f] - shift[f]),
                 )
             )
         return states, keep_idx
@@ -406,7 +413,8 @@ class TransitionStateClustering(BaseEstimator):
         if not survivors:
             return []
         pts = np.vstack([states[j].state for j in survivors])
-        tms = np.array([states[j].time for j in survivors])
+        tms = np.array([states[j].shifted_time for j in survivors])  # the algorithm's time
+        rec = np.array([states[j].time for j in survivors])  # the recordings' clock
         dms = np.array([states[j].demo for j in survivors])
         # State clustering in standardised space (scale-free); ellipsoids reported in x units.
         mu, sd = pts.mean(axis=0), pts.std(axis=0)
@@ -445,6 +453,8 @@ class TransitionStateClustering(BaseEstimator):
             t = tms[g]
             n_d = int(np.unique(dms[g]).size)
             half = float(self.time_sd_factor) * float(t.std())
+            r = rec[g]
+            half_r = float(self.time_sd_factor) * float(r.std())
             pruned = bool(self.prune_clusters and n_d / n_demos < float(self.rho) - 1e-12)
             clusters.append(
                 TransitionCluster(
@@ -456,6 +466,8 @@ class TransitionStateClustering(BaseEstimator):
                     n_transitions=int(g.size),
                     n_demos=n_d,
                     pruned=pruned,
+                    time_lo_recorded=float(r.mean()) - half_r,
+                    time_hi_recorded=float(r.mean()) + half_r,
                 )
             )
             for j in g.tolist():
@@ -523,7 +535,7 @@ class TransitionStateClustering(BaseEstimator):
                 d2 = float(np.einsum("nd,de,ne->n", diff, p, diff).min())
                 half = 0.5 * (c.time_hi - c.time_lo)
                 margin = float(self.segment_time_margin) * half + period
-                inside = c.time_lo - margin <= st.time <= c.time_hi + margin
+                inside = c.time_lo - margin <= st.shifted_time <= c.time_hi + margin
                 if d2 <= limit and inside and d2 < best_d2:
                     best, best_d2 = c.cluster_id, d2
             if best is None:
