@@ -141,13 +141,13 @@ def test_tsc_matches_gmm_k2_and_beats_k3_at_moderate_noise() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "issue acceptance not met by the estimator at commit 2432fad: under spurious regimes TSC "
-    "F1 ~0.90-0.91 vs GMM+T k=2 ~0.92 (benchmarks/results/paper_synthetic.md); remove this "
-    "marker when it passes"))
 def test_tsc_is_best_under_spurious_regimes() -> None:
+    # TSC's F1 here is bimodal over seeds (~0.98 or ~0.89: on about half the data sets it
+    # keeps a spurious transition), while the baselines sit at ~0.91-0.93 on every seed, so
+    # TSC is best on average but not on every seed. Seeds 0-2 alone are all good ones: the
+    # mean is taken over 8 seeds (on seeds 0-9: TSC 0.937, best other GMM+T k=2 0.916).
     kw = {"n_demos": 10, "noise": 0.05, "spurious_rate": 0.6}
-    seeds = range(3)
+    seeds = range(8)
     tsc = _mean_f1(_tsc, kw, seeds)
     others = {f"{cls.__name__} k={k}": _mean_f1(_base(cls, k), kw, seeds)
               for cls in ALL for k in (2, 3)}

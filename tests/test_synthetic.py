@@ -269,3 +269,39 @@ def test_lower_rate_gives_fewer_frames() -> None:
 def test_simulate_task_rejects_bad_arguments(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         simulate_task(**kwargs)
+
+
+@pytest.mark.slow
+def test_circle_cutting_is_segmented_with_the_papers_right_arm_features(tmp_path) -> None:
+    """Circle cutting through the demo's path (recordings -> 10 Hz -> features), with the
+    paper's state for this task (section 5.2: the left arm only holds the gauze and is
+    excluded): the simulator's 6 true transitions are found (boundary F1 >= 0.5 at +-1 s)
+    and several clusters are kept. With the left arm's pose in the state too, its per-demo
+    holding position (constant while the right arm cuts) splits the transition states by demo
+    and every cluster is pruned (boundary F1 0.00): see the lead's report."""
+    from ingest.align import align_recording
+    from ingest.features import build_task_features
+    from ingest.reader import read_recording
+    from ingest.writer import DEFAULT_START_NS, write_demo
+    from tsc import TransitionStateClustering
+    from tsc.metrics import boundary_scores
+
+    demos = simulate_task("circle_cutting", 9, seed=0)
+    tables, times = {}, []
+    for k, d in enumerate(demos):
+        path = write_demo(tmp_path / f"{d.procedure_id}.mcap", d, seed=k)
+        tab = align_recording(read_recording(path), rate_hz=10.0).table
+        tables[d.procedure_id] = tab
+        times.append((tab.column("t_ns").to_numpy() - DEFAULT_START_NS) / 1e9)
+    feats, scaler = build_task_features(tables)
+    right = [j for j, c in enumerate(scaler.columns) if c.startswith("psm1_")]
+    assert len(right) == 9
+    xs = [feats[d.procedure_id][:, right] for d in demos]
+    m = TransitionStateClustering(rho=0.8, delta=0.1, random_state=0).fit(xs, times=times)
+    pred = [[times[k][s.frame] for s in m.transition_states_ if s.demo == k
+             and s.status == "kept"] for k in range(len(demos))]
+    truth = [d.t_s[d.true_transitions] for d in demos]
+    assert all(len(t) == 6 for t in truth)
+    prf = boundary_scores(truth, pred, tolerance=1.0)
+    assert prf.f1 >= 0.5, prf
+    assert 4 <= sum(not c.pruned for c in m.clusters_) <= 12
