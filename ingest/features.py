@@ -16,8 +16,24 @@ Per patient arm (PSM1, PSM2), in this order:
 
 A feature group whose lake columns are null in any procedure of a task (arm or topic absent)
 is dropped for the whole task (:func:`select_feature_columns`), so every procedure of a task
-has the same columns. :class:`TaskStandardizer` then centres and scales each column with
-statistics over all of a task's frames (scale floored so constant columns do not blow up).
+has the same columns.
+
+**Static arms** (:func:`static_arm_exclusions`, applied by :func:`build_task_features`): an
+arm that only holds something still within each procedure (e.g. the left arm keeping the
+gauze in tension in circle cutting; the paper excludes it, section 5.2) has a pose that is
+nearly constant within a procedure but differs between procedures, so in the state space it
+separates transitions by procedure rather than by type and every cluster is pruned. Per arm,
+its *spread* is the mean over the task's procedures of the median distance of the tool tip
+from its median position in that procedure (robust to the brief approach/retract moves of a
+holding arm). An arm whose spread is below ``STATIC_REL_FRACTION`` (15 %) of the most active
+arm's, or below ``STATIC_ABS_FLOOR_M`` (5 mm), loses its pose groups (position and
+orientation); its jaw/grasp/penetration are kept unless constant over the whole task. The most
+active arm is never dropped. What was excluded and why is kept in
+:attr:`TaskStandardizer.excluded` (so a model artifact records it and new procedures are
+segmented with the same columns).
+
+:class:`TaskStandardizer` then centres and scales each column with statistics over all of a
+task's frames (scale floored so constant columns do not blow up).
 """
 
 from __future__ import annotations
@@ -50,6 +66,10 @@ _GROUPS: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...] = (
     (("penetration",), ("penetration",)),
 )
 DEFAULT_MIN_SCALE = 1e-6
+# Static-arm rule (see the module docstring): fraction of the most active arm's spread, and
+# absolute floor (m), below which an arm's pose is excluded from a task's features.
+STATIC_REL_FRACTION = 0.15
+STATIC_ABS_FLOOR_M = 0.005
 _META_COLUMNS = b"tsc.feature_columns"
 
 
@@ -81,6 +101,63 @@ def select_feature_columns(tables: Iterable[pa.Table]) -> list[str]:
             "no feature column is present in every procedure (no PSM1/PSM2 pose in common)"
         )
     return cols
+
+
+def _positions(table: pa.Table, arm: str) -> np.ndarray:
+    return np.stack(
+        [table.column(arm_column(arm, s)).to_numpy(zero_copy_only=False) for s in "xyz"], axis=1
+    ).astype(np.float64)
+
+
+def arm_spread(table: pa.Table, arm: str) -> float:
+    """Median distance (m) of ``arm``'s tool tip from its median position in one procedure."""
+    p = _positions(table, arm)
+    return float(np.median(np.linalg.norm(p - np.median(p, axis=0), axis=1)))
+
+
+def static_arm_exclusions(
+    tables: Iterable[pa.Table],
+    columns: Sequence[str],
+    *,
+    rel_fraction: float = STATIC_REL_FRACTION,
+    abs_floor_m: float = STATIC_ABS_FLOOR_M,
+) -> dict[str, str]:
+    """Columns of ``columns`` to exclude because their arm is static within procedures.
+
+    Returns column -> reason (human-readable, with the measured spreads); empty when every
+    arm moves. The rule is in the module docstring: spread (mean over procedures of
+    :func:`arm_spread`) below ``rel_fraction`` x the most active arm's or below
+    ``abs_floor_m`` drops the arm's position and orientation; its other columns are dropped
+    only if constant over all frames. Only arms whose position is in ``columns`` are judged;
+    the most active one is always kept.
+    """
+    tables = list(tables)
+    columns = list(columns)
+    spreads = {
+        arm: float(np.mean([arm_spread(t, arm) for t in tables]))
+        for arm in FEATURE_ARMS if arm_column(arm, "x") in columns
+    }
+    if len(spreads) < 2:
+        return {}
+    top_arm = max(spreads, key=lambda a: spreads[a])
+    top = spreads[top_arm]
+    out: dict[str, str] = {}
+    for arm, spread in spreads.items():
+        if arm == top_arm or not (spread < rel_fraction * top or spread < abs_floor_m):
+            continue
+        why = (f"{arm} static within procedures: tool-tip spread {spread * 1000:.2f} mm vs "
+               f"{top_arm} {top * 1000:.2f} mm (threshold: < {rel_fraction:.0%} of the most "
+               f"active arm or < {abs_floor_m * 1000:g} mm)")
+        pose = {arm_column(arm, s) for s in ("x", "y", "z", *ROTVEC_SUFFIXES)}
+        for c in columns:
+            if c in pose:
+                out[c] = why + "; pose excluded"
+            elif c.startswith(arm.lower() + "_"):
+                v = np.concatenate([t.column(c).to_numpy(zero_copy_only=False)
+                                    .astype(np.float64) for t in tables])
+                if v.size == 0 or np.ptp(v) == 0:
+                    out[c] = why + "; constant over the task"
+    return out
 
 
 def _quats(table: pa.Table, arm: str) -> np.ndarray:
@@ -184,6 +261,8 @@ class TaskStandardizer:
     scale: np.ndarray
     min_scale: float = DEFAULT_MIN_SCALE
     reference: dict[str, list[float]] = field(default_factory=dict)
+    # column -> why it was left out of the task's features (e.g. a static arm's pose)
+    excluded: dict[str, str] = field(default_factory=dict)
 
     @classmethod
     def fit(
@@ -193,6 +272,7 @@ class TaskStandardizer:
         *,
         min_scale: float = DEFAULT_MIN_SCALE,
         reference: Mapping[str, Sequence[float]] | None = None,
+        excluded: Mapping[str, str] | None = None,
     ) -> TaskStandardizer:
         """Mean and standard deviation over every frame of ``matrices``, scale >= min_scale."""
         columns = list(columns)
@@ -208,7 +288,8 @@ class TaskStandardizer:
         mean = allx.mean(axis=0)
         scale = np.maximum(allx.std(axis=0), min_scale)
         ref = {k: [float(v) for v in q] for k, q in (reference or {}).items()}
-        return cls(columns, mean, scale, float(min_scale), ref)
+        return cls(columns, mean, scale, float(min_scale), ref,
+                   {str(k): str(v) for k, v in (excluded or {}).items()})
 
     def transform(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
@@ -231,6 +312,7 @@ class TaskStandardizer:
             "scale": [float(v) for v in self.scale],
             "min_scale": self.min_scale,
             "reference": {k: list(v) for k, v in self.reference.items()},
+            "excluded": dict(self.excluded),
         }
 
     @classmethod
@@ -246,7 +328,9 @@ class TaskStandardizer:
         if not (np.isfinite(scale).all() and (scale > 0).all()):
             raise ValueError("TaskStandardizer dict: scale must be finite and > 0")
         ref = {str(k): [float(x) for x in v] for k, v in dict(d.get("reference", {})).items()}
-        return cls(columns, mean, scale, float(d.get("min_scale", DEFAULT_MIN_SCALE)), ref)
+        excluded = {str(k): str(v) for k, v in dict(d.get("excluded", {})).items()}
+        return cls(columns, mean, scale, float(d.get("min_scale", DEFAULT_MIN_SCALE)), ref,
+                   excluded)
 
 
 def build_task_features(
@@ -255,15 +339,19 @@ def build_task_features(
     """All of one task's procedures -> standardised feature matrices and the fitted scaler.
 
     ``tables``: procedure_id -> kinematics. Columns are those common to every procedure,
-    orientation is taken relative to the task's mean orientation.
+    minus those of a static arm (:func:`static_arm_exclusions`, recorded in the scaler's
+    ``excluded``); orientation is taken relative to the task's mean orientation.
     """
     if not tables:
         raise ValueError("build_task_features needs at least one procedure")
-    columns = select_feature_columns(tables.values())
+    available = select_feature_columns(tables.values())
+    excluded = static_arm_exclusions(tables.values(), available)
+    columns = [c for c in available if c not in excluded]
     reference = orientation_reference(tables.values())
+    reference = {a: q for a, q in reference.items() if arm_column(a, "rx") in columns}
     raw = {pid: procedure_features(t, columns, reference)[0] for pid, t in tables.items()}
     scaler = TaskStandardizer.fit(list(raw.values()), columns, min_scale=min_scale,
-                                  reference=reference)
+                                  reference=reference, excluded=excluded)
     return {pid: scaler.transform(x) for pid, x in raw.items()}, scaler
 
 

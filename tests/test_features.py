@@ -165,3 +165,73 @@ def test_write_read_features_round_trip(tmp_path):
         write_features(tmp_path, "s", "p", x, cols, t_ns[:-1], t_s)
     with pytest.raises(FileNotFoundError, match="no features"):
         read_features(tmp_path, "suturing", "nope")
+
+
+def _kin_one_arm_static(seed: int, n: int = 300, hold_spread: float = 0.0003) -> object:
+    """PSM1 moves over centimetres; PSM2 holds still (sub-mm tremor) at a position that
+    differs between procedures, then lifts off in the last 5 % of frames (like releasing the
+    gauze). Its jaw closes at the lift-off; its penetration is always 0."""
+    rng = np.random.default_rng(seed)
+    t = T0 + np.arange(n, dtype=np.int64) * 33_333_333
+    s = np.linspace(0, 2 * np.pi, n)
+    pos = {"PSM1": np.column_stack([0.03 * np.cos(s), 0.03 * np.sin(s), 0.01 * s]),
+           "PSM2": rng.normal(0, 0.01, 3) + rng.normal(0, hold_spread, (n, 3))}
+    pos["PSM2"][-n // 20:, 2] += 0.03
+    topics = {}
+    for arm in ("PSM1", "PSM2"):
+        q = quat_about_z(0.3 + (np.linspace(0, 0.5, n) if arm == "PSM1" else np.zeros(n)))
+        vals = {c: pos[arm][:, i] for i, c in enumerate("xyz")}
+        vals.update({c: q[:, i] for i, c in enumerate(("qx", "qy", "qz", "qw"))})
+        topics[MEASURED_CP.topic(arm)] = TopicArrays(MEASURED_CP.topic(arm), t, vals)
+        jaw = rng.uniform(0, 1, n) if arm == "PSM1" else np.where(np.arange(n) < n - n // 20,
+                                                                   0.2, 0.8)
+        topics[JAW.topic(arm)] = TopicArrays(JAW.topic(arm), t, {"jaw": jaw})
+        topics[PENETRATION.topic(arm)] = TopicArrays(
+            PENETRATION.topic(arm), t, {"penetration": np.zeros(n)})
+    rec = RecordingData("mem://s", "0" * 64, {}, topics)
+    return align_recording(rec, rate_hz=30.0).table
+
+
+def test_static_arm_pose_is_excluded_and_recorded():
+    tables = {f"p{k}": _kin_one_arm_static(k) for k in range(4)}
+    feats, sc = build_task_features(tables)
+    pose2 = ["psm2_x", "psm2_y", "psm2_z", "psm2_rx", "psm2_ry", "psm2_rz"]
+    # PSM2's pose is gone, its jaw (which changes) stays, its constant penetration goes
+    assert not set(pose2) & set(sc.columns)
+    assert "psm2_jaw" in sc.columns and "psm2_penetration" not in sc.columns
+    assert sc.columns[:7] == ["psm1_x", "psm1_y", "psm1_z", "psm1_rx", "psm1_ry", "psm1_rz",
+                              "psm1_jaw"]
+    assert set(sc.excluded) == {*pose2, "psm2_penetration"}
+    assert "PSM2 static" in sc.excluded["psm2_x"] and "PSM1" in sc.excluded["psm2_x"]
+    assert "PSM2" not in sc.reference and all(f.shape[1] == len(sc.columns)
+                                              for f in feats.values())
+    # the artifact's dict carries the exclusions, and new procedures get the same columns
+    back = TaskStandardizer.from_dict(json.loads(json.dumps(sc.to_dict())))
+    assert back.excluded == sc.excluded and back.columns == sc.columns
+    np.testing.assert_allclose(back.features(tables["p1"]), feats["p1"])
+    # an arm that moves (here a 1.5 cm hold spread) is kept
+    _, moving = build_task_features({f"p{k}": _kin_one_arm_static(k, hold_spread=0.015)
+                                     for k in range(3)})
+    assert set(pose2) <= set(moving.columns) and not any(
+        c.startswith("psm2_x") for c in moving.excluded)
+
+
+@pytest.mark.parametrize("task,static", [("suturing", False), ("circle_cutting", True)])
+def test_static_arm_rule_on_simulated_tasks(tmp_path, task, static):
+    """Suturing (both arms move) keeps all 18 columns; circle cutting (the left arm PSM2
+    holds the gauze) loses PSM2's pose and keeps its grasp, which changes at the release."""
+    from ingest.reader import read_recording
+    from ingest.writer import write_demo
+    from tsc.synthetic import simulate_task
+
+    tables = {}
+    for k, d in enumerate(simulate_task(task, 4, seed=0)):
+        path = write_demo(tmp_path / f"{d.procedure_id}.mcap", d, seed=k)
+        tables[d.procedure_id] = align_recording(read_recording(path), rate_hz=10.0).table
+    _, sc = build_task_features(tables)
+    if not static:
+        assert sc.columns == all_feature_columns() and sc.excluded == {}
+    else:
+        assert all(c.startswith("psm1_") for c in sc.columns[:9])
+        assert {"psm2_x", "psm2_rz"} <= set(sc.excluded) and "psm2_grasp" in sc.columns
+        assert not any(c.startswith("psm1_") for c in sc.excluded)
