@@ -115,6 +115,11 @@ def _opt_int(v: Any) -> int | None:
     return None if v is None else int(v)
 
 
+def _recorded(recorded: float | None, shifted: float) -> float:
+    # Models pickled before clusters had a recorded window carry None: the shifted one then.
+    return shifted if recorded is None else recorded
+
+
 def model_to_rows(
     model: Any,
     *,
@@ -142,8 +147,10 @@ def model_to_rows(
             "task": task,
             "state_mean": [float(v) for v in np.ravel(c.state_mean)],
             "state_cov": [float(v) for v in np.ravel(np.asarray(c.state_cov), order="C")],
-            "time_lo_s": float(c.time_lo),
-            "time_hi_s": float(c.time_hi),
+            # recorded time (seconds from the procedure's start, like transitions.t_s), not
+            # the loop-compaction-shifted clock of time_lo/time_hi that segment() tests against
+            "time_lo_s": float(_recorded(c.time_lo_recorded, c.time_lo)),
+            "time_hi_s": float(_recorded(c.time_hi_recorded, c.time_hi)),
             "n_transitions": int(c.n_transitions),
             "n_procedures": int(c.n_demos),
             "pruned": bool(c.pruned),
