@@ -78,7 +78,8 @@ class Evaluation:
     compacted_segments_sd: float
     n_tsc_clusters: int
     tsc_segments_mean: float
-    # The same two fractions with the clusters' global time windows (time_lo_s..time_hi_s).
+    # The same two fractions with the clusters' global time windows (time_lo_s..time_hi_s,
+    # recorded time: seconds from each procedure's start).
     window_tsc_surgeme: float = float("nan")
     window_surgeme_tsc: float = float("nan")
 
@@ -190,9 +191,12 @@ def local_surgeme_agreement(
     Surgeme-TSC = fraction of its switches inside exactly one cluster's extent; both averaged
     over the procedures where they are defined (as ``tsc.metrics.surgeme_agreement``).
 
-    Why not the clusters' ``time_lo_s``/``time_hi_s``: the estimator computes them on
-    loop-compacted time, so after a loop they no longer line up with the recording's clock,
-    and a cluster gathering transitions from different throws spans most of the procedure.
+    Why not (only) the clusters' ``time_lo_s``/``time_hi_s``: those are on the recording's
+    clock (mean ± 2 sd of the members' recorded times, so they line up with ``t_s`` and the
+    gesture switches even after a compacted loop), but they are one window per cluster for
+    all procedures: a cluster gathering transitions from different throws (a repeated
+    transition type) spans most of the procedure and holds several switches. The global-window
+    variant is still reported (``window_tsc_surgeme``/``window_surgeme_tsc``).
     """
     if len(kept) != len(gesture_switches):
         raise EvaluationError(f"{len(kept)} procedures of transitions but "

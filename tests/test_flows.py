@@ -102,6 +102,33 @@ def test_model_to_rows_transitions_clusters_and_model_row():
     assert c0["n_procedures"] == 2 and c0["time_lo_s"] == 2.5
 
 
+def test_cluster_windows_are_published_in_recorded_time():
+    """transition_clusters.time_lo_s/time_hi_s are seconds from the procedure's start on the
+    recording's clock (TransitionCluster.time_*_recorded), like transitions.t_s, not the
+    loop-compaction-shifted clock segment() uses: here cluster 0's members come after a
+    compacted loop, so the shifted window (1.0-1.5 s) is earlier than its kept transitions
+    (t_s 3.0 and 2.5 s), and the recorded window (2.4-3.1 s) holds them."""
+    model = _fake_model()
+    model.clusters_[0] = TransitionCluster(
+        0, np.array([1.0, 2.0]), np.eye(2), 1.0, 1.5, 2, 2, False,
+        time_lo_recorded=2.4, time_hi_recorded=3.1)
+    clocks = [_clock("p0", 80, 10 * S), _clock("p1", 50, 99 * S)]
+    rows = model_to_rows(model, model_id="m1", task="suturing", params={}, clocks=clocks)
+    win = {c["cluster_id"]: (c["time_lo_s"], c["time_hi_s"]) for c in rows.clusters}
+    assert win[0] == (2.4, 3.1)
+    kept = [t for t in rows.transitions if t["cluster_id"] == 0]
+    assert sorted(t["t_s"] for t in kept) == pytest.approx([2.5, 3.0])
+    assert all(win[0][0] <= t["t_s"] <= win[0][1] for t in kept)
+    # A cluster without a separate recorded window (no loop before its members, or a model
+    # pickled before the field existed) publishes its one window.
+    assert win[1] == (6.0, 6.0)
+    old = TransitionCluster(1, np.zeros(2), np.eye(2), 6.0, 6.5, 1, 1, False)
+    old.time_lo_recorded = old.time_hi_recorded = None
+    model.clusters_[1] = old
+    rows = model_to_rows(model, model_id="m1", task="suturing", params={}, clocks=clocks)
+    assert (rows.clusters[1]["time_lo_s"], rows.clusters[1]["time_hi_s"]) == (6.0, 6.5)
+
+
 def test_model_to_rows_rejects_mismatched_clocks():
     with pytest.raises(ValueError, match="fitted on 2 demos but 1 procedure clocks"):
         model_to_rows(_fake_model(), model_id="m", task="t", params={},
