@@ -80,6 +80,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     from flows.ingest_flow import PIPELINE_RATE_HZ
     from flows.runners import DEFAULT_RUNNER, RUNNERS
     from flows.training_flow import DEFAULT_DELTA, DEFAULT_RHO
+    from ingest.features import DEFAULT_MODEL_RATE_HZ
 
     _add_data(p)
     p.add_argument("--task", default=None,
@@ -95,6 +96,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate-hz", type=float, default=None,
                    help="common clock rate of the aligned kinematics, Hz "
                         f"(default {PIPELINE_RATE_HZ:g})")
+    p.add_argument("--model-rate-hz", type=float, default=None,
+                   help="rate of the rows TSC works on, Hz: every round(rate-hz / model-rate-hz)"
+                        f"-th kinematics row (default {DEFAULT_MODEL_RATE_HZ:g})")
     p.add_argument("--runner", choices=RUNNERS, default=DEFAULT_RUNNER,
                    help="task runner: threads (default) or dask")
     p.add_argument("--dask-address", default=None, metavar="ADDR",
@@ -116,10 +120,12 @@ def _pipeline_kwargs(args: argparse.Namespace) -> dict:
         raise CliError(f"--delta must be >= 0, got {args.delta}")
     if args.rate_hz is not None and args.rate_hz <= 0:
         raise CliError(f"--rate-hz must be > 0, got {args.rate_hz}")
+    if args.model_rate_hz is not None and args.model_rate_hz <= 0:
+        raise CliError(f"--model-rate-hz must be > 0, got {args.model_rate_hz}")
     return dict(
         data_root=str(_data_root(args)), task=args.task, rho=args.rho, delta=args.delta,
         ingest_only=args.ingest_only, rate_hz=args.rate_hz, runner=args.runner,
-        dask_address=args.dask_address, workers=args.workers,
+        dask_address=args.dask_address, workers=args.workers, model_rate_hz=args.model_rate_hz,
     )
 
 

@@ -1,9 +1,13 @@
 """Features flow: lake kinematics -> per-procedure feature matrices, standardised per task.
 
 One Prefect task per surgical task (the standardiser is fitted on all of that task's
-procedures, so a task is the unit of work). Output: ``lake/features/task=<t>/procedure_id=<id>/
-features.parquet`` per procedure; the fitted :class:`ingest.features.TaskStandardizer` is
-returned for the model artifact (new procedures are later put on the same scale with it).
+procedures, so a task is the unit of work). TSC works at the model rate
+(``model_rate_hz``, default :data:`ingest.features.DEFAULT_MODEL_RATE_HZ`), not the lake's:
+every ``round(lake rate / model rate)``-th kinematics row is kept (:func:`ingest.features
+.model_rows`), each with its lake ``frame`` and ``t_ns``. Output:
+``lake/features/task=<t>/procedure_id=<id>/features.parquet`` per procedure; the fitted
+:class:`ingest.features.TaskStandardizer` is returned for the model artifact (new procedures
+are later put on the same scale with it).
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from prefect.futures import as_completed
 from flows.summary import progress
 from ingest import features as F
 from ingest import lake
-from schemas.lake import T_NS, T_S
+from schemas.lake import FRAME, T_NS, T_S
 
 
 @dataclass
@@ -27,16 +31,20 @@ class TaskFeatures:
 
 
 @task(name="build-task-features", task_run_name="features {task_name}")
-def build_task_features(data_root: str, task_name: str, procedure_ids: list[str]) -> TaskFeatures:
-    """Read the task's kinematics, build and standardise the features, write them to the lake."""
+def build_task_features(data_root: str, task_name: str, procedure_ids: list[str],
+                        model_rate_hz: float = F.DEFAULT_MODEL_RATE_HZ) -> TaskFeatures:
+    """Read the task's kinematics, keep the model-rate rows, build and standardise the
+    features, write them to the lake."""
     if not procedure_ids:
         raise ValueError(f"task {task_name!r}: no procedures to build features for")
-    tables = {pid: lake.read_kinematics(data_root, task_name, pid) for pid in procedure_ids}
+    tables = {pid: F.model_rows(lake.read_kinematics(data_root, task_name, pid), model_rate_hz)
+              for pid in procedure_ids}
     matrices, scaler = F.build_task_features(tables)
     for pid in procedure_ids:
         kin = tables[pid]
         F.write_features(data_root, task_name, pid, matrices[pid], scaler.columns,
-                         kin.column(T_NS).to_numpy(), kin.column(T_S).to_numpy())
+                         kin.column(T_NS).to_numpy(), kin.column(T_S).to_numpy(),
+                         frame=kin.column(FRAME).to_numpy())
     return TaskFeatures(task_name, list(procedure_ids), scaler)
 
 
@@ -47,11 +55,12 @@ class FeaturesReport:
 
 
 @flow(name="tsc-features")
-def features_flow(data_root: str, procedures: dict[str, list[str]]) -> FeaturesReport:
-    """Build the features of every task in ``procedures`` (task -> its procedure ids).
-    A task that fails is reported, the others go on."""
+def features_flow(data_root: str, procedures: dict[str, list[str]],
+                  model_rate_hz: float = F.DEFAULT_MODEL_RATE_HZ) -> FeaturesReport:
+    """Build the features of every task in ``procedures`` (task -> its procedure ids) at
+    ``model_rate_hz``. A task that fails is reported, the others go on."""
     futures = {
-        build_task_features.submit(data_root, t, sorted(pids)): t
+        build_task_features.submit(data_root, t, sorted(pids), model_rate_hz): t
         for t, pids in sorted(procedures.items())
     }
     report = FeaturesReport({}, {})

@@ -24,13 +24,13 @@ import warehouse
 from flows.artifacts import code_version, data_root_id
 from flows.summary import Rejection, progress
 from ingest import lake, pipeline
+from schemas.lake import DEFAULT_RATE_HZ
 
 INGEST_RETRIES = 2
-#: Kinematics rate of the pipeline's lake (``--rate-hz``). 10 Hz, not the aligner's 30 Hz
-#: default: surgical motions are well under 2 Hz, and on the simulator's recordings TSC at
-#: 10 Hz found the true suturing boundaries with F1 0.83 (±1 s) against 0.60 at 30 Hz, with
-#: a third of the fit time (DPGMM over fewer, less autocorrelated frames).
-PIPELINE_RATE_HZ = 10.0
+#: Kinematics rate of the pipeline's lake (``--rate-hz``): the aligner's 30 Hz default (issue
+#: 3). TSC itself works on fewer rows, at the model rate (``--model-rate-hz``,
+#: ``ingest.features.DEFAULT_MODEL_RATE_HZ``, 10 Hz), taken from the lake by the features step.
+PIPELINE_RATE_HZ = DEFAULT_RATE_HZ
 
 
 def find_recordings(paths: list[str]) -> list[Path]:

@@ -24,6 +24,7 @@ from flows.ingest_flow import PIPELINE_RATE_HZ, ingest_flow
 from flows.runners import DEFAULT_RUNNER, default_workers, make_task_runner
 from flows.summary import RunSummary, progress
 from flows.training_flow import DEFAULT_DELTA, DEFAULT_RHO, model_params, training_flow
+from ingest.features import DEFAULT_MODEL_RATE_HZ
 
 
 @contextlib.contextmanager
@@ -57,9 +58,11 @@ def nightly_flow(
     runner: str = DEFAULT_RUNNER,
     dask_address: str | None = None,
     workers: int | None = None,
+    model_rate_hz: float | None = None,
 ) -> RunSummary:
-    """Ingest ``paths`` into ``data_root``; unless ``ingest_only``, rebuild the features of and
-    retrain every task that has procedures its current model was not trained on."""
+    """Ingest ``paths`` into ``data_root`` (kinematics at ``rate_hz``, default 30 Hz); unless
+    ``ingest_only``, rebuild the features of (at ``model_rate_hz``, default 10 Hz) and retrain
+    every task that has procedures its current model was not trained on."""
     summary = RunSummary()
     with warehouse.run_lock(data_root), task_runners(runner, dask_address, workers) as new_runner:
         rep = ingest_flow.with_options(task_runner=new_runner())(paths, data_root, task, rate_hz)
@@ -76,11 +79,15 @@ def nightly_flow(
             progress("train: no task received new procedures; nothing to retrain")
             return summary.finish()
         progress(f"train: tasks to retrain: {', '.join(tasks)}")
+        model_rate = float(model_rate_hz or DEFAULT_MODEL_RATE_HZ)
         feats = features_flow.with_options(task_runner=new_runner())(
-            data_root, {t: [p["procedure_id"] for p in procs] for t, procs in procedures.items()})
+            data_root, {t: [p["procedure_id"] for p in procs] for t, procs in procedures.items()},
+            model_rate)
         summary.failed_tasks.update(feats.failed)
-        # The kinematics rate shapes the features: part of the model's identity and cache key.
-        params = model_params(rho=rho, delta=delta, rate_hz=float(rate_hz or PIPELINE_RATE_HZ))
+        # The lake and model rates shape the features: part of the model's identity and cache
+        # key; `segment` takes the same rows of a new procedure with params["model_rate_hz"].
+        params = model_params(rho=rho, delta=delta, rate_hz=float(rate_hz or PIPELINE_RATE_HZ),
+                              model_rate_hz=model_rate)
         for i, t in enumerate(sorted(feats.built), 1):
             progress(f"train: task {i}/{len(feats.built)}: {t}")
             try:

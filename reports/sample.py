@@ -24,7 +24,7 @@ from flows.artifacts import (
 from ingest import features as F
 from ingest import lake, pipeline
 from ingest.writer import DEFAULT_START_NS, write_demo
-from schemas.lake import T_NS, T_S
+from schemas.lake import FRAME, T_NS, T_S
 from tsc import TransitionStateClustering
 from tsc.synthetic import simulate_task
 
@@ -70,20 +70,25 @@ def build_sample_root(
             warehouse.record_procedure(con, out.procedure_row, out.details_row)
             procs.append(out.procedure_row)
     procs.sort(key=lambda r: r["procedure_id"])
-    tables = {r["procedure_id"]: lake.read_kinematics(root, task, r["procedure_id"])
+    params = dict(params or {"rho": 0.8, "delta": 1.0, "random_state": 0})
+    # As the features flow: TSC on the model-rate rows when params name a model rate.
+    tables = {r["procedure_id"]: F.model_rows(lake.read_kinematics(root, task, r["procedure_id"]),
+                                              params.get("model_rate_hz"))
               for r in procs}
     mats, scaler = F.build_task_features(tables)
     demos_x, clocks = [], []
     for r in procs:
         pid, kin = r["procedure_id"], tables[r["procedure_id"]]
         F.write_features(root, task, pid, mats[pid], scaler.columns,
-                         kin.column(T_NS).to_numpy(), kin.column(T_S).to_numpy())
+                         kin.column(T_NS).to_numpy(), kin.column(T_S).to_numpy(),
+                         frame=kin.column(FRAME).to_numpy())
         ff = F.read_features(root, task, pid)
         demos_x.append(ff.X)
         clocks.append(ProcedureClock(pid, int(r["start_ns"]), int(r["end_ns"]), ff.t_ns,
                                      ff.frame))
-    params = dict(params or {"rho": 0.8, "delta": 1.0, "random_state": 0})
-    est = TransitionStateClustering(**params).fit(demos_x, times=[c.times_s() for c in clocks])
+    known = TransitionStateClustering().get_params()
+    est = TransitionStateClustering(**{k: v for k, v in params.items() if k in known})
+    est.fit(demos_x, times=[c.times_s() for c in clocks])
     model_id = model_id_for(task, params, [r["source_sha256"] for r in procs])
     rows = model_to_rows(est, model_id=model_id, task=task, params=params, clocks=clocks)
     save_model_atomic(model_path(root, task, model_id), {

@@ -1,7 +1,9 @@
 """``tsc-pipeline segment FILE.mcap``: segment one new recording with its task's current model.
 
 The recording is ingested if it is not yet in the warehouse (``ingest.pipeline.ingest_file``,
-rows recorded as a run would), its features are standardised with the *model's* standardiser
+rows recorded as a run would), its kinematics are taken at the model's rate (the rows the
+features step keeps in training, :func:`ingest.features.model_rows` with the model's
+``params["model_rate_hz"]``), its features are standardised with the *model's* standardiser
 and the fitted estimator's ``segment`` is applied without retraining. Its transitions and
 segments are stored under the current model (``warehouse.add_procedure_segmentation``, role
 ``applied``), so the procedure still counts as new and the next nightly run retrains on it and
@@ -19,7 +21,7 @@ from typing import Any
 import warehouse
 from flows.artifacts import ProcedureClock, load_model, model_path, procedure_segments
 from ingest import lake, pipeline
-from ingest.features import TaskStandardizer
+from ingest.features import TaskStandardizer, model_rows
 from schemas.lake import DEFAULT_RATE_HZ, FRAME, T_NS
 from schemas.warehouse import TRANSITIONS
 from tsc.types import KEPT
@@ -62,6 +64,13 @@ def artifact_parts(artifact: Mapping[str, Any], where: str) -> tuple[Any, TaskSt
         return model, TaskStandardizer.from_dict(raw)
     except (ValueError, TypeError) as exc:
         raise SegmentError(f"{where}: bad feature standardiser: {exc}") from exc
+
+
+def artifact_model_rate_hz(artifact: Mapping[str, Any]) -> float | None:
+    """The model rate the artifact's features were built at (``params["model_rate_hz"]``);
+    None for a model trained on every lake row (before the model rate existed)."""
+    rate = dict(artifact.get("params") or {}).get("model_rate_hz")
+    return None if rate is None else float(rate)
 
 
 def segmentation_rows(
@@ -149,7 +158,8 @@ def segment_recording(
         except (FileNotFoundError, ValueError) as exc:
             raise SegmentError(f"model {model_id}: {exc}") from exc
         estimator, scaler = artifact_parts(artifact, str(apath))
-        kin = lake.read_kinematics(data_root, ptask, pid)
+        kin = model_rows(lake.read_kinematics(data_root, ptask, pid),
+                         artifact_model_rate_hz(artifact))
         try:
             x = scaler.features(kin)
         except ValueError as exc:

@@ -49,8 +49,10 @@ def cli_env(prefect_harness: str) -> dict[str, str]:
 
 # --- simulator recordings ------------------------------------------------------------------
 
-#: Kinematics rate of the end-to-end tests: the pipeline's own default (flows.ingest_flow
-#: .PIPELINE_RATE_HZ), spelled out so the tests do not change if that default does.
+#: Lake kinematics rate of the end-to-end tests: 10 Hz, the pipeline's default *model* rate
+#: (ingest.features.DEFAULT_MODEL_RATE_HZ), so the features keep every lake row; the lake's
+#: own default is 30 Hz (flows.ingest_flow.PIPELINE_RATE_HZ; the demo-accuracy test runs at
+#: it). Spelled out so the tests do not change if those defaults do.
 TEST_RATE_HZ = 10.0
 TWO_TASKS = ("suturing", "circle_cutting")
 

@@ -24,6 +24,9 @@ def test_subcommands_of_the_contract_are_registered():
     assert args.paths == ["a", "b"] and args.data == "d" and args.task == "suturing"
     assert (args.rho, args.delta, args.ingest_only) == (0.7, 2.0, True)
     assert (args.runner, args.dask_address, args.rate_hz) == ("dask", "tcp://h:1", 20.0)
+    assert args.model_rate_hz is None  # the pipeline's default, 10 Hz
+    for cmd in (["run", "a"], ["demo"], ["serve", "a"]):
+        assert parser.parse_args([*cmd, "--model-rate-hz", "5"]).model_rate_hz == 5.0
     q = parser.parse_args(["query", "SELECT 1", "--format", "json"])
     assert q.sql == "SELECT 1" and q.format == "json"
 
@@ -64,6 +67,7 @@ def test_run_missing_path_fails_naming_it(tmp_path, capsys):
         (["--rho", "1.5"], "--rho must be in (0, 1]"),
         (["--delta", "-1"], "--delta must be >= 0"),
         (["--rate-hz", "0"], "--rate-hz must be > 0"),
+        (["--model-rate-hz", "-5"], "--model-rate-hz must be > 0"),
     ],
 )
 def test_run_rejects_bad_options(tmp_path, capsys, extra, message):

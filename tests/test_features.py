@@ -235,3 +235,30 @@ def test_static_arm_rule_on_simulated_tasks(tmp_path, task, static):
         assert all(c.startswith("psm1_") for c in sc.columns[:9])
         assert {"psm2_x", "psm2_rz"} <= set(sc.excluded) and "psm2_grasp" in sc.columns
         assert not any(c.startswith("psm1_") for c in sc.excluded)
+
+
+def test_model_rows_keep_every_stride_th_lake_row_with_its_frame_and_time(tmp_path):
+    from ingest.features import kinematics_rate_hz, model_rows, model_stride
+
+    tab = kin(n=100)  # 30 Hz lake
+    assert kinematics_rate_hz(tab) == pytest.approx(30.0, rel=1e-6)
+    assert model_stride(tab, 10.0) == 3 and model_stride(tab, 15.0) == 2
+    assert model_stride(tab, 30.0) == 1 and model_stride(tab, 100.0) == 1
+    assert model_stride(tab, None) == 1 and model_rows(tab, None) is tab
+    with pytest.raises(ValueError, match="model rate"):
+        model_stride(tab, 0.0)
+    sub = model_rows(tab, 10.0)
+    lake_frames = tab.column("frame").to_numpy()
+    assert sub.num_rows == -(-tab.num_rows // 3) > 30
+    np.testing.assert_array_equal(sub.column("frame").to_numpy(), lake_frames[::3])
+    np.testing.assert_array_equal(sub.column(T_NS).to_numpy(), tab.column(T_NS).to_numpy()[::3])
+    # stored features keep the lake frame of each kept row
+    x, cols = procedure_features(sub)
+    write_features(tmp_path, "suturing", "p", x, cols, sub.column(T_NS).to_numpy(),
+                   sub.column(T_S).to_numpy(), frame=sub.column("frame").to_numpy())
+    ff = read_features(tmp_path, "suturing", "p")
+    np.testing.assert_array_equal(ff.frame, lake_frames[::3])
+    np.testing.assert_array_equal(ff.X, procedure_features(tab)[0][::3])
+    with pytest.raises(ValueError, match="frame"):
+        write_features(tmp_path, "s", "p", x, cols, sub.column(T_NS).to_numpy(),
+                       sub.column(T_S).to_numpy(), frame=np.arange(3))

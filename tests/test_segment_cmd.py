@@ -100,3 +100,37 @@ def test_cli_segment_prints_the_segments(sample, capsys):
     assert "segments:" in out and "start ->" in out and "-> end" in out
     assert main(["segment", "/nonexistent.mcap", "--data", str(sample.data_root)]) == 2
     assert "no such recording" in capsys.readouterr().err
+
+
+def test_segment_takes_the_model_rate_rows_of_the_lake(tmp_path: Path):
+    """A model trained at 10 Hz on a 30 Hz lake (params["model_rate_hz"]): segment applies
+    the same stride (every 3rd lake row) and stores lake frames and times."""
+    from ingest.features import model_rows
+    from reports.sample import build_sample_root
+
+    params = {"rho": 0.8, "delta": 1.0, "random_state": 0, "model_rate_hz": 10.0}
+    sample = build_sample_root(tmp_path / "data", params=params)
+    result = segment_recording(sample.held_out[0], sample.data_root)
+    art = load_model(model_path(sample.data_root, sample.task, sample.model_id))
+    assert art["params"]["model_rate_hz"] == 10.0
+    scaler = TaskStandardizer.from_dict(art["standardizer"])
+    kin = lake.read_kinematics(sample.data_root, sample.task, result.procedure_id)
+    sub = model_rows(kin, 10.0)
+    assert sub.num_rows == -(-kin.num_rows // 3)
+    with warehouse.reader(sample.data_root) as con:
+        proc = reads.procedure_row(con, result.procedure_id)
+        trans = reads.model_transitions(con, sample.model_id, result.procedure_id)
+    t_ns = sub.column(T_NS).to_numpy()
+    direct = art["model"].segment(scaler.features(sub), times=(t_ns - proc["start_ns"]) / 1e9)
+    assert len(trans) == len(direct.transition_states) > 0
+    assert [t["frame"] for t in trans] == [3 * ts.frame for ts in direct.transition_states]
+    assert [t["t_ns"] for t in trans] == [int(t_ns[ts.frame]) for ts in direct.transition_states]
+    # the training features were stored at the same stride, with their lake frames
+    ff = _read_features(sample, art["procedure_ids"][0])
+    assert (ff.frame % 3 == 0).all() and ff.frame[1] == 3
+
+
+def _read_features(sample, pid):
+    from ingest.features import read_features
+
+    return read_features(sample.data_root, sample.task, pid)
