@@ -120,6 +120,30 @@ def _recorded(recorded: float | None, shifted: float) -> float:
     return shifted if recorded is None else recorded
 
 
+def transition_row(ts: Any, *, model_id: str, clock: ProcedureClock) -> dict[str, Any]:
+    """The ``transitions`` row of one ``TransitionState`` whose ``frame`` is a row of ``clock``.
+
+    Raises ``ValueError`` when the frame is outside the procedure's feature rows (the model and
+    the clock disagree)."""
+    if not 0 <= ts.frame < len(clock.t_ns):
+        raise ValueError(
+            f"model {model_id}: transition at row {ts.frame} outside procedure "
+            f"{clock.procedure_id}'s {len(clock.t_ns)} feature rows"
+        )
+    t_ns = int(clock.t_ns[ts.frame])
+    return {
+        "model_id": model_id,
+        "procedure_id": clock.procedure_id,
+        "t_ns": t_ns,
+        "t_s": (t_ns - clock.start_ns) / 1e9,
+        "frame": int(clock.frames[ts.frame]),
+        "regime_from": int(ts.regime_from),
+        "regime_to": int(ts.regime_to),
+        "cluster_id": _opt_int(ts.cluster) if ts.status == KEPT else None,
+        "status": ts.status,
+    }
+
+
 def model_to_rows(
     model: Any,
     *,
@@ -160,29 +184,10 @@ def model_to_rows(
     transitions: list[dict[str, Any]] = []
     kept_by_demo: list[list[tuple[int, int | None]]] = [[] for _ in clocks]
     for ts in model.transition_states_:
-        clock = clocks[ts.demo]
-        if not 0 <= ts.frame < len(clock.t_ns):
-            raise ValueError(
-                f"model {model_id}: transition at row {ts.frame} outside procedure "
-                f"{clock.procedure_id}'s {len(clock.t_ns)} feature rows"
-            )
-        kept = ts.status == KEPT
-        t_ns = int(clock.t_ns[ts.frame])
-        transitions.append(
-            {
-                "model_id": model_id,
-                "procedure_id": clock.procedure_id,
-                "t_ns": t_ns,
-                "t_s": (t_ns - clock.start_ns) / 1e9,
-                "frame": int(clock.frames[ts.frame]),
-                "regime_from": int(ts.regime_from),
-                "regime_to": int(ts.regime_to),
-                "cluster_id": _opt_int(ts.cluster) if kept else None,
-                "status": ts.status,
-            }
-        )
-        if kept:
-            kept_by_demo[ts.demo].append((ts.frame, _opt_int(ts.cluster)))
+        row = transition_row(ts, model_id=model_id, clock=clocks[ts.demo])
+        transitions.append(row)
+        if ts.status == KEPT:
+            kept_by_demo[ts.demo].append((ts.frame, row["cluster_id"]))
     segments: list[dict[str, Any]] = []
     for clock, kept in zip(clocks, kept_by_demo, strict=True):
         segments += procedure_segments(model_id, task, clock, kept)

@@ -19,7 +19,13 @@ from pathlib import Path
 from typing import Any
 
 import warehouse
-from flows.artifacts import ProcedureClock, load_model, model_path, procedure_segments
+from flows.artifacts import (
+    ProcedureClock,
+    load_model,
+    model_path,
+    procedure_segments,
+    transition_row,
+)
 from ingest import lake, pipeline
 from ingest.features import TaskStandardizer, model_rows
 from schemas.lake import DEFAULT_RATE_HZ, FRAME, T_NS
@@ -80,26 +86,13 @@ def segmentation_rows(
     transitions: list[dict[str, Any]] = []
     kept: list[tuple[int, int | None]] = []
     for ts in segmentation.transition_states:
-        if not 0 <= ts.frame < len(clock.t_ns):
-            raise SegmentError(f"model {model_id}: transition at row {ts.frame} outside the "
-                               f"procedure's {len(clock.t_ns)} feature rows")
-        is_kept = ts.status == KEPT
-        cluster = None if not is_kept or ts.cluster is None else int(ts.cluster)
-        t_ns = int(clock.t_ns[ts.frame])
-        values = {
-            "model_id": model_id,
-            "procedure_id": clock.procedure_id,
-            "t_ns": t_ns,
-            "t_s": (t_ns - clock.start_ns) / 1e9,
-            "frame": int(clock.frames[ts.frame]),
-            "regime_from": int(ts.regime_from),
-            "regime_to": int(ts.regime_to),
-            "cluster_id": cluster,
-            "status": ts.status,
-        }
-        transitions.append({c: values[c] for c in TRANSITIONS.column_names})
-        if is_kept:
-            kept.append((int(ts.frame), cluster))
+        try:
+            row = transition_row(ts, model_id=model_id, clock=clock)
+        except ValueError as exc:
+            raise SegmentError(str(exc)) from exc
+        transitions.append({c: row[c] for c in TRANSITIONS.column_names})
+        if ts.status == KEPT:
+            kept.append((int(ts.frame), row["cluster_id"]))
     return transitions, procedure_segments(model_id, task, clock, kept)
 
 
