@@ -211,11 +211,17 @@ FORMATS = ("table", "csv", "json")
 
 
 def _query_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("sql", metavar="SQL", help="read-only SQL (tables of CONTRACT.md section 2)")
+    p.add_argument("sql", metavar="SQL", nargs="?",
+                   help="read-only SQL (tables of CONTRACT.md section 2)")
     _add_data(p)
     p.add_argument("--format", choices=FORMATS, default="table")
     p.add_argument("--wait", type=float, default=10.0, metavar="S",
                    help="seconds to wait while a run holds the warehouse (default 10)")
+    p.add_argument("--named", metavar="NAME",
+                   help="run the named query warehouse/queries/NAME.sql instead of SQL")
+    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                   help="a parameter of the named query (e.g. procedure_id=suturing_B001)")
+    p.add_argument("--list", action="store_true", help="list the named queries and exit")
 
 
 def _query_text(data_root: Path, sql: str, fmt: str, wait_s: float = 10.0) -> str:
@@ -226,15 +232,50 @@ def _query_text(data_root: Path, sql: str, fmt: str, wait_s: float = 10.0) -> st
         return format_table(run_sql(con, sql), fmt)
 
 
-def cmd_query(args: argparse.Namespace) -> int:
-    """Run read-only SQL on the warehouse and print the result."""
-    from warehouse import WarehouseBusy, WarehouseMissing
-    from warehouse.queries import QueryError
+def _named_query_text(
+    data_root: Path, name: str, params: dict[str, str], fmt: str, wait_s: float
+) -> str:
+    import warehouse
+    from warehouse.queries import format_table, run_named_query
 
+    with warehouse.reader(data_root, wait_s=wait_s) as con:
+        return format_table(run_named_query(con, name, params), fmt)
+
+
+def _parse_params(items: list[str]) -> dict[str, str]:
+    params: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise CliError(f"--param {item!r}: expected KEY=VALUE")
+        params[key] = value
+    return params
+
+
+def cmd_query(args: argparse.Namespace) -> int:
+    """Run read-only SQL (or a named query) on the warehouse and print the result."""
+    from warehouse import WarehouseBusy, WarehouseMissing
+    from warehouse.queries import QueryError, list_queries, query_description, query_params
+
+    if args.list:
+        for name in list_queries():
+            params = " ".join(f"--param {p}=..." for p in query_params(name))
+            print(f"{name} {params}".rstrip())
+            print(f"    {query_description(name)}")
+        return EXIT_OK
+    if bool(args.sql) == bool(args.named):
+        raise CliError("give either SQL or --named NAME (see --list)")
+    if args.named and args.named not in list_queries():
+        raise CliError(f"no named query {args.named!r}; known: {', '.join(list_queries())}")
     try:
-        print(_query_text(_data_root(args), args.sql, args.format, args.wait))
-    except (QueryError, WarehouseBusy, WarehouseMissing) as exc:
+        if args.named:
+            text = _named_query_text(_data_root(args), args.named, _parse_params(args.param),
+                                     args.format, args.wait)
+        else:
+            text = _query_text(_data_root(args), args.sql, args.format, args.wait)
+    except (QueryError, ValueError, WarehouseBusy, WarehouseMissing) as exc:
         raise CliError(str(exc)) from exc
+    print(text)
     return EXIT_OK
 
 

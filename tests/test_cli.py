@@ -190,3 +190,30 @@ def test_demo_rejects_bad_options_before_writing(tmp_path, capsys):
     assert "--procedures must be >= 1" in capsys.readouterr().err
     assert cli.main(["demo", "--data", str(tmp_path / "d"), "--rho", "0"]) == 2
     assert not (tmp_path / "d").exists()
+
+
+def test_query_named_queries(tmp_path, capsys):
+    import warehouse
+    from warehouse.testing import populate
+
+    with warehouse.writer(tmp_path) as con:
+        populate(con)
+    assert cli.main(["query", "--list"]) == 0
+    listing = capsys.readouterr().out
+    assert "procedure_timeline --param procedure_id=..." in listing
+    assert "unusual_segment_counts" in listing
+    # the outlier of the sample warehouse (10 segments where the others have 4)
+    assert cli.main(["query", "--named", "unusual_segment_counts", "--data", str(tmp_path),
+                     "--format", "json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["procedure_id"] for r in rows] == ["sut_09"]
+    assert cli.main(["query", "--named", "procedure_timeline", "--param",
+                     "procedure_id=sut_02", "--data", str(tmp_path), "--format", "json"]) == 0
+    assert [r["segment_index"] for r in json.loads(capsys.readouterr().out)] == [0, 1, 2, 3]
+    # errors name the problem
+    assert cli.main(["query", "--named", "procedure_timeline", "--data", str(tmp_path)]) == 2
+    assert "needs parameter(s) $procedure_id" in capsys.readouterr().err
+    assert cli.main(["query", "--named", "nope", "--data", str(tmp_path)]) == 2
+    assert "no named query 'nope'" in capsys.readouterr().err
+    assert cli.main(["query", "--data", str(tmp_path)]) == 2
+    assert "either SQL or --named" in capsys.readouterr().err

@@ -15,7 +15,6 @@ from warehouse.queries import (
     query_params,
     query_sql,
     run_named_query,
-    run_query_file,
     run_sql,
 )
 from warehouse.schema import CURRENT_VERSION, MIGRATIONS, ensure_schema, schema_version
@@ -44,7 +43,6 @@ __all__ = [
     "query_params",
     "query_sql",
     "run_named_query",
-    "run_query_file",
     "run_sql",
     "MIGRATIONS",
     "RUN_LOCK_FILE",

@@ -92,13 +92,6 @@ def run_named_query(
         raise QueryError(f"query {name!r} failed: {exc}") from exc
 
 
-def run_query_file(
-    con: duckdb.DuckDBPyConnection, name: str, params: dict[str, Any] | None = None
-) -> pa.Table:
-    """Alias of :func:`run_named_query` (the name DESIGN.md uses)."""
-    return run_named_query(con, name, params)
-
-
 def run_sql(con: duckdb.DuckDBPyConnection, sql: str) -> pa.Table:
     """Run arbitrary SQL (read-only when ``con`` is); the last statement's result as arrow."""
     if not sql.strip():
