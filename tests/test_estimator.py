@@ -262,9 +262,10 @@ def test_cluster_windows_on_the_recorded_and_the_shifted_clock() -> None:
         for s in mem:
             assert s.time == times[s.demo][s.frame]
         # the documented rule, on each clock
-        assert c.time_lo == pytest.approx(sh.mean() - 2 * sh.std())
+        # (the rule, with windows never starting before the demos' first time stamp, 0 s)
+        assert c.time_lo == pytest.approx(max(sh.mean() - 2 * sh.std(), 0.0))
         assert c.time_hi == pytest.approx(sh.mean() + 2 * sh.std())
-        assert c.time_lo_recorded == pytest.approx(rec.mean() - 2 * rec.std())
+        assert c.time_lo_recorded == pytest.approx(max(rec.mean() - 2 * rec.std(), 0.0))
         assert c.time_hi_recorded == pytest.approx(rec.mean() + 2 * rec.std())
         # the recorded window holds the members' recorded times
         assert np.all((c.time_lo_recorded <= rec) & (rec <= c.time_hi_recorded)), (c, rec)
@@ -522,3 +523,24 @@ def test_simulated_suturing_boundaries(seed: int) -> None:
     score = boundary_scores(truth, pred, tolerance=1.0)
     assert score.f1 >= 0.55, score
     assert sum(not c.pruned for c in m.clusters_) >= 4
+
+
+def test_cluster_windows_never_start_before_the_recording() -> None:
+    # Two demos dwell 9 s before their first move, six only 0.4 s: the first cluster's
+    # mean - 2 sd is below 0 s (-0.96 s here); its window starts at 0 s, the demos' first
+    # time stamp, not at a negative time.
+    rng = np.random.default_rng(11)
+    demos, times = [], []
+    for first in [4, 4, 4, 4, 4, 4, 90, 90]:
+        pts = WAYPOINTS + rng.normal(0, 0.05, WAYPOINTS.shape)
+        x, _ = reach(pts, [first, 30, 30, 30], rng, 0.03)
+        demos.append(x)
+        times.append(np.arange(len(x)) / 10.0)
+    m = TransitionStateClustering(random_state=0).fit(demos, times=times)
+    first_cluster = m.clusters_[0]
+    rec = np.array([s.time for s in m.transition_states_ if s.cluster == 0])
+    assert rec.mean() - 2 * rec.std() < 0.0
+    assert first_cluster.time_lo_recorded == 0.0 and first_cluster.time_lo == 0.0
+    for c in m.clusters_:
+        assert c.time_lo >= 0.0 and c.time_lo_recorded >= 0.0
+        assert c.time_lo <= c.time_hi and c.time_lo_recorded <= c.time_hi_recorded

@@ -112,7 +112,8 @@ class TransitionStateClustering(BaseEstimator):
     time_covariance_prior : the same for the 1-D time DP-GMM inside each state cluster
         (default 1.0: the spread of the cluster's times, so jitter is not split).
     time_sd_factor : a cluster's time interval is mean +- ``time_sd_factor`` sd of its
-        transition times: ``time_lo``/``time_hi`` on the compaction-shifted times
+        transition times, never starting before the demos' first time stamp:
+        ``time_lo``/``time_hi`` on the compaction-shifted times
         (``TransitionState.shifted_time``, the algorithm's time axis, used by ``segment``),
         ``time_lo_recorded``/``time_hi_recorded`` on the recorded times
         (``TransitionState.time``, the recordings' clock, for reports and SQL users).
@@ -370,7 +371,8 @@ class TransitionStateClustering(BaseEstimator):
 
         # Steps 6-8: state clusters, time sub-clusters, cluster pruning.
         self.clusters_ = self._cluster_transitions(
-            all_states, survivors, n_demos, seed_state, seed_time
+            all_states, survivors, n_demos, seed_state, seed_time,
+            time_floor=min(float(t[0]) for t in taus),
         )
         self.transition_states_ = all_states
         self.regime_labels_ = [np.r_[lab, np.repeat(lab[-1:], self.window)] for lab in labels]
@@ -409,7 +411,9 @@ class TransitionStateClustering(BaseEstimator):
         n_demos: int,
         seed_state: int,
         seed_time: int,
+        time_floor: float,
     ) -> list[TransitionCluster]:
+        # ``time_floor``: the earliest time of any demo; a window never starts before it.
         if not survivors:
             return []
         pts = np.vstack([states[j].state for j in survivors])
@@ -461,12 +465,12 @@ class TransitionStateClustering(BaseEstimator):
                     cluster_id=cid,
                     state_mean=pts[g].mean(axis=0),
                     state_cov=_robust_cov(pts[g], global_cov),
-                    time_lo=float(t.mean()) - half,
+                    time_lo=max(float(t.mean()) - half, time_floor),
                     time_hi=float(t.mean()) + half,
                     n_transitions=int(g.size),
                     n_demos=n_d,
                     pruned=pruned,
-                    time_lo_recorded=float(r.mean()) - half_r,
+                    time_lo_recorded=max(float(r.mean()) - half_r, time_floor),
                     time_hi_recorded=float(r.mean()) + half_r,
                 )
             )
