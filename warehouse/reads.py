@@ -58,28 +58,31 @@ def model_clusters(con: duckdb.DuckDBPyConnection, model_id: str) -> list[dict[s
     )
 
 
-def model_transitions(
-    con: duckdb.DuckDBPyConnection, model_id: str, procedure_id: str | None = None
+def _model_rows(
+    con: duckdb.DuckDBPyConnection, table: W.Table, model_id: str, procedure_id: str | None,
+    order_by: str,
 ) -> list[dict[str, Any]]:
-    """``transitions`` rows of a model (optionally of one procedure), by procedure and time."""
-    sql = f"SELECT {_cols(W.TRANSITIONS)} FROM transitions WHERE model_id = ?"
+    """Rows of ``table`` under one model, optionally of one procedure, in ``order_by`` order."""
+    sql = f"SELECT {_cols(table)} FROM {table.name} WHERE model_id = ?"
     params: list[Any] = [model_id]
     if procedure_id is not None:
         sql += " AND procedure_id = ?"
         params.append(procedure_id)
-    return _fetch(con, sql + " ORDER BY procedure_id, t_ns, frame", params)
+    return _fetch(con, f"{sql} ORDER BY {order_by}", params)
+
+
+def model_transitions(
+    con: duckdb.DuckDBPyConnection, model_id: str, procedure_id: str | None = None
+) -> list[dict[str, Any]]:
+    """``transitions`` rows of a model (optionally of one procedure), by procedure and time."""
+    return _model_rows(con, W.TRANSITIONS, model_id, procedure_id, "procedure_id, t_ns, frame")
 
 
 def model_segments(
     con: duckdb.DuckDBPyConnection, model_id: str, procedure_id: str | None = None
 ) -> list[dict[str, Any]]:
     """``segments`` rows of a model (optionally of one procedure), by procedure and index."""
-    sql = f"SELECT {_cols(W.SEGMENTS)} FROM segments WHERE model_id = ?"
-    params: list[Any] = [model_id]
-    if procedure_id is not None:
-        sql += " AND procedure_id = ?"
-        params.append(procedure_id)
-    return _fetch(con, sql + " ORDER BY procedure_id, segment_index", params)
+    return _model_rows(con, W.SEGMENTS, model_id, procedure_id, "procedure_id, segment_index")
 
 
 def segmented_procedures(con: duckdb.DuckDBPyConnection, model_id: str) -> list[dict[str, Any]]:
