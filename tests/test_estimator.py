@@ -536,7 +536,11 @@ def test_cluster_windows_never_start_before_the_recording() -> None:
         x, _ = reach(pts, [first, 30, 30, 30], rng, 0.03)
         demos.append(x)
         times.append(np.arange(len(x)) / 10.0)
-    m = TransitionStateClustering(random_state=0).fit(demos, times=times)
+    # Seconds-only time sub-clustering (the window rule is what is tested): with the
+    # default time_jitter_fraction the region visited twice per demo here splits by visit.
+    m = TransitionStateClustering(time_jitter_fraction=None, random_state=0).fit(
+        demos, times=times
+    )
     first_cluster = m.clusters_[0]
     rec = np.array([s.time for s in m.transition_states_ if s.cluster == 0])
     assert rec.mean() - 2 * rec.std() < 0.0
@@ -544,3 +548,34 @@ def test_cluster_windows_never_start_before_the_recording() -> None:
     for c in m.clusters_:
         assert c.time_lo >= 0.0 and c.time_lo_recorded >= 0.0
         assert c.time_lo <= c.time_hi and c.time_lo_recorded <= c.time_hi_recorded
+
+
+def _time_subclusters(
+    times_per_demo: list[list[float]], durations: list[float], **params: object
+) -> list[int]:
+    """Sizes of the clusters ``_cluster_transitions`` makes of transitions at one state."""
+    from tsc.types import KEPT as _KEPT
+    from tsc.types import TransitionState
+
+    states = [
+        TransitionState(demo=i, frame=int(10 * t), time=t, regime_from=0, regime_to=1,
+                        status=_KEPT, cluster=None, state=np.zeros(2), shifted_time=t)
+        for i, ts in enumerate(times_per_demo) for t in ts
+    ]
+    model = TransitionStateClustering(random_state=0, **params)
+    clusters = model._cluster_transitions(
+        states, list(range(len(states))), len(times_per_demo), 0, 1, time_floor=0.0,
+        spans=[(0.0, d) for d in durations],
+    )
+    return sorted(c.n_transitions for c in clusters)
+
+
+def test_time_subclusters_split_repeated_visits_not_jitter() -> None:
+    rng = np.random.default_rng(3)
+    durations = rng.uniform(60.0, 130.0, size=10)  # demos of very different speed
+    three = [[f * d + rng.normal(0, 0.02 * d) for f in (0.2, 0.5, 0.8)] for d in durations]
+    assert _time_subclusters(three, list(durations)) == [10, 10, 10]
+    once = [[0.5 * d + rng.normal(0, 0.03 * d)] for d in durations]
+    assert _time_subclusters(once, list(durations)) == [10]
+    # the seconds-only rule (time_jitter_fraction=None) keeps the three visits together
+    assert _time_subclusters(three, list(durations), time_jitter_fraction=None) == [30]

@@ -44,6 +44,7 @@ from tsc.types import COMPACTED, KEPT, PRUNED, Segment, Segmentation, Transition
 from tsc.types import TransitionState as TState
 
 _SEED_MAX = np.iinfo(np.int32).max
+_TIME_DOF = 20.0  # Wishart dof of the time DP-GMM when its scale is the expected jitter
 
 
 def _as_demo(x: object, i: int, d: int | None) -> np.ndarray:
@@ -110,7 +111,16 @@ class TransitionStateClustering(BaseEstimator):
         the data covariance. These see few points (tens per cluster), where scikit-learn's
         default (the full data covariance) swamps tight clusters and merges distinct ones.
     time_covariance_prior : the same for the 1-D time DP-GMM inside each state cluster
-        (default 1.0: the spread of the cluster's times, so jitter is not split).
+        (1.0: the spread of the cluster's times, so jitter is not split); an upper bound
+        when ``time_jitter_fraction`` is set.
+    time_jitter_fraction : if set (default 0.05), a state cluster that the median demo
+        visits at least twice is sub-clustered on each transition's time as a fraction of
+        its demo's (compaction-shifted) duration (demos of different speed make the same
+        repetition at the same fraction), with a Wishart prior of a sub-cluster sd of this
+        fraction (``_TIME_DOF`` degrees of freedom): visits at well separated times split
+        into one sub-cluster per visit. A cluster visited once per demo keeps the rule on
+        seconds with ``time_covariance_prior`` (jitter is not split). ``None``: that rule
+        for every cluster.
     time_sd_factor : a cluster's time interval is mean +- ``time_sd_factor`` sd of its
         transition times, never starting before the demos' first time stamp:
         ``time_lo``/``time_hi`` on the compaction-shifted times
@@ -145,6 +155,7 @@ class TransitionStateClustering(BaseEstimator):
         dpgmm_max_iter: int = 200,
         cluster_covariance_prior: float = 0.3,
         time_covariance_prior: float = 1.0,
+        time_jitter_fraction: float | None = 0.05,
         time_sd_factor: float = 2.0,
         segment_chi2_quantile: float = 0.99,
         segment_time_margin: float = 0.5,
@@ -167,6 +178,7 @@ class TransitionStateClustering(BaseEstimator):
         self.dpgmm_max_iter = dpgmm_max_iter
         self.cluster_covariance_prior = cluster_covariance_prior
         self.time_covariance_prior = time_covariance_prior
+        self.time_jitter_fraction = time_jitter_fraction
         self.time_sd_factor = time_sd_factor
         self.segment_chi2_quantile = segment_chi2_quantile
         self.segment_time_margin = segment_time_margin
@@ -198,6 +210,10 @@ class TransitionStateClustering(BaseEstimator):
             raise ValueError("segment_chi2_quantile must be in (0, 1)")
         if not (self.cluster_covariance_prior > 0 and self.time_covariance_prior > 0):
             raise ValueError("cluster_covariance_prior and time_covariance_prior must be > 0")
+        if self.time_jitter_fraction is not None and not self.time_jitter_fraction > 0:
+            raise ValueError(
+                f"time_jitter_fraction must be > 0 or None, got {self.time_jitter_fraction!r}"
+            )
         if self.time_sd_factor < 0 or self.segment_time_margin < 0:
             raise ValueError("time_sd_factor and segment_time_margin must be >= 0")
 
@@ -373,6 +389,7 @@ class TransitionStateClustering(BaseEstimator):
         self.clusters_ = self._cluster_transitions(
             all_states, survivors, n_demos, seed_state, seed_time,
             time_floor=min(float(t[0]) for t in taus),
+            spans=self._shifted_spans(all_states, taus),
         )
         self.transition_states_ = all_states
         self.regime_labels_ = [np.r_[lab, np.repeat(lab[-1:], self.window)] for lab in labels]
@@ -385,12 +402,26 @@ class TransitionStateClustering(BaseEstimator):
         return self
 
     @staticmethod
+    def _shifted_spans(states: list[TState], taus: list[np.ndarray]) -> list[tuple[float, float]]:
+        """(start, duration) of every demo on the compaction-shifted clock: the recorded
+        duration minus the time its compacted loops removed."""
+        removed = [0.0] * len(taus)
+        for st in states:
+            removed[st.demo] = max(removed[st.demo], st.time - st.shifted_time)
+        return [
+            (float(t[0]), max(float(t[-1] - t[0]) - r, 1e-12))
+            for t, r in zip(taus, removed, strict=True)
+        ]
+
+    @staticmethod
     def _frame_period(taus: list[np.ndarray]) -> float:
         d = np.concatenate([np.diff(t) for t in taus if t.size > 1] or [np.ones(1)])
         d = d[d > 0]
         return float(np.median(d)) if d.size else 1.0
 
-    def _sub_dpgmm(self, n_components: int, seed: int, covariance_prior: float) -> DPGMM:
+    def _sub_dpgmm(
+        self, n_components: int, seed: int, covariance_prior: float, dof: float | None = None
+    ) -> DPGMM:
         # Few points: run the variational EM to a tight tolerance (cheap), so that redundant
         # components are emptied by the DP prior instead of splitting true clusters.
         return DPGMM(
@@ -400,6 +431,7 @@ class TransitionStateClustering(BaseEstimator):
             tol=1e-7,
             max_fit_samples=None,
             covariance_prior=covariance_prior,
+            degrees_of_freedom_prior=dof,
             dtype="float64",
             random_state=seed,
         )
@@ -412,6 +444,7 @@ class TransitionStateClustering(BaseEstimator):
         seed_state: int,
         seed_time: int,
         time_floor: float,
+        spans: list[tuple[float, float]],
     ) -> list[TransitionCluster]:
         # ``time_floor``: the earliest time of any demo; a window never starts before it.
         if not survivors:
@@ -436,14 +469,24 @@ class TransitionStateClustering(BaseEstimator):
         for c in np.unique(s_lab):
             members = np.flatnonzero(s_lab == c)
             t = tms[members]
+            # Time sub-clusters separate distinct visits of one state region (circle cutting
+            # passes a point twice, suturing repeats a throw), not the timing jitter of one
+            # transition. A region the demos visit once: the Wishart prior is the full spread
+            # of its times (no split). A region the (median) demo visits several times: time
+            # as a fraction of the demo's (shifted) duration, where a demo twice as slow makes
+            # the same repetition at the same fraction, and a prior sd of the expected jitter.
+            visits = np.unique(dms[members], return_counts=True)[1]
+            prior, dof = float(self.time_covariance_prior), None
+            if self.time_jitter_fraction is not None and np.median(visits) >= 2:
+                t = np.array([(tms[j] - spans[dms[j]][0]) / spans[dms[j]][1] for j in members])
+                if t.std() > 0:
+                    jit = (float(self.time_jitter_fraction) / float(t.std())) ** 2
+                    if jit < prior:
+                        dof = _TIME_DOF
+                        prior = dof * jit
             if members.size >= 2 and t.std() > 0 and int(self.n_time_clusters_max) > 1:
-                # Time sub-clusters separate distinct visits of one state region (circle
-                # cutting passes a point twice), not the timing jitter of one transition:
-                # the Wishart prior is the full spread of the cluster's times.
                 tm = self._sub_dpgmm(
-                    int(self.n_time_clusters_max),
-                    int(rs_time.randint(_SEED_MAX)),
-                    float(self.time_covariance_prior),
+                    int(self.n_time_clusters_max), int(rs_time.randint(_SEED_MAX)), prior, dof
                 )
                 t_lab = tm.fit_predict(((t - t.mean()) / t.std())[:, None])
             else:
