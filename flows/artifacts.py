@@ -14,13 +14,13 @@ procedure's kinematics clock, so the warehouse speaks in ns since the epoch:
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import importlib.util
 import json
 import os
 import pickle
-import tempfile
 import uuid
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from ingest.atomic import atomic_output, atomic_write_bytes
 from schemas.warehouse import MODELS, SEGMENTS, TRANSITION_CLUSTERS, TRANSITIONS
 from tsc.types import KEPT
 
@@ -264,14 +265,9 @@ def data_root_id(data_root: str | os.PathLike[str]) -> str:
         return path.read_text().strip()
     except FileNotFoundError:
         value = uuid.uuid4().hex
-        tmp = path.with_suffix(f".{value}.tmp")
-        tmp.write_text(value)
-        try:
-            os.link(tmp, path)  # atomic create-if-absent: a concurrent creator wins once
-        except FileExistsError:
-            pass
-        finally:
-            tmp.unlink(missing_ok=True)
+        # atomic create-if-absent: of concurrent creators exactly one wins
+        with contextlib.suppress(FileExistsError):
+            atomic_write_bytes(path, value.encode(), exclusive=True)
         return path.read_text().strip()
 
 
@@ -287,17 +283,8 @@ def save_model_atomic(path: str | os.PathLike[str], artifact: dict[str, Any]) ->
     """Pickle ``artifact`` to ``path`` atomically: a temp file in the same folder, fsync, then
     ``os.replace``, so a reader (or a run killed half-way) never sees a partial file."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            pickle.dump(artifact, fh, protocol=pickle.HIGHEST_PROTOCOL)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_output(path) as fh:
+        pickle.dump(artifact, fh, protocol=pickle.HIGHEST_PROTOCOL)
     return path
 
 

@@ -22,12 +22,12 @@ from __future__ import annotations
 import hashlib
 import os
 import re
-import uuid
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ingest.atomic import atomic_output
 from schemas.lake import (
     FEATURES_DIR,
     FEATURES_FILE,
@@ -41,7 +41,6 @@ from schemas.lake import (
 _SAFE = re.compile(r"[A-Za-z0-9._-]+")
 _UNSAFE_CHAR = re.compile(r"[^A-Za-z0-9._-]")
 _MAX_COMPONENT = 120
-TMP_SUFFIX = ".tmp"
 
 # Parquet key-value metadata keys holding the unsanitised partition values and provenance.
 META_TASK = b"tsc.task"
@@ -108,19 +107,6 @@ def features_path(data_root: str | os.PathLike, task: str, procedure_id: str) ->
     return _partition_path(data_root, FEATURES_DIR, task, procedure_id, FEATURES_FILE)
 
 
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:  # some platforms cannot open directories; the rename is still atomic
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def atomic_write_table(
     table: pa.Table, path: str | os.PathLike, *, compression: str = "zstd",
     exclusive: bool = False,
@@ -131,32 +117,9 @@ def atomic_write_table(
     ``FileExistsError`` when ``path`` already exists, so of two concurrent writers of the same
     new file exactly one wins (falls back to ``os.replace`` where hard links are unsupported).
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.parent / f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}{TMP_SUFFIX}"
-    try:
-        with open(tmp, "wb") as fh:
-            pq.write_table(table, fh, compression=compression)
-            fh.flush()
-            os.fsync(fh.fileno())
-        if exclusive:
-            try:
-                os.link(tmp, path)
-            except FileExistsError:
-                raise
-            except OSError:  # no hard links here (some network/FUSE file systems)
-                if path.exists():
-                    raise FileExistsError(f"{path} already exists") from None
-                os.replace(tmp, path)
-            finally:
-                tmp.unlink(missing_ok=True)
-        else:
-            os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-    return path
+    with atomic_output(path, exclusive=exclusive) as fh:
+        pq.write_table(table, fh, compression=compression)
+    return Path(path)
 
 
 def _with_meta(table: pa.Table, task: str, procedure_id: str, sha256: str | None) -> pa.Table:

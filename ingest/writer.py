@@ -24,6 +24,7 @@ import numpy as np
 from mcap.writer import CompressionType, IndexType, Writer
 
 from ingest import cdr
+from ingest.atomic import atomic_output
 from ingest.types import TopicArrays
 from schemas.topics import (
     ARMS,
@@ -191,50 +192,41 @@ def write_recording(
     index = np.concatenate([np.arange(len(e[3])) for e in encoded]) if encoded else which
     order = np.argsort(all_t, kind="stable")
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as fh:
-            if with_summary:
-                writer = Writer(fh, chunk_size=chunk_size, compression=_COMPRESSION[compression])
-            else:
-                writer = Writer(
-                    fh, chunk_size=chunk_size, compression=_COMPRESSION[compression],
-                    index_types=IndexType.NONE, repeat_channels=False, repeat_schemas=False,
-                    use_statistics=False, use_summary_offsets=False,
-                )
-            writer.start(profile=PROFILE, library=LIBRARY)
-            # Metadata first: a recorder that crashes mid-run still leaves the task behind.
-            writer.add_metadata(PROCEDURE_METADATA_NAME, dict(metadata))
-            schema_ids: dict[tuple[str, bool], int] = {}
-            channel_ids: list[int] = []
-            for topic, spec, as_json, _t, _p in encoded:
-                key = (spec.ros_type, as_json)
-                if key not in schema_ids:
-                    if as_json:
-                        data = json.dumps(JSON_SCHEMAS[spec.ros_type]).encode()
-                        enc = JSONSCHEMA_ENCODING
-                    else:
-                        data = ROS2MSG_DEFINITIONS[spec.ros_type].encode()
-                        enc = ROS2MSG_SCHEMA_ENCODING
-                    schema_ids[key] = writer.register_schema(spec.ros_type, enc, data)
-                channel_ids.append(writer.register_channel(
-                    topic, JSON_ENCODING if as_json else CDR_ENCODING, schema_ids[key],
-                ))
-            sources = [
-                e[4].payloads() if isinstance(e[4], cdr.EncodedBatch) else e[4] for e in encoded
-            ]
-            add = writer.add_message
-            for w, i, t in zip(which[order].tolist(), index[order].tolist(),
-                               all_t[order].tolist(), strict=True):
-                add(channel_ids[w], t, sources[w][i], t, i)
-            writer.finish()
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_output(path) as fh:
+        if with_summary:
+            writer = Writer(fh, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+        else:
+            writer = Writer(
+                fh, chunk_size=chunk_size, compression=_COMPRESSION[compression],
+                index_types=IndexType.NONE, repeat_channels=False, repeat_schemas=False,
+                use_statistics=False, use_summary_offsets=False,
+            )
+        writer.start(profile=PROFILE, library=LIBRARY)
+        # Metadata first: a recorder that crashes mid-run still leaves the task behind.
+        writer.add_metadata(PROCEDURE_METADATA_NAME, dict(metadata))
+        schema_ids: dict[tuple[str, bool], int] = {}
+        channel_ids: list[int] = []
+        for topic, spec, as_json, _t, _p in encoded:
+            key = (spec.ros_type, as_json)
+            if key not in schema_ids:
+                if as_json:
+                    data = json.dumps(JSON_SCHEMAS[spec.ros_type]).encode()
+                    enc = JSONSCHEMA_ENCODING
+                else:
+                    data = ROS2MSG_DEFINITIONS[spec.ros_type].encode()
+                    enc = ROS2MSG_SCHEMA_ENCODING
+                schema_ids[key] = writer.register_schema(spec.ros_type, enc, data)
+            channel_ids.append(writer.register_channel(
+                topic, JSON_ENCODING if as_json else CDR_ENCODING, schema_ids[key],
+            ))
+        sources = [
+            e[4].payloads() if isinstance(e[4], cdr.EncodedBatch) else e[4] for e in encoded
+        ]
+        add = writer.add_message
+        for w, i, t in zip(which[order].tolist(), index[order].tolist(),
+                           all_t[order].tolist(), strict=True):
+            add(channel_ids[w], t, sources[w][i], t, i)
+        writer.finish()
     return path
 
 

@@ -27,6 +27,7 @@ from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from ingest.atomic import atomic_output
 from reports.colors import cluster_rgba
 from schemas import foxglove as fg
 from schemas.lake import FRAME
@@ -253,18 +254,10 @@ def write_export(
         added.append((t, len(added), fg.TSC_TRANSITIONS_TOPIC, msg))
     heapq.heapify(added)
 
-    tmp = dst.with_name(f".{dst.name}.tmp-{os.getpid()}")
     summary = ExportSummary(path=dst)
     note: list[str] = []
-    try:
-        with open(tmp, "wb") as out:
-            _copy_with_added(src, out, added, summary, note)
-            out.flush()
-            os.fsync(out.fileno())
-        os.replace(tmp, dst)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_output(dst) as out:
+        _copy_with_added(src, out, added, summary, note)
     summary.source_note = "; ".join(note)
     return summary
 

@@ -30,6 +30,7 @@ import numpy as np
 import warehouse
 from flows.artifacts import load_model, model_path
 from ingest import lake
+from ingest.atomic import atomic_write_bytes
 from ingest.features import FEATURE_ARMS, TaskStandardizer
 from reports import evaluate as ev_mod
 from reports import plots
@@ -377,7 +378,5 @@ def build_report(
             timeline_rows(data), out / TIMELINE_PNG, f"{task}: segments per procedure"),
     }
     page = out / HTML_FILE
-    tmp = out / f".{HTML_FILE}.tmp-{os.getpid()}"
-    tmp.write_text(render_html(data, images), encoding="utf-8")
-    os.replace(tmp, page)
+    atomic_write_bytes(page, render_html(data, images).encode("utf-8"))
     return page

@@ -1,0 +1,74 @@
+"""Atomic file output: the one way the product writes a file another process may read.
+
+A temporary file in the target's directory is written, flushed and fsynced, then renamed over
+the target (and the directory fsynced): a crash leaves the old file, the new file, or a stray
+``.tmp`` file no reader looks at — never half a file under the real name.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import BinaryIO
+
+TMP_SUFFIX = ".tmp"
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # some platforms cannot open directories; the rename is still atomic
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike[str], *, exclusive: bool = False) -> Iterator[BinaryIO]:
+    """Yield a binary file whose bytes appear at ``path`` only when the block succeeds.
+
+    ``exclusive=True`` publishes with ``os.link`` instead of ``os.replace``: it raises
+    ``FileExistsError`` when ``path`` already exists, so of two concurrent writers of the same
+    new file exactly one wins (falls back to ``os.replace`` where hard links are unsupported).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.parent / f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}{TMP_SUFFIX}"
+    try:
+        with open(tmp, "wb") as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        if exclusive:
+            try:
+                os.link(tmp, path)
+            except FileExistsError:
+                raise
+            except OSError:  # no hard links here (some network/FUSE file systems)
+                if path.exists():
+                    raise FileExistsError(f"{path} already exists") from None
+                os.replace(tmp, path)
+            finally:
+                tmp.unlink(missing_ok=True)
+        else:
+            os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
+def atomic_write_bytes(
+    path: str | os.PathLike[str], data: bytes, *, exclusive: bool = False
+) -> Path:
+    """Write ``data`` to ``path`` atomically (``exclusive`` as in :func:`atomic_output`)."""
+    with atomic_output(path, exclusive=exclusive) as fh:
+        fh.write(data)
+    return Path(path)
