@@ -23,7 +23,13 @@ from flows.features_flow import features_flow
 from flows.ingest_flow import PIPELINE_RATE_HZ, ingest_flow
 from flows.runners import DEFAULT_RUNNER, default_workers, make_task_runner
 from flows.summary import RunSummary, progress
-from flows.training_flow import DEFAULT_DELTA, DEFAULT_RHO, model_params, training_flow
+from flows.training_flow import (
+    DEFAULT_DELTA,
+    DEFAULT_RHO,
+    REFIT_PARAM_KEYS,
+    model_params,
+    training_flow,
+)
 from ingest.features import DEFAULT_MODEL_RATE_HZ
 
 
@@ -72,22 +78,28 @@ def nightly_flow(
         summary.rejected, summary.failed = rep.rejected, rep.failed
         if ingest_only:
             return summary.finish()
-        with warehouse.writer(data_root) as con:
-            tasks = warehouse.tasks_with_new_procedures(con)
-            procedures = {t: warehouse.procedures_for_task(con, t) for t in tasks}
-        if not tasks:
-            progress("train: no task received new procedures; nothing to retrain")
-            return summary.finish()
-        progress(f"train: tasks to retrain: {', '.join(tasks)}")
         model_rate = float(model_rate_hz or DEFAULT_MODEL_RATE_HZ)
-        feats = features_flow.with_options(task_runner=new_runner())(
-            data_root, {t: [p["procedure_id"] for p in procs] for t, procs in procedures.items()},
-            model_rate)
-        summary.failed_tasks.update(feats.failed)
         # The lake and model rates shape the features: part of the model's identity and cache
         # key; `segment` takes the same rows of a new procedure with params["model_rate_hz"].
         params = model_params(rho=rho, delta=delta, rate_hz=float(rate_hz or PIPELINE_RATE_HZ),
                               model_rate_hz=model_rate)
+        with warehouse.writer(data_root) as con:
+            new = warehouse.tasks_with_new_procedures(con)
+            # A task whose current model was fitted with other TSC parameters is refitted
+            # too (the lake rate is not compared: it is fixed when a recording is ingested).
+            changed = warehouse.tasks_with_other_params(con, params, REFIT_PARAM_KEYS)
+            tasks = sorted(set(new) | set(changed))
+            procedures = {t: warehouse.procedures_for_task(con, t) for t in tasks}
+        if not tasks:
+            progress("train: no task received new procedures; nothing to retrain")
+            return summary.finish()
+        progress(f"train: tasks to retrain: {', '.join(tasks)}"
+                 + (f" (parameters changed: {', '.join(sorted(set(changed) - set(new)))})"
+                    if set(changed) - set(new) else ""))
+        feats = features_flow.with_options(task_runner=new_runner())(
+            data_root, {t: [p["procedure_id"] for p in procs] for t, procs in procedures.items()},
+            model_rate)
+        summary.failed_tasks.update(feats.failed)
         for i, t in enumerate(sorted(feats.built), 1):
             progress(f"train: task {i}/{len(feats.built)}: {t}")
             try:

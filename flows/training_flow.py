@@ -57,6 +57,11 @@ DEFAULT_RANDOM_STATE = 0
 TEST_SLEEP_ENV = "TSC_TEST_SLEEP_IN_TRAINING"
 
 
+#: Parameters whose change makes a run refit a task even without new procedures (the lake
+#: rate is fixed at ingest, so it is recorded but not compared).
+REFIT_PARAM_KEYS: tuple[str, ...] = ("rho", "delta", "random_state", "model_rate_hz")
+
+
 def model_params(rho: float = DEFAULT_RHO, delta: float = DEFAULT_DELTA,
                  random_state: int = DEFAULT_RANDOM_STATE, **extra: Any) -> dict[str, Any]:
     """The TSC parameters recorded with a model (and keying its cache)."""
@@ -155,11 +160,12 @@ def training_flow(
         published = not (current and current["model_id"] == fitted.model_id)
         if published:
             if model_row(con, fitted.model_id) is not None:
-                raise RuntimeError(
-                    f"model {fitted.model_id} of {task_name} is already stored but is not "
-                    "the current one; not publishing it again")
-            warehouse.publish_model(con, rows.model, rows.clusters, rows.transitions,
-                                    rows.segments, fitted.procedure_ids)
+                # The same procedures and parameters as an older model (content-keyed id):
+                # its rows are stored already; make it current again.
+                warehouse.make_model_current(con, fitted.model_id)
+            else:
+                warehouse.publish_model(con, rows.model, rows.clusters, rows.transitions,
+                                        rows.segments, fitted.procedure_ids)
     n_clusters = int(rows.model["n_transition_clusters"])
     progress(f"train: {task_name}: {n_clusters} clusters, model {fitted.model_id}"
              + ("" if published else " (already current)"))

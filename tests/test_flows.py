@@ -307,6 +307,28 @@ def test_new_procedure_retrains_only_its_task(prefect_harness, sim_recordings,
 
 
 @pytest.mark.slow
+def test_changed_parameters_refit_and_old_parameters_bring_the_old_model_back(
+        prefect_harness, sim_recordings, tmp_path):
+    data = tmp_path / "data"
+    assert run_flows([sim_recordings], data).ok
+    first = dict(sql_rows(data, "SELECT task, model_id FROM models WHERE is_current"))
+    # no new recording, other rho: every task is refitted and the new models are current
+    s = run_flows([sim_recordings], data, rho=0.6)
+    assert s.ok and not s.ingested and sorted(s.tasks_retrained) == sorted(first)
+    second = dict(sql_rows(data, "SELECT task, model_id FROM models WHERE is_current"))
+    assert all(second[t] != first[t] for t in first)
+    assert sql_rows(data, "SELECT DISTINCT params->>'rho' FROM models WHERE is_current") == [
+        ("0.6",)]
+    # back to the default: the first models are current again, nothing is stored twice
+    assert run_flows([sim_recordings], data).ok
+    assert dict(sql_rows(data, "SELECT task, model_id FROM models WHERE is_current")) == first
+    assert sql_rows(data, "SELECT count(*) FROM models") == [(2 * len(first),)]
+    # and the same parameters once more: nothing to retrain
+    assert run_flows([sim_recordings], data).tasks_retrained == []
+    _check_segments_cover_procedures(data)
+
+
+@pytest.mark.slow
 def test_ingest_only_stops_before_training(prefect_harness, sim_recordings, tmp_path):
     from ingest import lake
 

@@ -519,3 +519,25 @@ def test_segment_validator_property(times, data):
         del broken[i]
     with pytest.raises(ValueError, match="procedure 'p'"):
         store._check_procedure_segmentation(proc, broken, trans, {0, 1, 2})
+
+
+def test_make_model_current_and_tasks_with_other_params(tmp_path):
+    from warehouse.testing import populate
+
+    with wh.writer(tmp_path) as con:
+        populate(con)
+        cur = {t: wh.current_model(con, t)["model_id"] for t in ("suturing", "knot_tying")}
+        assert cur["suturing"] == "sut_m2"
+        params = wh.current_model(con, "suturing")["params"]
+        # the same parameters: nothing differs; another rho: the task is listed
+        same = {k: params.get(k) for k in ("rho", "delta")}
+        assert "suturing" not in wh.tasks_with_other_params(con, same, ["rho", "delta"])
+        other = dict(same, rho=(same.get("rho") or 0.0) + 0.1)
+        assert "suturing" in wh.tasks_with_other_params(con, other, ["rho", "delta"])
+        wh.make_model_current(con, "sut_m1")
+        assert wh.current_model(con, "suturing")["model_id"] == "sut_m1"
+        assert con.execute("SELECT count(*) FROM models WHERE task = 'suturing' AND is_current"
+                           ).fetchall() == [(1,)]
+        assert wh.current_model(con, "knot_tying")["model_id"] == cur["knot_tying"]
+        with pytest.raises(ValueError, match="'nope' is not in the warehouse"):
+            wh.make_model_current(con, "nope")

@@ -23,6 +23,7 @@ from warehouse.store import (
     add_procedure_segmentation,
     current_model,
     known_sources,
+    make_model_current,
     model_procedure_ids,
     procedures_for_task,
     publish_model,
@@ -30,6 +31,7 @@ from warehouse.store import (
     record_procedure,
     record_rejection,
     tasks_with_new_procedures,
+    tasks_with_other_params,
 )
 from warehouse.views import refresh_lake_views
 
@@ -54,6 +56,7 @@ __all__ = [
     "add_procedure_segmentation",
     "connect",
     "current_model",
+    "make_model_current",
     "ensure_schema",
     "known_sources",
     "model_procedure_ids",
@@ -67,6 +70,7 @@ __all__ = [
     "run_lock",
     "schema_version",
     "tasks_with_new_procedures",
+    "tasks_with_other_params",
     "warehouse_path",
     "writer",
 ]

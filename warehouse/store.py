@@ -281,6 +281,19 @@ def tasks_with_new_procedures(con: duckdb.DuckDBPyConnection) -> list[str]:
     return [r[0] for r in rows]
 
 
+def tasks_with_other_params(
+    con: duckdb.DuckDBPyConnection, params: dict[str, Any], keys: Sequence[str]
+) -> list[str]:
+    """Tasks whose current model's ``params`` differ from ``params`` on any of ``keys``."""
+    rows = con.execute("SELECT task, params FROM models WHERE is_current ORDER BY task").fetchall()
+    out = []
+    for task, raw in rows:
+        stored = json.loads(raw) if isinstance(raw, str) else dict(raw or {})
+        if any(stored.get(k) != params.get(k) for k in keys):
+            out.append(task)
+    return out
+
+
 def current_model(con: duckdb.DuckDBPyConnection, task: str) -> dict[str, Any] | None:
     """The current model row of ``task`` (``params`` parsed from JSON), or None."""
     rows = _fetch_dicts(con, "SELECT * FROM models WHERE task = ? AND is_current", [task])
@@ -570,6 +583,21 @@ def publish_model(
         _insert(con, W.MODEL_PROCEDURES, mp_tbl)
         _check_one_current(con, task)
     return str(model_id)
+
+
+def make_model_current(con: duckdb.DuckDBPyConnection, model_id: str) -> None:
+    """Make an already stored model its task's current one again (one transaction).
+
+    Used when a run asks for the parameters of an older model of the same procedures: its rows
+    are already in the warehouse, so nothing is re-inserted."""
+    rows = con.execute("SELECT task FROM models WHERE model_id = ?", [model_id]).fetchall()
+    if not rows:
+        raise ValueError(f"model {model_id!r} is not in the warehouse")
+    task = rows[0][0]
+    with transaction(con):
+        con.execute("UPDATE models SET is_current = false WHERE task = ? AND is_current", [task])
+        con.execute("UPDATE models SET is_current = true WHERE model_id = ?", [model_id])
+        _check_one_current(con, task)
 
 
 def add_procedure_segmentation(
