@@ -9,6 +9,7 @@ import hashlib
 import struct
 import tracemalloc
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,13 +24,25 @@ from mcap.writer import IndexType, Writer
 
 from ingest import cdr
 from ingest.reader import read_recording, scan_recording
-from ingest.types import RecordingRejected
+from ingest.types import RecordingData, RecordingRejected
 from ingest.writer import example_streams, write_recording
 from schemas.topics import GRASP, JAW, MEASURED_CP, ROS2MSG_DEFINITIONS
 from schemas.warehouse import REJECTION_REASONS
 
 META = {"procedure_id": "p1", "task": "suturing"}
 CP1 = MEASURED_CP.topic("PSM1")
+
+
+def _read_bounded(path: Path) -> RecordingData:
+    """read_recording, asserting that its peak Python memory stays under 64 MiB."""
+    tracemalloc.start()
+    try:
+        rec = read_recording(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 64 * 2**20, f"peak {peak / 2**20:.0f} MiB reading {path.name}"
+    return rec
 
 
 @pytest.fixture(scope="module")
@@ -246,13 +259,7 @@ def _gigantic(tmp_path, data: bytes, off: int):
     data[off + 1:off + 9] = struct.pack("<Q", 2**62)
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
-    tracemalloc.start()
-    try:
-        rec = read_recording(bad)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
-    assert peak < 64 * 2**20
+    rec = _read_bounded(bad)
     return rec
 
 
@@ -308,13 +315,7 @@ def test_compression_bomb_is_never_inflated(tmp_path, chunked):
     rec_bytes = _chunk_record(b"", 4096, "zstd", bomb)
     bad = tmp_path / "bomb.mcap"
     bad.write_bytes(data[:first] + rec_bytes + data[first:])
-    tracemalloc.start()
-    try:
-        rec = read_recording(bad)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
-    assert peak < 64 * 2**20
+    rec = _read_bounded(bad)
     assert rec.status == "salvaged"
     assert "decompressed to 4097 bytes, header says 4096" in rec.salvage_note
     assert rec.n_messages == full.n_messages

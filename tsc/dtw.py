@@ -31,15 +31,16 @@ def _downsample(s: np.ndarray, max_len: int) -> np.ndarray:
     return s[idx]
 
 
+def _as_series(x: np.ndarray) -> np.ndarray:
+    """A contiguous float64 ``(n, d)`` array (a 1-D series becomes one column)."""
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    return x[:, None] if x.ndim == 1 else x
+
+
 def dtw_path(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Optimal DTW warping path between ``a (n, d)`` and ``b (m, d)`` as an ``(L, 2)`` array."""
     _require_c()
-    a = np.ascontiguousarray(a, dtype=np.float64)
-    b = np.ascontiguousarray(b, dtype=np.float64)
-    if a.ndim == 1:
-        a = a[:, None]
-    if b.ndim == 1:
-        b = b[:, None]
+    a, b = _as_series(a), _as_series(b)
     if a.shape[1] != b.shape[1]:
         raise ValueError(f"segments have different dimensions: {a.shape[1]} vs {b.shape[1]}")
     if a.shape[0] == 0 or b.shape[0] == 0:
@@ -59,14 +60,8 @@ def aligned_l2(a: np.ndarray, b: np.ndarray, max_len: int = 400) -> float:
     counts once and T = len(a). Segments longer than ``max_len`` frames are uniformly
     resampled first (DTW memory and time grow with n * m).
     """
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    if a.ndim == 1:
-        a = a[:, None]
-    if b.ndim == 1:
-        b = b[:, None]
-    a = _downsample(a, max_len)
-    b = _downsample(b, max_len)
+    a = _downsample(_as_series(a), max_len)
+    b = _downsample(_as_series(b), max_len)
     path = dtw_path(a, b)
     sq = np.square(a[path[:, 0]] - b[path[:, 1]]).sum(axis=1)
     n = a.shape[0]
