@@ -11,9 +11,11 @@ the numbers) and ``benchmarks/results/paper_synthetic.png`` (4 panels like Fig. 
 TSC runs with the paper's settings: ``rho = 0.8`` and "delta = 0, merge all repeated
 transitions". Our estimator compacts a repetition when its DTW distance ``d <= delta``
 (the paper's rule in section 4.4), so "merge all" is ``delta = inf`` here. "TSC (no pruning)"
-is ``rho = 1e-6``. ``k = 1`` is one segment for every method (the same F1 for all), so it is
-run once. Frame labels for TSC: each segment is labelled by the transition cluster that starts
-it (the first segment by -1), so segments are comparable across demos.
+is ``rho = 1e-6``; "TSC (no regime merge)" is the paper's algorithm without our merging of
+regime components that share one linear dynamics (``regime_merge_tol = None``). ``k = 1``
+is one segment for every method (the same F1 for all), so it is run once. Frame labels for
+TSC: each segment is labelled by the transition cluster that starts it (the first segment by
+-1), so segments are comparable across demos.
 """
 
 from __future__ import annotations
@@ -64,9 +66,11 @@ def tsc_labels(model: TransitionStateClustering, demos: list[np.ndarray]) -> lis
     return out
 
 
-def _tsc(rho: float) -> Callable[[list[np.ndarray], int], list[np.ndarray]]:
+def _tsc(rho: float, merge: bool = True) -> Callable[[list[np.ndarray], int], list[np.ndarray]]:
+    extra = {} if merge else {"regime_merge_tol": None}
     def run(demos: list[np.ndarray], seed: int) -> list[np.ndarray]:
-        m = TransitionStateClustering(rho=rho, delta=np.inf, random_state=seed).fit(demos)
+        m = TransitionStateClustering(rho=rho, delta=np.inf, random_state=seed,
+                                      **extra).fit(demos)
         return tsc_labels(m, demos)
     return run
 
@@ -84,6 +88,7 @@ def _one_segment(demos: list[np.ndarray], seed: int) -> list[np.ndarray]:
 METHODS: dict[str, Callable[[list[np.ndarray], int], list[np.ndarray]]] = {
     "TSC": _tsc(0.8),
     "TSC (no pruning)": _tsc(1e-6),
+    "TSC (no regime merge)": _tsc(0.8, merge=False),
     "K-Means k=2": _baseline(KMeansSegmenter, 2),
     "K-Means k=3": _baseline(KMeansSegmenter, 3),
     "GMM+T k=2": _baseline(GMMTimeSegmenter, 2),
@@ -94,6 +99,7 @@ METHODS: dict[str, Callable[[list[np.ndarray], int], list[np.ndarray]]] = {
 }
 STYLE = {  # colour, line style for the plot
     "TSC": ("black", "-"), "TSC (no pruning)": ("black", ":"),
+    "TSC (no regime merge)": ("gray", ":"),
     "K-Means k=2": ("tab:green", "-"), "K-Means k=3": ("tab:green", "--"),
     "GMM+T k=2": ("tab:blue", "-"), "GMM+T k=3": ("tab:blue", "--"),
     "GMM+HMM k=2": ("tab:red", "-"), "GMM+HMM k=3": ("tab:red", "--"),
@@ -217,6 +223,14 @@ NOTES = [
     "regime in every demo, and TSC trailed GMM+T k=2 by about 0.1 at low noise; the states "
     "of a stable linear regime pile up near its fixed point, which the Gaussian regime model "
     "of section 4.2 fits better.",
+    "- TSC merges consecutive regime components whose conditional models x(t+1) | x(t) "
+    "predict each other's frames at their boundaries (`regime_merge_tol`, "
+    "`tsc.regimes.merge_same_dynamics`; beyond the paper). Without it (the \"no regime "
+    "merge\" row) the DP-GMM often covers the stable node of regime 1 with a \"moving\" and a "
+    "\"settling\" component present in every demo; rho cannot prune that inner boundary, and "
+    "TSC's F1 is bimodal over seeds (~0.98 when state clustering lumps it with the true "
+    "switch, ~0.89 when it gets its own cluster). The split happens at low noise only; at "
+    "noise >= 0.1 the DP-GMM keeps one component per regime and merging changes nothing.",
     "- Spurious stretches here are local excursions (10-25 % of a regime, a random "
     "rotation-scaling matrix from where the stretch starts) and loops jump back to the "
     "regime's start. Both stay near the regime in space, which is why the K-Means and GMM "

@@ -39,7 +39,7 @@ from sklearn.utils import check_random_state
 
 from tsc.compaction import compact_loops
 from tsc.dpgmm import DPGMM
-from tsc.regimes import absorb_pruned, smooth_labels, window_vectors
+from tsc.regimes import absorb_pruned, merge_same_dynamics, smooth_labels, window_vectors
 from tsc.types import COMPACTED, KEPT, PRUNED, Segment, Segmentation, TransitionCluster
 from tsc.types import TransitionState as TState
 
@@ -103,6 +103,13 @@ class TransitionStateClustering(BaseEstimator):
     n_regimes_max, n_clusters_max, n_time_clusters_max : DP truncation levels of the regime,
         state-cluster and time-cluster DP-GMMs.
     min_segment_frames : regime runs shorter than this are blips absorbed by their neighbour.
+    regime_merge_tol : regime components that follow each other and share one linear
+        dynamics are one regime (the paper's model, section 3), even when the DP-GMM, which
+        also fits where the states lie, split them into a "moving" and a "settling" component:
+        they are merged when, next to their boundaries, swapping their conditional models
+        x(t+1) | x(t) loses at most this many nats per frame (``min_segment_frames`` frames
+        each side; ``tsc.regimes.merge_same_dynamics``; beyond the paper). ``None``: no
+        merging.
     regime_pca_dims : if set, PCA of the standardised n(t) to this many dims before the regime
         DP-GMM (faster at high dimension).
     weight_concentration_prior : DP concentration of every DP-GMM (None: 1 / truncation).
@@ -148,6 +155,7 @@ class TransitionStateClustering(BaseEstimator):
         n_clusters_max: int = 20,
         n_time_clusters_max: int = 5,
         min_segment_frames: int = 6,
+        regime_merge_tol: float | None = 0.5,
         regime_pca_dims: int | None = None,
         weight_concentration_prior: float | None = None,
         max_fit_samples: int | None = 8000,
@@ -171,6 +179,7 @@ class TransitionStateClustering(BaseEstimator):
         self.n_clusters_max = n_clusters_max
         self.n_time_clusters_max = n_time_clusters_max
         self.min_segment_frames = min_segment_frames
+        self.regime_merge_tol = regime_merge_tol
         self.regime_pca_dims = regime_pca_dims
         self.weight_concentration_prior = weight_concentration_prior
         self.max_fit_samples = max_fit_samples
@@ -204,6 +213,10 @@ class TransitionStateClustering(BaseEstimator):
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
         if int(self.min_segment_frames) < 1:
             raise ValueError(f"min_segment_frames must be >= 1, got {self.min_segment_frames!r}")
+        if self.regime_merge_tol is not None and not float(self.regime_merge_tol) >= 0:
+            raise ValueError(
+                f"regime_merge_tol must be >= 0 or None, got {self.regime_merge_tol!r}"
+            )
         if self.regime_pca_dims is not None and int(self.regime_pca_dims) < 1:
             raise ValueError(f"regime_pca_dims must be >= 1 or None, got {self.regime_pca_dims!r}")
         if not (0.0 < self.segment_chi2_quantile < 1.0):
@@ -251,6 +264,16 @@ class TransitionStateClustering(BaseEstimator):
         if self.pca_ is not None:
             z = self.pca_.transform(z)
         return z
+
+    def _regime_gaussians_in_n_space(self) -> tuple[np.ndarray, np.ndarray]:
+        """The regime components as Gaussians over the standardised n(t) (through the PCA
+        back-projection, plus its residual variance, when ``regime_pca_dims`` is set)."""
+        means, covs = self.regime_model_.means_, self.regime_model_.covariances_
+        if self.pca_ is None:
+            return means, covs
+        comp = self.pca_.components_
+        extra = max(float(self.pca_.noise_variance_), 1e-6) * np.eye(comp.shape[1])
+        return means @ comp + self.pca_.mean_, comp.T @ covs @ comp + extra
 
     def _raw_regimes(self, xs: list[np.ndarray]) -> list[np.ndarray]:
         """Regime-model component of every frame, smoothed, per demo (length T_i - w)."""
@@ -336,7 +359,7 @@ class TransitionStateClustering(BaseEstimator):
         self.scaler_mean_ = n_all.mean(axis=0)
         sd = n_all.std(axis=0)
         self.scaler_scale_ = np.where(sd > 1e-12 * max(1.0, float(np.abs(n_all).max())), sd, 1.0)
-        z = (n_all - self.scaler_mean_) / self.scaler_scale_
+        z = z_n = (n_all - self.scaler_mean_) / self.scaler_scale_
         self.pca_ = None
         if self.regime_pca_dims is not None and int(self.regime_pca_dims) < z.shape[1]:
             self.pca_ = PCA(n_components=int(self.regime_pca_dims), random_state=seed_pca).fit(z)
@@ -355,13 +378,29 @@ class TransitionStateClustering(BaseEstimator):
             t = x.shape[0] - self.window
             comps.append(smooth_labels(comp[s : s + t], int(self.min_segment_frames)))
             s += t
-        # Regime ids: components present after smoothing, numbered by first appearance.
+        # Components with one linear dynamics are one regime (see regime_merge_tol).
         k = self.regime_model_.means_.shape[0]
+        merged = np.arange(k)
+        if self.regime_merge_tol is not None:
+            means, covs = self._regime_gaussians_in_n_space()
+            rows, s = [], 0
+            for x in xs:
+                t = x.shape[0] - self.window
+                rows.append(z_n[s : s + t])
+                s += t
+            rep = merge_same_dynamics(
+                rows, comps, means, covs, self.n_features_in_,
+                float(self.regime_merge_tol), int(self.min_segment_frames),
+            )
+            merged[list(rep)] = list(rep.values())
+            comps = [merged[c] for c in comps]
+        # Regime ids: components present after smoothing, numbered by first appearance.
         order = list(dict.fromkeys(int(c) for lab in comps for c in lab.tolist()))
-        self.regime_map_ = np.full(k, -1, dtype=np.int64)
-        self.regime_map_[order] = np.arange(len(order))
-        unused = np.flatnonzero(self.regime_map_ < 0)
-        self.regime_map_[unused] = len(order) + np.arange(unused.size)  # never seen: pruned
+        regime_of = np.full(k, -1, dtype=np.int64)
+        regime_of[order] = np.arange(len(order))
+        unused = np.flatnonzero((regime_of < 0) & (merged == np.arange(k)))
+        regime_of[unused] = len(order) + np.arange(unused.size)  # never seen: pruned
+        self.regime_map_ = regime_of[merged]
         labels = self._to_regime_ids(comps)
         self.n_regimes_ = len(order)
 

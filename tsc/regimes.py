@@ -80,3 +80,79 @@ def absorb_pruned(labels: np.ndarray, pruned: np.ndarray) -> np.ndarray:
     idx[idx < 0] = first
     return labels[idx]
 
+
+
+
+def _conditional_log_likelihood(
+    mean: np.ndarray, cov: np.ndarray, rows: np.ndarray, n_next: int
+) -> np.ndarray:
+    """log p(first ``n_next`` columns | the rest) of each row under one Gaussian in n(t)."""
+    s11, s12, s22 = cov[:n_next, :n_next], cov[:n_next, n_next:], cov[n_next:, n_next:]
+    gain = np.linalg.solve(s22, s12.T).T
+    cond = s11 - gain @ s12.T
+    cond = 0.5 * (cond + cond.T) + 1e-9 * np.trace(s11) / n_next * np.eye(n_next)
+    chol = np.linalg.cholesky(cond)
+    resid = rows[:, :n_next] - (mean[:n_next] + (rows[:, n_next:] - mean[n_next:]) @ gain.T)
+    u = np.linalg.solve(chol, resid.T)
+    return -0.5 * (u**2).sum(axis=0) - np.log(np.diag(chol)).sum()
+
+
+def merge_same_dynamics(
+    rows: list[np.ndarray],
+    labels: list[np.ndarray],
+    means: np.ndarray,
+    covariances: np.ndarray,
+    n_next: int,
+    tol: float,
+    context: int,
+) -> dict[int, int]:
+    """Which regime components are one linear dynamical regime: ``{label: representative}``.
+
+    The paper models a regime as one linear system x(t+1) = A x(t) + W (section 3). A Gaussian
+    component over n(t) = [x(t+1); x(t)] is such a system (its conditional of x(t+1) given
+    x(t)) *and* a model of where the states lie, so a stable regime, whose states pile up near
+    its fixed point, can be covered by a "moving" and a "settling" component that appear in
+    every demo, which rho-pruning cannot remove. Here two components that follow each other
+    are one regime when, at their boundaries, each one's conditional predicts the other's
+    frames about as well as the other's own: over the ``context`` frames on each side of every
+    boundary between them, the mean log-likelihood lost by the swap (nats per frame; median
+    over boundaries, the worse side) is at most ``tol``. A true switch of dynamics loses
+    several nats per frame there even under heavy noise; a split of one regime a fraction
+    of a nat. Passing pairs are merged transitively.
+
+    ``rows`` are each demo's n(t) rows in the space of ``means``/``covariances`` (per
+    component), whose first ``n_next`` columns are the predicted x(t + w); ``labels`` the
+    per-row component labels.
+    """
+    if context < 1:
+        raise ValueError(f"context must be >= 1, got {context}")
+    lost: dict[tuple[int, int], list[tuple[float, float]]] = {}
+    for z, lab in zip(rows, labels, strict=True):
+        vals, starts, lens = runs(lab)
+        for i in range(1, vals.size):
+            a, b, f = int(vals[i - 1]), int(vals[i]), int(starts[i])
+            before = z[max(f - context, int(starts[i - 1])) : f]
+            after = z[f : min(f + context, f + int(lens[i]))]
+            ll = {
+                (c, side): _conditional_log_likelihood(means[c], covariances[c], x, n_next).mean()
+                for c in (a, b)
+                for side, x in (("before", before), ("after", after))
+            }
+            loss_a = ll[a, "before"] - ll[b, "before"]  # a's frames under b's dynamics
+            loss_b = ll[b, "after"] - ll[a, "after"]
+            key = (min(a, b), max(a, b))
+            lost.setdefault(key, []).append((loss_a, loss_b) if a < b else (loss_b, loss_a))
+    rep = {int(v): int(v) for lab in labels for v in np.unique(lab).tolist()}
+
+    def find(c: int) -> int:
+        while rep[c] != c:
+            c = rep[c]
+        return c
+
+    score = {k: float(np.median(np.asarray(v), axis=0).max()) for k, v in lost.items()}
+    for (a, b), s in sorted(score.items(), key=lambda kv: kv[1]):
+        if s <= tol:
+            ra, rb = find(a), find(b)
+            if ra != rb:
+                rep[max(ra, rb)] = min(ra, rb)
+    return {c: find(c) for c in rep}
