@@ -142,13 +142,11 @@ def test_tsc_matches_gmm_k2_and_beats_k3_at_moderate_noise() -> None:
 
 @pytest.mark.slow
 def test_tsc_is_best_under_spurious_regimes() -> None:
-    # TSC's F1 here is bimodal over seeds (~0.98 or ~0.89), while the baselines sit at
-    # ~0.91-0.93 on every seed. Cause (diagnosed, also at spurious rate 0): the regime DP-GMM
-    # splits true regime 1 into "moving" and "settling" halves present in every demo, so rho
-    # cannot prune the inner boundary; F1 is high when state clustering lumps that boundary
-    # with the true switch and ~0.89 when it gets its own cluster. So
-    # TSC is best on average but not on every seed. Seeds 0-2 alone are all good ones: the
-    # mean is taken over 8 seeds (on seeds 0-9: TSC 0.937, best other GMM+T k=2 0.916).
+    # Without the regime merge (regime_merge_tol=None, the paper's algorithm) TSC's F1 here is
+    # bimodal over seeds (~0.98 or ~0.89): the regime DP-GMM splits true regime 1 into
+    # "moving" and "settling" halves present in every demo, which rho cannot prune. With the
+    # merge (the default) seeds 0-9 give TSC 0.965 (min 0.891) against ~0.915 for the best
+    # baselines. The mean over 8 seeds is asserted, as one seed may still keep the split.
     kw = {"n_demos": 10, "noise": 0.05, "spurious_rate": 0.6}
     seeds = range(8)
     tsc = _mean_f1(_tsc, kw, seeds)

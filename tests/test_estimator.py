@@ -18,7 +18,7 @@ from tsc import (
     TransitionStateClustering,
 )
 from tsc.compaction import compact_loops
-from tsc.regimes import absorb_pruned, smooth_labels, window_vectors
+from tsc.regimes import absorb_pruned, merge_same_dynamics, smooth_labels, window_vectors
 
 WAYPOINTS = np.array([[0.0, 0, 0], [4, 0, 0], [4, 4, 0], [0, 4, 2], [0, 0, 4]])
 
@@ -167,8 +167,8 @@ def test_two_regime_switched_linear_system_finds_the_single_true_switch(noise: f
         # the state-dependent switch, up to the offset of a Gaussian boundary (~10 % of a demo)
         hits = [f for f in found if abs(int(f) - int(tr[0])) <= 12]
         assert hits, (tr, found)
-        if noise >= 0.1:  # moderate noise: the switch and nothing else
-            assert len(found) == 1, found
+        # the switch and nothing else (at low noise thanks to the regime merge, see below)
+        assert len(found) == 1, found
         st_ = [s for s in m.transition_states_ if s.demo == demo and s.frame == hits[0]]
         switch_clusters.add(st_[0].cluster)
     assert len(switch_clusters) == 1  # the true switch is one transition state cluster
@@ -180,6 +180,59 @@ def test_two_regime_switched_linear_system_finds_the_single_true_switch(noise: f
 
     gmm = GMMTimeSegmenter(n_segments=2, random_state=0).fit(data.demos)
     assert f1(m.transitions_) >= f1(gmm.transitions_) - 0.05
+
+
+def _ar1_gaussian(gain: float, offset: float, noise_var: float, mean: float, var: float):
+    """The Gaussian of n(t) = [x(t+1); x(t)] for x(t) ~ N(mean, var) and
+    x(t+1) = gain x(t) + offset + N(0, noise_var): its conditional is that AR(1) dynamics."""
+    mu = np.array([gain * mean + offset, mean])
+    cov = np.array([[gain**2 * var + noise_var, gain * var], [gain * var, var]])
+    return mu, cov
+
+
+def test_merge_same_dynamics_joins_components_of_one_dynamics_only() -> None:
+    rng = np.random.default_rng(0)
+    # 0 and 1: one dynamics x(t+1) = 0.9 x(t) (moving far from, then settling near, the fixed
+    # point 0), covered by two Gaussians; 2: another fixed point (x(t+1) = 0.9 x(t) + 0.3).
+    comps = [_ar1_gaussian(0.9, 0.0, 1e-4, 1.0, 0.1), _ar1_gaussian(0.9, 0.0, 1e-4, 0.1, 0.01),
+             _ar1_gaussian(0.9, 0.3, 1e-4, 2.0, 0.1)]
+    means = np.array([c[0] for c in comps])
+    covs = np.array([c[1] for c in comps])
+    rows, labels = [], []
+    for _ in range(5):  # each demo: 10 rows of component 0, then 1, then 2
+        parts = [rng.multivariate_normal(mu, cov, 10) for mu, cov in comps]
+        rows.append(np.vstack(parts))
+        labels.append(np.repeat([0, 1, 2], 10))
+    rep = merge_same_dynamics(rows, labels, means, covs, n_next=1, tol=0.5, context=6)
+    assert rep == {0: 0, 1: 0, 2: 2}
+    # a fixed point moved by 0.05 (12.5 nats per frame at this noise) is another regime
+    comps[1] = _ar1_gaussian(0.9, 0.05, 1e-4, 0.1, 0.01)
+    means[1], covs[1] = comps[1]
+    rows = [np.vstack([rng.multivariate_normal(mu, cov, 10) for mu, cov in comps])
+            for _ in range(5)]
+    assert merge_same_dynamics(rows, labels, means, covs, 1, 0.5, 6) == {0: 0, 1: 1, 2: 2}
+    with pytest.raises(ValueError, match="context must be >= 1"):
+        merge_same_dynamics(rows, labels, means, covs, 1, 0.5, 0)
+
+
+def test_regime_merge_removes_the_moving_settling_split_and_keeps_true_switches() -> None:
+    from tsc.synthetic import switched_linear_system
+
+    split_without_merge = 0
+    for noise in (0.02, 0.05, 0.5):
+        for seed in range(3):
+            data = switched_linear_system(10, noise=noise, seed=seed)
+            m = TransitionStateClustering(delta=0.0, random_state=0).fit(data.demos)
+            paper = TransitionStateClustering(
+                delta=0.0, random_state=0, regime_merge_tol=None
+            ).fit(data.demos)
+            split_without_merge += paper.n_regimes_ > 2
+            assert m.n_regimes_ == 2, (noise, seed, m.n_regimes_)  # never merged to one
+            assert all(len(t) == 1 for t in m.transitions_), (noise, seed)
+            # segment() maps the components through the same merge
+            for x, t in zip(data.demos, m.transitions_, strict=True):
+                np.testing.assert_array_equal(m.segment(x).transitions, t)
+    assert split_without_merge >= 3  # the DP-GMM does split a regime at low noise
 
 
 def test_regime_pruning_removes_a_spurious_regime_seen_in_one_demo() -> None:
@@ -396,6 +449,7 @@ def test_window_parameter() -> None:
         ([np.zeros((5, 2))], {"rho": 1.5}, "rho must be in"),
         ([np.zeros((5, 2))], {"delta": -1.0}, "delta must be >= 0"),
         ([np.zeros((5, 2))], {"window": 0}, "window must be"),
+        ([np.zeros((5, 2))], {"regime_merge_tol": -1.0}, "regime_merge_tol must be >= 0"),
         ([np.zeros((5, 2, 2))], {}, "must be a \\(T, d\\) array"),
     ],
 )
