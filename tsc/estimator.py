@@ -5,6 +5,8 @@ Steps, in the paper's order (section 4 and Algorithm 1):
 1. n(t) = [x(t+w); ...; x(t)] for every frame (``window`` = w, the paper uses w = 1);
 2. a DP-GMM over all n(t) (standardised; optionally PCA) gives every frame a regime;
    one-frame blips are removed (runs shorter than ``min_segment_frames``);
+   consecutive components with one linear dynamics are merged into one regime
+   (``regime_merge_tol``; beyond the paper, see ``tsc.regimes.merge_same_dynamics``);
 3. transition states are frames where the regime label changes;
 4. **regime pruning**: transitions to or from regimes whose frames come from fewer than a
    fraction ``rho`` of the demos are pruned (section 4.3);
