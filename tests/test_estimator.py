@@ -235,6 +235,17 @@ def test_regime_merge_removes_the_moving_settling_split_and_keeps_true_switches(
     assert split_without_merge >= 3  # the DP-GMM does split a regime at low noise
 
 
+def test_regime_merge_works_through_the_pca_of_n_t() -> None:
+    from tsc.synthetic import switched_linear_system
+
+    data = switched_linear_system(10, noise=0.02, seed=0)
+    kw = {"delta": 0.0, "random_state": 0, "regime_pca_dims": 3}
+    paper = TransitionStateClustering(regime_merge_tol=None, **kw).fit(data.demos)
+    m = TransitionStateClustering(**kw).fit(data.demos)
+    assert paper.n_regimes_ == 3 and m.n_regimes_ == 2
+    assert all(len(t) == 1 for t in m.transitions_)
+
+
 def test_regime_pruning_removes_a_spurious_regime_seen_in_one_demo() -> None:
     demos, truth = reach_demos(n_demos=10, seed=1)
     x = demos[3]
