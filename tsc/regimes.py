@@ -83,18 +83,24 @@ def absorb_pruned(labels: np.ndarray, pruned: np.ndarray) -> np.ndarray:
 
 
 
-def _conditional_log_likelihood(
-    mean: np.ndarray, cov: np.ndarray, rows: np.ndarray, n_next: int
-) -> np.ndarray:
-    """log p(first ``n_next`` columns | the rest) of each row under one Gaussian in n(t)."""
-    s11, s12, s22 = cov[:n_next, :n_next], cov[:n_next, n_next:], cov[n_next:, n_next:]
-    gain = np.linalg.solve(s22, s12.T).T
-    cond = s11 - gain @ s12.T
-    cond = 0.5 * (cond + cond.T) + 1e-9 * np.trace(s11) / n_next * np.eye(n_next)
-    chol = np.linalg.cholesky(cond)
-    resid = rows[:, :n_next] - (mean[:n_next] + (rows[:, n_next:] - mean[n_next:]) @ gain.T)
-    u = np.linalg.solve(chol, resid.T)
-    return -0.5 * (u**2).sum(axis=0) - np.log(np.diag(chol)).sum()
+class _Conditional:
+    """The conditional x(t + w) | the rest of n(t) of one Gaussian over n(t)."""
+
+    def __init__(self, mean: np.ndarray, cov: np.ndarray, n_next: int) -> None:
+        s11, s12, s22 = cov[:n_next, :n_next], cov[:n_next, n_next:], cov[n_next:, n_next:]
+        self.gain = np.linalg.solve(s22, s12.T).T
+        cond = s11 - self.gain @ s12.T
+        cond = 0.5 * (cond + cond.T) + 1e-9 * np.trace(s11) / n_next * np.eye(n_next)
+        self.chol = np.linalg.cholesky(cond)
+        self.log_det_half = float(np.log(np.diag(self.chol)).sum())
+        self.mean, self.n_next = mean, n_next
+
+    def log_likelihood(self, rows: np.ndarray) -> np.ndarray:
+        """Per row, up to the constant shared by every component."""
+        k = self.n_next
+        pred = self.mean[:k] + (rows[:, k:] - self.mean[k:]) @ self.gain.T
+        u = np.linalg.solve(self.chol, (rows[:, :k] - pred).T)
+        return -0.5 * (u**2).sum(axis=0) - self.log_det_half
 
 
 def merge_same_dynamics(
@@ -127,6 +133,13 @@ def merge_same_dynamics(
     if context < 1:
         raise ValueError(f"context must be >= 1, got {context}")
     lost: dict[tuple[int, int], list[tuple[float, float]]] = {}
+    conditionals: dict[int, _Conditional] = {}
+
+    def conditional(c: int) -> _Conditional:
+        if c not in conditionals:
+            conditionals[c] = _Conditional(means[c], covariances[c], n_next)
+        return conditionals[c]
+
     for z, lab in zip(rows, labels, strict=True):
         vals, starts, lens = runs(lab)
         for i in range(1, vals.size):
@@ -134,7 +147,7 @@ def merge_same_dynamics(
             before = z[max(f - context, int(starts[i - 1])) : f]
             after = z[f : min(f + context, f + int(lens[i]))]
             ll = {
-                (c, side): _conditional_log_likelihood(means[c], covariances[c], x, n_next).mean()
+                (c, side): conditional(c).log_likelihood(x).mean()
                 for c in (a, b)
                 for side, x in (("before", before), ("after", after))
             }
