@@ -642,5 +642,10 @@ def test_time_subclusters_split_repeated_visits_not_jitter() -> None:
     assert _time_subclusters(three, list(durations)) == [10, 10, 10]
     once = [[0.5 * d + rng.normal(0, 0.03 * d)] for d in durations]
     assert _time_subclusters(once, list(durations)) == [10]
+    # four throws as in the simulated suturing (merge moves had joined them in pairs)
+    r4 = np.random.default_rng(0)
+    four = [[f * d + r4.normal(0, 0.02 * d) for f in (0.17, 0.41, 0.66, 0.89)]
+            for d in durations]
+    assert _time_subclusters(four, list(durations)) == [10, 10, 10, 10]
     # the seconds-only rule (time_jitter_fraction=None) keeps the three visits together
     assert _time_subclusters(three, list(durations), time_jitter_fraction=None) == [30]

@@ -126,10 +126,10 @@ class TransitionStateClustering(BaseEstimator):
         visits at least twice is sub-clustered on each transition's time as a fraction of
         its demo's (compaction-shifted) duration (demos of different speed make the same
         repetition at the same fraction), with a Wishart prior of a sub-cluster sd of this
-        fraction (``_TIME_DOF`` degrees of freedom): visits at well separated times split
-        into one sub-cluster per visit. A cluster visited once per demo keeps the rule on
-        seconds with ``time_covariance_prior`` (jitter is not split). ``None``: that rule
-        for every cluster.
+        fraction (``_TIME_DOF`` degrees of freedom) and no merge moves: visits at well
+        separated times split into one sub-cluster per visit. A cluster visited once per
+        demo keeps the rule on seconds with ``time_covariance_prior`` (jitter is not
+        split). ``None``: that rule for every cluster.
     time_sd_factor : a cluster's time interval is mean +- ``time_sd_factor`` sd of its
         transition times, never starting before the demos' first time stamp:
         ``time_lo``/``time_hi`` on the compaction-shifted times
@@ -461,7 +461,8 @@ class TransitionStateClustering(BaseEstimator):
         return float(np.median(d)) if d.size else 1.0
 
     def _sub_dpgmm(
-        self, n_components: int, seed: int, covariance_prior: float, dof: float | None = None
+        self, n_components: int, seed: int, covariance_prior: float, dof: float | None = None,
+        merge: bool = True,
     ) -> DPGMM:
         # Few points: run the variational EM to a tight tolerance (cheap), so that redundant
         # components are emptied by the DP prior instead of splitting true clusters.
@@ -474,6 +475,7 @@ class TransitionStateClustering(BaseEstimator):
             covariance_prior=covariance_prior,
             degrees_of_freedom_prior=dof,
             dtype="float64",
+            merge=merge,
             random_state=seed,
         )
 
@@ -526,8 +528,13 @@ class TransitionStateClustering(BaseEstimator):
                         dof = _TIME_DOF
                         prior = dof * jit
             if members.size >= 2 and t.std() > 0 and int(self.n_time_clusters_max) > 1:
+                # With the jitter prior (dof set), which already says how wide one visit is,
+                # no merge moves: their DP partition bonus (~14 nats for two visits of 10
+                # transitions) outweighs the evidence of visits 5 prior sds apart and merged
+                # distinct suturing throws.
                 tm = self._sub_dpgmm(
-                    int(self.n_time_clusters_max), int(rs_time.randint(_SEED_MAX)), prior, dof
+                    int(self.n_time_clusters_max), int(rs_time.randint(_SEED_MAX)), prior, dof,
+                    merge=dof is None,
                 )
                 t_lab = tm.fit_predict(((t - t.mean()) / t.std())[:, None])
             else:
