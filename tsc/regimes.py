@@ -90,7 +90,8 @@ class _Conditional:
         s11, s12, s22 = cov[:n_next, :n_next], cov[:n_next, n_next:], cov[n_next:, n_next:]
         self.gain = np.linalg.solve(s22, s12.T).T
         cond = s11 - self.gain @ s12.T
-        cond = 0.5 * (cond + cond.T) + 1e-9 * np.trace(s11) / n_next * np.eye(n_next)
+        floor = max(1e-9 * float(np.trace(s11)) / n_next, 1e-12)  # never singular
+        cond = 0.5 * (cond + cond.T) + floor * np.eye(n_next)
         self.chol = np.linalg.cholesky(cond)
         self.log_det_half = float(np.log(np.diag(self.chol)).sum())
         self.mean, self.n_next = mean, n_next
