@@ -20,6 +20,7 @@ model is fitted: they never feed the model. Measured, as in the paper's Table 1 
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -86,7 +87,9 @@ class Evaluation:
     def row(self) -> dict[str, Any]:
         """The ``evaluations`` row (``evaluated_at`` left to the warehouse)."""
         d = asdict(self)
-        return {c: d.get(c) for c in EVALUATIONS.column_names}
+        # NaN (a fraction defined in no procedure) is stored as NULL.
+        return {c: None if isinstance(d.get(c), float) and math.isnan(d[c]) else d.get(c)
+                for c in EVALUATIONS.column_names}
 
 
 def filled_gestures(gestures: np.ndarray) -> np.ndarray | None:

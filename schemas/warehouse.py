@@ -158,6 +158,14 @@ EVALUATIONS = Table(
         ("annotated_segments_mean", "DOUBLE"),
         ("annotated_segments_sd", "DOUBLE"),
         ("n_tsc_clusters", "INTEGER"),
+        # Added later (ensure_schema adds them to older warehouses; NULL in older rows):
+        # the paper's "segments + C/P" count, TSC's own segments per procedure, and
+        # TSC-Surgeme / Surgeme-TSC on the clusters' global time windows.
+        ("compacted_segments_mean", "DOUBLE"),
+        ("compacted_segments_sd", "DOUBLE"),
+        ("tsc_segments_mean", "DOUBLE"),
+        ("window_tsc_surgeme", "DOUBLE"),
+        ("window_surgeme_tsc", "DOUBLE"),
     ),
 )
 

@@ -61,7 +61,11 @@ def test_a_segmentation_matching_the_annotation_scores_one_everywhere():
     assert ev.tsc_segments_mean == 3.0
     row = ev.row()
     assert row["n_tsc_clusters"] == 2 and row["boundary_tolerance_s"] == 1.0
-    assert "window_tsc_surgeme" not in row  # not a column of the evaluations table
+    assert row["window_tsc_surgeme"] == 1.0 and row["compacted_segments_mean"] == 3.0
+    assert row["tsc_segments_mean"] == 3.0
+    nan = _evaluate(procs)
+    nan.window_surgeme_tsc = float("nan")
+    assert nan.row()["window_surgeme_tsc"] is None  # stored as NULL
 
 
 def test_a_boundary_outside_the_tolerance_is_missed():

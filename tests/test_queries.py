@@ -201,11 +201,13 @@ def test_model_history(tmp_path):
     with wh.writer(tmp_path) as con:
         populate(con)
         wh.record_evaluation(con, {"model_id": "sut_m2", "boundary_f1": 0.5})
-        wh.record_evaluation(con, {"model_id": "sut_m2", "boundary_f1": 0.75})
+        wh.record_evaluation(con, {"model_id": "sut_m2", "boundary_f1": 0.75,
+                                   "tsc_surgeme": 0.77, "window_tsc_surgeme": 0.07})
         rows = wh.run_named_query(con, "model_history").to_pylist()
     assert [(r["task"], r["model_id"], r["is_current"]) for r in rows] == [
         ("knot_tying", "knot_m1", True), ("suturing", "sut_m2", True),
         ("suturing", "sut_m1", False),
     ]
     assert rows[1]["boundary_f1"] == 0.75  # the latest evaluation
+    assert (rows[1]["tsc_surgeme"], rows[1]["surgeme_tsc"]) == (0.77, None)
     assert (rows[2]["n_segmented"], rows[2]["boundary_f1"]) == (4, None)

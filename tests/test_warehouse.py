@@ -155,6 +155,8 @@ def test_upgrade_from_v1_keeps_rows_and_backfills(tmp_path):
         assert wh.model_procedure_ids(con, "m_old") == ["a1"]
         assert wh.tasks_with_new_procedures(con) == ["suturing"]
         assert _count(con, "current_segments") == 1
+        # columns added to evaluations since v1 are there, NULL in old rows
+        assert _columns(con, "evaluations") == list(W.EVALUATIONS.columns)
     with wh.writer(root) as con:  # reopening changes nothing
         assert _count(con, "model_procedures") == 1
         assert _count(con, "schema_version") == 2

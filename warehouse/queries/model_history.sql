@@ -1,7 +1,8 @@
 -- Every model of every task, newest first within the task, with its latest evaluation
--- (boundary F1, NMI; NULL when never evaluated) and how many procedures it segmented.
+-- (boundary F1, NMI, TSC-Surgeme, Surgeme-TSC; NULL when never evaluated) and how many
+-- procedures it segmented.
 WITH latest_eval AS (
-    SELECT model_id, boundary_f1, nmi, evaluated_at,
+    SELECT model_id, boundary_f1, nmi, tsc_surgeme, surgeme_tsc, evaluated_at,
            row_number() OVER (PARTITION BY model_id ORDER BY evaluated_at DESC) AS k
     FROM evaluations
 ),
@@ -21,6 +22,8 @@ SELECT
     m.n_transition_clusters,
     e.boundary_f1,
     e.nmi,
+    e.tsc_surgeme,
+    e.surgeme_tsc,
     e.evaluated_at
 FROM models m
 LEFT JOIN segmented sg USING (model_id)
