@@ -58,14 +58,22 @@ TEST_SLEEP_ENV = "TSC_TEST_SLEEP_IN_TRAINING"
 
 
 #: Parameters whose change makes a run refit a task even without new procedures (the lake
-#: rate is fixed at ingest, so it is recorded but not compared).
-REFIT_PARAM_KEYS: tuple[str, ...] = ("rho", "delta", "random_state", "model_rate_hz")
+#: rate is fixed at ingest, so it is recorded but not compared). ``code_version``: an upgrade
+#: of the TSC or feature code refits, under a new model id (the old model stays in history).
+REFIT_PARAM_KEYS: tuple[str, ...] = (
+    "rho", "delta", "random_state", "model_rate_hz", "code_version"
+)
+#: The code a model depends on (digested into ``code_version``).
+MODEL_CODE: tuple[str, ...] = ("tsc", "ingest.features", "flows.artifacts")
 
 
 def model_params(rho: float = DEFAULT_RHO, delta: float = DEFAULT_DELTA,
                  random_state: int = DEFAULT_RANDOM_STATE, **extra: Any) -> dict[str, Any]:
-    """The TSC parameters recorded with a model (and keying its cache)."""
-    return {"rho": float(rho), "delta": float(delta), "random_state": int(random_state), **extra}
+    """The TSC parameters recorded with a model (keying its id and cache), with the version
+    of the code that fits it: the same data, parameters and code give the same model id, so
+    a model file and its warehouse rows always come from the same code."""
+    return {"rho": float(rho), "delta": float(delta), "random_state": int(random_state),
+            "code_version": code_version(*MODEL_CODE), **extra}
 
 
 @dataclass
@@ -82,10 +90,8 @@ class FittedTask:
 def _fit_cache_key(context: Any, params: dict[str, Any]) -> str:
     shas = [p["source_sha256"] for p in params["procedures"]]
     # The data root's id keeps fits (and their artifact files) from leaking between roots; the
-    # code version keeps a fit from outliving the TSC / feature code that made it.
-    code = code_version("tsc", "ingest.features", "flows.artifacts")
-    return (f"fit-{params['data_id']}-{code}-{params['task_name']}-"
-            f"{content_key(params['params'], shas)}")
+    # code version (in the model parameters) keeps a fit from outliving the code that made it.
+    return f"fit-{params['data_id']}-{params['task_name']}-{content_key(params['params'], shas)}"
 
 
 def _test_pause(stage: str) -> None:

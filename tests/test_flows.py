@@ -329,6 +329,30 @@ def test_changed_parameters_refit_and_old_parameters_bring_the_old_model_back(
 
 
 @pytest.mark.slow
+def test_a_code_upgrade_refits_under_a_new_model_id(prefect_harness, sim_recordings, tmp_path,
+                                                     monkeypatch):
+    import flows.training_flow as training
+    from flows.artifacts import load_model, model_path
+
+    data = tmp_path / "data"
+    assert run_flows([sim_recordings], data).ok
+    first = dict(sql_rows(data, "SELECT task, model_id FROM models WHERE is_current"))
+    # the same recordings and parameters with other TSC code: refitted, new ids, old kept
+    monkeypatch.setattr(training, "code_version", lambda *modules: "0123456789abcdef")
+    s = run_flows([sim_recordings], data)
+    assert s.ok and sorted(s.tasks_retrained) == sorted(first)
+    second = dict(sql_rows(data, "SELECT task, model_id FROM models WHERE is_current"))
+    assert all(second[t] != first[t] for t in first)
+    assert sql_rows(data, "SELECT DISTINCT params->>'code_version' FROM models "
+                          "WHERE is_current") == [("0123456789abcdef",)]
+    assert sql_rows(data, "SELECT count(*) FROM models") == [(2 * len(first),)]
+    for task, model_id in {**first, **second}.items():  # every model keeps its own file
+        assert load_model(model_path(data, task, model_id))["model_id"] == model_id
+    assert run_flows([sim_recordings], data).tasks_retrained == []  # and only once
+    _check_segments_cover_procedures(data)
+
+
+@pytest.mark.slow
 def test_ingest_only_stops_before_training(prefect_harness, sim_recordings, tmp_path):
     from ingest import lake
 
