@@ -11,11 +11,12 @@ Parameters (CLI ``--rho`` / ``--delta``):
   so delta is in those units: per frame, summed over the feature columns. The default
   (:data:`DEFAULT_DELTA`) compacts a retry at the same point but not the next throw.
 
-The fit task's cache key is the model parameters plus the sorted sha256s of the task's
-procedures (content, not paths): rerunning after a crash between training and publishing
-reuses the fit. The key also holds the data root's id (``flows.artifacts.data_root_id``) so
-a fit never leaks into another data root. Model ids are derived from the content alone, so
-publishing is idempotent.
+The fit task's cache key is the model parameters (which carry the version of the TSC and
+feature code, :data:`MODEL_CODE`) plus the sorted sha256s of the task's procedures (content,
+not paths): rerunning after a crash between training and publishing reuses the fit. The key
+also holds the data root's id (``flows.artifacts.data_root_id``) so a fit never leaks into
+another data root. Model ids are derived from the same parameters and content, so publishing
+is idempotent, and a model file and its warehouse rows always come from the same code.
 """
 
 from __future__ import annotations
