@@ -18,7 +18,13 @@ from tsc import (
     TransitionStateClustering,
 )
 from tsc.compaction import compact_loops
-from tsc.regimes import absorb_pruned, merge_same_dynamics, smooth_labels, window_vectors
+from tsc.regimes import (
+    absorb_pruned,
+    merge_same_dynamics,
+    smooth_labels,
+    stacked_window_vectors,
+    window_vectors,
+)
 
 WAYPOINTS = np.array([[0.0, 0, 0], [4, 0, 0], [4, 4, 0], [0, 4, 2], [0, 0, 4]])
 
@@ -84,6 +90,16 @@ def test_window_vectors_stack_newest_first() -> None:
     assert n2.shape == (3, 6)
     with pytest.raises(ValueError, match="shorter than window"):
         window_vectors(x[:2], 2)
+
+
+def test_stacked_window_vectors_equal_the_stacked_per_demo_windows() -> None:
+    rng = np.random.default_rng(0)
+    xs = [rng.normal(size=(n, 3)) for n in (5, 9, 4)]
+    for w in (1, 3):
+        np.testing.assert_array_equal(stacked_window_vectors(xs, w),
+                                      np.vstack([window_vectors(x, w) for x in xs]))
+    with pytest.raises(ValueError, match="4 frames is shorter than window"):
+        stacked_window_vectors(xs, 4)
 
 
 def test_smoothing_removes_blips_and_keeps_real_changes() -> None:

@@ -422,8 +422,14 @@ class DPGMM(BaseEstimator):
         return np.exp(self.predict_log_proba(X))
 
     def predict(self, X: np.ndarray) -> np.ndarray:
-        """Most likely component of every row."""
-        return self.predict_log_proba(X).argmax(axis=1)
+        """Most likely component of every row (in chunks: memory independent of n)."""
+        self._check_fitted()
+        X = _check_X(X, self.n_features_in_)
+        labels = np.empty(X.shape[0], dtype=np.int64)
+        for s in range(0, X.shape[0], _CHUNK_ROWS):
+            chunk = (X[s : s + _CHUNK_ROWS] - self._center).astype(self._work_dtype)
+            labels[s : s + _CHUNK_ROWS] = self._log_resp(chunk).argmax(axis=1)
+        return labels
 
     def fit_predict(self, X: np.ndarray, y: None = None) -> np.ndarray:
         """Fit, then label every row of X (not only the subsample)."""

@@ -41,7 +41,12 @@ from sklearn.utils import check_random_state
 
 from tsc.compaction import compact_loops
 from tsc.dpgmm import DPGMM
-from tsc.regimes import absorb_pruned, merge_same_dynamics, smooth_labels, window_vectors
+from tsc.regimes import (
+    absorb_pruned,
+    merge_same_dynamics,
+    smooth_labels,
+    stacked_window_vectors,
+)
 from tsc.types import COMPACTED, KEPT, PRUNED, Segment, Segmentation, TransitionCluster
 from tsc.types import TransitionState as TState
 
@@ -261,7 +266,7 @@ class TransitionStateClustering(BaseEstimator):
 
     # ---------------------------------------------------------------- regimes
     def _regime_features(self, xs: list[np.ndarray]) -> np.ndarray:
-        n = np.vstack([window_vectors(x, self.window) for x in xs])
+        n = stacked_window_vectors(xs, self.window)
         z = (n - self.scaler_mean_) / self.scaler_scale_
         if self.pca_ is not None:
             z = self.pca_.transform(z)
@@ -357,11 +362,14 @@ class TransitionStateClustering(BaseEstimator):
         self.n_demos_ = n_demos
 
         # Steps 1-2: n(t), standardised, DP-GMM regimes.
-        n_all = np.vstack([window_vectors(x, self.window) for x in xs])
-        self.scaler_mean_ = n_all.mean(axis=0)
-        sd = n_all.std(axis=0)
-        self.scaler_scale_ = np.where(sd > 1e-12 * max(1.0, float(np.abs(n_all).max())), sd, 1.0)
-        z = z_n = (n_all - self.scaler_mean_) / self.scaler_scale_
+        # Standardised in place: at hundreds of procedures n(t) is the largest array of the fit.
+        z = z_n = stacked_window_vectors(xs, self.window)
+        magnitude = max(1.0, float(z.max()), -float(z.min()))
+        self.scaler_mean_ = z.mean(axis=0)
+        z -= self.scaler_mean_
+        sd = np.sqrt(np.einsum("ij,ij->j", z, z) / z.shape[0])
+        self.scaler_scale_ = np.where(sd > 1e-12 * magnitude, sd, 1.0)
+        z /= self.scaler_scale_
         self.pca_ = None
         if self.regime_pca_dims is not None and int(self.regime_pca_dims) < z.shape[1]:
             self.pca_ = PCA(n_components=int(self.regime_pca_dims), random_state=seed_pca).fit(z)

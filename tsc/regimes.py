@@ -16,6 +16,25 @@ def window_vectors(x: np.ndarray, window: int) -> np.ndarray:
     return np.hstack([x[k : k + t] for k in range(window, -1, -1)])
 
 
+def stacked_window_vectors(xs: list[np.ndarray], window: int) -> np.ndarray:
+    """:func:`window_vectors` of every demo, stacked, written straight into one array (no
+    per-demo copies alive beside the result: at fleet scale this is the fit's largest array)."""
+    lengths = [x.shape[0] - window for x in xs]
+    for x, t in zip(xs, lengths, strict=True):
+        if t < 1:
+            raise ValueError(
+                f"a demo of {x.shape[0]} frames is shorter than window + 1 = {window + 1}"
+            )
+    d = xs[0].shape[1]
+    out = np.empty((sum(lengths), d * (window + 1)), dtype=np.float64)
+    row = 0
+    for x, t in zip(xs, lengths, strict=True):
+        for j, k in enumerate(range(window, -1, -1)):
+            out[row : row + t, j * d : (j + 1) * d] = x[k : k + t]
+        row += t
+    return out
+
+
 def runs(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run-length encoding: (values, starts, lengths)."""
     labels = np.asarray(labels)
