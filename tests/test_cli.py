@@ -127,18 +127,22 @@ def test_python_dash_m_entry_point(tmp_path):
 
 
 @pytest.mark.slow
-def test_serve_registers_a_cron_deployment(cli_env, tmp_path):
+def test_serve_registers_a_cron_deployment_and_runs_it(cli_env, sim_recordings, tmp_path):
     """With a Prefect server (here the test harness), `serve` creates the nightly deployment
-    with the cron schedule and its parameters; the serving process is then stopped."""
+    with the cron schedule and its parameters, and a run of that deployment (what the
+    schedule creates at 03:15) is executed by the serving process: the recordings land in the
+    warehouse. The serving process is then stopped."""
+    import shutil
     import signal
     import time
 
     from prefect.client.orchestration import get_client
 
+    import warehouse
     from flows.cli import DEPLOYMENT_NAME
 
     incoming = tmp_path / "incoming"
-    incoming.mkdir()
+    shutil.copytree(sim_recordings / "suturing", incoming)
     proc = subprocess.Popen(
         [sys.executable, "-m", "flows.cli", "serve", "--cron", "15 3 * * *", str(incoming),
          "--data", str(tmp_path / "data"), "--rho", "0.7"],
@@ -160,6 +164,21 @@ def test_serve_registers_a_cron_deployment(cli_env, tmp_path):
         assert dep.parameters["paths"] == [str(incoming.resolve())]
         assert dep.parameters["rho"] == 0.7
         assert dep.parameters["data_root"] == str(tmp_path / "data")
+        with get_client(sync_client=True) as client:
+            run = client.create_flow_run_from_deployment(dep.id)
+            while True:
+                state = client.read_flow_run(run.id).state
+                if state is not None and state.is_final():
+                    break
+                assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+                assert time.monotonic() < deadline, f"the deployment's run stayed {state}"
+                time.sleep(1)
+        assert state.is_completed(), state
+        with warehouse.reader(tmp_path / "data") as con:
+            tasks = con.execute("SELECT task, count(*) FROM procedures GROUP BY task").fetchall()
+            models = con.execute("SELECT params->>'rho' FROM models WHERE is_current").fetchall()
+        assert tasks == [("suturing", 3)]  # the fixture's three suturing procedures
+        assert models == [("0.7",)]
     finally:
         os.killpg(proc.pid, signal.SIGTERM)
         try:
