@@ -96,8 +96,9 @@ def test_stacked_window_vectors_equal_the_stacked_per_demo_windows() -> None:
     rng = np.random.default_rng(0)
     xs = [rng.normal(size=(n, 3)) for n in (5, 9, 4)]
     for w in (1, 3):
-        np.testing.assert_array_equal(stacked_window_vectors(xs, w),
-                                      np.vstack([window_vectors(x, w) for x in xs]))
+        by_hand = [np.hstack([x[k : len(x) - w + k] for k in range(w, -1, -1)]) for x in xs]
+        np.testing.assert_array_equal(stacked_window_vectors(xs, w), np.vstack(by_hand))
+        np.testing.assert_array_equal(window_vectors(xs[1], w), by_hand[1])
     with pytest.raises(ValueError, match="4 frames is shorter than window"):
         stacked_window_vectors(xs, 4)
 

@@ -1,4 +1,5 @@
-"""Regime-level helpers of TSC: n(t) windows, run-length smoothing, pruned-regime absorption."""
+"""Regime-level helpers of TSC: n(t) windows, run-length smoothing, pruned-regime absorption,
+and the merge of regime components that share one linear dynamics."""
 
 from __future__ import annotations
 
@@ -10,10 +11,7 @@ def window_vectors(x: np.ndarray, window: int) -> np.ndarray:
 
     With ``window=1`` this is exactly ``[x(t+1); x(t)]`` (Algorithm 1, line 2).
     """
-    t = x.shape[0] - window
-    if t < 1:
-        raise ValueError(f"a demo of {x.shape[0]} frames is shorter than window + 1 = {window + 1}")
-    return np.hstack([x[k : k + t] for k in range(window, -1, -1)])
+    return stacked_window_vectors([x], window)
 
 
 def stacked_window_vectors(xs: list[np.ndarray], window: int) -> np.ndarray:
@@ -98,8 +96,6 @@ def absorb_pruned(labels: np.ndarray, pruned: np.ndarray) -> np.ndarray:
     first = int(np.flatnonzero(~is_pruned)[0])
     idx[idx < 0] = first
     return labels[idx]
-
-
 
 
 class _Conditional:
