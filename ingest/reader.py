@@ -35,6 +35,7 @@ from typing import IO, Any
 
 import lz4.frame
 import numpy as np
+import orjson
 import zstandard
 from mcap.exceptions import McapError
 from mcap.records import Schema as McapSchema
@@ -216,6 +217,15 @@ class _HashingReader:
 def _type_name(name: str) -> str:
     """``pkg/msg/Type`` and ROS 1 style ``pkg/Type`` name the same message."""
     return name.replace("/msg/", "/")
+
+
+def _json_loads(payload: memoryview) -> Any:
+    """One JSON message: orjson (5x faster than json here), or the standard library for what
+    orjson refuses but Python writers emit (``NaN``/``Infinity`` for missing numbers)."""
+    try:
+        return orjson.loads(payload)
+    except orjson.JSONDecodeError:
+        return json.loads(bytes(payload))
 
 
 def _path_parts(path: str) -> list[tuple[str, int | None]]:
@@ -746,7 +756,7 @@ class _Scanner:
         for i, (s, ln) in enumerate(zip(starts.tolist(), lens.tolist(), strict=True)):
             payload = mv[s:s + ln]
             try:
-                msg = json.loads(bytes(payload)) if json_ else fn(bytes(payload))
+                msg = _json_loads(payload) if json_ else fn(bytes(payload))
             except (*_DAMAGE_ERRORS, TypeError, AttributeError, json.JSONDecodeError):
                 continue
             good = True

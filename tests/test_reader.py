@@ -267,14 +267,16 @@ def test_json_nulls_and_missing_fields(tmp_path):
         return _json.dumps(m).encode()
 
     msgs = [(t0, pose(1.0)), (t0 + 1, pose(None)), (t0 + 2, pose(2.0, drop="orientation")),
-            (t0 + 3, b"{not json"), (t0 + 4, pose(3.0))]
+            (t0 + 3, b"{not json"), (t0 + 4, pose(3.0)), (t0 + 5, pose(float("nan"))),
+            (t0 + 6, b"\xff\xfe{}")]
+    assert b"NaN" in msgs[5][1]  # Python's json writes a non-standard NaN literal
     p = raw_file(tmp_path / "j.mcap", [(CP1, MEASURED_CP.ros_type, "json", msgs)])
     rec = read_recording(p)
-    # null is a NaN sample (kept, the aligner drops it); a message without the field or
-    # not JSON at all cannot be read: dropped and reported
-    np.testing.assert_array_equal(rec.topics[CP1].values["x"], [1.0, np.nan, 3.0])
-    np.testing.assert_array_equal(rec.topics[CP1].log_time_ns, [t0, t0 + 1, t0 + 4])
-    assert rec.status == "salvaged" and "2 contract messages undecodable" in rec.salvage_note
+    # null and NaN are NaN samples (kept, the aligner drops them); a message without the
+    # field, not JSON or not UTF-8 cannot be read: dropped and reported
+    np.testing.assert_array_equal(rec.topics[CP1].values["x"], [1.0, np.nan, 3.0, np.nan])
+    np.testing.assert_array_equal(rec.topics[CP1].log_time_ns, [t0, t0 + 1, t0 + 4, t0 + 5])
+    assert rec.status == "salvaged" and "3 contract messages undecodable" in rec.salvage_note
 
 
 def test_padded_payloads_take_the_fast_path(tmp_path):
