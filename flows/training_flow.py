@@ -122,6 +122,7 @@ def fit_task_model(
 ) -> FittedTask:
     """Fit TSC on the task's stored features; write ``models/<task>/<model_id>.pkl``."""
     procedures = sorted(procedures, key=lambda p: p["procedure_id"])
+    procedure_ids = [p["procedure_id"] for p in procedures]
     demos, clocks = [], []
     for p in procedures:
         ff = F.read_features(data_root, task_name, p["procedure_id"])
@@ -137,10 +138,9 @@ def fit_task_model(
     path = save_model_atomic(model_path(data_root, task_name, model_id), {
         "model": est, "standardizer": standardizer.to_dict(), "task": task_name,
         "model_id": model_id, "params": params,
-        "procedure_ids": [p["procedure_id"] for p in procedures], "source_sha256s": shas,
+        "procedure_ids": procedure_ids, "source_sha256s": shas,
     })
-    return FittedTask(task_name, model_id, str(path), rows,
-                      [p["procedure_id"] for p in procedures])
+    return FittedTask(task_name, model_id, str(path), rows, procedure_ids)
 
 
 @flow(name="tsc-train")

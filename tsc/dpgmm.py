@@ -411,11 +411,13 @@ class DPGMM(BaseEstimator):
         if not hasattr(self, "means_"):
             raise ValueError("this DPGMM is not fitted yet: call fit(X) first")
 
+    def _centred(self, X: np.ndarray) -> np.ndarray:
+        return (X - self._center).astype(self._work_dtype)
+
     def predict_log_proba(self, X: np.ndarray) -> np.ndarray:
         """Log posterior responsibilities ``(n_samples, n_components)``."""
         self._check_fitted()
-        X = _check_X(X, self.n_features_in_)
-        return self._log_resp((X - self._center).astype(self._work_dtype))
+        return self._log_resp(self._centred(_check_X(X, self.n_features_in_)))
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """Posterior responsibilities ``(n_samples, n_components)``; rows sum to 1."""
@@ -427,7 +429,7 @@ class DPGMM(BaseEstimator):
         X = _check_X(X, self.n_features_in_)
         labels = np.empty(X.shape[0], dtype=np.int64)
         for s in range(0, X.shape[0], _CHUNK_ROWS):
-            chunk = (X[s : s + _CHUNK_ROWS] - self._center).astype(self._work_dtype)
+            chunk = self._centred(X[s : s + _CHUNK_ROWS])
             labels[s : s + _CHUNK_ROWS] = self._log_resp(chunk).argmax(axis=1)
         return labels
 

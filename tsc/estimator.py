@@ -282,15 +282,18 @@ class TransitionStateClustering(BaseEstimator):
         extra = max(float(self.pca_.noise_variance_), 1e-6) * np.eye(comp.shape[1])
         return means @ comp + self.pca_.mean_, comp.T @ covs @ comp + extra
 
+    def _per_demo(self, stacked: np.ndarray, xs: list[np.ndarray]) -> list[np.ndarray]:
+        """Rows of an array stacked over the demos' n(t) (T_i - w rows each), per demo."""
+        return np.split(stacked, np.cumsum([x.shape[0] - self.window for x in xs])[:-1])
+
+    def _smoothed_components(self, z: np.ndarray, xs: list[np.ndarray]) -> list[np.ndarray]:
+        """Regime-model component of every n(t) row of ``z``, smoothed, per demo."""
+        comp = self.regime_model_.predict(z)
+        return [smooth_labels(c, int(self.min_segment_frames)) for c in self._per_demo(comp, xs)]
+
     def _raw_regimes(self, xs: list[np.ndarray]) -> list[np.ndarray]:
         """Regime-model component of every frame, smoothed, per demo (length T_i - w)."""
-        comp = self.regime_model_.predict(self._regime_features(xs))
-        out, s = [], 0
-        for x in xs:
-            t = x.shape[0] - self.window
-            out.append(smooth_labels(comp[s : s + t], int(self.min_segment_frames)))
-            s += t
-        return out
+        return self._smoothed_components(self._regime_features(xs), xs)
 
     def _to_regime_ids(self, comps: list[np.ndarray]) -> list[np.ndarray]:
         return [self.regime_map_[c] for c in comps]
@@ -382,24 +385,14 @@ class TransitionStateClustering(BaseEstimator):
             max_fit_samples=self.max_fit_samples,
             random_state=seed_regime,
         ).fit(z)
-        comp = self.regime_model_.predict(z)
-        comps, s = [], 0
-        for x in xs:
-            t = x.shape[0] - self.window
-            comps.append(smooth_labels(comp[s : s + t], int(self.min_segment_frames)))
-            s += t
+        comps = self._smoothed_components(z, xs)
         # Components with one linear dynamics are one regime (see regime_merge_tol).
         k = self.regime_model_.means_.shape[0]
         merged = np.arange(k)
         if self.regime_merge_tol is not None:
             means, covs = self._regime_gaussians_in_n_space()
-            rows, s = [], 0
-            for x in xs:
-                t = x.shape[0] - self.window
-                rows.append(z_n[s : s + t])
-                s += t
             rep = merge_same_dynamics(
-                rows, comps, means, covs, self.n_features_in_,
+                self._per_demo(z_n, xs), comps, means, covs, self.n_features_in_,
                 float(self.regime_merge_tol), int(self.min_segment_frames),
             )
             merged[list(rep)] = list(rep.values())
