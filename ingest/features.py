@@ -1,6 +1,8 @@
 """Kinematics table -> feature matrix for TSC, and the per-task standardiser.
 
-Per patient arm (PSM1, PSM2), in this order:
+Per patient arm (PSM1, PSM2), in this order (the default groups,
+:data:`DEFAULT_GROUP_SUFFIXES`, leave orientation out; it stays available for models that
+use it):
 
 * ``<arm>_x, _y, _z``: tool-tip position (m);
 * ``<arm>_rx, _ry, _rz``: orientation as a rotation vector (axis * angle, rad) of the rotation
@@ -12,7 +14,15 @@ Per patient arm (PSM1, PSM2), in this order:
   relative quaternion is put in the ``w >= 0`` hemisphere frame by frame, which is continuous
   as long as the arm stays within 180 degrees of the reference.
   Without a reference the identity is used.
+* ``<arm>_dx, _dy, _dz``: tool-tip velocity (m/s), the derivative of the position rows TSC
+  sees, smoothed over :data:`VELOCITY_SMOOTHING_S` (:func:`smoothed_velocity`): the dynamics
+  that the regimes over n(t) are meant to separate;
 * ``<arm>_jaw`` (rad), ``<arm>_grasp`` (0/1), ``<arm>_penetration`` (m).
+
+Position, velocity and jaw are standardised **within each procedure** first
+(:data:`PER_PROCEDURE_SUFFIXES`, :func:`standardize_within`): a robot set-up moves the base
+(a position offset), the workspace's scale and the jaw's opening per procedure, and the
+regime model must see how these change within a procedure, not which set-up recorded it.
 
 A feature group whose lake columns are null in any procedure of a task (arm or topic absent)
 is dropped for the whole task (:func:`select_feature_columns`), so every procedure of a task
@@ -58,13 +68,31 @@ FEATURE_ARMS: tuple[str, ...] = ("PSM1", "PSM2")
 _QUAT = ("qx", "qy", "qz", "qw")
 ROTVEC_SUFFIXES: tuple[str, ...] = ("rx", "ry", "rz")
 # (feature suffixes, lake column suffixes that must be non-null for the group to exist)
+VELOCITY_SUFFIXES: tuple[str, ...] = ("dx", "dy", "dz")
 _GROUPS: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...] = (
     (("x", "y", "z"), ("x", "y", "z")),
     (ROTVEC_SUFFIXES, _QUAT),
+    (VELOCITY_SUFFIXES, ("x", "y", "z")),
     (("jaw",), ("jaw",)),
     (("grasp",), ("grasp",)),
     (("penetration",), ("penetration",)),
 )
+#: The groups a task's features are built from (:func:`select_feature_columns`). Orientation
+#: is left out: on real recordings (JIGSAWS suturing and knot tying) the tool orientation
+#: differs by operator and set-up far more than by sub-task, and with it the regime DP-GMM
+#: separated procedures instead of motions (see the README, "Choices worth knowing").
+DEFAULT_GROUP_SUFFIXES: tuple[tuple[str, ...], ...] = (
+    ("x", "y", "z"), VELOCITY_SUFFIXES, ("jaw",), ("grasp",), ("penetration",),
+)
+#: Columns standardised within each procedure (its own mean and sd) before the task's
+#: standardiser: position, velocity and jaw. A robot set-up (base offset, scale of the
+#: workspace, how wide an operator opens the jaw) shifts these per procedure; what TSC needs
+#: is how they change within one. Grasp (0/1) and penetration depth (physical) are kept as
+#: they are.
+PER_PROCEDURE_SUFFIXES: tuple[str, ...] = ("x", "y", "z", *VELOCITY_SUFFIXES, "jaw")
+#: The tool-tip velocity is the derivative of the position rows TSC sees, smoothed by a
+#: centred moving average over this many seconds (surgical motions are under 2 Hz).
+VELOCITY_SMOOTHING_S = 0.5
 DEFAULT_MIN_SCALE = 1e-6
 #: Rate (Hz) of the rows TSC works on, separate from the lake's kinematics rate
 #: (``schemas.lake.DEFAULT_RATE_HZ``, 30 Hz): the features step keeps every ``stride``-th
@@ -94,13 +122,16 @@ def _group_available(table: pa.Table, arm: str, needed: tuple[str, ...]) -> bool
 
 
 def select_feature_columns(tables: Iterable[pa.Table]) -> list[str]:
-    """Feature columns available in *every* table (one per procedure of a task), in order."""
+    """Feature columns of the default groups (:data:`DEFAULT_GROUP_SUFFIXES`) available in
+    *every* table (one per procedure of a task), in order."""
     tables = list(tables)
     if not tables:
         raise ValueError("select_feature_columns needs at least one kinematics table")
     cols: list[str] = []
     for arm in FEATURE_ARMS:
         for feats, needed in _GROUPS:
+            if feats not in DEFAULT_GROUP_SUFFIXES:
+                continue
             if all(_group_available(t, arm, needed) for t in tables):
                 cols.extend(arm_column(arm, s) for s in feats)
     if not cols:
@@ -185,7 +216,8 @@ def static_arm_exclusions(
         why = (f"{arm} static within procedures: tool-tip spread {spread * 1000:.2f} mm vs "
                f"{top_arm} {top * 1000:.2f} mm (threshold: < {rel_fraction:.0%} of the most "
                f"active arm or < {abs_floor_m * 1000:g} mm)")
-        pose = {arm_column(arm, s) for s in ("x", "y", "z", *ROTVEC_SUFFIXES)}
+        pose = {arm_column(arm, s)
+                for s in ("x", "y", "z", *ROTVEC_SUFFIXES, *VELOCITY_SUFFIXES)}
         for c in columns:
             if c in pose:
                 out[c] = why + "; pose excluded"
@@ -244,17 +276,69 @@ def orientation_reference(tables: Iterable[pa.Table]) -> dict[str, list[float]]:
     return ref
 
 
+def _rotvec(kinematics: pa.Table, arm: str,
+            reference: Mapping[str, Sequence[float]] | None) -> np.ndarray:
+    """(T, 3) rotation vector of ``arm``'s orientation relative to ``reference[arm]``."""
+    if not _group_available(kinematics, arm, _QUAT):
+        raise ValueError(f"feature {arm.lower()}_rx: {arm} orientation is missing (null)")
+    q = _quats(kinematics, arm)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    if reference is not None and arm in reference:
+        r = np.asarray(reference[arm], dtype=np.float64)
+        q = _qmul(_conj(r / np.linalg.norm(r))[None, :], q)
+    q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)
+    return quat_to_rotvec(q)
+
+
+def smoothed_velocity(position: np.ndarray, t_s: np.ndarray,
+                      smoothing_s: float = VELOCITY_SMOOTHING_S) -> np.ndarray:
+    """(T, 3) tool-tip velocity (m/s): a centred moving average of ``position`` over
+    ``smoothing_s`` seconds (edges padded with the end values), then central differences
+    against ``t_s``. Zeros with fewer than two rows."""
+    n = position.shape[0]
+    if n < 2:
+        return np.zeros_like(position)
+    period = float(np.median(np.diff(t_s))) or 1.0
+    k = max(1, int(round(smoothing_s / period)) | 1)  # odd: centred
+    padded = np.pad(position, ((k // 2, k // 2), (0, 0)), mode="edge")
+    c = np.cumsum(np.vstack([np.zeros((1, 3)), padded]), axis=0)
+    smooth = (c[k:] - c[:-k]) / k
+    t = np.asarray(t_s, dtype=np.float64)
+    if np.any(np.diff(t) <= 0):  # a clock that does not advance: unit steps
+        t = np.arange(n, dtype=np.float64) * period
+    return np.gradient(smooth, t, axis=0)
+
+
+def _arm_and_suffix(name: str) -> tuple[str, str]:
+    arm = next(a for a in FEATURE_ARMS if name.startswith(a.lower() + "_"))
+    return arm, name[len(arm) + 1:]
+
+
+def standardize_within(x: np.ndarray, columns: Sequence[str], per_procedure: Sequence[str],
+                       min_scale: float = DEFAULT_MIN_SCALE) -> np.ndarray:
+    """``x`` with the columns named in ``per_procedure`` centred and scaled by their own mean
+    and sd (sd floored at ``min_scale``): one procedure on its own scale."""
+    cols = [j for j, c in enumerate(columns) if c in set(per_procedure)]
+    if cols and x.shape[0]:
+        sub = x[:, cols]
+        x[:, cols] = (sub - sub.mean(axis=0)) / np.maximum(sub.std(axis=0), min_scale)
+    return x
+
+
 def procedure_features(
     kinematics: pa.Table,
     columns: Sequence[str] | None = None,
     reference: Mapping[str, Sequence[float]] | None = None,
+    per_procedure: Sequence[str] = (),
 ) -> tuple[np.ndarray, list[str]]:
     """Feature matrix ``X (T, d)`` float64 of one procedure and its column names.
 
-    ``columns``: the task's columns (:func:`select_feature_columns`); default, all available
-    in this table. ``reference``: arm -> xyzw quaternion the orientation is taken relative to
-    (:func:`orientation_reference`); default identity. A requested column that is null in
-    this table raises ``ValueError`` naming it.
+    ``columns``: the task's columns (:func:`select_feature_columns`); default, those of the
+    default groups available in this table. ``reference``: arm -> xyzw quaternion the
+    orientation is taken relative to (:func:`orientation_reference`); default identity.
+    ``per_procedure``: columns then standardised within this procedure
+    (:func:`standardize_within`). A requested column that is null in this table raises
+    ``ValueError`` naming it.
     """
     if columns is None:
         columns = select_feature_columns([kinematics])
@@ -265,28 +349,37 @@ def procedure_features(
         raise ValueError(f"unknown feature columns {unknown}; known: {sorted(known)}")
     n = kinematics.num_rows
     out = np.empty((n, len(columns)), dtype=np.float64)
-    rotvecs: dict[str, np.ndarray] = {}
+    derived: dict[tuple[str, str], np.ndarray] = {}
     for j, name in enumerate(columns):
-        arm = next(a for a in FEATURE_ARMS if name.startswith(a.lower() + "_"))
-        suffix = name[len(arm) + 1:]
-        if suffix in ROTVEC_SUFFIXES:
-            if arm not in rotvecs:
-                if not _group_available(kinematics, arm, _QUAT):
-                    raise ValueError(f"feature {name}: {arm} orientation is missing (null)")
-                q = _quats(kinematics, arm)
-                q /= np.linalg.norm(q, axis=1, keepdims=True)
-                if reference is not None and arm in reference:
-                    r = np.asarray(reference[arm], dtype=np.float64)
-                    q = _qmul(_conj(r / np.linalg.norm(r))[None, :], q)
-                q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)
-                rotvecs[arm] = quat_to_rotvec(q)
-            out[:, j] = rotvecs[arm][:, ROTVEC_SUFFIXES.index(suffix)]
+        arm, suffix = _arm_and_suffix(name)
+        if suffix in ROTVEC_SUFFIXES or suffix in VELOCITY_SUFFIXES:
+            group = ROTVEC_SUFFIXES if suffix in ROTVEC_SUFFIXES else VELOCITY_SUFFIXES
+            if (arm, group[0]) not in derived:
+                if group is ROTVEC_SUFFIXES:
+                    derived[arm, group[0]] = _rotvec(kinematics, arm, reference)
+                else:
+                    _require(kinematics, arm, ("x", "y", "z"), name)
+                    derived[arm, group[0]] = smoothed_velocity(
+                        _positions(kinematics, arm), kinematics.column(T_S).to_numpy())
+            out[:, j] = derived[arm, group[0]][:, group.index(suffix)]
             continue
-        col = kinematics.column(name)
+        _require(kinematics, arm, (suffix,), name)
+        out[:, j] = kinematics.column(name).to_numpy(zero_copy_only=False).astype(np.float64)
+    return standardize_within(out, columns, per_procedure), columns
+
+
+def _require(kinematics: pa.Table, arm: str, suffixes: Sequence[str], feature: str) -> None:
+    for s in suffixes:
+        col = kinematics.column(arm_column(arm, s))
         if col.null_count:
-            raise ValueError(f"feature {name}: {col.null_count} of {n} frames are null")
-        out[:, j] = col.to_numpy(zero_copy_only=False).astype(np.float64)
-    return out, columns
+            raise ValueError(f"feature {feature}: {col.null_count} of {kinematics.num_rows} "
+                             f"frames of {arm_column(arm, s)} are null")
+
+
+def per_procedure_columns(columns: Sequence[str]) -> list[str]:
+    """The columns of ``columns`` standardised within each procedure
+    (:data:`PER_PROCEDURE_SUFFIXES`)."""
+    return [c for c in columns if _arm_and_suffix(c)[1] in PER_PROCEDURE_SUFFIXES]
 
 
 @dataclass
@@ -300,6 +393,8 @@ class TaskStandardizer:
     reference: dict[str, list[float]] = field(default_factory=dict)
     # column -> why it was left out of the task's features (e.g. a static arm's pose)
     excluded: dict[str, str] = field(default_factory=dict)
+    # columns standardised within each procedure first (empty in models from before that)
+    per_procedure: list[str] = field(default_factory=list)
 
     @classmethod
     def fit(
@@ -310,6 +405,7 @@ class TaskStandardizer:
         min_scale: float = DEFAULT_MIN_SCALE,
         reference: Mapping[str, Sequence[float]] | None = None,
         excluded: Mapping[str, str] | None = None,
+        per_procedure: Sequence[str] = (),
     ) -> TaskStandardizer:
         """Mean and standard deviation over every frame of ``matrices``, scale >= min_scale."""
         columns = list(columns)
@@ -326,7 +422,8 @@ class TaskStandardizer:
         scale = np.maximum(allx.std(axis=0), min_scale)
         ref = {k: [float(v) for v in q] for k, q in (reference or {}).items()}
         return cls(columns, mean, scale, float(min_scale), ref,
-                   {str(k): str(v) for k, v in (excluded or {}).items()})
+                   {str(k): str(v) for k, v in (excluded or {}).items()},
+                   [str(c) for c in per_procedure])
 
     def transform(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
@@ -339,7 +436,8 @@ class TaskStandardizer:
 
     def features(self, kinematics: pa.Table) -> np.ndarray:
         """Standardised features of one procedure (e.g. a new one, with the task's model)."""
-        x, _ = procedure_features(kinematics, self.columns, self.reference or None)
+        x, _ = procedure_features(kinematics, self.columns, self.reference or None,
+                                  self.per_procedure)
         return self.transform(x)
 
     def to_dict(self) -> dict[str, Any]:
@@ -350,6 +448,7 @@ class TaskStandardizer:
             "min_scale": self.min_scale,
             "reference": {k: list(v) for k, v in self.reference.items()},
             "excluded": dict(self.excluded),
+            "per_procedure": list(self.per_procedure),
         }
 
     @classmethod
@@ -366,8 +465,11 @@ class TaskStandardizer:
             raise ValueError("TaskStandardizer dict: scale must be finite and > 0")
         ref = {str(k): [float(x) for x in v] for k, v in dict(d.get("reference", {})).items()}
         excluded = {str(k): str(v) for k, v in dict(d.get("excluded", {})).items()}
+        per_procedure = [str(c) for c in d.get("per_procedure", [])]
+        if not set(per_procedure) <= set(columns):
+            raise ValueError("TaskStandardizer dict: per_procedure names unknown columns")
         return cls(columns, mean, scale, float(d.get("min_scale", DEFAULT_MIN_SCALE)), ref,
-                   excluded)
+                   excluded, per_procedure)
 
 
 def build_task_features(
@@ -375,20 +477,25 @@ def build_task_features(
 ) -> tuple[dict[str, np.ndarray], TaskStandardizer]:
     """All of one task's procedures -> standardised feature matrices and the fitted scaler.
 
-    ``tables``: procedure_id -> kinematics. Columns are those common to every procedure,
-    minus those of a static arm (:func:`static_arm_exclusions`, recorded in the scaler's
-    ``excluded``); orientation is taken relative to the task's mean orientation.
+    ``tables``: procedure_id -> kinematics. Columns are those of the default groups common to
+    every procedure, minus those of a static arm (:func:`static_arm_exclusions`, recorded in
+    the scaler's ``excluded``); position, velocity and jaw are standardised within each
+    procedure first (:data:`PER_PROCEDURE_SUFFIXES`), then every column over the task.
     """
     if not tables:
         raise ValueError("build_task_features needs at least one procedure")
     available = select_feature_columns(tables.values())
     excluded = static_arm_exclusions(tables.values(), available)
     columns = [c for c in available if c not in excluded]
-    reference = orientation_reference(tables.values())
-    reference = {a: q for a, q in reference.items() if arm_column(a, "rx") in columns}
-    raw = {pid: procedure_features(t, columns, reference)[0] for pid, t in tables.items()}
+    with_orientation = list(tables.values()) if any(
+        _arm_and_suffix(c)[1] in ROTVEC_SUFFIXES for c in columns) else []
+    reference = {a: q for a, q in orientation_reference(with_orientation).items()
+                 if arm_column(a, "rx") in columns}
+    within = per_procedure_columns(columns)
+    raw = {pid: procedure_features(t, columns, reference, within)[0]
+           for pid, t in tables.items()}
     scaler = TaskStandardizer.fit(list(raw.values()), columns, min_scale=min_scale,
-                                  reference=reference, excluded=excluded)
+                                  reference=reference, excluded=excluded, per_procedure=within)
     return {pid: scaler.transform(x) for pid, x in raw.items()}, scaler
 
 

@@ -51,12 +51,17 @@ def kin(n=60, arms=("PSM1", "PSM2"), vision=True, theta0=0.3, seed=0):
     return align_recording(rec, rate_hz=30.0).table
 
 
-def test_full_feature_set_shape_and_order():
+ORIENTED = ["psm1_x", "psm1_y", "psm1_z", "psm1_rx", "psm1_ry", "psm1_rz", "psm1_jaw",
+            "psm2_x", "psm2_y", "psm2_z", "psm2_rx", "psm2_ry", "psm2_rz", "psm2_jaw"]
+
+
+def test_default_feature_set_shape_and_order_leaves_orientation_out():
     tab = kin()
     x, cols = procedure_features(tab)
-    assert cols == all_feature_columns()
+    assert set(cols) < set(all_feature_columns())
+    assert not [c for c in cols if c[-2:] in ("rx", "ry", "rz")]
     assert len(cols) == 18 and x.shape == (tab.num_rows, 18) and x.dtype == np.float64
-    assert cols[:9] == ["psm1_x", "psm1_y", "psm1_z", "psm1_rx", "psm1_ry", "psm1_rz",
+    assert cols[:9] == ["psm1_x", "psm1_y", "psm1_z", "psm1_dx", "psm1_dy", "psm1_dz",
                         "psm1_jaw", "psm1_grasp", "psm1_penetration"]
     np.testing.assert_array_equal(x[:, cols.index("psm1_x")], tab.column("psm1_x").to_numpy())
     np.testing.assert_array_equal(x[:, cols.index("psm2_grasp")][:4], [1, 0, 1, 0])
@@ -64,7 +69,7 @@ def test_full_feature_set_shape_and_order():
 
 def test_rotation_vector_known_answer_and_relative_reference():
     tab = kin(theta0=0.3)
-    x, cols = procedure_features(tab)
+    x, cols = procedure_features(tab, ORIENTED)
     theta = x[:, cols.index("psm1_rz")]
     assert theta[0] == pytest.approx(0.3)
     assert np.all(np.diff(theta) >= -1e-12)  # follows the rotation, continuous
@@ -81,7 +86,7 @@ def test_rotvec_is_continuous_across_pi_with_reference():
     # relative to the task's mean orientation does not.
     tab = kin(theta0=np.pi - 0.1)  # 0.2 rad sweep across pi
     ref = orientation_reference([tab])
-    x, cols = procedure_features(tab, None, ref)
+    x, cols = procedure_features(tab, ORIENTED, ref)
     rz = x[:, cols.index("psm1_rz")]
     assert np.abs(np.diff(rz)).max() < 0.05
     assert np.abs(rz).max() < 0.15
@@ -91,15 +96,15 @@ def test_sign_flipped_reference_gives_same_features():
     tab = kin()
     ref = orientation_reference([tab])
     neg = {k: [-v for v in q] for k, q in ref.items()}
-    np.testing.assert_allclose(procedure_features(tab, None, ref)[0],
-                               procedure_features(tab, None, neg)[0], atol=1e-12)
+    np.testing.assert_allclose(procedure_features(tab, ORIENTED, ref)[0],
+                               procedure_features(tab, ORIENTED, neg)[0], atol=1e-12)
 
 
 def test_absent_arms_and_topics_dropped_consistently():
     both = kin(arms=("PSM1", "PSM2"))
     one = kin(arms=("PSM1",), vision=False)
     cols = select_feature_columns([both, one])
-    assert cols == ["psm1_x", "psm1_y", "psm1_z", "psm1_rx", "psm1_ry", "psm1_rz", "psm1_jaw"]
+    assert cols == ["psm1_x", "psm1_y", "psm1_z", "psm1_dx", "psm1_dy", "psm1_dz", "psm1_jaw"]
     xb, _ = procedure_features(both, cols)
     xo, _ = procedure_features(one, cols)
     assert xb.shape[1] == xo.shape[1] == 7
@@ -195,11 +200,11 @@ def _kin_one_arm_static(seed: int, n: int = 300, hold_spread: float = 0.0003) ->
 def test_static_arm_pose_is_excluded_and_recorded():
     tables = {f"p{k}": _kin_one_arm_static(k) for k in range(4)}
     feats, sc = build_task_features(tables)
-    pose2 = ["psm2_x", "psm2_y", "psm2_z", "psm2_rx", "psm2_ry", "psm2_rz"]
+    pose2 = ["psm2_x", "psm2_y", "psm2_z", "psm2_dx", "psm2_dy", "psm2_dz"]
     # PSM2's pose is gone, its jaw (which changes) stays, its constant penetration goes
     assert not set(pose2) & set(sc.columns)
     assert "psm2_jaw" in sc.columns and "psm2_penetration" not in sc.columns
-    assert sc.columns[:7] == ["psm1_x", "psm1_y", "psm1_z", "psm1_rx", "psm1_ry", "psm1_rz",
+    assert sc.columns[:7] == ["psm1_x", "psm1_y", "psm1_z", "psm1_dx", "psm1_dy", "psm1_dz",
                               "psm1_jaw"]
     assert set(sc.excluded) == {*pose2, "psm2_penetration"}
     assert "PSM2 static" in sc.excluded["psm2_x"] and "PSM1" in sc.excluded["psm2_x"]
@@ -218,8 +223,9 @@ def test_static_arm_pose_is_excluded_and_recorded():
 
 @pytest.mark.parametrize("task,static", [("suturing", False), ("circle_cutting", True)])
 def test_static_arm_rule_on_simulated_tasks(tmp_path, task, static):
-    """Suturing (both arms move) keeps all 18 columns; circle cutting (the left arm PSM2
-    holds the gauze) loses PSM2's pose and keeps its grasp, which changes at the release."""
+    """Suturing (both arms move) keeps all 18 default columns; circle cutting (the left arm
+    PSM2 holds the gauze) loses PSM2's pose and keeps its grasp, which changes at the
+    release."""
     from ingest.reader import read_recording
     from ingest.writer import write_demo
     from tsc.synthetic import simulate_task
@@ -230,10 +236,11 @@ def test_static_arm_rule_on_simulated_tasks(tmp_path, task, static):
         tables[d.procedure_id] = align_recording(read_recording(path), rate_hz=10.0).table
     _, sc = build_task_features(tables)
     if not static:
-        assert sc.columns == all_feature_columns() and sc.excluded == {}
+        assert sc.columns == select_feature_columns(tables.values()) and sc.excluded == {}
+        assert len(sc.columns) == 18
     else:
         assert all(c.startswith("psm1_") for c in sc.columns[:9])
-        assert {"psm2_x", "psm2_rz"} <= set(sc.excluded) and "psm2_grasp" in sc.columns
+        assert {"psm2_x", "psm2_dz"} <= set(sc.excluded) and "psm2_grasp" in sc.columns
         assert not any(c.startswith("psm1_") for c in sc.excluded)
 
 
@@ -258,7 +265,48 @@ def test_model_rows_keep_every_stride_th_lake_row_with_its_frame_and_time(tmp_pa
                    sub.column(T_S).to_numpy(), frame=sub.column("frame").to_numpy())
     ff = read_features(tmp_path, "suturing", "p")
     np.testing.assert_array_equal(ff.frame, lake_frames[::3])
-    np.testing.assert_array_equal(ff.X, procedure_features(tab)[0][::3])
+    np.testing.assert_array_equal(ff.X, x)
     with pytest.raises(ValueError, match="frame"):
         write_features(tmp_path, "s", "p", x, cols, sub.column(T_NS).to_numpy(),
                        sub.column(T_S).to_numpy(), frame=np.arange(3))
+
+
+def _shifted(tab, offset_m: float, scale: float = 1.0):
+    """``tab`` as another robot set-up records it: every PSM position moved by ``offset_m``
+    and the workspace scaled by ``scale``, the jaw opened ``scale`` times wider."""
+    import pyarrow as pa
+
+    for arm in ("psm1", "psm2"):
+        for s in ("x", "y", "z", "jaw"):
+            name = f"{arm}_{s}"
+            v = tab.column(name).to_numpy() * scale + (0 if s == "jaw" else offset_m)
+            tab = tab.set_column(tab.column_names.index(name), name, pa.array(v))
+    return tab
+
+
+def test_smoothed_velocity_of_a_uniform_motion_is_its_speed():
+    from ingest.features import smoothed_velocity
+
+    t = np.arange(50) * 0.1
+    pos = np.column_stack([0.02 * t, -0.01 * t, np.full_like(t, 0.3)])
+    v = smoothed_velocity(pos, t)
+    np.testing.assert_allclose(v[3:-3], np.tile([0.02, -0.01, 0.0], (44, 1)), atol=1e-12)
+    assert smoothed_velocity(pos[:1], t[:1]).shape == (1, 3)
+
+
+def test_task_features_do_not_depend_on_the_set_up_of_each_procedure():
+    """Each procedure standardised within itself: a base offset of several cm and a wider
+    workspace in some procedures leave every feature matrix unchanged."""
+    tables = {f"p{k}": kin(seed=k) for k in range(4)}
+    moved = {p: (_shifted(t, 0.04 * (k + 1), 1.0 + 0.3 * k) if k % 2 else t)
+             for k, (p, t) in enumerate(tables.items())}
+    feats, sc = build_task_features(tables)
+    feats_moved, sc_moved = build_task_features(moved)
+    assert sc.per_procedure == sc_moved.per_procedure
+    assert {"psm1_x", "psm1_dx", "psm2_jaw"} <= set(sc.per_procedure)
+    assert "psm1_grasp" not in sc.per_procedure
+    for p in tables:
+        np.testing.assert_allclose(feats_moved[p], feats[p], atol=1e-9)
+    # the artifact's standardiser reproduces the features of a new procedure
+    back = TaskStandardizer.from_dict(json.loads(json.dumps(sc_moved.to_dict())))
+    np.testing.assert_allclose(back.features(moved["p1"]), feats["p1"], atol=1e-9)
