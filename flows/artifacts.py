@@ -202,6 +202,8 @@ def model_to_rows(
         "n_procedures": len(clocks),
         "n_regimes": int(model.n_regimes_),
         "n_transition_clusters": n_clusters,
+        "empty_reason": getattr(model, "empty_reason_", None),
+        "n_procedures_without_transitions": sum(1 for kept in kept_by_demo if not kept),
     }
     _check_columns(model_row, clusters, transitions, segments)
     return ModelRows(model_row, clusters, transitions, segments)

@@ -43,6 +43,8 @@ class TaskTraining:
     n_procedures: int
     n_clusters: int
     published: bool  # False when the same model was already current (nothing new)
+    empty_reason: str | None = None  # why no cluster was kept (None: some were)
+    n_without_transitions: int = 0  # procedures left as one segment (no kept transition)
 
 
 @dataclass
@@ -95,6 +97,11 @@ def format_summary(s: RunSummary) -> str:
             (f"  {t.task}", f"{t.n_clusters} clusters from {t.n_procedures} procedures, "
              f"model {t.model_id}{note}")
         )
+        if t.empty_reason:
+            rows.append((f"  {t.task}", f"FLAGGED EMPTY MODEL: {t.empty_reason}"))
+        if t.n_without_transitions:
+            rows.append((f"  {t.task}", f"{t.n_without_transitions} of {t.n_procedures} "
+                         "procedures got no kept transition (left as one segment)"))
     for t, why in sorted(s.failed_tasks.items()):
         rows.append((f"  {t}", f"NOT RETRAINED: {why}"))
     rows.append(("time taken", f"{s.elapsed_s:.1f} s"))

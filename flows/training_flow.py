@@ -174,6 +174,9 @@ def training_flow(
                 warehouse.publish_model(con, rows.model, rows.clusters, rows.transitions,
                                         rows.segments, fitted.procedure_ids)
     n_clusters = int(rows.model["n_transition_clusters"])
+    empty_reason = rows.model.get("empty_reason")
     progress(f"train: {task_name}: {n_clusters} clusters, model {fitted.model_id}"
-             + ("" if published else " (already current)"))
-    return TaskTraining(task_name, fitted.model_id, len(procedures), n_clusters, published)
+             + ("" if published else " (already current)")
+             + (f"; FLAGGED: {empty_reason}" if empty_reason else ""))
+    return TaskTraining(task_name, fitted.model_id, len(procedures), n_clusters, published,
+                        empty_reason, int(rows.model.get("n_procedures_without_transitions") or 0))

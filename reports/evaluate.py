@@ -357,6 +357,12 @@ def _pct(v: float) -> str:
     return "n/a" if v != v else f"{100 * v:.0f}"
 
 
+def _frac(v: float) -> str:
+    """A fraction to two places; "n/a" where undefined (e.g. the precision of a model that
+    predicted no boundary), never a made-up 1.00."""
+    return "n/a" if v != v else f"{v:.2f}"
+
+
 def format_evaluation(ev: Evaluation) -> str:
     """The evaluation as the paper's Table 1 plus the boundary/NMI/edit line."""
     head = (f"{'task':<16} {'surgeme segments':>17} {'segments + C/P':>15} {'TSC clusters':>13} "
@@ -364,8 +370,9 @@ def format_evaluation(ev: Evaluation) -> str:
     row = (f"{ev.task:<16} {ev.annotated_segments_mean:>9.1f} ± {ev.annotated_segments_sd:<5.1f} "
            f"{ev.compacted_segments_mean:>7.1f} ± {ev.compacted_segments_sd:<5.2f} "
            f"{ev.n_tsc_clusters:>13d} {_pct(ev.tsc_surgeme):>14} {_pct(ev.surgeme_tsc):>14}")
-    tail = (f"boundaries ±{ev.boundary_tolerance_s:g} s: precision {ev.boundary_precision:.2f}, "
-            f"recall {ev.boundary_recall:.2f}, F1 {ev.boundary_f1:.2f}; NMI {ev.nmi:.2f}; "
+    tail = (f"boundaries ±{ev.boundary_tolerance_s:g} s: precision "
+            f"{_frac(ev.boundary_precision)}, recall {_frac(ev.boundary_recall)}, F1 "
+            f"{_frac(ev.boundary_f1)}; NMI {ev.nmi:.2f}; "
             f"edit score {ev.edit_score:.2f}; TSC segments per procedure "
             f"{ev.tsc_segments_mean:.1f}")
     windows = (f"TSC-Surgeme / Surgeme-TSC above: each cluster's extent = its transitions in "

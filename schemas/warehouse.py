@@ -1,6 +1,7 @@
 """Columns of every warehouse table (CONTRACT.md section 2), as data.
 
-``CONTRACT_TABLES`` are fixed by the contract: never rename or remove a column. Tables the
+``CONTRACT_TABLES`` are fixed by the contract: never rename or remove a column; the product
+may append columns of its own after the contract's (``models.empty_reason``...). Tables the
 product adds for itself are in ``EXTENSION_TABLES``. ``warehouse/`` turns these into DDL; no
 other module writes a column list by hand.
 """
@@ -59,6 +60,10 @@ MODELS = Table(
         ("n_procedures", "INTEGER"),
         ("n_regimes", "INTEGER"),
         ("n_transition_clusters", "INTEGER"),
+        # Extensions after the contract's columns: why a model kept no cluster (NULL when it
+        # kept one), and how many of its procedures got no kept transition (one segment).
+        ("empty_reason", "VARCHAR"),
+        ("n_procedures_without_transitions", "INTEGER"),
     ),
     primary_key=("model_id",),
 )

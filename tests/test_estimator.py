@@ -666,3 +666,33 @@ def test_time_subclusters_split_repeated_visits_not_jitter() -> None:
     assert _time_subclusters(four, list(durations)) == [10, 10, 10, 10]
     # the seconds-only rule (time_jitter_fraction=None) keeps the three visits together
     assert _time_subclusters(three, list(durations), time_jitter_fraction=None) == [30]
+
+
+def _step_demos(n_step: int, n_flat: int, seed: int = 0) -> list[np.ndarray]:
+    """``n_step`` demos that jump from one rest point to another half-way, ``n_flat`` that
+    never leave the first."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n_step + n_flat):
+        x = rng.normal(0.0, 0.05, (200, 2))
+        if i < n_step:
+            x[100:] += 5.0
+        out.append(x)
+    return out
+
+
+def test_a_model_that_keeps_nothing_says_why_and_which_rho_would_keep_something() -> None:
+    demos = _step_demos(4, 1)
+    kept = TransitionStateClustering(rho=0.8, random_state=0).fit(demos)
+    assert kept.empty_reason_ is None and any(not c.pruned for c in kept.clusters_)
+    empty = TransitionStateClustering(rho=1.0, random_state=0).fit(demos)
+    assert all(c.pruned for c in empty.clusters_)
+    assert all(t.size == 0 for t in empty.transitions_)
+    assert empty.empty_reason_ is not None
+    assert "80% of the 5 procedures" in empty.empty_reason_
+    assert "rho <= 0.80" in empty.empty_reason_ and "rho = 1.00" in empty.empty_reason_
+
+
+def test_a_model_of_procedures_without_any_transition_says_so() -> None:
+    m = TransitionStateClustering(random_state=0).fit(_step_demos(0, 3))
+    assert m.clusters_ == [] and "no transition" in m.empty_reason_

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -148,3 +149,13 @@ def test_evaluate_without_a_model_names_the_task(tmp_path: Path):
     s = sample_root_copy(tmp_path / "data")
     with pytest.raises(EvaluationError, match="'knot_tying' has no current model"):
         evaluate_task(s.data_root, "knot_tying", store=False)
+
+
+def test_a_model_that_predicted_nothing_has_undefined_precision_never_one():
+    procs = [_proc(f"p{i}", THREE, []) for i in range(2)]
+    ev = _evaluate(procs, windows={})
+    assert math.isnan(ev.boundary_precision)
+    assert ev.boundary_recall == 0.0 and ev.boundary_f1 == 0.0
+    assert ev.row()["boundary_precision"] is None  # NULL in `evaluations`
+    text = format_evaluation(ev)
+    assert "precision n/a" in text and "1.00" not in text.split("boundaries")[1].split(";")[0]

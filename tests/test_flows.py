@@ -451,3 +451,25 @@ def test_ingest_task_is_cached_by_content_not_path(prefect_harness, sim_recordin
     assert rep.ingested == [src.stem] and calls == []
     assert sql_rows(data, "SELECT procedure_id, source_uri FROM procedures") == [
         (src.stem, str(moved.resolve()))]
+
+
+def test_an_empty_model_is_flagged_in_its_models_row_and_the_run_summary():
+    from tsc import TransitionStateClustering
+
+    rng = np.random.default_rng(0)
+    demos = [rng.normal(0, 0.05, (80, 2)) + np.where(np.arange(80)[:, None] >= 40, 5.0, 0.0)
+             for _ in range(4)] + [rng.normal(0, 0.05, (80, 2))]
+    model = TransitionStateClustering(rho=1.0, random_state=0).fit(demos)
+    clocks = [_clock(f"p{i}", 80, 10 * S) for i in range(5)]
+    rows = model_to_rows(model, model_id="m-empty", task="suturing", params={}, clocks=clocks)
+    assert rows.model["n_transition_clusters"] == 0
+    assert rows.model["empty_reason"] == model.empty_reason_ and "rho <=" in model.empty_reason_
+    assert rows.model["n_procedures_without_transitions"] == 5
+    summary = RunSummary(trained=[TaskTraining("suturing", "m-empty", 5, 0, True,
+                                               model.empty_reason_, 5)])
+    text = format_summary(summary.finish())
+    assert "FLAGGED EMPTY MODEL: no kept cluster" in text
+    assert "5 of 5 procedures got no kept transition" in text
+    kept = TransitionStateClustering(rho=0.8, random_state=0).fit(demos)
+    row = model_to_rows(kept, model_id="m", task="suturing", params={}, clocks=clocks).model
+    assert row["empty_reason"] is None and row["n_procedures_without_transitions"] == 1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -103,11 +105,12 @@ def test_boundary_matching_is_optimal_not_greedy() -> None:
 
 def test_boundary_scores_edge_cases() -> None:
     none = boundary_scores([np.array([])], [np.array([])], tolerance=1)
-    assert (none.precision, none.recall, none.f1) == (1.0, 1.0, 1.0)
+    assert math.isnan(none.precision) and math.isnan(none.recall) and none.f1 == 1.0
+    # Nothing predicted: precision is undefined, never a perfect 1.
     missed = boundary_scores([np.array([5])], [np.array([])], tolerance=1)
-    assert (missed.precision, missed.recall, missed.f1) == (1.0, 0.0, 0.0)
+    assert math.isnan(missed.precision) and (missed.recall, missed.f1) == (0.0, 0.0)
     extra = boundary_scores([np.array([])], [np.array([5])], tolerance=1)
-    assert (extra.precision, extra.recall, extra.f1) == (0.0, 1.0, 0.0)
+    assert extra.precision == 0.0 and math.isnan(extra.recall) and extra.f1 == 0.0
     # Exactly at the tolerance counts; just past it does not.
     assert boundary_scores([np.array([5])], [np.array([6])], tolerance=1).f1 == 1.0
     assert boundary_scores([np.array([5])], [np.array([6.01])], tolerance=1).f1 == 0.0
@@ -127,14 +130,15 @@ def test_boundary_scores_edge_cases() -> None:
        st.integers(0, 5))
 def test_boundary_scores_invariants(t: list[int], p: list[int], tol: int) -> None:
     s = boundary_scores([np.array(sorted(t))], [np.array(sorted(p))], tolerance=tol)
-    assert 0 <= s.precision <= 1 and 0 <= s.recall <= 1
+    assert (0 <= s.precision <= 1) == bool(p) and (0 <= s.recall <= 1) == bool(t)
     matches_p = round(s.precision * len(p)) if p else None
     matches_r = round(s.recall * len(t)) if t else None
     if p and t:
         assert matches_p == matches_r  # one-to-one: the same pairs both ways
     # Symmetric in swapping the roles of truth and prediction.
     r = boundary_scores([np.array(sorted(p))], [np.array(sorted(t))], tolerance=tol)
-    assert r.precision == pytest.approx(s.recall) and r.recall == pytest.approx(s.precision)
+    assert r.precision == pytest.approx(s.recall, nan_ok=True)
+    assert r.recall == pytest.approx(s.precision, nan_ok=True)
     # A prediction equal to the truth is perfect.
     assert boundary_scores([np.array(t)], [np.array(t)], tolerance=tol).f1 == 1.0
 

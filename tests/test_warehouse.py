@@ -90,7 +90,9 @@ def test_contract_tables_match_contract_md(con):
     spec = _contract_tables_from_markdown(CONTRACT_MD.read_text())
     assert list(spec) == [t.name for t in W.CONTRACT_TABLES]
     for name, cols in spec.items():
-        assert _columns(con, name) == cols, name
+        # Extended, never renamed or removed: the contract's columns come first, in order.
+        assert _columns(con, name)[: len(cols)] == cols, name
+    assert _columns(con, W.CURRENT_SEGMENTS_VIEW) == spec["segments"]
 
 
 def test_ensure_schema_is_idempotent(con):

@@ -150,7 +150,9 @@ class TransitionStateClustering(BaseEstimator):
 
     Fitted attributes: ``transitions_``, ``transition_states_``, ``clusters_``, ``segments_``,
     ``n_regimes_`` (DESIGN.md), plus ``regime_labels_`` (per demo, per frame regime after
-    smoothing), ``pruned_regimes_``, ``regime_demo_fraction_``, ``regime_model_``.
+    smoothing), ``pruned_regimes_``, ``regime_demo_fraction_``, ``regime_model_``, and
+    ``empty_reason_``: None when a cluster was kept, else why none was (the largest regime
+    and cluster supports found and the rho that would keep something).
     """
 
     def __init__(
@@ -441,7 +443,32 @@ class TransitionStateClustering(BaseEstimator):
             tr, seg = self._segments(mine, x.shape[0])
             self.transitions_.append(tr)
             self.segments_.append(seg)
+        self.empty_reason_ = self._empty_reason(n_demos)
         return self
+
+    def _empty_reason(self, n_demos: int) -> str | None:
+        """Why no cluster was kept (None when one was): the largest supports found at each
+        pruning step and the rho that would have kept something, so an empty model is never
+        silent."""
+        if any(not c.pruned for c in self.clusters_):
+            return None
+        rho = float(self.rho)
+        if not self.clusters_:
+            if not self.transition_states_:
+                return ("no kept cluster: one regime covers every frame of every procedure, "
+                        "so there is no transition to cluster")
+            frac = self.regime_demo_fraction_
+            # A transition survives regime pruning when both of its regimes do.
+            best = max(min(frac[s.regime_from], frac[s.regime_to])
+                       for s in self.transition_states_)
+            return (f"no kept cluster: every transition was pruned with its regimes (the "
+                    f"best-supported transition's regimes are both in {best:.0%} of the "
+                    f"{n_demos} procedures, under rho = {rho:.2f}); rho <= {best:.2f} keeps "
+                    f"it")
+        best = max(c.n_demos for c in self.clusters_) / n_demos
+        return (f"no kept cluster: the largest of {len(self.clusters_)} clusters holds "
+                f"transitions of {best:.0%} of the {n_demos} procedures, under rho = "
+                f"{rho:.2f}; rho <= {best:.2f} keeps at least that cluster")
 
     @staticmethod
     def _shifted_spans(states: list[TState], taus: list[np.ndarray]) -> list[tuple[float, float]]:

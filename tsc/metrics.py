@@ -8,6 +8,7 @@ demonstration); lists are pooled frame by frame where a metric is defined on obs
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -125,8 +126,9 @@ def boundary_scores(true_boundaries: LabelsLike, pred_boundaries: LabelsLike,
     only if ``|t - p| <= tolerance``, by an optimal assignment
     (``scipy.optimize.linear_sum_assignment``: the most pairs, then the least total distance).
     Matches are summed over demos (micro average): precision = matches / predicted, recall =
-    matches / true. With no predictions precision is 1 (nothing wrong was claimed); with no
-    true boundaries recall is 1; both empty gives 1, 1, 1.
+    matches / true. With no predictions precision is undefined (NaN, never a perfect 1: a
+    model that predicted nothing is not precise) and F1 is 0; with no true boundaries recall
+    is NaN and F1 0; both empty: NaN, NaN and F1 1 (nothing claimed, nothing there).
     """
     if tolerance < 0:
         raise ValueError(f"tolerance must be >= 0, got {tolerance}")
@@ -136,9 +138,12 @@ def boundary_scores(true_boundaries: LabelsLike, pred_boundaries: LabelsLike,
         raise ValueError(f"true_boundaries has {len(t)} demos but pred_boundaries has {len(p)}")
     matches = sum(_match_one(a, b, tolerance) for a, b in zip(t, p, strict=True))
     n_true, n_pred = sum(a.size for a in t), sum(b.size for b in p)
-    precision = 1.0 if n_pred == 0 else matches / n_pred
-    recall = 1.0 if n_true == 0 else matches / n_true
-    return PRF(float(precision), float(recall), _f1(precision, recall))
+    precision = math.nan if n_pred == 0 else matches / n_pred
+    recall = math.nan if n_true == 0 else matches / n_true
+    if n_pred == 0 and n_true == 0:
+        return PRF(precision, recall, 1.0)  # no boundary claimed and none there: agreement
+    return PRF(float(precision), float(recall),
+               0.0 if n_pred == 0 or n_true == 0 else _f1(precision, recall))
 
 
 def boundaries_from_labels(labels: np.ndarray) -> np.ndarray:
