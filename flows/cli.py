@@ -196,8 +196,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         if task in summary.failed_tasks:
             continue
         prf, n_compared = truth_boundary_scores(data, incoming, task)
-        print(f"{task:16s} precision {prf.precision:.2f}  recall {prf.recall:.2f}  "
-              f"F1 {prf.f1:.2f}  ({n_compared} procedures)")
+        p, r = ("n/a" if v != v else f"{v:.2f}" for v in (prf.precision, prf.recall))
+        print(f"{task:16s} precision {p}  recall {r}  F1 {prf.f1:.2f}  ({n_compared} procedures)")
     return EXIT_OK if summary.ok else EXIT_FILES_FAILED
 
 

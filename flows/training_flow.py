@@ -3,8 +3,11 @@ write the model artifact atomically, convert it to warehouse rows, publish in on
 
 Parameters (CLI ``--rho`` / ``--delta``):
 
-- ``rho`` (default 0.8, the paper's 80 %): a transition cluster must contain transitions of at
-  least this fraction of the task's procedures, else its transitions are pruned.
+- ``rho`` (default 0.5; the paper's 80 % is the estimator's own default): regimes and
+  transition clusters must hold transitions of at least this fraction of the task's
+  procedures, else their transitions are pruned. Real recordings are less consistent than the
+  paper's: on JIGSAWS suturing and knot tying, 0.8 kept 7 and 3 clusters and boundary F1
+  0.37 / 0.48 at +-1 s, 0.5 keeps 16 and 7 and 0.56 / 0.61 (README, "Choices worth knowing").
 - ``delta``: loop compaction. Two repetitions of the same regime transition are compacted into
   one when the DTW-aligned mean squared L2 distance between the segments that follow them is
   <= delta. Features are standardised per task (each column has unit variance over the task),
@@ -45,7 +48,7 @@ from flows.summary import TaskTraining, progress
 from ingest import features as F
 from warehouse.reads import model_row
 
-DEFAULT_RHO = 0.8
+DEFAULT_RHO = 0.5
 # Squared standardised units (see the module docstring). On the simulator's suturing and
 # needle passing recordings (10 Hz, 9 procedures each) every delta in 0.01 .. 0.1 keeps the
 # separate throws apart (boundary F1 0.83 / 0.69 at ±1 s); 0.3 already merges throws at
@@ -68,13 +71,26 @@ REFIT_PARAM_KEYS: tuple[str, ...] = (
 MODEL_CODE: tuple[str, ...] = ("tsc", "ingest.features", "flows.artifacts")
 
 
+#: The product's regime model on recordings (the estimator's own defaults are the paper's,
+#: which ``benchmarks/paper_synthetic.py`` reproduces): regime labels constant between the
+#: change points of n(t) (``tsc.changepoints``), and no merge of components by their
+#: dynamics. On JIGSAWS suturing / knot tying the change points raised the precision of the
+#: candidate transitions from 0.33 to 0.47 at +-1 s; the merge then changed nothing there
+#: (boundary F1 0.56 / 0.61 with it, 0.55 / 0.63 without) but, on change-point segments,
+#: chained every component of the simulated circle cutting into one regime.
+PRODUCT_TSC_PARAMS: dict[str, Any] = {
+    "regime_changepoint_penalty": 1.0,
+    "regime_merge_tol": None,
+}
+
+
 def model_params(rho: float = DEFAULT_RHO, delta: float = DEFAULT_DELTA,
                  random_state: int = DEFAULT_RANDOM_STATE, **extra: Any) -> dict[str, Any]:
     """The TSC parameters recorded with a model (keying its id and cache), with the version
     of the code that fits it: the same data, parameters and code give the same model id, so
     a model file and its warehouse rows always come from the same code."""
     return {"rho": float(rho), "delta": float(delta), "random_state": int(random_state),
-            "code_version": code_version(*MODEL_CODE), **extra}
+            **PRODUCT_TSC_PARAMS, "code_version": code_version(*MODEL_CODE), **extra}
 
 
 @dataclass

@@ -39,6 +39,7 @@ from sklearn.covariance import ledoit_wolf
 from sklearn.decomposition import PCA
 from sklearn.utils import check_random_state
 
+from tsc.changepoints import changepoint_regimes
 from tsc.compaction import compact_loops
 from tsc.dpgmm import DPGMM
 from tsc.regimes import (
@@ -117,6 +118,11 @@ class TransitionStateClustering(BaseEstimator):
         x(t+1) | x(t) loses at most this many nats per frame (``min_segment_frames`` frames
         each side; ``tsc.regimes.merge_same_dynamics``; beyond the paper). ``None``: no
         merging.
+    regime_changepoint_penalty : if set (the product's pipeline uses 1.0), each demo's regime
+        labels are held constant between the change points of its standardised n(t) rows (PELT, l2 cost,
+        penalty this factor times d log T, segments of at least ``min_segment_frames``), each
+        segment taking its most frequent DP-GMM component (``tsc.changepoints``; beyond the
+        paper). ``None``: the per-frame labels with run-length smoothing, as in the paper.
     regime_pca_dims : if set, PCA of the standardised n(t) to this many dims before the regime
         DP-GMM (faster at high dimension).
     weight_concentration_prior : DP concentration of every DP-GMM (None: 1 / truncation).
@@ -165,6 +171,7 @@ class TransitionStateClustering(BaseEstimator):
         n_time_clusters_max: int = 5,
         min_segment_frames: int = 6,
         regime_merge_tol: float | None = 0.5,
+        regime_changepoint_penalty: float | None = None,
         regime_pca_dims: int | None = None,
         weight_concentration_prior: float | None = None,
         max_fit_samples: int | None = 8000,
@@ -189,6 +196,7 @@ class TransitionStateClustering(BaseEstimator):
         self.n_time_clusters_max = n_time_clusters_max
         self.min_segment_frames = min_segment_frames
         self.regime_merge_tol = regime_merge_tol
+        self.regime_changepoint_penalty = regime_changepoint_penalty
         self.regime_pca_dims = regime_pca_dims
         self.weight_concentration_prior = weight_concentration_prior
         self.max_fit_samples = max_fit_samples
@@ -222,6 +230,10 @@ class TransitionStateClustering(BaseEstimator):
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
         if int(self.min_segment_frames) < 1:
             raise ValueError(f"min_segment_frames must be >= 1, got {self.min_segment_frames!r}")
+        if (self.regime_changepoint_penalty is not None
+                and not float(self.regime_changepoint_penalty) > 0):
+            raise ValueError("regime_changepoint_penalty must be > 0 or None, got "
+                             f"{self.regime_changepoint_penalty!r}")
         if self.regime_merge_tol is not None and not float(self.regime_merge_tol) >= 0:
             raise ValueError(
                 f"regime_merge_tol must be >= 0 or None, got {self.regime_merge_tol!r}"
@@ -289,9 +301,15 @@ class TransitionStateClustering(BaseEstimator):
         return np.split(stacked, np.cumsum([x.shape[0] - self.window for x in xs])[:-1])
 
     def _smoothed_components(self, z: np.ndarray, xs: list[np.ndarray]) -> list[np.ndarray]:
-        """Regime-model component of every n(t) row of ``z``, smoothed, per demo."""
-        comp = self.regime_model_.predict(z)
-        return [smooth_labels(c, int(self.min_segment_frames)) for c in self._per_demo(comp, xs)]
+        """Regime-model component of every n(t) row of ``z``, per demo: constant between the
+        change points of the demo's rows (``regime_changepoint_penalty``), else smoothed."""
+        comp = self._per_demo(self.regime_model_.predict(z), xs)
+        min_run = int(self.min_segment_frames)
+        if self.regime_changepoint_penalty is None:
+            return [smooth_labels(c, min_run) for c in comp]
+        penalty = float(self.regime_changepoint_penalty)
+        return [changepoint_regimes(zd, c, min_run, penalty)
+                for zd, c in zip(self._per_demo(z, xs), comp, strict=True)]
 
     def _raw_regimes(self, xs: list[np.ndarray]) -> list[np.ndarray]:
         """Regime-model component of every frame, smoothed, per demo (length T_i - w)."""

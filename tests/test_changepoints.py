@@ -1,0 +1,54 @@
+"""Change-point regimes: known answers for the segmentation and the majority labels."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tsc import TransitionStateClustering
+from tsc.changepoints import changepoint_regimes, changepoints, segment_majority
+
+
+def _steps(levels: list[float], length: int, noise: float, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    x = np.repeat(np.asarray(levels, dtype=float), length)[:, None] * np.ones((1, 3))
+    return x + rng.normal(0, noise, x.shape)
+
+
+def test_change_points_of_a_noisy_step_signal_are_where_the_mean_changes():
+    z = _steps([0.0, 3.0, -2.0, 1.0], 50, noise=0.3)
+    assert changepoints(z, min_size=6, penalty_factor=1.0).tolist() == [50, 100, 150, 200]
+    # pure noise has no change point; a signal shorter than two segments has none either
+    assert changepoints(_steps([0.0], 200, 0.3), 6, 1.0).tolist() == [200]
+    assert changepoints(z[:10], 6, 1.0).tolist() == [10]
+
+
+def test_segment_majority_gives_each_segment_its_most_frequent_label():
+    labels = np.array([0, 1, 0, 0, 2, 2, 3, 2, 2, 1, 1])
+    assert segment_majority(labels, np.array([4, 9, 11])).tolist() == (
+        [0] * 4 + [2] * 5 + [1] * 2)
+
+
+def test_flickering_labels_change_only_at_change_points():
+    z = _steps([0.0, 3.0], 60, noise=0.3)
+    rng = np.random.default_rng(1)
+    labels = np.where(np.arange(120) < 60, 0, 1)
+    flicker = rng.random(120) < 0.3  # a third of the frames take a third component
+    labels[flicker] = 2
+    out = changepoint_regimes(z, labels, min_size=6, penalty_factor=1.0)
+    assert out.tolist() == [0] * 60 + [1] * 60
+    with pytest.raises(ValueError, match="labels"):
+        changepoint_regimes(z, labels[:-1], 6, 1.0)
+
+
+def test_the_papers_per_frame_regimes_remain_available_and_the_penalty_is_checked():
+    rng = np.random.default_rng(0)
+    demos = [rng.normal(0, 0.05, (120, 2)) + np.where(np.arange(120)[:, None] >= 60, 5.0, 0.0)
+             for _ in range(4)]
+    for penalty in (1.0, None):
+        m = TransitionStateClustering(regime_changepoint_penalty=penalty,
+                                      random_state=0).fit(demos)
+        # one transition per demo at the step (row 59 of n(t) straddles it: 59 or 60)
+        assert all(t.size == 1 and abs(int(t[0]) - 60) <= 1 for t in m.transitions_)
+    with pytest.raises(ValueError, match="regime_changepoint_penalty"):
+        TransitionStateClustering(regime_changepoint_penalty=0.0).fit(demos)

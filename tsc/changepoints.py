@@ -1,0 +1,50 @@
+"""Regime labels held constant between change points of n(t) (beyond the paper).
+
+The regime DP-GMM labels every frame on its own, so on real recordings its label flickers
+wherever the trajectory crosses from one component's region into another's, in the middle of
+a motion as much as between motions (on JIGSAWS suturing and knot tying, the frames where it
+changes match the annotated gesture switches no better than chance: precision 0.33 at
++-1 s). A change-point segmentation of the same n(t) rows says *when* the signal changes: a
+penalised least-squares fit of a piecewise-constant mean (PELT, the l2 cost, ``ruptures``'
+``KernelCPD`` with the linear kernel), penalty ``penalty_factor * d * log T`` (the BIC rule's
+shape, the same factor for every task). Each segment then takes its most frequent DP-GMM
+component, so the regimes stay the DP-GMM's and a transition is a change point where that
+label changes (precision 0.47 on the same data).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import ruptures
+
+
+def changepoints(z: np.ndarray, min_size: int, penalty_factor: float) -> np.ndarray:
+    """End rows (exclusive, the last one ``len(z)``) of the segments of ``z`` (T, d)."""
+    n, d = z.shape
+    if n < 2 * min_size:
+        return np.array([n], dtype=np.int64)
+    pen = float(penalty_factor) * d * np.log(n)
+    algo = ruptures.KernelCPD(kernel="linear", min_size=max(2, int(min_size))).fit(z)
+    return np.asarray(algo.predict(pen=pen), dtype=np.int64)
+
+
+def segment_majority(labels: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """``labels`` with every segment ``[previous end, end)`` set to its most frequent label
+    (ties: the smallest)."""
+    out = np.asarray(labels).copy()
+    start = 0
+    for end in ends.tolist():
+        vals, counts = np.unique(out[start:end], return_counts=True)
+        if vals.size:
+            out[start:end] = vals[np.argmax(counts)]
+        start = end
+    return out
+
+
+def changepoint_regimes(z: np.ndarray, labels: np.ndarray, min_size: int,
+                        penalty_factor: float) -> np.ndarray:
+    """Per-frame regime labels of one demo, constant between the change points of its
+    standardised n(t) rows ``z``: the majority DP-GMM component of each segment."""
+    if z.shape[0] != labels.shape[0]:
+        raise ValueError(f"{z.shape[0]} n(t) rows but {labels.shape[0]} labels")
+    return segment_majority(labels, changepoints(z, min_size, penalty_factor))
