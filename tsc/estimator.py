@@ -119,10 +119,11 @@ class TransitionStateClustering(BaseEstimator):
         each side; ``tsc.regimes.merge_same_dynamics``; beyond the paper). ``None``: no
         merging.
     regime_changepoint_penalty : if set (the product's pipeline uses 1.0), each demo's regime
-        labels are held constant between the change points of its standardised n(t) rows (PELT, l2 cost,
-        penalty this factor times d log T, segments of at least ``min_segment_frames``), each
-        segment taking its most frequent DP-GMM component (``tsc.changepoints``; beyond the
-        paper). ``None``: the per-frame labels with run-length smoothing, as in the paper.
+        labels are held constant between the change points of its standardised n(t) rows
+        (PELT, l2 cost, penalty this factor times d log T, segments of at least
+        ``min_segment_frames``), each segment taking its most frequent DP-GMM component
+        (``tsc.changepoints``; beyond the paper). ``None``: the per-frame labels with
+        run-length smoothing, as in the paper.
     regime_pca_dims : if set, PCA of the standardised n(t) to this many dims before the regime
         DP-GMM (faster at high dimension).
     weight_concentration_prior : DP concentration of every DP-GMM (None: 1 / truncation).
