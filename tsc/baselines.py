@@ -9,6 +9,8 @@ first row of the new segment, as in ``TransitionStateClustering.transitions_``).
 * :class:`GMMTimeSegmenter` (GMM+T): a full-covariance GMM on the state plus normalised time.
 * :class:`GMMHMMSegmenter` (GMM+HMM): an HMM with Gaussian (or Gaussian-mixture) emissions,
   fitted by EM over all demos (hmmlearn), decoded with Viterbi.
+* :class:`ChangePointSegmenter`: a change-point peer (``ruptures``' kernel change-point
+  detection, penalised), then K-Means on the segments' mean states for shared labels.
 
 States are standardised (zero mean, unit variance per feature over all demos) before fitting,
 so the baselines see the same scale whatever the units.
@@ -185,4 +187,80 @@ class GMMHMMSegmenter(_Segmenter):
             labels = model.predict(feats, lengths)
         self.model_ = model
         self._set_fitted(labels, lengths)
+        return self
+
+
+#: Kernels of :class:`ChangePointSegmenter` (ruptures ``KernelCPD``): ``linear`` is the least
+#: squares (piecewise-constant mean, ruptures' ``l2``) cost, ``rbf`` a Gaussian kernel whose
+#: bandwidth is set per demo by the median heuristic.
+CHANGE_POINT_KERNELS: tuple[str, ...] = ("linear", "rbf")
+
+
+class ChangePointSegmenter(_Segmenter):
+    """Change points by penalised kernel change-point detection (ruptures ``KernelCPD``,
+    the exact PELT search), one demo at a time; labels shared across demos by K-Means on the
+    segments' mean (standardised) states.
+
+    Penalty rule, the same for every data set (no per-demo annotation): with ``T`` frames and
+    ``d`` features, ``pen = penalty * d * log(T)`` for the ``linear`` kernel (BIC for a new
+    mean of ``d`` coordinates with unit noise variance: ``penalty = 1`` on standardised
+    features) and ``pen = penalty * log(T)`` for ``rbf`` (its cost is bounded per frame
+    whatever ``d``). ``min_size``: the fewest frames of a segment. ``n_segments`` is the number
+    of labels K-Means gives the segments (at most the number of segments found); the change
+    points (``transitions_``) do not depend on it, so two consecutive segments may share a
+    label. Needs the ``ruptures`` package (``pip install -e '.[bench]'``).
+    """
+
+    def __init__(self, n_segments: int = 2, random_state: int | None = None,
+                 kernel: str = "linear", penalty: float = 1.0, min_size: int = 5) -> None:
+        self.n_segments = n_segments
+        self.random_state = random_state
+        self.kernel = kernel
+        self.penalty = penalty
+        self.min_size = min_size
+
+    def _penalty(self, n_frames: int, n_features: int) -> float:
+        per = n_features if self.kernel == "linear" else 1
+        return float(self.penalty) * per * float(np.log(n_frames))
+
+    def _check_params(self) -> None:
+        if self.kernel not in CHANGE_POINT_KERNELS:
+            raise ValueError(f"kernel must be one of {CHANGE_POINT_KERNELS}, got {self.kernel!r}")
+        if not self.penalty > 0:
+            raise ValueError(f"penalty must be > 0, got {self.penalty!r}")
+        if not isinstance(self.min_size, int | np.integer) or self.min_size < 1:
+            raise ValueError(f"min_size must be a positive int, got {self.min_size!r}")
+
+    def fit(self, demos: Sequence[np.ndarray], times: Sequence[np.ndarray] | None = None
+            ) -> ChangePointSegmenter:
+        """Detect change points per demo, then label the segments; ``times`` is accepted for
+        interface parity."""
+        try:
+            import ruptures
+        except ImportError as exc:  # an optional (bench) dependency
+            raise ImportError("ChangePointSegmenter needs the ruptures package: "
+                              "pip install -e '.[bench]'") from exc
+        xs, _ = _check_demos(demos, times)
+        lengths = [len(x) for x in xs]
+        self._check_k(sum(lengths))
+        self._check_params()
+        zs = _standardise(xs)
+        bounds: list[np.ndarray] = []
+        for z in zs:
+            algo = ruptures.KernelCPD(kernel=self.kernel, min_size=int(self.min_size)).fit(z)
+            bkps = algo.predict(pen=self._penalty(*z.shape))[:-1]  # the last is len(z)
+            bounds.append(np.asarray(bkps, dtype=np.int64))
+        edges = [np.concatenate([[0], b, [len(z)]]) for b, z in zip(bounds, zs, strict=True)]
+        means = np.array([z[s:e].mean(axis=0) for z, ed in zip(zs, edges, strict=True)
+                          for s, e in zip(ed[:-1], ed[1:], strict=True)])
+        k = min(int(self.n_segments), len(means))
+        seg_labels = KMeans(k, n_init=10, random_state=self.random_state).fit_predict(means)
+        labels, i = [], 0
+        for ed in edges:
+            n_seg = len(ed) - 1
+            labels.append(np.repeat(seg_labels[i:i + n_seg], np.diff(ed)))
+            i += n_seg
+        self.labels_ = [a.astype(np.int64) for a in labels]
+        self.transitions_ = bounds
+        self.n_segments_ = k
         return self

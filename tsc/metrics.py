@@ -318,3 +318,34 @@ def surgeme_agreement(
             st_scores.append(float(np.mean(inside.sum(axis=0) == 1)))
     return SurgemeAgreement(float(np.mean(ts_scores)) if ts_scores else 0.0,
                             float(np.mean(st_scores)) if st_scores else 0.0)
+
+
+def changepoint_nmi(true_boundaries: Sequence[np.ndarray], pred_boundaries: Sequence[np.ndarray],
+                    n_frames: Sequence[int]) -> float:
+    """The change-point NMI of TSC-DL (Murali et al., ICRA 2016), averaged over demos.
+
+    Per demo, every frame is labelled by the index of the segment holding it (segment ``i``
+    runs from boundary ``i`` to boundary ``i + 1``; :func:`labels_from_boundaries`), once from
+    the true boundaries and once from the predicted ones, and the two labellings are compared
+    by NMI (``average_method='geometric'``, scikit-learn's default when TSC-DL was written).
+    Unlike :func:`nmi`, which pools frames over demos and compares *what* the segments are
+    (shared labels), this only asks *where* the boundaries are: segment 3 of one demo has
+    nothing to do with segment 3 of another. The score is the mean over demos; a demo where
+    only one side has a boundary scores 0, one with none on either side 1.
+
+    Inputs: per demo, sorted boundary frames in ``(0, n_frames)`` (frame ``t`` starts a new
+    segment) and the demo's number of frames.
+    """
+    t = [np.asarray(v, dtype=np.int64) for v in true_boundaries]
+    p = [np.asarray(v, dtype=np.int64) for v in pred_boundaries]
+    n = [int(v) for v in n_frames]
+    if not (len(t) == len(p) == len(n)):
+        raise ValueError(f"true_boundaries, pred_boundaries and n_frames have {len(t)}, "
+                         f"{len(p)} and {len(n)} demos")
+    if not t:
+        raise ValueError("no demos to score")
+    scores = [normalized_mutual_info_score(labels_from_boundaries(a, k),
+                                           labels_from_boundaries(b, k),
+                                           average_method="geometric")
+              for a, b, k in zip(t, p, n, strict=True)]
+    return float(np.mean(scores))
