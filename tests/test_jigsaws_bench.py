@@ -1,0 +1,206 @@
+"""benchmarks/jigsaws.py: its core (baselines and scoring on the lake's features), its tables,
+its figure and its reading of a JIGSAWS layout, on a generated layout (the real data set is
+never in the repository); one slow end-to-end run of the script itself."""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+import pytest
+
+from flows.features_flow import build_task_features
+from ingest.jigsaws import import_jigsaws, write_jigsaws_layout
+from ingest.pipeline import ingest_file
+from reports.evaluate import filled_gestures
+from tsc import metrics
+from tsc.synthetic import simulate_task
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "benchmarks" / "jigsaws_bench"
+
+
+def _bench(name: str) -> ModuleType:
+    """A module of benchmarks/jigsaws_bench, loaded from its path (benchmarks/ is not on the
+    import path: benchmarks/ingest.py would shadow the ingest package)."""
+    if "jigsaws_bench" not in sys.modules:
+        spec = importlib.util.spec_from_file_location(
+            "jigsaws_bench", BENCH / "__init__.py", submodule_search_locations=[str(BENCH)])
+        assert spec is not None and spec.loader is not None
+        pkg = importlib.util.module_from_spec(spec)
+        sys.modules["jigsaws_bench"] = pkg
+        spec.loader.exec_module(pkg)
+    return importlib.import_module(f"jigsaws_bench.{name}")
+
+
+core, pipeline, report = _bench("core"), _bench("pipeline"), _bench("report")
+
+
+@pytest.fixture(scope="module")
+def layout(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A JIGSAWS layout of 3 simulated suturing procedures."""
+    root = tmp_path_factory.mktemp("jigsaws")
+    demos = simulate_task("suturing", 3, seed=5, operators=[("B", "novice"), ("E", "expert")])
+    write_jigsaws_layout(demos, root)
+    return root
+
+
+@pytest.fixture(scope="module")
+def procs(layout: Path, tmp_path_factory: pytest.TempPathFactory) -> list:
+    """The layout imported, ingested and featurised as the pipeline does (without Prefect)."""
+    work = tmp_path_factory.mktemp("bench")
+    written = import_jigsaws(layout, work / "mcap").written
+    data = work / "data"
+    pids = []
+    for path in written:
+        out = ingest_file(path, data, known_sha256s=set(), known_procedures={})
+        assert out.status == "ok", out
+        pids.append(out.procedure_row["procedure_id"])
+    build_task_features.fn(str(data), "suturing", sorted(pids))
+    return core.load_task(data, "suturing")
+
+
+def _perfect(procs: list) -> list:
+    """The annotation itself, at the model rows: gesture ids as labels, their switches."""
+    vocab = core.gesture_vocabulary(procs)
+    out = []
+    for p in procs:
+        g = filled_gestures(p.gestures)[p.rows]
+        ids = np.array([vocab.index(str(v)) for v in g])
+        out.append(core.procedure_labels(p, ids, metrics.boundaries_from_labels(ids)))
+    return out
+
+
+def test_load_task_reads_the_model_rate_features_and_the_30_hz_annotation(procs) -> None:
+    assert [p.procedure_id for p in procs] == ["Suturing_B001", "Suturing_B002",
+                                               "Suturing_E001"]
+    for p in procs:
+        assert p.X.shape[0] == p.rows.size and p.X.shape[1] > 0
+        assert p.times_s.size == p.gestures.size
+        # the default model rate (10 Hz) keeps every 3rd of the lake's 30 Hz rows
+        np.testing.assert_array_equal(p.rows, np.arange(0, p.times_s.size, 3))
+
+
+def test_the_table_has_one_row_per_method_and_the_documented_columns(procs) -> None:
+    rows = core.task_rows(procs, chance_seeds=(0, 1))
+    k = len(core.gesture_vocabulary(procs))
+    assert [r.method for r in rows] == [
+        "chance (uniform boundaries, mean of 2 seeds)", f"K-Means (k={k})", f"GMM+T (k={k})",
+        f"GMM+HMM (k={k})", "PELT, l2 (ruptures), pen = d log T",
+        "PELT, rbf (ruptures), pen = log T"]
+    for r in rows:
+        assert r.n_scored == 3
+        assert 0.0 <= r.f1_1s <= r.f1_2s <= 1.0  # a wider tolerance never matches fewer
+        assert r.time_s >= 0 and r.peak_mb > 0
+        assert len(r.predictions) == 3
+    lines = report.task_table(rows).splitlines()
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    assert header == list(report.TASK_TABLE_COLUMNS)
+    assert len(lines) == 2 + len(rows)
+    assert all(line.count("|") == len(header) + 1 for line in lines)
+
+
+def test_chance_scores_below_a_perfect_predictor(procs) -> None:
+    perfect = core.score("perfect", _perfect(procs))
+    assert perfect.f1_1s == 1.0 and perfect.precision_1s == 1.0
+    assert perfect.changepoint_nmi > 0.95 and perfect.edit_score == 1.0
+    chance = core.chance_row(procs, len(core.gesture_vocabulary(procs)), seeds=(0, 1, 2))
+    assert chance.f1_1s < perfect.f1_1s - 0.2
+    assert chance.changepoint_nmi < perfect.changepoint_nmi
+    assert chance.nmi < perfect.nmi and chance.edit_score < perfect.edit_score
+    # chance draws as many boundaries as the annotation has switches
+    assert chance.boundaries_mean == pytest.approx(perfect.boundaries_mean, abs=0.5)
+
+
+def test_chance_is_reproducible_per_seed_and_differs_between_seeds(procs) -> None:
+    a = core.chance_prediction(procs, 5, seed=1)
+    b = core.chance_prediction(procs, 5, seed=1)
+    c = core.chance_prediction(procs, 5, seed=2)
+    np.testing.assert_array_equal(a[0].kept_times_s, b[0].kept_times_s)
+    assert not np.array_equal(a[0].kept_times_s, c[0].kept_times_s)
+
+
+def test_procedures_without_a_prediction_are_counted_and_precision_is_not_invented(
+        procs) -> None:
+    empty = [core.procedure_labels(p, np.zeros(p.rows.size, dtype=int), np.array([], int))
+             for p in procs]
+    row = core.score("nothing", empty)
+    assert row.n_no_boundary == 3 and row.boundaries_mean == 0.0
+    assert row.recall_1s == 0.0 and row.f1_1s == 0.0
+    assert row.changepoint_nmi == 0.0
+
+
+def test_table1_puts_the_paper_rows_beside_this_run(procs) -> None:
+    ev = core.evaluations(_perfect(procs))[1.0]
+    blocks = [report.TaskBlock("suturing", [], 3, [], ev),
+              report.TaskBlock("knot_tying", [], 3, [], None)]
+    text = report.table1(blocks)
+    assert "| suturing | paper | 20.3 ± 3.5 | 15.9 ± 3.11 | 13 | 73 | 66 |" in text
+    assert "| knot_tying | this run | no model |" in text
+    assert "| knot_tying | paper | — |" in text
+    assert f"{ev.annotated_segments_mean:.2f} ± {ev.annotated_segments_sd:.2f}" in text
+
+
+def test_the_figure_is_written_as_a_png(procs, tmp_path: Path) -> None:
+    rows = core.task_rows(procs, chance_seeds=(0,), only=["PELT, l2"])
+    tsc = core.score("TSC", _perfect(procs))
+    block = report.TaskBlock("suturing", [tsc, *rows], 3, core.gesture_vocabulary(procs))
+    out = report.plot_results([block], tmp_path / "fig.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_layout_counts_report_missing_and_empty_files(layout: Path, tmp_path: Path) -> None:
+    sub = pipeline.subset_layout(layout, tmp_path / "sub")
+    (sub / "Suturing" / "transcriptions" / "Suturing_B002.txt").unlink()
+    kin = sub / "Suturing" / "kinematics" / "AllGestures"
+    (kin / "Suturing_E001.txt").unlink()
+    (kin / "Suturing_E001.txt").write_text("")
+    (sub / "Suturing" / "transcriptions" / "Suturing_C001.txt").write_text("1 10 G1\n")
+    [c] = pipeline.layout_counts(sub)
+    assert (c.task, c.kinematics, c.empty_kinematics, c.transcriptions) == ("suturing", 3, 1, 3)
+    assert (c.both, c.kinematics_only, c.transcription_only, c.meta_file) == (1, 1, 1, True)
+    assert [t.task for t in pipeline.layout_counts(sub, ["needle_passing"])] == []
+    few = pipeline.subset_layout(layout, tmp_path / "few", ["suturing"], limit=2)
+    assert [t.kinematics for t in pipeline.layout_counts(few)] == [2]
+
+
+def test_training_times_come_from_the_progress_lines() -> None:
+    progress = "\n".join([
+        "[tsc-pipeline   10.0s] train: tasks to retrain: a, b",
+        "[tsc-pipeline   12.5s] train: suturing on 29 procedures",
+        "[tsc-pipeline   30.0s] train: suturing: 0 clusters, model suturing-1",
+        "[tsc-pipeline   31.0s] train: knot_tying on 3 procedures",
+        "[tsc-pipeline   33.0s] train: knot_tying: FAILED (boom)",
+        "[tsc-pipeline   34.0s] train: needle_passing on 3 procedures",
+    ])
+    assert pipeline.training_times(progress) == {"suturing": 17.5, "knot_tying": 2.0}
+
+
+def test_the_flow_time_comes_from_the_run_summary() -> None:
+    run = pipeline.PipelineRun([], 0, 100.0, 1.0, "tasks retrained  x\ntime taken   75.7 s\n", "")
+    assert run.flow_s == 75.7
+    assert np.isnan(pipeline.PipelineRun([], 0, 1.0, 1.0, "", "").flow_s)
+
+
+@pytest.mark.slow
+def test_the_script_runs_end_to_end_on_a_generated_layout(
+        layout: Path, tmp_path: Path, prefect_harness: str) -> None:
+    out = tmp_path / "results"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "jigsaws.py"), str(layout), "--out", str(out),
+         "--data", str(tmp_path / "data"), "--prefect-api-url", prefect_harness],
+        capture_output=True, text=True, timeout=900, check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    text = (out / "jigsaws.md").read_text()
+    assert "| suturing | 3 | 0 | 3 | 3 | 0 | 0 | yes |" in text  # the layout's counts
+    assert "3 recordings written, 0 trials skipped" in text
+    assert "| TSC (product defaults) |" in text and "| suturing | paper |" in text
+    assert "held-out task" in text and "](jigsaws.png)" in text
+    assert "an existing Prefect server" in text
+    assert (out / "jigsaws.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "data" / "warehouse.duckdb").is_file()  # --data is kept
