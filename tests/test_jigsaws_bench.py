@@ -131,7 +131,9 @@ def test_procedures_without_a_prediction_are_counted_and_precision_is_not_invent
              for p in procs]
     row = core.score("nothing", empty)
     assert row.n_no_boundary == 3 and row.boundaries_mean == 0.0
+    assert np.isnan(row.precision_1s) and np.isnan(row.precision_2s)  # undefined, not 1.0
     assert row.recall_1s == 0.0 and row.f1_1s == 0.0
+    assert "| nothing | n/a | 0.00 | **0.00** | n/a |" in report.task_table([row])
     assert row.changepoint_nmi == 0.0
 
 

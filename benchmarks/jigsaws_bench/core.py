@@ -153,10 +153,13 @@ def score(method: str, procs: Sequence[ProcedureLabels], *,
     cp_nmi = metrics.changepoint_nmi([metrics.boundaries_from_labels(f) for _, f in scored],
                                      pred_b, [p.times_s.size for p, _ in scored])
     one, two = ev[TOLERANCES_S[0]], ev[TOLERANCES_S[1]]
+    # Precision of no prediction at all is undefined (issue 9): n/a, not evaluate's 1.0.
+    defined = any(b.size for b in pred_b)
     return Row(
         method=method, n_scored=len(scored),
-        precision_1s=one.boundary_precision, recall_1s=one.boundary_recall,
-        f1_1s=one.boundary_f1, precision_2s=two.boundary_precision,
+        precision_1s=one.boundary_precision if defined else math.nan,
+        recall_1s=one.boundary_recall, f1_1s=one.boundary_f1,
+        precision_2s=two.boundary_precision if defined else math.nan,
         recall_2s=two.boundary_recall, f1_2s=two.boundary_f1,
         nmi=one.nmi, changepoint_nmi=cp_nmi, edit_score=one.edit_score,
         boundaries_mean=float(np.mean([b.size for b in pred_b])),

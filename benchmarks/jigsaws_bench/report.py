@@ -36,6 +36,8 @@ PAPER_TABLE1: dict[str, tuple[float, float, float, float, int, int, int]] = {
     "needle_passing": (19.3, 3.2, 14.4, 2.57, 11, 83, 74),
 }
 HELD_OUT_TASK = "needle_passing"
+#: Best published unsupervised boundary F1 on the task's kinematics, as issue 9 cites it.
+PUBLISHED_F1: dict[str, tuple[float, str]] = {"suturing": (0.754, "Tsai et al., IROS 2019")}
 TASK_TABLE_COLUMNS: tuple[str, ...] = (
     "method", "P ±1 s", "R ±1 s", "F1 ±1 s", "P ±2 s", "R ±2 s", "F1 ±2 s", "frame NMI",
     "change-point NMI", "edit", "boundaries / proc.", "proc. without boundary", "time (s)",
@@ -117,6 +119,11 @@ def task_section(b: TaskBlock) -> str:
             f"{b.n_procedures} procedures with features, {n_scored} annotated (scored); "
             f"k = {len(b.gestures)} gestures ({', '.join(b.gestures)})."]
     head += [f"- {n}" for n in b.notes]
+    if b.task in PUBLISHED_F1 and b.rows and b.rows[0].method.startswith("TSC"):
+        f1, who = PUBLISHED_F1[b.task]
+        head.append(f"- Best published unsupervised boundary F1 on {b.task} kinematics (as "
+                    f"issue 9 cites it): {f1:.3f} ({who}); TSC here {_num(b.rows[0].f1_1s)}, "
+                    f"{b.rows[0].f1_1s - f1:+.2f} from it.")
     return "\n".join([*head, "", task_table(b.rows)])
 
 
@@ -160,6 +167,9 @@ def _timeline(ax: Any, strips: Sequence[tuple[str, ProcedureLabels | None]],
             colors = ["#e6e6e6" if int(c) < 0 else cluster_hex(int(c)) for _, _, c in runs]
         ax.broken_barh([(s, e - s) for s, e, _ in runs], (y - 0.38, 0.76),
                        facecolors=colors, edgecolors="white", linewidth=0.5)
+        if len(runs) == 1:
+            ax.text((runs[0][0] + runs[0][1]) / 2, y, "no boundary: one segment",
+                    ha="center", va="center", fontsize=7, color="#555555")
     ax.set_yticks(range(len(strips)))
     ax.set_yticklabels([n for n, _ in reversed(strips)], fontsize=7)
     ax.set_ylim(-0.6, len(strips) - 0.4)
