@@ -29,7 +29,9 @@ from typing import Any
 
 import numpy as np
 
+from flows import model_store
 from ingest.atomic import atomic_output, atomic_write_bytes
+from ingest.paths import path_within, safe_component
 from schemas.warehouse import MODELS, SEGMENTS, TRANSITION_CLUSTERS, TRANSITIONS
 from tsc.types import KEPT
 
@@ -267,37 +269,78 @@ def data_root_id(data_root: str | os.PathLike[str]) -> str:
         value = uuid.uuid4().hex
         # atomic create-if-absent: of concurrent creators exactly one wins
         with contextlib.suppress(FileExistsError):
-            atomic_write_bytes(path, value.encode(), exclusive=True)
+            atomic_write_bytes(path, value.encode(), exclusive=True, within=root)
         return path.read_text().strip()
 
 
 # --- model artifact files ------------------------------------------------------------------
 
+#: Set to 1 to load model files pickled by tsc-pipeline before model files were ``.npz``
+#: (a pickle can run code when loaded: only for files you trust). Off by default.
+ALLOW_PICKLE_ENV = "TSC_ALLOW_PICKLE_MODELS"
+LEGACY_SUFFIX = ".pkl"
+
 
 def model_path(data_root: str | os.PathLike[str], task: str, model_id: str) -> Path:
-    """``<data>/models/<task>/<model_id>.pkl``."""
-    return Path(data_root) / MODELS_DIR / task / f"{model_id}.pkl"
+    """``<data>/models/<task>/<model_id>.npz``, both names through the one sanitiser
+    (:func:`ingest.paths.safe_component`) and the result checked to lie under the data root:
+    a task named ``../../x`` cannot choose where a model file goes."""
+    path = (Path(data_root) / MODELS_DIR / safe_component(task, "task")
+            / f"{safe_component(model_id, 'model_id')}{model_store.SUFFIX}")
+    return path_within(data_root, path, "the data root")
 
 
-def save_model_atomic(path: str | os.PathLike[str], artifact: dict[str, Any]) -> Path:
-    """Pickle ``artifact`` to ``path`` atomically: a temp file in the same folder, fsync, then
-    ``os.replace``, so a reader (or a run killed half-way) never sees a partial file."""
+def save_model_atomic(path: str | os.PathLike[str], artifact: dict[str, Any],
+                      *, within: str | os.PathLike[str] | None = None) -> Path:
+    """Store ``artifact`` at ``path`` in the ``.npz`` + JSON format of
+    :mod:`flows.model_store` (no pickle), atomically: a temp file in the same folder, fsync,
+    then ``os.replace``, so a reader (or a run killed half-way) never sees a partial file.
+    A value the format cannot hold raises :class:`flows.model_store.ModelFormatError` before
+    anything is written. ``within``: the root the file must stay in (the data root)."""
     path = Path(path)
-    with atomic_output(path) as fh:
-        pickle.dump(artifact, fh, protocol=pickle.HIGHEST_PROTOCOL)
+    encoded = model_store.encode_artifact(artifact)  # fails before any file is touched
+    with atomic_output(path, within=within) as fh:
+        model_store.write_encoded(fh, encoded)
     return path
 
 
-def load_model(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read a model artifact written by :func:`save_model_atomic`."""
-    path = Path(path)
+def _pickles_allowed(allow: bool | None) -> bool:
+    if allow is not None:
+        return allow
+    return os.environ.get(ALLOW_PICKLE_ENV, "").strip().lower() in ("1", "true", "yes")
+
+
+def _load_legacy_pickle(path: Path, allow: bool | None) -> dict[str, Any]:
+    if not _pickles_allowed(allow):
+        raise model_store.ModelFormatError(
+            f"model file {path} is a pickle from an older tsc-pipeline; pickles can run code "
+            "when loaded, so they are not read by default. Retrain (the next `tsc-pipeline "
+            f"run` refits every task after an upgrade), or set {ALLOW_PICKLE_ENV}=1 to load "
+            "pickle models you trust")
     try:
         with path.open("rb") as fh:
-            artifact = pickle.load(fh)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"model artifact {path} does not exist") from None
-    except (pickle.UnpicklingError, EOFError) as exc:
+            return pickle.load(fh)
+    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError) as exc:
         raise ValueError(f"model artifact {path} is not a readable model: {exc}") from exc
+
+
+def load_model(path: str | os.PathLike[str], *, allow_pickle: bool | None = None
+               ) -> dict[str, Any]:
+    """Read a model artifact written by :func:`save_model_atomic`.
+
+    A ``.pkl`` (the format before ``.npz``, also looked for beside a missing ``.npz``) is
+    read only when ``allow_pickle`` is true, or, when it is None, when the environment sets
+    ``TSC_ALLOW_PICKLE_MODELS=1``; otherwise it is refused with a message saying so.
+    ``FileNotFoundError`` when neither exists; ``ValueError`` (``ModelFormatError``) naming
+    the file for anything unreadable."""
+    path = Path(path)
+    legacy = path if path.suffix == LEGACY_SUFFIX else path.with_suffix(LEGACY_SUFFIX)
+    if path.suffix == LEGACY_SUFFIX or (not path.exists() and legacy.is_file()):
+        if not legacy.is_file():
+            raise FileNotFoundError(f"model artifact {path} does not exist")
+        artifact = _load_legacy_pickle(legacy, allow_pickle)
+    else:
+        artifact = model_store.read_artifact(path)
     if not isinstance(artifact, dict) or "model" not in artifact:
         raise ValueError(f"model artifact {path} is not a tsc-pipeline model artifact")
     return artifact

@@ -120,7 +120,7 @@ def fit_task_model(
     params: dict[str, Any],
     standardizer: F.TaskStandardizer,
 ) -> FittedTask:
-    """Fit TSC on the task's stored features; write ``models/<task>/<model_id>.pkl``."""
+    """Fit TSC on the task's stored features; write ``models/<task>/<model_id>.npz``."""
     procedures = sorted(procedures, key=lambda p: p["procedure_id"])
     procedure_ids = [p["procedure_id"] for p in procedures]
     demos, clocks = [], []
@@ -139,7 +139,7 @@ def fit_task_model(
         "model": est, "standardizer": standardizer.to_dict(), "task": task_name,
         "model_id": model_id, "params": params,
         "procedure_ids": procedure_ids, "source_sha256s": shas,
-    })
+    }, within=data_root)
     return FittedTask(task_name, model_id, str(path), rows, procedure_ids)
 
 

@@ -14,6 +14,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
 
+from ingest.paths import path_within
+
 TMP_SUFFIX = ".tmp"
 
 
@@ -31,14 +33,21 @@ def _fsync_dir(path: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_output(path: str | os.PathLike[str], *, exclusive: bool = False) -> Iterator[BinaryIO]:
+def atomic_output(
+    path: str | os.PathLike[str], *, exclusive: bool = False,
+    within: str | os.PathLike[str] | None = None,
+) -> Iterator[BinaryIO]:
     """Yield a binary file whose bytes appear at ``path`` only when the block succeeds.
 
     ``exclusive=True`` publishes with ``os.link`` instead of ``os.replace``: it raises
     ``FileExistsError`` when ``path`` already exists, so of two concurrent writers of the same
     new file exactly one wins (falls back to ``os.replace`` where hard links are unsupported).
+    ``within``: the root the file must stay in (the data root for everything under it):
+    ``path`` is resolved and refused with :class:`ingest.paths.UnsafePathError` before any
+    folder is created or file opened when it lies elsewhere. None only for a path the user
+    named on the command line (a report folder, an export file).
     """
-    path = Path(path)
+    path = Path(path) if within is None else path_within(within, path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.parent / f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}{TMP_SUFFIX}"
     try:
@@ -66,9 +75,11 @@ def atomic_output(path: str | os.PathLike[str], *, exclusive: bool = False) -> I
 
 
 def atomic_write_bytes(
-    path: str | os.PathLike[str], data: bytes, *, exclusive: bool = False
+    path: str | os.PathLike[str], data: bytes, *, exclusive: bool = False,
+    within: str | os.PathLike[str] | None = None,
 ) -> Path:
-    """Write ``data`` to ``path`` atomically (``exclusive`` as in :func:`atomic_output`)."""
-    with atomic_output(path, exclusive=exclusive) as fh:
+    """Write ``data`` to ``path`` atomically (``exclusive``, ``within`` as in
+    :func:`atomic_output`)."""
+    with atomic_output(path, exclusive=exclusive, within=within) as fh:
         fh.write(data)
     return Path(path)

@@ -439,7 +439,8 @@ def write_features(
     table = pa.Table.from_arrays(arrays, names=[FRAME, T_NS, T_S, *columns])
     table = table.replace_schema_metadata({_META_COLUMNS: json.dumps(columns).encode()})
     path = lake.features_path(data_root, task, procedure_id)
-    return lake.write_partition_table(path, table, task, procedure_id)
+    return lake.write_partition_table(path, table, task, procedure_id,
+                                      within=lake.lake_root(data_root))
 
 
 def read_features(data_root: str | os.PathLike, task: str, procedure_id: str) -> FeatureFrame:

@@ -6,10 +6,11 @@ Layout (names from ``schemas.lake``)::
     lake/features/task=<task>/procedure_id=<id>/features.parquet
 
 Task names and procedure ids come from recordings, i.e. from outside: before one becomes a
-path component it goes through :func:`safe_component` (allow-list ``[A-Za-z0-9._-]``, no
-leading dot; anything else is replaced and a short hash of the original appended so two
-different ids never share a directory), and every final path is checked to resolve inside the
-lake. The original task and id are kept in the Parquet file's key-value metadata, so
+path component it goes through :func:`ingest.paths.safe_component` (allow-list
+``[A-Za-z0-9._-]``, no leading dot; anything else is replaced and a short hash of the original
+appended so two different ids never share a directory), and every final path is checked to
+resolve inside the lake (:func:`ingest.paths.path_within`, again by the atomic writer). The
+original task and id are kept in the Parquet file's key-value metadata, so
 :func:`list_procedures` returns them unchanged.
 
 Writes go to a temporary name in the target directory, are fsynced, then ``os.replace``-d into
@@ -19,15 +20,16 @@ stray ``.tmp`` file that no reader looks at, never half a file under the real na
 
 from __future__ import annotations
 
-import hashlib
 import os
-import re
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ingest.atomic import atomic_output
+
+# The one sanitiser and path check (ingest.paths); re-exported here for the lake's callers.
+from ingest.paths import UnsafePathError, path_within, safe_component
 from schemas.lake import (
     FEATURES_DIR,
     FEATURES_FILE,
@@ -38,37 +40,12 @@ from schemas.lake import (
     PARTITION_COLUMNS,
 )
 
-_SAFE = re.compile(r"[A-Za-z0-9._-]+")
-_UNSAFE_CHAR = re.compile(r"[^A-Za-z0-9._-]")
-_MAX_COMPONENT = 120
-
 # Parquet key-value metadata keys holding the unsanitised partition values and provenance.
 META_TASK = b"tsc.task"
 META_PROCEDURE_ID = b"tsc.procedure_id"
 META_SHA256 = b"tsc.source_sha256"
 
 _TASK_COL, _PROC_COL = PARTITION_COLUMNS
-
-
-class UnsafePathError(ValueError):
-    """A name that would place a file outside the lake."""
-
-
-def safe_component(value: str, what: str = "name") -> str:
-    """A path component for ``value``: itself when already safe, else a sanitised unique form.
-
-    Safe means: only ``[A-Za-z0-9._-]``, not starting with a dot, at most 120 characters.
-    Otherwise unsafe characters become ``_``, leading dots become ``_``, and ``-<8 hex>`` of
-    the original's sha256 is appended (so ``a/b`` and ``a_b`` stay distinct).
-    """
-    if not isinstance(value, str) or not value.strip():
-        raise UnsafePathError(f"{what} must be a non-empty string, got {value!r}")
-    if _SAFE.fullmatch(value) and not value.startswith(".") and len(value) <= _MAX_COMPONENT:
-        return value
-    digest = hashlib.sha256(value.encode("utf-8", "surrogatepass")).hexdigest()[:8]
-    cleaned = _UNSAFE_CHAR.sub("_", value)
-    cleaned = re.sub(r"^\.+", lambda m: "_" * len(m.group()), cleaned)
-    return f"{cleaned[:_MAX_COMPONENT - 9]}-{digest}"
 
 
 def lake_root(data_root: str | os.PathLike) -> Path:
@@ -87,14 +64,10 @@ def _partition_path(
     )
     # Belt and braces: whatever the sanitiser let through must still land inside the lake
     # (also catches a symlinked partition directory pointing elsewhere).
-    resolved_root = root.resolve()
-    resolved = path.resolve()
-    if not resolved.is_relative_to(resolved_root):
-        raise UnsafePathError(
-            f"path for task={task!r} procedure_id={procedure_id!r} resolves to {resolved}, "
-            f"outside the lake {resolved_root}"
-        )
-    return path
+    try:
+        return path_within(root, path, "the lake")
+    except UnsafePathError as exc:
+        raise UnsafePathError(f"task={task!r} procedure_id={procedure_id!r}: {exc}") from None
 
 
 def kinematics_path(data_root: str | os.PathLike, task: str, procedure_id: str) -> Path:
@@ -109,15 +82,16 @@ def features_path(data_root: str | os.PathLike, task: str, procedure_id: str) ->
 
 def atomic_write_table(
     table: pa.Table, path: str | os.PathLike, *, compression: str = "zstd",
-    exclusive: bool = False,
+    exclusive: bool = False, within: str | os.PathLike | None = None,
 ) -> Path:
     """Write ``table`` as Parquet at ``path`` atomically (temp file, fsync, rename).
 
     ``exclusive=True`` publishes with ``os.link`` instead of ``os.replace``: it fails with
     ``FileExistsError`` when ``path`` already exists, so of two concurrent writers of the same
     new file exactly one wins (falls back to ``os.replace`` where hard links are unsupported).
+    ``within``: the root ``path`` must resolve into (checked before anything is created).
     """
-    with atomic_output(path, exclusive=exclusive) as fh:
+    with atomic_output(path, exclusive=exclusive, within=within) as fh:
         pq.write_table(table, fh, compression=compression)
     return Path(path)
 
@@ -150,14 +124,17 @@ def write_kinematics(
         )
     path = kinematics_path(data_root, task, procedure_id)
     return atomic_write_table(_with_meta(table, task, procedure_id, source_sha256), path,
-                              exclusive=exclusive)
+                              exclusive=exclusive, within=lake_root(data_root))
 
 
 def write_partition_table(
-    path: Path, table: pa.Table, task: str, procedure_id: str, sha256: str | None = None
+    path: Path, table: pa.Table, task: str, procedure_id: str, sha256: str | None = None,
+    *, within: str | os.PathLike | None = None,
 ) -> Path:
-    """Atomically write any per-procedure table, tagging it with its task and id."""
-    return atomic_write_table(_with_meta(table, task, procedure_id, sha256), path)
+    """Atomically write any per-procedure table, tagging it with its task and id; ``within``:
+    the root it must stay in (the lake)."""
+    return atomic_write_table(_with_meta(table, task, procedure_id, sha256), path,
+                              within=within)
 
 
 def read_kinematics(data_root: str | os.PathLike, task: str, procedure_id: str) -> pa.Table:

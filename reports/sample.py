@@ -94,7 +94,7 @@ def build_sample_root(
     save_model_atomic(model_path(root, task, model_id), {
         "model": est, "standardizer": scaler.to_dict(), "task": task, "model_id": model_id,
         "params": params, "procedure_ids": [r["procedure_id"] for r in procs],
-    })
+    }, within=root)
     with warehouse.writer(root) as con:
         warehouse.publish_model(con, rows.model, rows.clusters, rows.transitions,
                                 rows.segments, [r["procedure_id"] for r in procs])

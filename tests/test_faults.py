@@ -127,10 +127,13 @@ def test_a_bug_is_not_retried(prefect_harness, sim_recordings, tmp_path, monkeyp
 
 def test_one_task_failing_to_train_does_not_stop_the_others(prefect_harness, sim_recordings,
                                                             tmp_path, monkeypatch):
-    from flows import training_flow
+    from flows import model_store, training_flow
 
     real = training_flow._estimator
     monkeypatch.setattr(training_flow, "_estimator", lambda params: _FailsOnFourDemos(real(params)))
+    # model files hold only whitelisted classes: let the stand-in be stored like the real one
+    monkeypatch.setitem(model_store.model_classes(), model_store.class_name(_FailsOnFourDemos),
+                        _FailsOnFourDemos)
     data = tmp_path / "data"
     s = run_flows([sim_recordings], data)
     assert not s.ok
@@ -142,7 +145,7 @@ def test_one_task_failing_to_train_does_not_stop_the_others(prefect_harness, sim
 
 class _FailsOnFourDemos:
     """Stands in for TSC: suturing (3 + the salvaged one) fails, circle_cutting (3) fits.
-    Module level, so the fitted model pickles into the artifact like the real one."""
+    Module level, so the fitted model is stored in the artifact like the real one."""
 
     def __init__(self, est):
         self._est = est

@@ -4,7 +4,6 @@ and, marked slow, the real Prefect flows end to end on simulator recordings of t
 from __future__ import annotations
 
 import os
-import pickle
 from types import SimpleNamespace
 
 import numpy as np
@@ -18,6 +17,7 @@ from flows.artifacts import (
     model_to_rows,
     save_model_atomic,
 )
+from flows.model_store import ModelFormatError
 from flows.runners import make_task_runner
 from flows.summary import Rejection, RunSummary, TaskTraining, format_summary
 from schemas.warehouse import MODELS, SEGMENTS, TRANSITION_CLUSTERS, TRANSITIONS
@@ -162,21 +162,20 @@ def test_save_model_atomic_roundtrip_and_no_temp_left(tmp_path):
     path = model_path(tmp_path, "suturing", "m1")
     save_model_atomic(path, {"model": [1, 2], "task": "suturing"})
     assert load_model(path)["model"] == [1, 2]
-    assert sorted(p.name for p in path.parent.iterdir()) == ["m1.pkl"]
+    assert sorted(p.name for p in path.parent.iterdir()) == ["m1.npz"]
 
 
-def test_save_model_atomic_keeps_old_file_when_pickling_fails(tmp_path):
+def test_save_model_atomic_keeps_old_file_when_storing_fails(tmp_path):
     path = model_path(tmp_path, "t", "m")
     save_model_atomic(path, {"model": "old"})
 
-    class Unpicklable:
-        def __reduce__(self):
-            raise pickle.PicklingError("nope")
+    class Unstorable:  # not one of the model classes: the format refuses it
+        pass
 
-    with pytest.raises(pickle.PicklingError):
-        save_model_atomic(path, {"model": Unpicklable()})
+    with pytest.raises(ModelFormatError, match="Unstorable"):
+        save_model_atomic(path, {"model": Unstorable()})
     assert load_model(path)["model"] == "old"
-    assert [p.name for p in path.parent.iterdir()] == ["m.pkl"]
+    assert [p.name for p in path.parent.iterdir()] == ["m.npz"]
 
 
 def test_load_model_errors_name_the_file(tmp_path):
