@@ -24,6 +24,7 @@ import warehouse
 from flows.artifacts import code_version, data_root_id
 from flows.summary import Rejection, progress
 from ingest import lake, pipeline
+from ingest.paths import safe_component
 from schemas.lake import DEFAULT_RATE_HZ
 
 INGEST_RETRIES = 2
@@ -61,8 +62,11 @@ def _retry_on_oserror(task: Any, task_run: Any, state: Any) -> bool:
 
 
 def _ingest_cache_key(context: Any, params: dict[str, Any]) -> str:
+    # The key names Prefect's result file: the task override passes the one sanitiser.
+    override = params["task_override"]
     return "ingest-" + "-".join(
-        str(x) for x in (params["sha256"], params["rate_hz"], params["task_override"] or "",
+        str(x) for x in (params["sha256"], params["rate_hz"],
+                         safe_component(override, "task") if override else "",
                          params["data_id"], code_version("ingest", "schemas"))
     )
 

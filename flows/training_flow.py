@@ -43,6 +43,7 @@ from flows.artifacts import (
 )
 from flows.summary import TaskTraining, progress
 from ingest import features as F
+from ingest.paths import safe_component
 from warehouse.reads import model_row
 
 DEFAULT_RHO = 0.8
@@ -92,7 +93,10 @@ def _fit_cache_key(context: Any, params: dict[str, Any]) -> str:
     shas = [p["source_sha256"] for p in params["procedures"]]
     # The data root's id keeps fits (and their artifact files) from leaking between roots; the
     # code version (in the model parameters) keeps a fit from outliving the code that made it.
-    return f"fit-{params['data_id']}-{params['task_name']}-{content_key(params['params'], shas)}"
+    # Prefect stores the cached result in a file named by this key: the task name (from a
+    # recording) goes through the one sanitiser like every other path component.
+    task = safe_component(params["task_name"], "task")
+    return f"fit-{params['data_id']}-{task}-{content_key(params['params'], shas)}"
 
 
 def _test_pause(stage: str) -> None:
