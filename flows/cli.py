@@ -77,9 +77,8 @@ def _add_data(p: argparse.ArgumentParser) -> None:
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
-    from flows.ingest_flow import PIPELINE_RATE_HZ
+    from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO, PIPELINE_RATE_HZ
     from flows.runners import DEFAULT_RUNNER, RUNNERS
-    from flows.training_flow import DEFAULT_DELTA, DEFAULT_RHO
     from ingest.features import DEFAULT_MODEL_RATE_HZ
 
     _add_data(p)
@@ -105,10 +104,24 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                    help="scheduler of an existing Dask cluster (with --runner dask)")
     p.add_argument("--workers", type=int, default=None,
                    help="parallel tasks for the local runner (default: number of cores)")
+    p.add_argument("--retry-rejected", action="store_true",
+                   help="read files rejected by an earlier run again (e.g. after an upgrade); "
+                        "by default they are skipped")
 
 
 def _data_root(args: argparse.Namespace) -> Path:
     return Path(args.data or default_data_root())
+
+
+def _refuse_busy_data_root(args: argparse.Namespace) -> None:
+    """Refuse at once (before Prefect is imported or started) when another run holds the data
+    root; the run's own lock still decides, this only spares a doomed Prefect start-up."""
+    from warehouse.locks import RunLocked, check_run_lock
+
+    try:
+        check_run_lock(_data_root(args))
+    except RunLocked as exc:
+        raise CliError(str(exc)) from None
 
 
 def _pipeline_kwargs(args: argparse.Namespace) -> dict:
@@ -126,6 +139,7 @@ def _pipeline_kwargs(args: argparse.Namespace) -> dict:
         data_root=str(_data_root(args)), task=args.task, rho=args.rho, delta=args.delta,
         ingest_only=args.ingest_only, rate_hz=args.rate_hz, runner=args.runner,
         dask_address=args.dask_address, workers=args.workers, model_rate_hz=args.model_rate_hz,
+        retry_rejected=args.retry_rejected,
     )
 
 
@@ -139,14 +153,17 @@ def _run_args(p: argparse.ArgumentParser) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """Ingest, build features, retrain changed tasks, publish, print the summary."""
-    from flows.nightly import run_pipeline
     from flows.summary import format_summary, set_progress
 
     missing = [p for p in args.paths if not Path(p).exists()]
     if missing:
         raise CliError("no such file or folder: " + ", ".join(missing))
+    _refuse_busy_data_root(args)
     set_progress(True)
-    summary = run_pipeline(paths=[str(p) for p in args.paths], **_pipeline_kwargs(args))
+    kwargs = _pipeline_kwargs(args)
+    from flows.nightly import run_pipeline  # imports (and so starts) Prefect
+
+    summary = run_pipeline(paths=[str(p) for p in args.paths], **kwargs)
     print(format_summary(summary))
     return EXIT_OK if summary.ok else EXIT_FILES_FAILED
 
@@ -177,6 +194,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from flows.summary import format_summary, progress, set_progress
 
     kwargs = _pipeline_kwargs(args)  # bad options fail before anything is written
+    _refuse_busy_data_root(args)
     n_per_task = DEFAULT_PROCEDURES if args.procedures is None else args.procedures
     if n_per_task < 1:
         raise CliError(f"--procedures must be >= 1, got {n_per_task}")

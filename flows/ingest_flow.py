@@ -6,7 +6,9 @@
   (rate, task override, the data root's identity, the ingest code's version), never its
   path: a renamed or moved file hits the cache, an edited one does not. The cache only
   matters when a run died after writing the lake but before recording the row; files already
-  in the warehouse are skipped before any task is submitted.
+  in the warehouse are skipped before any task is submitted, and so are files whose bytes were
+  rejected before ("skipped (already rejected)"; ``retry_rejected=True``, the CLI's
+  ``--retry-rejected``, reads them again, e.g. after an upgrade of the reader).
 - Only the flow's own thread touches DuckDB, after the files are read (one short writer
   session), so ``tsc-pipeline query`` is not blocked while recordings are being read.
 """
@@ -22,16 +24,12 @@ from prefect.futures import as_completed
 
 import warehouse
 from flows.artifacts import code_version, data_root_id
+from flows.defaults import PIPELINE_RATE_HZ
 from flows.summary import Rejection, progress
 from ingest import lake, pipeline
 from ingest.paths import safe_component
-from schemas.lake import DEFAULT_RATE_HZ
 
 INGEST_RETRIES = 2
-#: Kinematics rate of the pipeline's lake (``--rate-hz``): the aligner's 30 Hz default (issue
-#: 3). TSC itself works on fewer rows, at the model rate (``--model-rate-hz``,
-#: ``ingest.features.DEFAULT_MODEL_RATE_HZ``, 10 Hz), taken from the lake by the features step.
-PIPELINE_RATE_HZ = DEFAULT_RATE_HZ
 
 
 def find_recordings(paths: list[str]) -> list[Path]:
@@ -108,6 +106,7 @@ class IngestReport:
     ingested: list[str] = field(default_factory=list)
     salvaged: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
+    skipped_rejected: list[str] = field(default_factory=list)  # same bytes rejected before
     rejected: list[Rejection] = field(default_factory=list)
     failed: list[Rejection] = field(default_factory=list)
     new_by_task: dict[str, list[str]] = field(default_factory=dict)
@@ -160,8 +159,11 @@ def ingest_flow(
     data_root: str,
     task_override: str | None = None,
     rate_hz: float | None = None,
+    retry_rejected: bool = False,
 ) -> IngestReport:
-    """Ingest every recording under ``paths`` into ``data_root``'s lake and warehouse."""
+    """Ingest every recording under ``paths`` into ``data_root``'s lake and warehouse.
+    Files already ingested are skipped, and so are files already rejected unless
+    ``retry_rejected``."""
     rate = float(rate_hz or PIPELINE_RATE_HZ)
     report = IngestReport()
     files = find_recordings(paths)
@@ -169,11 +171,14 @@ def ingest_flow(
     data_id = data_root_id(data_root)
     with warehouse.writer(data_root) as con:
         known_shas, known_procs = warehouse.known_sources(con)
+        rejected_shas = set() if retry_rejected else warehouse.rejected_sources(con)
     todo: list[tuple[Path, str]] = []
     first_of: dict[str, Path] = {}
     for f, sha in _hash_all(files, report):
         if sha in known_shas:
             report.skipped.append(str(f))
+        elif sha in rejected_shas:
+            report.skipped_rejected.append(str(f))
         elif sha in first_of:  # a byte-identical copy inside this batch
             report.skipped.append(str(f))
         else:

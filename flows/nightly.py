@@ -19,7 +19,7 @@ from typing import Any
 from prefect import flow
 
 import warehouse
-from flows.features_flow import features_flow
+from flows.features_flow import FeaturesReport, features_flow
 from flows.ingest_flow import PIPELINE_RATE_HZ, ingest_flow
 from flows.runners import DEFAULT_RUNNER, default_workers, make_task_runner
 from flows.summary import RunSummary, progress
@@ -65,16 +65,20 @@ def nightly_flow(
     dask_address: str | None = None,
     workers: int | None = None,
     model_rate_hz: float | None = None,
+    retry_rejected: bool = False,
 ) -> RunSummary:
     """Ingest ``paths`` into ``data_root`` (kinematics at ``rate_hz``, default 30 Hz); unless
     ``ingest_only``, rebuild the features of (at ``model_rate_hz``, default 10 Hz) and retrain
-    every task that has procedures its current model was not trained on."""
+    every task that has procedures its current model was not trained on. Files rejected
+    before are skipped unless ``retry_rejected``."""
     summary = RunSummary()
     with warehouse.run_lock(data_root), task_runners(runner, dask_address, workers) as new_runner:
-        rep = ingest_flow.with_options(task_runner=new_runner())(paths, data_root, task, rate_hz)
+        rep = ingest_flow.with_options(task_runner=new_runner())(paths, data_root, task, rate_hz,
+                                                                 retry_rejected)
         summary.n_files = rep.n_files
         summary.ingested, summary.salvaged, summary.skipped = rep.ingested, rep.salvaged, \
             rep.skipped
+        summary.skipped_rejected = rep.skipped_rejected
         summary.rejected, summary.failed = rep.rejected, rep.failed
         if ingest_only:
             return summary.finish()
@@ -100,16 +104,35 @@ def nightly_flow(
             data_root, {t: [p["procedure_id"] for p in procs] for t, procs in procedures.items()},
             model_rate)
         summary.failed_tasks.update(feats.failed)
-        for i, t in enumerate(sorted(feats.built), 1):
-            progress(f"train: task {i}/{len(feats.built)}: {t}")
-            try:
-                summary.trained.append(
-                    training_flow.with_options(task_runner=new_runner())(
-                        data_root, t, procedures[t], params, feats.built[t].standardizer))
-            except Exception as exc:  # one task's failure does not stop the others
-                summary.failed_tasks[t] = f"training: {type(exc).__name__}: {exc}"
-                progress(f"train: {t}: FAILED ({exc})")
+        _train(summary, feats, procedures, params, data_root, new_runner)
     return summary.finish()
+
+
+def _train(summary: RunSummary, feats: FeaturesReport, procedures: dict[str, list[dict]],
+           params: dict[str, Any], data_root: str, new_runner: Callable[[], Any]) -> None:
+    """Train every task whose features were built, on its usable procedures; note the
+    procedures left out (``ingest.usability``) in the warehouse and the summary."""
+    excluded = {pid: why for tf in feats.built.values() for pid, why in tf.excluded.items()}
+    if excluded:
+        summary.excluded.update(excluded)
+        with warehouse.writer(data_root) as con:
+            warehouse.record_exclusions(con, excluded)
+    trainable = sorted(t for t, tf in feats.built.items() if tf.procedure_ids)
+    for t in sorted(set(feats.built) - set(trainable)):
+        summary.not_retrained[t] = "no usable procedure (every one excluded from training)"
+        progress(f"train: {t}: not retrained, no usable procedure")
+    for i, t in enumerate(trainable, 1):
+        tf = feats.built[t]
+        usable = set(tf.procedure_ids)
+        progress(f"train: task {i}/{len(trainable)}: {t}")
+        try:
+            summary.trained.append(
+                training_flow.with_options(task_runner=new_runner())(
+                    data_root, t, [p for p in procedures[t] if p["procedure_id"] in usable],
+                    params, tf.standardizer, tf.excluded))
+        except Exception as exc:  # one task's failure does not stop the others
+            summary.failed_tasks[t] = f"training: {type(exc).__name__}: {exc}"
+            progress(f"train: {t}: FAILED ({exc})")
 
 
 def run_pipeline(paths: list[str], data_root: str, **kwargs: Any) -> RunSummary:

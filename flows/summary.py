@@ -54,10 +54,15 @@ class RunSummary:
     ingested: list[str] = field(default_factory=list)  # procedure ids, status ok
     salvaged: list[str] = field(default_factory=list)  # procedure ids, status salvaged
     skipped: list[str] = field(default_factory=list)  # source uris already in the warehouse
+    skipped_rejected: list[str] = field(default_factory=list)  # source uris rejected before
     rejected: list[Rejection] = field(default_factory=list)
     failed: list[Rejection] = field(default_factory=list)
     trained: list[TaskTraining] = field(default_factory=list)
     failed_tasks: dict[str, str] = field(default_factory=dict)  # task -> why it was not trained
+    # procedure_id -> why its features could not be used: left out of its task's fit (the task
+    # is trained on the others); tasks with no usable procedure left: task -> why (not failed)
+    excluded: dict[str, str] = field(default_factory=dict)
+    not_retrained: dict[str, str] = field(default_factory=dict)
     started: float = field(default_factory=time.monotonic)
     elapsed_s: float = 0.0
 
@@ -83,8 +88,11 @@ def format_summary(s: RunSummary) -> str:
         ("ingested", str(len(s.ingested))),
         ("salvaged", str(len(s.salvaged))),
         ("skipped (already ingested)", str(len(s.skipped))),
+        ("skipped (already rejected)", str(len(s.skipped_rejected))),
         ("rejected", str(len(s.rejected))),
     ]
+    if s.excluded:
+        rows.append(("excluded from training", str(len(s.excluded))))
     if s.failed:
         rows.append(("FAILED", str(len(s.failed))))
     retrained = [t for t in s.trained if t.published]
@@ -97,6 +105,8 @@ def format_summary(s: RunSummary) -> str:
         )
     for t, why in sorted(s.failed_tasks.items()):
         rows.append((f"  {t}", f"NOT RETRAINED: {why}"))
+    for t, why in sorted(s.not_retrained.items()):
+        rows.append((f"  {t}", f"not retrained: {why}"))
     rows.append(("time taken", f"{s.elapsed_s:.1f} s"))
     width = max(len(k) for k, _ in rows)
     lines = ["Run summary", "-" * (width + 30)]
@@ -106,4 +116,7 @@ def format_summary(s: RunSummary) -> str:
             lines.append("")
             lines.append(f"{title}:")
             lines += [f"  {r.source_uri}: {r.reason}: {r.message}" for r in items]
+    if s.excluded:
+        lines += ["", "Excluded from training (noted in procedure_details):"]
+        lines += [f"  {pid}: {why}" for pid, why in sorted(s.excluded.items())]
     return "\n".join(lines)

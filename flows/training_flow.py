@@ -41,18 +41,12 @@ from flows.artifacts import (
     model_to_rows,
     save_model_atomic,
 )
+from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO
 from flows.summary import TaskTraining, progress
 from ingest import features as F
 from ingest.paths import safe_component
 from warehouse.reads import model_row
 
-DEFAULT_RHO = 0.8
-# Squared standardised units (see the module docstring). On the simulator's suturing and
-# needle passing recordings (10 Hz, 9 procedures each) every delta in 0.01 .. 0.1 keeps the
-# separate throws apart (boundary F1 0.83 / 0.69 at ±1 s); 0.3 already merges throws at
-# different insertion points (0.67 / 0.61) and 1.0 most of them (0.52 / 0.41): the paper's
-# rule, delta below the distance between insertion points. 0.05 sits inside that plateau.
-DEFAULT_DELTA = 0.05
 DEFAULT_RANDOM_STATE = 0
 # Test hook: seconds to sleep inside the fit task after fitting, before the artifact is written
 # (tests SIGKILL the process there).
@@ -66,7 +60,7 @@ REFIT_PARAM_KEYS: tuple[str, ...] = (
     "rho", "delta", "random_state", "model_rate_hz", "code_version"
 )
 #: The code a model depends on (digested into ``code_version``).
-MODEL_CODE: tuple[str, ...] = ("tsc", "ingest.features", "flows.artifacts")
+MODEL_CODE: tuple[str, ...] = ("tsc", "ingest.features", "ingest.usability", "flows.artifacts")
 
 
 def model_params(rho: float = DEFAULT_RHO, delta: float = DEFAULT_DELTA,
@@ -154,9 +148,11 @@ def training_flow(
     procedures: list[dict[str, Any]],
     params: dict[str, Any],
     standardizer: F.TaskStandardizer,
+    excluded: dict[str, str] | None = None,
 ) -> TaskTraining:
     """Fit, store and publish the model of one task; ``procedures`` are its ``procedures``
-    rows (``procedure_id``, ``source_sha256``, ``start_ns``, ``end_ns``)."""
+    rows (``procedure_id``, ``source_sha256``, ``start_ns``, ``end_ns``). ``excluded``: the
+    task's procedures left out (id -> why), recorded under the model (role ``excluded``)."""
     progress(f"train: {task_name} on {len(procedures)} procedures")
     data_id = data_root_id(data_root)
     fitted = fit_task_model(data_root, data_id, task_name, procedures, params, standardizer)
@@ -177,6 +173,8 @@ def training_flow(
             else:
                 warehouse.publish_model(con, rows.model, rows.clusters, rows.transitions,
                                         rows.segments, fitted.procedure_ids)
+        if excluded:
+            warehouse.record_exclusions(con, excluded, fitted.model_id)
     n_clusters = int(rows.model["n_transition_clusters"])
     progress(f"train: {task_name}: {n_clusters} clusters, model {fitted.model_id}"
              + ("" if published else " (already current)"))

@@ -169,14 +169,16 @@ EVALUATIONS = Table(
     ),
 )
 
-# Which procedures each model was trained on ("trained") or later segmented with ("applied"):
-# a task needs retraining when it has procedures its current model was not trained on.
+# Which procedures each model was trained on ("trained"), later segmented with ("applied"), or
+# left out of its fit because their features could not be used ("excluded", the reason is in
+# procedure_details): a task needs retraining when it has procedures its current model was
+# neither trained on nor excluded.
 MODEL_PROCEDURES = Table(
     "model_procedures",
     (("model_id", "VARCHAR"), ("procedure_id", "VARCHAR"), ("role", "VARCHAR")),
     primary_key=("model_id", "procedure_id"),
 )
-MODEL_PROCEDURE_ROLES: tuple[str, ...] = ("trained", "applied")
+MODEL_PROCEDURE_ROLES: tuple[str, ...] = ("trained", "applied", "excluded")
 
 EXTENSION_TABLES: tuple[Table, ...] = (
     SCHEMA_VERSION, PROCEDURE_DETAILS, EVALUATIONS, MODEL_PROCEDURES,

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import TEST_RATE_HZ, sql_rows
+from tests.conftest import TEST_RATE_HZ, sql_rows
 
 HOSTILE_TASKS = ("../../../../X/ESC", "sut'uring; DROP TABLE procedures;--")
 
@@ -61,3 +61,126 @@ def test_hostile_task_names_write_nothing_outside_the_data_root(prefect_harness,
         path = model_path(data, task, model_id)
         assert path.resolve().is_relative_to((data / "models").resolve())
         assert load_model(path)["task"] == task
+
+
+# --- one unusable procedure does not stop its task's training --------------------------------
+
+
+def _poisoned_copy(data: Path, task: str, src_pid: str, new_pid: str, kind: str) -> None:
+    """Put a procedure into the lake and the warehouse directly, as an older ingest could have
+    left it: a copy of ``src_pid`` with impossible values, NaNs, or three rows."""
+    import numpy as np
+    import pyarrow as pa
+
+    import warehouse
+    from ingest import lake
+
+    table = lake.read_kinematics(data, task, src_pid)
+    if kind == "three_rows":
+        table = table.slice(0, 3)
+    else:
+        x = table.column("psm1_x").to_numpy().copy()
+        x[5:9] = 5.8e272 if kind == "absurd" else np.nan
+        table = table.set_column(table.schema.get_field_index("psm1_x"), "psm1_x", pa.array(x))
+    sha = f"{abs(hash(new_pid)):064x}"[-64:]
+    lake.write_kinematics(data, task, new_pid, table, source_sha256=sha)
+    t_ns = table.column("t_ns").to_numpy()
+    with warehouse.writer(data) as con:
+        (row,) = con.sql("SELECT * FROM procedures WHERE procedure_id = $p",
+                         params={"p": src_pid}).to_arrow_table().to_pylist()
+        row.update(procedure_id=new_pid, source_sha256=sha, source_uri=f"/old/{new_pid}.mcap",
+                   start_ns=int(t_ns[0]), end_ns=int(t_ns[-1]), n_frames=table.num_rows)
+        warehouse.record_procedure(con, row, {"procedure_id": new_pid, "salvage_note": "old"})
+
+
+@pytest.mark.slow
+def test_an_unusable_procedure_is_excluded_and_its_task_still_retrained(prefect_harness,
+                                                                        tmp_path):
+    from flows.summary import format_summary
+    from tests.conftest import run_flows
+
+    rec = tmp_path / "rec"
+    _write_demos(rec, "circle_cutting", "circle_cutting", 3, seed=40)
+    data = tmp_path / "data"
+    assert run_flows([rec], data, ingest_only=True).ok
+    good = [r[0] for r in sql_rows(data, "SELECT procedure_id FROM procedures ORDER BY 1")]
+    bad = {"old_absurd": "absurd", "old_nan": "nan", "old_short": "three_rows"}
+    for pid, kind in bad.items():
+        _poisoned_copy(data, "circle_cutting", good[0], pid, kind)
+
+    s = run_flows([rec], data)
+    assert s.ok, (s.failed, s.failed_tasks)
+    assert s.tasks_retrained == ["circle_cutting"]
+    assert sorted(s.excluded) == sorted(bad)
+    assert "impossible above 10 m" in s.excluded["old_absurd"]
+    assert "non-finite" in s.excluded["old_nan"] and "only 3 rows" in s.excluded["old_short"]
+    assert "Excluded from training" in format_summary(s)
+    (model_id, n), = sql_rows(data, "SELECT model_id, n_procedures FROM models WHERE is_current")
+    assert n == len(good)
+    notes = dict(sql_rows(data, "SELECT procedure_id, salvage_note FROM procedure_details "
+                          "WHERE procedure_id LIKE 'old_%'"))
+    assert all(notes[p].startswith("old; excluded from training: ") for p in bad), notes
+    assert sorted(r[0] for r in sql_rows(
+        data, "SELECT procedure_id FROM model_procedures WHERE model_id = ? AND role = "
+        "'excluded'", [model_id])) == sorted(bad)
+
+    again = run_flows([rec], data)  # the excluded ones are not "new" every night
+    assert again.ok and not again.trained and not again.excluded
+    assert dict(sql_rows(data, "SELECT procedure_id, salvage_note FROM procedure_details "
+                         "WHERE procedure_id LIKE 'old_%'")) == notes
+
+
+# --- runs: known bad files, a busy data root ------------------------------------------------
+
+
+@pytest.mark.slow
+def test_files_rejected_before_are_skipped_on_a_rerun(prefect_harness, tmp_path):
+    from flows import cli
+
+    rec = tmp_path / "rec"
+    rec.mkdir()
+    (rec / "empty.mcap").write_bytes(b"")
+    (rec / "notes.mcap").write_text("operator notes, saved with the wrong extension\n")
+    data = tmp_path / "data"
+    from tests.conftest import run_flows
+
+    first = run_flows([rec], data, ingest_only=True)
+    assert sorted(r.reason for r in first.rejected) == ["empty", "not_mcap"]
+    again = run_flows([rec], data, ingest_only=True)
+    assert again.ok and again.rejected == [] and len(again.skipped_rejected) == 2
+    assert sql_rows(data, "SELECT count(*) FROM rejected_recordings") == [(2,)]
+    retry = run_flows([rec], data, ingest_only=True, retry_rejected=True)
+    assert len(retry.rejected) == 2 and retry.skipped_rejected == []
+    assert cli.main(["run", str(rec), "--data", str(data), "--ingest-only"]) == cli.EXIT_OK
+
+
+def test_a_busy_data_root_is_refused_before_prefect_is_started(prefect_harness, cli_env,
+                                                               tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    import warehouse
+    from flows.nightly import nightly_flow
+
+    rec = tmp_path / "rec"
+    rec.mkdir()
+    data = tmp_path / "data"
+    probe = ("import json, sys\nfrom flows import cli\n"
+             f"rc = cli.main(['run', {str(rec)!r}, '--data', {str(data)!r}])\n"
+             "print(json.dumps({'prefect_imported': 'prefect' in sys.modules}))\n"
+             "sys.exit(rc)\n")
+    with warehouse.run_lock(data):
+        done = subprocess.run([sys.executable, "-c", probe], env=cli_env, capture_output=True,
+                              text=True, timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert "another tsc-pipeline run" in done.stderr and f"pid {os.getpid()}" in done.stderr
+    assert json.loads(done.stdout.splitlines()[-1]) == {"prefect_imported": False}
+
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import FlowFilter, FlowFilterName
+
+    with get_client(sync_client=True) as client:
+        runs = client.read_flow_runs(flow_filter=FlowFilter(name=FlowFilterName(
+            any_=[nightly_flow.name])))
+    assert [r for r in runs if r.parameters.get("data_root") == str(data)] == []

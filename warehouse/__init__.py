@@ -5,7 +5,8 @@
 """
 
 from warehouse.db import WAREHOUSE_FILE, WarehouseBusy, WarehouseMissing, connect, warehouse_path
-from warehouse.locks import RUN_LOCK_FILE, RunLocked, reader, run_lock, writer
+from warehouse.locks import RUN_LOCK_FILE, RunLocked, check_run_lock, reader, run_lock, writer
+from warehouse.outcomes import record_exclusions, rejected_sources
 from warehouse.queries import (
     FORMATS,
     QueryError,
@@ -54,6 +55,7 @@ __all__ = [
     "WarehouseBusy",
     "WarehouseMissing",
     "add_procedure_segmentation",
+    "check_run_lock",
     "connect",
     "current_model",
     "make_model_current",
@@ -64,9 +66,11 @@ __all__ = [
     "publish_model",
     "reader",
     "record_evaluation",
+    "record_exclusions",
     "record_procedure",
     "record_rejection",
     "refresh_lake_views",
+    "rejected_sources",
     "run_lock",
     "schema_version",
     "tasks_with_new_procedures",

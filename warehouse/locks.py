@@ -47,6 +47,38 @@ def _read_owner(fd: int) -> dict:
         return {}
 
 
+def _locked_message(fd: int, root: Path, path: Path, waited: float) -> RunLocked:
+    owner = _read_owner(fd)
+    pid = owner.get("pid")
+    return RunLocked(
+        f"another tsc-pipeline run (pid {pid if pid is not None else '?'}, "
+        f"started {owner.get('started_at', 'at an unknown time')}) is using "
+        f"{root} (lock {path}; waited {waited:.1f} s). Wait for it to finish, "
+        "or use another --data directory.",
+        pid,
+    )
+
+
+def check_run_lock(data_root: str | Path) -> None:
+    """Raise :class:`RunLocked` (the message of :func:`run_lock`) when another run holds the
+    data root's run lock right now; creates nothing. A quick test the command line makes
+    before it starts Prefect: :func:`run_lock`, taken by the run itself, stays the rule."""
+    root = Path(data_root).expanduser().resolve()
+    path = root / RUN_LOCK_FILE
+    try:
+        fd = os.open(path, os.O_RDWR)
+    except FileNotFoundError:
+        return  # no run ever locked this root
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise _locked_message(fd, root, path, 0.0) from None
+        fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
 @contextlib.contextmanager
 def run_lock(data_root: str | Path, wait_s: float = 0.0) -> Iterator[Path]:
     """Hold the data root's run lock; wait up to ``wait_s`` for another run, else RunLocked."""
@@ -64,15 +96,7 @@ def run_lock(data_root: str | Path, wait_s: float = 0.0) -> Iterator[Path]:
             except BlockingIOError:
                 waited = time.monotonic() - start
                 if waited >= wait_s:
-                    owner = _read_owner(fd)
-                    pid = owner.get("pid")
-                    raise RunLocked(
-                        f"another tsc-pipeline run (pid {pid if pid is not None else '?'}, "
-                        f"started {owner.get('started_at', 'at an unknown time')}) is using "
-                        f"{root} (lock {path}; waited {waited:.1f} s). Wait for it to finish, "
-                        "or use another --data directory.",
-                        pid,
-                    ) from None
+                    raise _locked_message(fd, root, path, waited) from None
                 time.sleep(min(delay, max(0.0, wait_s - waited)))
                 delay = min(delay * 2, 0.25)
         info = {"pid": os.getpid(), "started_at": dt.datetime.now(dt.UTC).isoformat()}

@@ -270,12 +270,13 @@ def procedures_for_task(con: duckdb.DuckDBPyConnection, task: str) -> list[dict[
 
 
 def tasks_with_new_procedures(con: duckdb.DuckDBPyConnection) -> list[str]:
-    """Tasks having procedures their current model was not trained on (or no model yet)."""
+    """Tasks having procedures their current model was neither trained on nor excluded from
+    (:func:`record_exclusions`), or no model yet."""
     rows = con.execute(
         "SELECT DISTINCT p.task FROM procedures p "
         "LEFT JOIN models m ON m.task = p.task AND m.is_current "
         "LEFT JOIN model_procedures mp ON mp.model_id = m.model_id "
-        "AND mp.procedure_id = p.procedure_id AND mp.role = 'trained' "
+        "AND mp.procedure_id = p.procedure_id AND mp.role IN ('trained', 'excluded') "
         "WHERE mp.procedure_id IS NULL ORDER BY p.task"
     ).fetchall()
     return [r[0] for r in rows]

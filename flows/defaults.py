@@ -1,0 +1,20 @@
+"""Defaults of the run options, in a module that imports nothing heavy: the command line
+builds its parser (and refuses a busy data root) from them without importing Prefect."""
+
+from __future__ import annotations
+
+from schemas.lake import DEFAULT_RATE_HZ
+
+#: TSC's cluster pruning: a cluster must hold transitions of at least this fraction of the
+#: task's procedures (the paper's 80 %).
+DEFAULT_RHO = 0.8
+# Squared standardised units (see flows.training_flow's docstring). On the simulator's suturing
+# and needle passing recordings (10 Hz, 9 procedures each) every delta in 0.01 .. 0.1 keeps the
+# separate throws apart (boundary F1 0.83 / 0.69 at ±1 s); 0.3 already merges throws at
+# different insertion points (0.67 / 0.61) and 1.0 most of them (0.52 / 0.41): the paper's
+# rule, delta below the distance between insertion points. 0.05 sits inside that plateau.
+DEFAULT_DELTA = 0.05
+#: Kinematics rate of the pipeline's lake (``--rate-hz``): the aligner's 30 Hz default (issue
+#: 3). TSC itself works on fewer rows, at the model rate (``--model-rate-hz``,
+#: ``ingest.features.DEFAULT_MODEL_RATE_HZ``, 10 Hz), taken from the lake by the features step.
+PIPELINE_RATE_HZ = DEFAULT_RATE_HZ
