@@ -3,17 +3,27 @@
 DuckDB allows one writing process or any number of read-only processes on a database file,
 never both: a second opener gets ``Could not set lock on file …``. :func:`connect` turns that
 into a bounded wait with backoff and then a :class:`WarehouseBusy` that says what is going on.
+
+A read-only connection (what ``tsc-pipeline query`` and every reader use) is locked down
+(:func:`lock_down`): DuckDB may open files only under ``<data_root>/lake/`` (the lake views'
+``read_parquet``), external access is off, extensions are not installed or loaded, and the
+configuration is locked so no ``SET`` can undo it. DuckDB's ``allowed_directories`` lets
+*writes* into the lake too, so the SQL itself is also checked before it runs
+(:func:`warehouse.queries.check_read_only`): only reading statements are accepted.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import re
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import duckdb
+
+from schemas.lake import LAKE_DIR
 
 WAREHOUSE_FILE = "warehouse.duckdb"
 
@@ -104,7 +114,44 @@ def connect(
         with contextlib.suppress(duckdb.Error):
             # Persistent views from the last run stay usable if the lake cannot be read.
             refresh_lake_views(con, path.parent, temporary=True)
+        try:
+            lock_down(con, path.parent)
+        except BaseException:
+            con.close()
+            raise
     return con
+
+
+def _setting(con: duckdb.DuckDBPyConnection, name: str) -> str:
+    return str(con.execute("SELECT current_setting(?)", [name]).fetchall()[0][0]).lower()
+
+
+#: Settings of a locked-down (read-only) connection, applied in this order after
+#: ``allowed_directories``; ``lock_configuration`` last, so nothing can be changed back.
+LOCKED_SETTINGS: tuple[tuple[str, str], ...] = (
+    ("enable_external_access", "false"),
+    ("autoinstall_known_extensions", "false"),
+    ("autoload_known_extensions", "false"),
+    ("lock_configuration", "true"),
+)
+
+
+def lock_down(con: duckdb.DuckDBPyConnection, data_root: str | Path) -> None:
+    """Let ``con`` open files only under ``<data_root>/lake/`` (read by the lake views), with
+    external access off and the configuration locked (see the module docstring). DuckDB shares
+    one instance per file and process: a second read-only connection finds it locked already,
+    and is checked instead."""
+    if _setting(con, "lock_configuration") == "true":
+        if _setting(con, "enable_external_access") != "false":
+            raise WarehouseBusy("the warehouse is open in this process with external access "
+                                "on; close that connection first")
+        return
+    from warehouse.views import sql_literal
+
+    lake = str(Path(data_root).expanduser().resolve() / LAKE_DIR) + os.sep
+    con.execute(f"SET allowed_directories = [{sql_literal(lake)}]")
+    for name, value in LOCKED_SETTINGS:
+        con.execute(f"SET {name} = {value}")
 
 
 def execute_all(con: duckdb.DuckDBPyConnection, sql: str, params: object = None) -> list[tuple]:

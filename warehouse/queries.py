@@ -27,6 +27,36 @@ class QueryError(ValueError):
     """A query that DuckDB refused (syntax, unknown table, write on a read-only warehouse…)."""
 
 
+#: Statement kinds a query may contain: reading only (``SELECT`` covers ``WITH``, ``FROM …``,
+#: ``VALUES``, ``DESCRIBE``, ``SHOW``, ``SUMMARIZE``, set operations); ``EXPLAIN`` without
+#: ``ANALYZE`` (which would run the statement).
+READ_STATEMENTS: frozenset[str] = frozenset({"SELECT", "EXPLAIN"})
+READ_ONLY_HELP = ("`tsc-pipeline query` is read-only: SELECT / WITH / DESCRIBE / SHOW / "
+                  "SUMMARIZE / EXPLAIN only; it cannot write files or databases (no COPY, "
+                  "ATTACH, EXPORT, INSTALL, LOAD, SET, INSERT, ...)")
+_LEADING_COMMENTS = re.compile(r"^(\s*(--[^\n]*(\n|$)|/\*.*?\*/))*\s*", re.S)
+
+
+def _keywords(text: str, n: int) -> list[str]:
+    return [w.upper() for w in _LEADING_COMMENTS.sub("", text).split(None, n)[:n]]
+
+
+def check_read_only(con: duckdb.DuckDBPyConnection, sql: str) -> None:
+    """Raise :class:`QueryError` unless every statement of ``sql`` only reads (parsed by
+    DuckDB, before anything runs): the message names the refused statement."""
+    try:
+        statements = con.extract_statements(sql)
+    except duckdb.Error as exc:
+        raise QueryError(f"query failed: {exc}") from exc
+    for st in statements:
+        kind = st.type.name
+        words = _keywords(st.query, 2)
+        if kind not in READ_STATEMENTS or (kind == "EXPLAIN" and words[1:] == ["ANALYZE"]):
+            what = " ".join(words[:2]) if kind == "EXPLAIN" else (words[:1] or [kind])[0]
+            raise QueryError(f"query refused: {what} statements are not allowed. "
+                             + READ_ONLY_HELP)
+
+
 def _queries_dir() -> Any:
     return resources.files("warehouse") / "queries"
 
@@ -86,6 +116,7 @@ def run_named_query(
     extra = sorted(set(params) - set(needed))
     if extra:
         raise ValueError(f"query {name!r} takes no parameter(s) {extra}")
+    check_read_only(con, query_sql(name))
     try:
         return _to_arrow(con.sql(query_sql(name), params=params or None))
     except duckdb.Error as exc:
@@ -93,9 +124,11 @@ def run_named_query(
 
 
 def run_sql(con: duckdb.DuckDBPyConnection, sql: str) -> pa.Table:
-    """Run arbitrary SQL (read-only when ``con`` is); the last statement's result as arrow."""
+    """Run arbitrary reading SQL (:func:`check_read_only`, also on a write connection); the
+    last statement's result as arrow."""
     if not sql.strip():
         raise QueryError("empty SQL")
+    check_read_only(con, sql)
     try:
         return _to_arrow(con.sql(sql))
     except duckdb.Error as exc:

@@ -32,7 +32,8 @@ _ARROW_TO_DUCKDB = {
 }
 
 
-def _sql_literal(text: str) -> str:
+def sql_literal(text: str) -> str:
+    """``text`` as a quoted SQL string literal."""
     return "'" + text.replace("'", "''") + "'"
 
 
@@ -51,9 +52,9 @@ def _view_sql(
     if not globmod.glob(glob):
         return head + _empty_select(schema)
     parts = ", ".join(quote(c) for c in L.PARTITION_COLUMNS)
-    types = ", ".join(f"{_sql_literal(c)}: VARCHAR" for c in L.PARTITION_COLUMNS)
+    types = ", ".join(f"{sql_literal(c)}: VARCHAR" for c in L.PARTITION_COLUMNS)
     return (
-        head + f"SELECT {parts}, * EXCLUDE ({parts}) FROM read_parquet({_sql_literal(glob)}, "
+        head + f"SELECT {parts}, * EXCLUDE ({parts}) FROM read_parquet({sql_literal(glob)}, "
         f"hive_partitioning = true, hive_types = {{{types}}}"
         + (", union_by_name = true)" if union_by_name else ")")
     )
