@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import TEST_RATE_HZ, sql_rows
+from tests.conftest import TEST_RATE_HZ, run_flows, sql_rows
 
 HOSTILE_TASKS = ("../../../../X/ESC", "sut'uring; DROP TABLE procedures;--")
 
@@ -97,7 +97,6 @@ def _poisoned_copy(data: Path, task: str, src_pid: str, new_pid: str, kind: str)
 def test_an_unusable_procedure_is_excluded_and_its_task_still_retrained(prefect_harness,
                                                                         tmp_path):
     from flows.summary import format_summary
-    from tests.conftest import run_flows
 
     rec = tmp_path / "rec"
     _write_demos(rec, "circle_cutting", "circle_cutting", 3, seed=40)
@@ -142,8 +141,6 @@ def test_files_rejected_before_are_skipped_on_a_rerun(prefect_harness, tmp_path)
     (rec / "empty.mcap").write_bytes(b"")
     (rec / "notes.mcap").write_text("operator notes, saved with the wrong extension\n")
     data = tmp_path / "data"
-    from tests.conftest import run_flows
-
     first = run_flows([rec], data, ingest_only=True)
     assert sorted(r.reason for r in first.rejected) == ["empty", "not_mcap"]
     again = run_flows([rec], data, ingest_only=True)
@@ -184,3 +181,137 @@ def test_a_busy_data_root_is_refused_before_prefect_is_started(prefect_harness, 
         runs = client.read_flow_runs(flow_filter=FlowFilter(name=FlowFilterName(
             any_=[nightly_flow.name])))
     assert [r for r in runs if r.parameters.get("data_root") == str(data)] == []
+
+
+# --- the acceptance test: good recordings, mutants, junk and hostile metadata --------------
+
+
+def _mutant(base: bytes, rng, kind: int) -> bytes:
+    """Byte-level damage of one recording (seeded): 0 flips, 1 truncation, 2 a zeroed span."""
+    if kind == 1:
+        return base[: int(rng.integers(1, len(base)))]
+    out = bytearray(base)
+    if kind == 0:
+        for pos in rng.integers(0, len(base), size=int(rng.integers(1, 9))):
+            out[pos] ^= int(rng.integers(1, 256))
+    else:
+        start, width = int(rng.integers(0, len(base))), int(rng.integers(16, 4096))
+        out[start:start + width] = bytes(len(out[start:start + width]))
+    return bytes(out)
+
+
+def _short(demo, seconds: float):
+    """The first ``seconds`` of a simulated demo (small recordings, quick fits)."""
+    import dataclasses
+
+    n = int(seconds * demo.rate_hz)
+    return dataclasses.replace(
+        demo, t_s=demo.t_s[:n], gesture=demo.gesture[:n], regimes=demo.regimes[:n],
+        arms={a: {k: v[:n] for k, v in f.items()} for a, f in demo.arms.items()},
+        true_transitions=demo.true_transitions[demo.true_transitions < n],
+        loops=[lo for lo in demo.loops if lo[1] < n])
+
+
+ABSURD = ("huge", "far", "jaw", "far_psm2")
+
+
+def _absurd(demo, kind: str):
+    """Values no robot produces (what an older ingest let into the lake)."""
+    arm = demo.arms["PSM1"]
+    if kind == "huge":
+        arm["position"][100:140] = 5.8e272
+    elif kind == "far":
+        arm["position"][:, 2] += 2.4e13
+    elif kind == "jaw":
+        arm["jaw"][:] = 1e9
+    else:
+        demo.arms["PSM2"]["position"][:, 0] = 2.4e13
+    return demo
+
+
+def _acceptance_folder(rec: Path, seconds: float = 30.0) -> None:
+    """10 good recordings (2 tasks), 40 mutants (36 damaged bytes of small recordings, each
+    with its own procedure id, and 4 with impossible values), an empty file, a text file and
+    a file with hostile metadata."""
+    import numpy as np
+
+    from ingest.writer import example_streams, write_demo, write_recording
+    from tsc.synthetic import simulate_task
+
+    def demos(task, n, seed):
+        return [_short(d, seconds) for d in simulate_task(task, n, seed=seed)]
+
+    for k, task in enumerate(("suturing", "circle_cutting")):
+        for i, demo in enumerate(demos(task, 5, 60 + k)):
+            demo.procedure_id = f"{task}_{i}"
+            write_demo(rec / "good" / f"{demo.procedure_id}.mcap", demo, seed=i)
+    rng = np.random.default_rng(10)
+    (rec / "mutants").mkdir()
+    for n in range(36):
+        base = write_recording(
+            rec / "bases" / f"{n}.mcap", {"procedure_id": f"fuzz_{n:02d}", "task": "fuzzed"},
+            example_streams(6.0, seed=n), compression=("zstd", "lz4", "none")[n % 3],
+            chunk_size=16 * 1024)
+        (rec / "mutants" / f"m{n:02d}.mcap").write_bytes(_mutant(base.read_bytes(), rng, n % 3))
+        base.unlink()
+    (rec / "bases").rmdir()
+    for k, kind in enumerate(ABSURD):
+        (demo,) = demos(("suturing", "circle_cutting")[k % 2], 1, 90 + k)
+        demo.procedure_id = f"absurd_{kind}"
+        write_demo(rec / "mutants" / f"{demo.procedure_id}.mcap", _absurd(demo, kind), seed=k)
+    junk = rec / "junk"
+    junk.mkdir()
+    (junk / "empty.mcap").write_bytes(b"")
+    (junk / "notes.mcap").write_text("operator notes, saved with the wrong extension\n")
+    (demo,) = demos("suturing", 1, 99)
+    demo.task, demo.procedure_id = HOSTILE_TASKS[0], "../../etc/passwd"
+    demo.operator = HOSTILE_TASKS[1]
+    write_demo(junk / "hostile.mcap", demo, seed=99)
+
+
+@pytest.mark.slow
+def test_good_recordings_mutants_junk_and_hostile_metadata_end_with_exit_0(
+        prefect_harness, tmp_path, capsys):
+    from flows import cli
+    from ingest.pipeline import file_sha256
+
+    rec = tmp_path / "rec"
+    _acceptance_folder(rec)
+    files = sorted(rec.rglob("*.mcap"))
+    assert len(files) == 10 + 40 + 3
+    data = tmp_path / "a" / "b" / "c" / "d" / "data"
+    data.parent.mkdir(parents=True)
+    before = tree(tmp_path)
+    argv = ["run", str(rec), "--data", str(data), "--rate-hz", str(TEST_RATE_HZ)]
+    code = cli.main(argv)
+    out = capsys.readouterr().out
+    assert code == cli.EXIT_OK, out
+    assert tree(tmp_path, skip=(data,)) == before  # nothing written outside --data
+
+    known = {r[0] for r in sql_rows(data, "SELECT source_sha256 FROM procedures UNION ALL "
+                                    "SELECT source_sha256 FROM rejected_recordings")}
+    assert [f for f in files if file_sha256(f) not in known] == []  # every file accounted for
+    current = dict(sql_rows(data, "SELECT task, model_id FROM models WHERE is_current"))
+    tasks = {r[0] for r in sql_rows(data, "SELECT task FROM procedures")}
+    assert {"suturing", "circle_cutting", HOSTILE_TASKS[0]} <= tasks
+    assert set(current) == tasks  # every task with usable recordings is retrained
+    trained = {r[0] for r in sql_rows(data, "SELECT procedure_id FROM model_procedures "
+                                      "WHERE role = 'trained'")}
+    assert {f.stem for f in (rec / "good").iterdir()} <= trained
+    excluded = {r[0] for r in sql_rows(data, "SELECT procedure_id FROM model_procedures "
+                                       "WHERE role = 'excluded'")}
+    assert {f"absurd_{k}" for k in ABSURD} <= excluded  # the impossible values, at least
+    noted = {r[0] for r in sql_rows(data, "SELECT procedure_id FROM procedure_details WHERE "
+                                    "contains(salvage_note, 'excluded from training: ')")}
+    assert noted == excluded and f"excluded from training      {len(excluded)}" in out
+    n_rejected = sql_rows(data, "SELECT count(*) FROM rejected_recordings")[0][0]
+    assert sql_rows(data, "SELECT count(*) FROM rejected_recordings WHERE reason IS NULL OR "
+                    "message IS NULL OR message = ''") == [(0,)]
+
+    n_models = sql_rows(data, "SELECT count(*) FROM models")
+    assert cli.main(argv) == cli.EXIT_OK  # a second run: nothing new, nothing published
+    again = capsys.readouterr().out
+    assert "tasks retrained             none" in again
+    assert f"skipped (already rejected)  {n_rejected}" in again
+    assert sql_rows(data, "SELECT count(*) FROM models") == n_models
+    assert dict(sql_rows(data, "SELECT task, model_id FROM models WHERE is_current")) == current
