@@ -113,13 +113,24 @@ def _data_root(args: argparse.Namespace) -> Path:
     return Path(args.data or default_data_root())
 
 
-def _refuse_busy_data_root(args: argparse.Namespace) -> None:
-    """Refuse at once (before Prefect is imported or started) when another run holds the data
-    root; the run's own lock still decides, this only spares a doomed Prefect start-up."""
+#: Commands that take the data root's run lock: refused at once on a busy data root.
+LOCKING_COMMANDS = ("run", "demo")
+
+
+def _refuse_busy_data_root(argv: Sequence[str]) -> None:
+    """For ``run``/``demo``: raise :class:`CliError` at once when another run holds the data
+    root, before the command table's plugins, Prefect or the flows are imported (a busy root
+    is refused in well under a second instead of after Prefect's start-up). The run's own lock
+    (``warehouse.run_lock``) still decides; this only spares a doomed start."""
+    if not argv or argv[0] not in LOCKING_COMMANDS:
+        return
+    early = argparse.ArgumentParser(add_help=False)
+    _add_data(early)
+    known, _ = early.parse_known_args(list(argv[1:]))
     from warehouse.locks import RunLocked, check_run_lock
 
     try:
-        check_run_lock(_data_root(args))
+        check_run_lock(_data_root(known))
     except RunLocked as exc:
         raise CliError(str(exc)) from None
 
@@ -158,7 +169,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     missing = [p for p in args.paths if not Path(p).exists()]
     if missing:
         raise CliError("no such file or folder: " + ", ".join(missing))
-    _refuse_busy_data_root(args)
     set_progress(True)
     kwargs = _pipeline_kwargs(args)
     from flows.nightly import run_pipeline  # imports (and so starts) Prefect
@@ -194,7 +204,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from flows.summary import format_summary, progress, set_progress
 
     kwargs = _pipeline_kwargs(args)  # bad options fail before anything is written
-    _refuse_busy_data_root(args)
     n_per_task = DEFAULT_PROCEDURES if args.procedures is None else args.procedures
     if n_per_task < 1:
         raise CliError(f"--procedures must be >= 1, got {n_per_task}")
@@ -409,6 +418,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``tsc-pipeline``; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        _refuse_busy_data_root(argv)
+    except CliError as exc:
+        print(f"tsc-pipeline {argv[0]}: error: {exc}", file=sys.stderr)
+        return EXIT_RUN_FAILED
     plugin_errors = _load_plugins()
     args = build_parser().parse_args(argv)
     try:
