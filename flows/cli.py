@@ -77,9 +77,8 @@ def _add_data(p: argparse.ArgumentParser) -> None:
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
-    from flows.ingest_flow import PIPELINE_RATE_HZ
+    from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO, PIPELINE_RATE_HZ
     from flows.runners import DEFAULT_RUNNER, RUNNERS
-    from flows.training_flow import DEFAULT_DELTA, DEFAULT_RHO
     from ingest.features import DEFAULT_MODEL_RATE_HZ
 
     _add_data(p)
@@ -105,10 +104,35 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                    help="scheduler of an existing Dask cluster (with --runner dask)")
     p.add_argument("--workers", type=int, default=None,
                    help="parallel tasks for the local runner (default: number of cores)")
+    p.add_argument("--retry-rejected", action="store_true",
+                   help="read files rejected by an earlier run again (e.g. after an upgrade); "
+                        "by default they are skipped")
 
 
 def _data_root(args: argparse.Namespace) -> Path:
     return Path(args.data or default_data_root())
+
+
+#: Commands that take the data root's run lock: refused at once on a busy data root.
+LOCKING_COMMANDS = ("run", "demo")
+
+
+def _refuse_busy_data_root(argv: Sequence[str]) -> None:
+    """For ``run``/``demo``: raise :class:`CliError` at once when another run holds the data
+    root, before the command table's plugins, Prefect or the flows are imported (a busy root
+    is refused in well under a second instead of after Prefect's start-up). The run's own lock
+    (``warehouse.run_lock``) still decides; this only spares a doomed start."""
+    if not argv or argv[0] not in LOCKING_COMMANDS:
+        return
+    early = argparse.ArgumentParser(add_help=False)
+    _add_data(early)
+    known, _ = early.parse_known_args(list(argv[1:]))
+    from warehouse.locks import RunLocked, check_run_lock
+
+    try:
+        check_run_lock(_data_root(known))
+    except RunLocked as exc:
+        raise CliError(str(exc)) from None
 
 
 def _pipeline_kwargs(args: argparse.Namespace) -> dict:
@@ -126,6 +150,7 @@ def _pipeline_kwargs(args: argparse.Namespace) -> dict:
         data_root=str(_data_root(args)), task=args.task, rho=args.rho, delta=args.delta,
         ingest_only=args.ingest_only, rate_hz=args.rate_hz, runner=args.runner,
         dask_address=args.dask_address, workers=args.workers, model_rate_hz=args.model_rate_hz,
+        retry_rejected=args.retry_rejected,
     )
 
 
@@ -139,14 +164,16 @@ def _run_args(p: argparse.ArgumentParser) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """Ingest, build features, retrain changed tasks, publish, print the summary."""
-    from flows.nightly import run_pipeline
     from flows.summary import format_summary, set_progress
 
     missing = [p for p in args.paths if not Path(p).exists()]
     if missing:
         raise CliError("no such file or folder: " + ", ".join(missing))
     set_progress(True)
-    summary = run_pipeline(paths=[str(p) for p in args.paths], **_pipeline_kwargs(args))
+    kwargs = _pipeline_kwargs(args)
+    from flows.nightly import run_pipeline  # imports (and so starts) Prefect
+
+    summary = run_pipeline(paths=[str(p) for p in args.paths], **kwargs)
     print(format_summary(summary))
     return EXIT_OK if summary.ok else EXIT_FILES_FAILED
 
@@ -391,6 +418,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``tsc-pipeline``; returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        _refuse_busy_data_root(argv)
+    except CliError as exc:
+        print(f"tsc-pipeline {argv[0]}: error: {exc}", file=sys.stderr)
+        return EXIT_RUN_FAILED
     plugin_errors = _load_plugins()
     args = build_parser().parse_args(argv)
     try:

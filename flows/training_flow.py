@@ -44,17 +44,12 @@ from flows.artifacts import (
     model_to_rows,
     save_model_atomic,
 )
+from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO
 from flows.summary import TaskTraining, progress
 from ingest import features as F
+from ingest.paths import safe_component
 from warehouse.reads import model_row
 
-DEFAULT_RHO = 0.5
-# Squared standardised units (see the module docstring). On the simulator's suturing and
-# needle passing recordings (10 Hz, 9 procedures each) every delta in 0.01 .. 0.1 keeps the
-# separate throws apart (boundary F1 0.83 / 0.69 at ±1 s); 0.3 already merges throws at
-# different insertion points (0.67 / 0.61) and 1.0 most of them (0.52 / 0.41): the paper's
-# rule, delta below the distance between insertion points. 0.05 sits inside that plateau.
-DEFAULT_DELTA = 0.05
 DEFAULT_RANDOM_STATE = 0
 # Test hook: seconds to sleep inside the fit task after fitting, before the artifact is written
 # (tests SIGKILL the process there).
@@ -68,7 +63,7 @@ REFIT_PARAM_KEYS: tuple[str, ...] = (
     "rho", "delta", "random_state", "model_rate_hz", "code_version"
 )
 #: The code a model depends on (digested into ``code_version``).
-MODEL_CODE: tuple[str, ...] = ("tsc", "ingest.features", "flows.artifacts")
+MODEL_CODE: tuple[str, ...] = ("tsc", "ingest.features", "ingest.usability", "flows.artifacts")
 
 
 #: The product's regime model on recordings (the estimator's own defaults are the paper's,
@@ -108,7 +103,10 @@ def _fit_cache_key(context: Any, params: dict[str, Any]) -> str:
     shas = [p["source_sha256"] for p in params["procedures"]]
     # The data root's id keeps fits (and their artifact files) from leaking between roots; the
     # code version (in the model parameters) keeps a fit from outliving the code that made it.
-    return f"fit-{params['data_id']}-{params['task_name']}-{content_key(params['params'], shas)}"
+    # Prefect stores the cached result in a file named by this key: the task name (from a
+    # recording) goes through the one sanitiser like every other path component.
+    task = safe_component(params["task_name"], "task")
+    return f"fit-{params['data_id']}-{task}-{content_key(params['params'], shas)}"
 
 
 def _test_pause(stage: str) -> None:
@@ -136,7 +134,7 @@ def fit_task_model(
     params: dict[str, Any],
     standardizer: F.TaskStandardizer,
 ) -> FittedTask:
-    """Fit TSC on the task's stored features; write ``models/<task>/<model_id>.pkl``."""
+    """Fit TSC on the task's stored features; write ``models/<task>/<model_id>.npz``."""
     procedures = sorted(procedures, key=lambda p: p["procedure_id"])
     procedure_ids = [p["procedure_id"] for p in procedures]
     demos, clocks = [], []
@@ -155,7 +153,7 @@ def fit_task_model(
         "model": est, "standardizer": standardizer.to_dict(), "task": task_name,
         "model_id": model_id, "params": params,
         "procedure_ids": procedure_ids, "source_sha256s": shas,
-    })
+    }, within=data_root)
     return FittedTask(task_name, model_id, str(path), rows, procedure_ids)
 
 
@@ -166,9 +164,11 @@ def training_flow(
     procedures: list[dict[str, Any]],
     params: dict[str, Any],
     standardizer: F.TaskStandardizer,
+    excluded: dict[str, str] | None = None,
 ) -> TaskTraining:
     """Fit, store and publish the model of one task; ``procedures`` are its ``procedures``
-    rows (``procedure_id``, ``source_sha256``, ``start_ns``, ``end_ns``)."""
+    rows (``procedure_id``, ``source_sha256``, ``start_ns``, ``end_ns``). ``excluded``: the
+    task's procedures left out (id -> why), recorded under the model (role ``excluded``)."""
     progress(f"train: {task_name} on {len(procedures)} procedures")
     data_id = data_root_id(data_root)
     fitted = fit_task_model(data_root, data_id, task_name, procedures, params, standardizer)
@@ -189,6 +189,8 @@ def training_flow(
             else:
                 warehouse.publish_model(con, rows.model, rows.clusters, rows.transitions,
                                         rows.segments, fitted.procedure_ids)
+        if excluded:
+            warehouse.record_exclusions(con, excluded, fitted.model_id)
     n_clusters = int(rows.model["n_transition_clusters"])
     empty_reason = rows.model.get("empty_reason")
     progress(f"train: {task_name}: {n_clusters} clusters, model {fitted.model_id}"
