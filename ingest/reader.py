@@ -33,15 +33,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-import lz4.frame
 import numpy as np
 import orjson
 import zstandard
 from mcap.exceptions import McapError
 from mcap.records import Schema as McapSchema
+from mcap_ros2._vendor.rosidl_adapter.parser import InvalidSpecification, InvalidValue
 from mcap_ros2.decoder import DecoderFactory
 
 from ingest.cdr import FAST_DECODERS
+from ingest.inflate import inflate, whole_records_end
 from ingest.types import RecordingData, RecordingRejected, TopicArrays
 from schemas.topics import (
     CDR_ENCODING,
@@ -79,6 +80,19 @@ _CHUNK_HDR = struct.Struct("<QQQI")
 _DAMAGE_ERRORS = (
     struct.error, McapError, ValueError, KeyError, IndexError, zstandard.ZstdError,
     UnicodeDecodeError, OverflowError,
+)
+# A message definition mcap_ros2 cannot turn into a decoder (a name that is not a ROS name,
+# a malformed field or constant, wstring, a type that contains itself): the channel's messages
+# that need that decoder are dropped and the file says which schema (never an uncaught error).
+_SCHEMA_ERRORS = (
+    *_DAMAGE_ERRORS, InvalidSpecification, InvalidValue, TypeError, NotImplementedError,
+    RecursionError,
+)
+# ... and what decoding one message payload can raise (with such a schema, or JSON nested
+# deeper than the parser's recursion limit): that message is dropped and counted.
+_MESSAGE_ERRORS = (
+    *_DAMAGE_ERRORS, TypeError, AttributeError, json.JSONDecodeError, NotImplementedError,
+    RecursionError,
 )
 
 
@@ -157,6 +171,9 @@ class RecordingScan:
     metadata_names: list[str] = field(default_factory=list)
     channels: dict[int, ChannelInfo] = field(default_factory=dict)
     message_counts: dict[int, int] = field(default_factory=dict)  # channel id -> messages read
+    # ... from the prefix of a chunk the file was cut inside (not in message_counts: those
+    # come from whole records, as any MCAP reader would count them)
+    partial_counts: dict[int, int] = field(default_factory=dict)
     topics: dict[str, TopicArrays] = field(default_factory=dict)
     n_messages: int = 0  # contract-topic messages decoded
     n_fast: int = 0  # ... of which by the bulk decoder
@@ -169,6 +186,7 @@ class RecordingScan:
     too_large: bool = False
     damage: list[str] = field(default_factory=list)  # what was lost: makes it "salvaged"
     notes: list[str] = field(default_factory=list)  # contract channels ignored, and why
+    bad_schemas: dict[str, str] = field(default_factory=dict)  # topic -> unusable schema name
     damaged_chunks: int = 0
     expected_messages: int | None = None  # from the Statistics record, if present
     expected_counts: dict[int, int] = field(default_factory=dict)
@@ -321,6 +339,7 @@ class _Scanner:
         self.fast: dict[int, Callable] = {}
         self.general: dict[int, Callable | None] = {}
         self.factory = DecoderFactory()  # fresh per file, on purpose
+        self.decode_errors: dict[int, BaseException] = {}  # channel id -> first message error
         self.loose = bytearray()
         self.chunk_index = 0
         self.index: dict[int, int] = {}  # chunk offset -> record length, from the summary
@@ -441,9 +460,10 @@ class _Scanner:
                 return
             if length > left:
                 scan.truncated = True
+                kept = self._cut_chunk(rd, left) if op == OP_CHUNK else ""
                 scan.damage.append(
                     f"truncated at byte {size}: {name} record at byte {at} claims {length} "
-                    f"bytes, {left} left (messages after byte {at} lost)"
+                    f"bytes, {left} left ({kept}messages after byte {at} lost)"
                 )
                 return
             if op not in _NEEDED:
@@ -581,6 +601,31 @@ class _Scanner:
             self.scan.damaged_chunks += 1
             self.scan.damage.append(f"chunk #{k} at byte {at} skipped: {e}")
 
+    def _cut_chunk(self, rd: _HashingReader, left: int) -> str:
+        """The messages of the chunk the file was cut inside: what its compressed prefix
+        decompresses to, record by record up to the first incomplete one. Not CRC-checked
+        (the CRC covers bytes that are gone). Returns words for the truncation note."""
+        if left > self.max_record_bytes:
+            return ""
+        body = rd.read(left)
+        try:
+            _start, _end, usize, _crc = _CHUNK_HDR.unpack_from(body, 0)
+            c = _Cursor(body, 28)
+            comp = c.string()
+            c.u8()
+            if usize > self.max_chunk_bytes:
+                return ""
+            data = inflate(comp, memoryview(body)[c.pos:], usize, prefix=True)[:usize]
+            end = whole_records_end(data)
+            self._flush_loose()
+            before = sum(self.scan.partial_counts.values())
+            self._records_in(data[:end], self.scan.partial_counts)
+        except _DAMAGE_ERRORS as e:
+            return f"nothing recovered from the cut chunk: {e}; "
+        k = sum(self.scan.partial_counts.values()) - before
+        return (f"{k} messages recovered from the cut chunk's first {end} of {usize} "
+                "uncompressed bytes, not CRC-checked; ")
+
     def _decompress(self, body: bytes) -> bytes:
         _start, _end, usize, crc = _CHUNK_HDR.unpack_from(body, 0)
         c = _Cursor(body, 28)
@@ -594,27 +639,7 @@ class _Scanner:
             raise _Damage(
                 f"declares {usize} uncompressed bytes, over the {self.max_chunk_bytes}-byte limit"
             )
-        if comp == "":
-            data = bytes(raw)
-        elif comp == "zstd":
-            # stream_reader honours our bound; ZstdDecompressor.decompress would trust the
-            # frame header's content size and allocate whatever it claims
-            rd = zstandard.ZstdDecompressor().stream_reader(raw, read_across_frames=True)
-            parts, got = [], 0
-            while got <= usize:
-                piece = rd.read(usize + 1 - got)
-                if not piece:
-                    break
-                parts.append(piece)
-                got += len(piece)
-            data = b"".join(parts)
-        elif comp == "lz4":
-            try:
-                data = lz4.frame.LZ4FrameDecompressor().decompress(bytes(raw), max_length=usize + 1)
-            except RuntimeError as e:  # lz4 reports every decoding failure as RuntimeError
-                raise _Damage(f"lz4: {e}") from e
-        else:
-            raise _Damage(f"unsupported compression {comp!r}")
+        data = inflate(comp, raw, usize)
         if len(data) != usize:
             raise _Damage(f"decompressed to {len(data)} bytes, header says {usize}")
         if crc != 0:
@@ -640,8 +665,9 @@ class _Scanner:
             pos += 9 + _REC_HDR.unpack_from(data, pos)[1]
         return n
 
-    def _records_in(self, data: bytes) -> None:
-        """Walk the records of a decompressed chunk; decode its messages per channel."""
+    def _records_in(self, data: bytes, counts: dict[int, int] | None = None) -> None:
+        """Walk the records of a decompressed chunk; decode its messages per channel.
+        ``counts`` (channel id -> messages) defaults to ``scan.message_counts``."""
         n = len(data)
         unpack = _REC_HDR.unpack_from
         msg_pos: list[int] = []
@@ -679,7 +705,8 @@ class _Scanner:
         order = np.argsort(cids, kind="stable")  # group by channel, file order kept inside
         sc = cids[order]
         bounds = np.flatnonzero(np.r_[True, sc[1:] != sc[:-1], True])
-        counts = self.scan.message_counts
+        if counts is None:
+            counts = self.scan.message_counts
         for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
             cid = int(sc[a])
             counts[cid] = counts.get(cid, 0) + (b - a)
@@ -735,8 +762,13 @@ class _Scanner:
             fn = None
             try:
                 fn = self.factory.decoder_for(CDR_ENCODING, schema)
-            except _DAMAGE_ERRORS as e:
-                self.scan.damage.append(f"{ch.topic}: schema {ch.schema_name!r} unusable: {e}")
+            except _SCHEMA_ERRORS as e:
+                self.scan.bad_schemas[ch.topic] = ch.schema_name
+                self.scan.damage.append(
+                    f"{ch.topic}: schema {ch.schema_name!r} unusable "
+                    f"({type(e).__name__}: {e}): its messages the bulk decoder cannot read "
+                    "are dropped"
+                )
             self.general[cid] = fn
         return self.general[cid]
 
@@ -757,7 +789,8 @@ class _Scanner:
             payload = mv[s:s + ln]
             try:
                 msg = _json_loads(payload) if json_ else fn(bytes(payload))
-            except (*_DAMAGE_ERRORS, TypeError, AttributeError, json.JSONDecodeError):
+            except _MESSAGE_ERRORS as e:
+                self.decode_errors.setdefault(cid, e)  # the first one, for the note
                 continue
             good = True
             for suffix, parts in getters:
@@ -790,6 +823,10 @@ class _Scanner:
     # ------------------------------------------------------------------ accounting
     def _account_losses(self) -> None:
         scan = self.scan
+        for cid, e in self.decode_errors.items():
+            ch = scan.channels[cid]
+            scan.damage.append(f"{ch.topic} ({ch.message_encoding}, schema {ch.schema_name!r}): "
+                               f"messages undecodable, first {type(e).__name__}: {e}")
         if scan.n_undecodable:
             scan.damage.append(f"{scan.n_undecodable} contract messages undecodable, dropped")
         if scan.expected_messages is None or scan.truncated or not self.summary_ok:
@@ -880,9 +917,18 @@ def read_recording(
     if not has_pose:
         if scan.too_large:
             raise RecordingRejected(source, "too_large", note)
+        bad_pose = {t: n for t, n in scan.bad_schemas.items()
+                    if parse_topic(t) and parse_topic(t)[0] is MEASURED_CP}
+        if bad_pose:
+            topic, name = next(iter(bad_pose.items()))
+            raise RecordingRejected(
+                source, "bad_schema",
+                f"no pose message decodable: {topic} has schema {name!r}, whose message "
+                f"definition is not valid ROS 2 (fix the recorder's .msg text); {note}",
+            )
         if damaged:
             raise RecordingRejected(source, "corrupt", note)
-        if scan.n_read == 0:
+        if scan.n_read + sum(scan.partial_counts.values()) == 0:
             why = "no messages" + (f" ({note})" if note else "")
             raise RecordingRejected(source, "no_messages", why)
         seen = sorted(scan.topic_counts)

@@ -118,6 +118,9 @@ TRANSITION_STATUSES: tuple[str, ...] = ("kept", "pruned", "compacted")
 REJECTION_REASONS: tuple[str, ...] = (
     "empty", "not_mcap", "no_pose_topics", "missing_task", "corrupt", "too_large",
     "conflict", "no_messages", "unreadable",
+    # added with issue 10 (hostile input): a pose channel whose ROS 2 message definition
+    # mcap_ros2 cannot parse; values outside physical limits; timestamps no clock can hold
+    "bad_schema", "implausible_values", "implausible_timestamps",
 )
 
 # --- tables the product adds (extensions, not in the contract) ---------------------------
