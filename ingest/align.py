@@ -21,6 +21,13 @@ Choices worth knowing:
   backwards, ``n_duplicate_timestamps`` samples removed because another sample of the same
   topic has the same log time. Duplicates keep the *last* sample written for that time (a
   re-sent message supersedes the earlier one); the sort is stable, so "last" is file order.
+* Plausibility (:mod:`ingest.plausibility`, ``limits``): finite samples outside the physical
+  limits are dropped and counted in ``n_dropped_implausible`` (before de-duplication, like
+  NaN samples); messages more than an hour from the median message time are dropped and
+  counted in ``n_dropped_time_outliers``; a stream losing most of its samples either way
+  rejects the recording (``implausible_values`` / ``implausible_timestamps``), and so does a
+  clock that would have more frames than ``frame_cap`` allows for the messages kept: the
+  memory of alignment follows the data, never the timestamps.
 * Quaternions are normalised and made sign-continuous (``q`` and ``-q`` are the same rotation;
   flipping keeps ``dot(q_t, q_{t-1}) >= 0`` so orientation features do not jump).
 * Without ``measured_cv`` the velocities are derived on the common clock: central finite
@@ -37,6 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pyarrow as pa
 
+from ingest.plausibility import CLOCK_ONLY, Limits, frame_cap, implausible, median_time
 from ingest.types import RecordingData, RecordingRejected, TopicArrays
 from schemas.lake import DEFAULT_RATE_HZ, FRAME, GESTURE_COLUMN, KINEMATICS_SCHEMA, T_NS, T_S
 from schemas.topics import (
@@ -70,6 +78,8 @@ class AlignedProcedure:
     arms: list[str] = field(default_factory=list)  # arms with a measured_cp topic
     derived_velocity_arms: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)  # human-readable remarks (backfill, ...)
+    n_dropped_implausible: int = 0  # finite samples outside the physical limits
+    n_dropped_time_outliers: int = 0  # samples too far from the median message time
 
     @property
     def duration_s(self) -> float:
@@ -85,10 +95,13 @@ class _Clean:
     arm: str | None
     t: np.ndarray
     values: dict[str, np.ndarray]
+    n_finite: int = 0  # finite samples before the plausibility checks
+    n_implausible: int = 0  # ... of which outside the physical limits (dropped)
 
 
 def _clean_topic(
-    ta: TopicArrays, spec: TopicSpec, arm: str | None, counters: dict[str, int]
+    ta: TopicArrays, spec: TopicSpec, arm: str | None, counters: dict[str, int],
+    limits: Limits,
 ) -> _Clean:
     t = np.asarray(ta.log_time_ns, dtype=np.int64)
     n = t.shape[0]
@@ -103,17 +116,10 @@ def _clean_topic(
             )
         values[f.suffix] = v
 
-    # Non-finite samples first, so a duplicate pair with one NaN keeps the good sample.
-    keep = np.ones(n, dtype=bool)
-    for v in values.values():
-        if v.dtype.kind == "f":
-            keep &= np.isfinite(v)
-    if spec is MEASURED_CP:
-        q = np.stack([values[s] for s in _QUAT_SUFFIXES], axis=1).astype(np.float64)
-        with np.errstate(invalid="ignore"):
-            norm = np.linalg.norm(q, axis=1)
-        keep &= norm > 1e-9  # a zero quaternion is no rotation at all: damaged sample
-    counters["nonfinite"] += int(n - keep.sum())
+    keep, n_implausible = _usable(spec, values, limits)
+    counters["nonfinite"] += int(n - keep.sum()) - n_implausible
+    counters["implausible"] += n_implausible
+    n_finite = int(keep.sum()) + n_implausible
     t = t[keep]
     values = {k: v[keep] for k, v in values.items()}
 
@@ -134,7 +140,27 @@ def _clean_topic(
         q = sign_continuous(q / np.linalg.norm(q, axis=1, keepdims=True))
         for i, s in enumerate(_QUAT_SUFFIXES):
             values[s] = q[:, i]
-    return _Clean(spec, arm, t, values)
+    return _Clean(spec, arm, t, values, n_finite=n_finite, n_implausible=n_implausible)
+
+
+def _usable(spec: TopicSpec, values: dict[str, np.ndarray], limits: Limits
+            ) -> tuple[np.ndarray, int]:
+    """Mask of the samples kept, and how many finite samples ``limits`` refused. Non-finite
+    samples first, so a duplicate pair with one NaN keeps the good sample."""
+    keep = np.ones(len(next(iter(values.values()))), dtype=bool)
+    for v in values.values():
+        if v.dtype.kind == "f":
+            keep &= np.isfinite(v)
+    if spec is MEASURED_CP:
+        q = np.stack([values[s] for s in _QUAT_SUFFIXES], axis=1).astype(np.float64)
+        with np.errstate(invalid="ignore", over="ignore"):
+            norm = np.linalg.norm(q, axis=1)
+        keep &= norm > 1e-9  # a zero quaternion is no rotation at all: damaged sample
+    bad = implausible(spec, values, limits) & keep
+    n_bad = int(np.count_nonzero(bad))
+    if n_bad:
+        keep &= ~bad
+    return keep, n_bad
 
 
 def sign_continuous(q: np.ndarray) -> np.ndarray:
@@ -212,22 +238,97 @@ def _frame_clock(start: int, end: int, rate_hz: float) -> np.ndarray:
     return frames[frames <= end]
 
 
-def align_recording(rec: RecordingData, rate_hz: float = DEFAULT_RATE_HZ) -> AlignedProcedure:
+def _screen_values(rec: RecordingData, cleaned: list[_Clean], limits: Limits,
+                   notes: list[str]) -> None:
+    """A note per stream that lost samples to the physical limits; ``implausible_values``
+    when one lost more than ``max_dropped_fraction`` of its finite samples so."""
+    for c in cleaned:
+        if not c.n_implausible:
+            continue
+        topic = c.spec.topic(c.arm)
+        if c.n_implausible > limits.max_dropped_fraction * c.n_finite:
+            raise RecordingRejected(
+                rec.source_uri, "implausible_values",
+                f"{topic}: {c.n_implausible} of {c.n_finite} samples outside the physical "
+                f"limits ({limits.describe(c.spec)}); more than "
+                f"{limits.max_dropped_fraction:.0%} of a stream is not trusted",
+            )
+        notes.append(f"{topic}: {c.n_implausible} sample(s) outside the physical limits "
+                     f"({limits.describe(c.spec)}) dropped")
+
+
+def _drop_time_outliers(rec: RecordingData, cleaned: list[_Clean], limits: Limits,
+                        notes: list[str]) -> int:
+    """Drop (in place, by slicing: no copy) the samples more than ``time_outlier_s`` from
+    the median message time; ``implausible_timestamps`` when a kinematic stream loses more
+    than ``max_dropped_fraction`` of its samples so. Returns how many were dropped."""
+    if limits.time_outlier_s is None or not any(c.t.size for c in cleaned):
+        return 0
+    med = median_time([c.t for c in cleaned])
+    w = int(limits.time_outlier_s * 1e9)
+    i64 = np.iinfo(np.int64)
+    first, last = max(med - w, int(i64.min)), min(med + w, int(i64.max))
+    dropped = 0
+    for c in cleaned:
+        lo = int(np.searchsorted(c.t, first, side="left"))
+        hi = int(np.searchsorted(c.t, last, side="right"))
+        k = c.t.size - (hi - lo)
+        if not k:
+            continue
+        topic = c.spec.topic(c.arm)
+        if c.spec is not GESTURE and k > limits.max_dropped_fraction * c.t.size:
+            raise RecordingRejected(
+                rec.source_uri, "implausible_timestamps",
+                f"{topic}: {k} of {c.t.size} messages more than {limits.time_outlier_s:g} s "
+                f"from the recording's median message time (ns {med})",
+            )
+        notes.append(f"{topic}: {k} message(s) more than {limits.time_outlier_s:g} s from "
+                     "the median message time dropped")
+        c.t = c.t[lo:hi]
+        c.values = {f: v[lo:hi] for f, v in c.values.items()}
+        dropped += k
+    return dropped
+
+
+def _check_frames(rec: RecordingData, nonempty: list[_Clean], clock_start: int, end_ns: int,
+                  rate_hz: float, limits: Limits) -> None:
+    """Refuse a clock that would allocate more frames than the data kept justify."""
+    n_kept = sum(c.t.size for c in nonempty)
+    n_frames = int((end_ns - clock_start) * rate_hz // 1e9) + 1
+    cap = frame_cap(n_kept, rate_hz, limits)
+    if n_frames > cap:
+        raise RecordingRejected(
+            rec.source_uri, "implausible_timestamps",
+            f"{n_kept} messages kept span {(end_ns - clock_start) / 1e9:.0f} s: {n_frames} "
+            f"frames at {rate_hz:g} Hz, over the cap of {cap} (max({limits.frames_per_message:g}"
+            f" per message kept, {limits.min_cap_s:g} s)); the timestamps are implausible or "
+            "the rate asked is too high",
+        )
+
+
+def align_recording(rec: RecordingData, rate_hz: float = DEFAULT_RATE_HZ,
+                    limits: Limits = CLOCK_ONLY) -> AlignedProcedure:
     """Resample a recording's contract topics onto one ``rate_hz`` clock.
 
-    Raises ``RecordingRejected(reason="no_pose_topics")`` when no ``measured_cp`` sample
-    survives cleaning, and ``ValueError`` for a non-positive rate or malformed arrays.
+    ``limits`` (:mod:`ingest.plausibility`): the default checks only what the clock needs
+    (time outliers, the frame cap); the pipeline passes ``DEFAULT_LIMITS`` (physical limits
+    too). Raises ``RecordingRejected`` with reason ``no_pose_topics`` when no ``measured_cp``
+    sample survives cleaning, ``implausible_values`` / ``implausible_timestamps`` (see
+    :mod:`ingest.plausibility`), and ``ValueError`` for a non-positive rate or malformed arrays.
     """
     if not (rate_hz > 0 and np.isfinite(rate_hz)):
         raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
-    counters = {"nonfinite": 0, "duplicates": 0, "out_of_order": 0}
+    counters = {"nonfinite": 0, "duplicates": 0, "out_of_order": 0, "implausible": 0}
     cleaned: list[_Clean] = []
     for name, ta in rec.topics.items():
         parsed = parse_topic(name)
         if parsed is None:
             continue
         spec, arm = parsed
-        cleaned.append(_clean_topic(ta, spec, arm, counters))
+        cleaned.append(_clean_topic(ta, spec, arm, counters, limits))
+    notes: list[str] = []
+    _screen_values(rec, cleaned, limits, notes)
+    n_time_outliers = _drop_time_outliers(rec, cleaned, limits, notes)
 
     poses = [c for c in cleaned if c.spec is MEASURED_CP and c.t.size]
     if not poses:
@@ -239,6 +340,7 @@ def align_recording(rec: RecordingData, rate_hz: float = DEFAULT_RATE_HZ) -> Ali
     start_ns = int(min(c.t[0] for c in nonempty))
     end_ns = int(max(c.t[-1] for c in nonempty))
     clock_start = int(min(c.t[0] for c in poses))
+    _check_frames(rec, nonempty, clock_start, end_ns, rate_hz, limits)
     frames_ns = _frame_clock(clock_start, end_ns, rate_hz)
     n_frames = int(frames_ns.size)
     t_s = (frames_ns - clock_start) / 1e9
@@ -248,7 +350,6 @@ def align_recording(rec: RecordingData, rate_hz: float = DEFAULT_RATE_HZ) -> Ali
         T_NS: pa.array(frames_ns),
         T_S: pa.array(t_s),
     }
-    notes: list[str] = []
     by_key = {(c.spec.kind, c.arm): c for c in nonempty}
     for c in nonempty:
         idx = np.searchsorted(c.t, frames_ns, side="right") - 1
@@ -309,6 +410,8 @@ def align_recording(rec: RecordingData, rate_hz: float = DEFAULT_RATE_HZ) -> Ali
         arms=arms,
         derived_velocity_arms=derived,
         notes=notes,
+        n_dropped_implausible=counters["implausible"],
+        n_dropped_time_outliers=n_time_outliers,
     )
 
 

@@ -24,6 +24,7 @@ from typing import Any
 
 from ingest import lake
 from ingest.align import AlignedProcedure, align_recording
+from ingest.plausibility import DEFAULT_LIMITS, Limits
 from ingest.types import RecordingData, RecordingRejected
 from schemas.lake import DEFAULT_RATE_HZ, GESTURE_COLUMN
 from schemas.topics import SKILL_LEVELS
@@ -98,6 +99,7 @@ def ingest_file(
     known_procedures: dict[str, str],
     task_override: str | None = None,
     rate_hz: float = DEFAULT_RATE_HZ,
+    limits: Limits = DEFAULT_LIMITS,
 ) -> IngestOutcome:
     """Ingest one MCAP file into the lake under ``data_root``.
 
@@ -105,6 +107,8 @@ def ingest_file(
     ``skipped`` without being read. ``known_procedures``: procedure_id -> sha256 of procedures
     already in the warehouse; the same id with other bytes is rejected as ``conflict``.
     ``task_override`` replaces the recording's task (and makes a missing one acceptable).
+    ``limits``: the physical plausibility checks (:mod:`ingest.plausibility`; default a 2 m
+    workspace, unit quaternions, jaw within +-pi, no message an hour from the median time).
     """
     path = Path(path)
     uri = str(path.resolve())
@@ -114,7 +118,7 @@ def ingest_file(
 
     try:
         rec = _read(path, require_task=task_override is None)
-        aligned = align_recording(rec, rate_hz=rate_hz)
+        aligned = align_recording(rec, rate_hz=rate_hz, limits=limits)
     except RecordingRejected as exc:
         if isinstance(exc.__cause__, OSError):
             # The reader wraps I/O failures; an I/O error is transient: the flow retries.
@@ -222,6 +226,8 @@ def _details_row(
         "n_dropped_nonfinite": aligned.n_dropped_nonfinite,
         "n_duplicate_timestamps": aligned.n_duplicate_timestamps,
         "n_out_of_order": aligned.n_out_of_order,
+        "n_dropped_implausible": aligned.n_dropped_implausible,
+        "n_dropped_time_outliers": aligned.n_dropped_time_outliers,
         "salvage_note": text,
         "topics": sorted(rec.topics),
         "has_annotations": gestures.null_count < len(gestures),

@@ -140,6 +140,11 @@ PROCEDURE_DETAILS = Table(
         ("salvage_note", "VARCHAR"),
         ("topics", "VARCHAR[]"),
         ("has_annotations", "BOOLEAN"),
+        # Added with issue 10 (ensure_schema adds them to older warehouses; NULL in older
+        # rows): samples dropped as physically implausible (ingest.plausibility), and
+        # messages dropped for lying more than an hour from the median message time.
+        ("n_dropped_implausible", "BIGINT"),
+        ("n_dropped_time_outliers", "BIGINT"),
     ),
     primary_key=("procedure_id",),
 )
