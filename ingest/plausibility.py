@@ -105,7 +105,9 @@ def median_time(sorted_times: list[np.ndarray]) -> int:
     if not total:
         raise ValueError("no timestamps")
     k = (total - 1) // 2  # the k-th smallest (0-based) is the lower median
-    lo, hi = min(int(t[0]) for t in arrays), max(int(t[-1]) for t in arrays)
+    # it lies between the smallest and the largest of the arrays' own lower medians
+    meds = [int(t[(t.size - 1) // 2]) for t in arrays]
+    lo, hi = min(meds), max(meds)
     while lo < hi:  # smallest v with more than k values <= v
         mid = (lo + hi) // 2
         if sum(int(np.searchsorted(t, mid, side="right")) for t in arrays) > k:
