@@ -114,13 +114,14 @@ def _first_frames(d: Any, n: int) -> Any:
 
 
 def make_bases(folder: Path, conformance: Path | None = None, seconds: float = 2.0) -> list[Base]:
-    """Small demos in several layouts, plus every conformance file under ``conformance``."""
+    """Small demos in several layouts (one of them a single 1 MiB chunk), plus every
+    conformance file under ``conformance``."""
     folder.mkdir(parents=True, exist_ok=True)
     layouts = [
         ("suturing", dict(compression="zstd", chunk_size=32 * 1024)),
         ("suturing", dict(compression="lz4", chunk_size=32 * 1024)),
         ("needle_passing", dict(compression="none", chunk_size=32 * 1024)),
-        ("circle_cutting", dict(compression="zstd", with_summary=False)),
+        ("circle_cutting", dict(compression="zstd", chunk_size=64 * 1024, with_summary=False)),
         ("suturing", dict(compression="lz4", chunk_size=8 * 1024, with_summary=False)),
         ("needle_passing", dict(compression="zstd", json_topics={
             MEASURED_CP.topic("PSM2"), JAW.topic("PSM1"), PENETRATION.topic("PSM1")})),
