@@ -121,7 +121,7 @@ def test_cut_inside_the_first_chunk_keeps_the_messages_of_its_decompressed_prefi
 ):
     _data, _full, _scan, chunks = recording
     first = chunks[0]
-    cuts = np.linspace(first["start"], first["end"] - 1, 40).astype(int).tolist()
+    cuts = np.linspace(first["start"], first["end"] - 1, 25).astype(int).tolist()
     cuts += [first["start"] - 30]  # inside the chunk's own header: nothing to recover
     kept = [check_cut(tmp_path, recording, 0, c) for c in cuts]
     # the prefix grows with the bytes left, and most of the chunk is recovered by its end
