@@ -460,10 +460,10 @@ class _Scanner:
                 return
             if length > left:
                 scan.truncated = True
-                kept = self._cut_chunk(rd, left) if op == OP_CHUNK else ""
+                kept = self._cut_chunk(rd, left, at) if op == OP_CHUNK else ""
                 scan.damage.append(
                     f"truncated at byte {size}: {name} record at byte {at} claims {length} "
-                    f"bytes, {left} left ({kept}messages after byte {at} lost)"
+                    f"bytes, {left} left ({kept or f'messages after byte {at} lost'})"
                 )
                 return
             if op not in _NEEDED:
@@ -601,7 +601,7 @@ class _Scanner:
             self.scan.damaged_chunks += 1
             self.scan.damage.append(f"chunk #{k} at byte {at} skipped: {e}")
 
-    def _cut_chunk(self, rd: _HashingReader, left: int) -> str:
+    def _cut_chunk(self, rd: _HashingReader, left: int, at: int) -> str:
         """The messages of the chunk the file was cut inside: what its compressed prefix
         decompresses to, record by record up to the first incomplete one. Not CRC-checked
         (the CRC covers bytes that are gone). Returns words for the truncation note."""
@@ -621,10 +621,10 @@ class _Scanner:
             before = sum(self.scan.partial_counts.values())
             self._records_in(data[:end], self.scan.partial_counts)
         except _DAMAGE_ERRORS as e:
-            return f"nothing recovered from the cut chunk: {e}; "
+            return f"nothing recovered from the cut chunk ({e}); messages after byte {at} lost"
         k = sum(self.scan.partial_counts.values()) - before
-        return (f"{k} messages recovered from the cut chunk's first {end} of {usize} "
-                "uncompressed bytes, not CRC-checked; ")
+        return (f"{k} messages recovered from the first {end} of the cut chunk's {usize} "
+                "uncompressed bytes, not CRC-checked; the rest lost")
 
     def _decompress(self, body: bytes) -> bytes:
         _start, _end, usize, crc = _CHUNK_HDR.unpack_from(body, 0)
