@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import select
 import subprocess
@@ -60,10 +61,14 @@ def worker(seed: int, work: Path, timeout_s: float, address_space_gib: float) ->
     """Answer case indices read from stdin with one JSON line each on stdout."""
     limit = int(address_space_gib * 2**30)
     resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+    # answers go to the original stdout; anything a library prints goes to stderr
+    answers = os.fdopen(os.dup(1), "w", buffering=1)
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
     import ingest.fuzz as F
 
     bases = F.make_bases(work / "bases", CONFORMANCE if CONFORMANCE.is_dir() else None)
-    print(json.dumps({"ready": len(bases)}), flush=True)
+    print(json.dumps({"ready": len(bases)}), file=answers)
     path = work / "case.mcap"
     for line in sys.stdin:
         index = int(line)
@@ -79,7 +84,7 @@ def worker(seed: int, work: Path, timeout_s: float, address_space_gib: float) ->
                 outcome = "memory"
             out[name] = {"outcome": outcome, "seconds": r.seconds, "peak": r.peak_bytes,
                          "rss_peak": rss_peak, "detail": r.detail}
-        print(json.dumps(out), flush=True)
+        print(json.dumps(out), file=answers)
 
 
 # ------------------------------------------------------------------ parent
