@@ -10,7 +10,8 @@ same files, in one process, alternating runs (best of --repeat):
   computes the file's sha256).
 
 Then peak memory (RSS of a fresh process per reader) on a one-hour, 12-topic, 100 Hz recording
-(and the mcap_ros2 path on a shorter one: it needs minutes for the hour).
+(and the mcap_ros2 path on a shorter one: it needs minutes for the hour), also of
+read_recording followed by align_recording (what ingest_file does before the lake write).
 
     .venv/bin/python benchmarks/ingest.py            # full run, writes RESULTS-ingest.md
     .venv/bin/python benchmarks/ingest.py --quick    # shorter files, no results file
@@ -102,6 +103,17 @@ def ours(path: Path) -> dict[str, dict[str, np.ndarray]]:
     return {t: {"log_time_ns": ta.log_time_ns, **ta.values} for t, ta in rec.topics.items()}
 
 
+def ours_aligned(path: Path) -> dict[str, dict[str, np.ndarray]]:
+    """read_recording then align_recording (what ingest_file does before the lake write):
+    the result counted is the reader's arrays, the peak includes the aligned table."""
+    from ingest.align import align_recording
+
+    rec = read_recording(path)
+    aligned = align_recording(rec)
+    assert aligned.n_frames > 0
+    return {t: {"log_time_ns": ta.log_time_ns, **ta.values} for t, ta in rec.topics.items()}
+
+
 def _count(result) -> int:
     return sum(len(v["log_time_ns"]) for v in result.values())
 
@@ -128,7 +140,7 @@ def _child(which: str, path: Path) -> None:
     t0 = time.perf_counter()
     n, size = 0, 0
     if which != "baseline":
-        out = {"ours": ours, "mcap_ros2": mcap_ros2_path}[which](path)
+        out = {"ours": ours, "ours+align": ours_aligned, "mcap_ros2": mcap_ros2_path}[which](path)
         n = _count(out)
         size = sum(v.nbytes for d in out.values() for v in d.values())
     dt = time.perf_counter() - t0
@@ -217,10 +229,10 @@ def main(argv: list[str] | None = None) -> int:
         say()
         say("| file | reader | messages | time | peak RSS | over baseline | result arrays |")
         say("| --- | --- | --- | --- | --- | --- | --- |")
-        mem_files = [(hour_s, ("baseline", "ours"))]
+        mem_files = [(hour_s, ("baseline", "ours", "ours+align"))]
         mem_files.append((args.competitor_s, ("ours", "mcap_ros2")))
         if args.competitor_s == hour_s:
-            mem_files = [(hour_s, ("baseline", "ours", "mcap_ros2"))]
+            mem_files = [(hour_s, ("baseline", "ours", "ours+align", "mcap_ros2"))]
         base = None
         for dur, readers in mem_files:
             p = Path(tmp) / f"mem_{dur:.0f}.mcap"
@@ -234,7 +246,8 @@ def main(argv: list[str] | None = None) -> int:
                 if which == "baseline":
                     base = m["peak_rss"]
                 over = f"{(m['peak_rss'] - base) / 2**20:,.0f} MiB" if base else "-"
-                name = {"ours": "read_recording", "mcap_ros2": "mcap_ros2 path"}.get(which, which)
+                name = {"ours": "read_recording", "ours+align": "read_recording + align_recording",
+                        "mcap_ros2": "mcap_ros2 path"}.get(which, which)
                 say(f"| {label} | {name} | {m['messages']} | {m['seconds']:.1f} s | "
                     f"{m['peak_rss'] / 2**20:,.0f} MiB | {over} | "
                     f"{m['result_bytes'] / 2**20:,.0f} MiB |")
