@@ -123,6 +123,9 @@ TRANSITION_STATUSES: tuple[str, ...] = ("kept", "pruned", "compacted")
 REJECTION_REASONS: tuple[str, ...] = (
     "empty", "not_mcap", "no_pose_topics", "missing_task", "corrupt", "too_large",
     "conflict", "no_messages", "unreadable",
+    # added with issue 10 (hostile input): a pose channel whose ROS 2 message definition
+    # mcap_ros2 cannot parse; values outside physical limits; timestamps no clock can hold
+    "bad_schema", "implausible_values", "implausible_timestamps",
 )
 
 # --- tables the product adds (extensions, not in the contract) ---------------------------
@@ -142,6 +145,11 @@ PROCEDURE_DETAILS = Table(
         ("salvage_note", "VARCHAR"),
         ("topics", "VARCHAR[]"),
         ("has_annotations", "BOOLEAN"),
+        # Added with issue 10 (ensure_schema adds them to older warehouses; NULL in older
+        # rows): samples dropped as physically implausible (ingest.plausibility), and
+        # messages dropped for lying more than an hour from the median message time.
+        ("n_dropped_implausible", "BIGINT"),
+        ("n_dropped_time_outliers", "BIGINT"),
     ),
     primary_key=("procedure_id",),
 )
