@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.conftest import TEST_RATE_HZ, run_flows, sql_rows
@@ -300,7 +301,19 @@ def test_good_recordings_mutants_junk_and_hostile_metadata_end_with_exit_0(
     assert {f.stem for f in (rec / "good").iterdir()} <= trained
     excluded = {r[0] for r in sql_rows(data, "SELECT procedure_id FROM model_procedures "
                                        "WHERE role = 'excluded'")}
-    assert {f"absurd_{k}" for k in ABSURD} <= excluded  # the impossible values, at least
+    # The impossible values never reach a fit: the ingest drops such samples (rejecting a
+    # recording left with too few) and training leaves out what still cannot be used.
+    from ingest.lake import read_kinematics
+
+    fitted = sql_rows(data, "SELECT DISTINCT p.procedure_id, p.task FROM procedures p JOIN "
+                      "model_procedures mp USING (procedure_id) WHERE mp.role = 'trained'")
+    for pid, task in fitted:
+        kin = read_kinematics(data, task, pid)
+        for arm in ("psm1", "psm2"):
+            for s_, limit in (("x", 2.0), ("y", 2.0), ("z", 2.0), ("jaw", np.pi)):
+                v = kin.column(f"{arm}_{s_}").to_numpy(zero_copy_only=False)
+                v = v[~np.isnan(v)]
+                assert not v.size or np.abs(v).max() <= limit, (pid, arm, s_)
     noted = {r[0] for r in sql_rows(data, "SELECT procedure_id FROM procedure_details WHERE "
                                     "contains(salvage_note, 'excluded from training: ')")}
     assert noted == excluded and f"excluded from training      {len(excluded)}" in out

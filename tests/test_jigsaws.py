@@ -116,9 +116,9 @@ def test_imported_recording_ingests_and_yields_pose_features(tmp_path, demos):
     from ingest.lake import read_kinematics
 
     x, cols = procedure_features(read_kinematics(tmp_path / "data", "suturing", "Suturing_B001"))
-    # JIGSAWS has no vision features: only pose and jaw per arm
+    # JIGSAWS has no vision features: position, its velocity and jaw per arm
     assert cols == [f"{a}_{s}" for a in ("psm1", "psm2")
-                    for s in ("x", "y", "z", "rx", "ry", "rz", "jaw")]
+                    for s in ("x", "y", "z", "dx", "dy", "dz", "jaw")]
     assert np.isfinite(x).all()
 
 

@@ -279,11 +279,11 @@ def test_circle_cutting_is_segmented_with_the_papers_right_arm_features(tmp_path
     and several clusters are kept. With the left arm's pose in the state too, its per-demo
     holding position (constant while the right arm cuts) splits the transition states by demo
     and every cluster is pruned (boundary F1 0.00): see the lead's report."""
+    from flows.training_flow import _estimator, model_params
     from ingest.align import align_recording
     from ingest.features import build_task_features
     from ingest.reader import read_recording
     from ingest.writer import DEFAULT_START_NS, write_demo
-    from tsc import TransitionStateClustering
     from tsc.metrics import boundary_scores
 
     demos = simulate_task("circle_cutting", 9, seed=0)
@@ -297,7 +297,7 @@ def test_circle_cutting_is_segmented_with_the_papers_right_arm_features(tmp_path
     right = [j for j, c in enumerate(scaler.columns) if c.startswith("psm1_")]
     assert len(right) == 9
     xs = [feats[d.procedure_id][:, right] for d in demos]
-    m = TransitionStateClustering(rho=0.8, delta=0.1, random_state=0).fit(xs, times=times)
+    m = _estimator(model_params(delta=0.1)).fit(xs, times=times)  # the pipeline's TSC
     pred = [[times[k][s.frame] for s in m.transition_states_ if s.demo == k
              and s.status == "kept"] for k in range(len(demos))]
     truth = [d.t_s[d.true_transitions] for d in demos]
