@@ -67,8 +67,8 @@ from schemas.topics import arm_column
 FEATURE_ARMS: tuple[str, ...] = ("PSM1", "PSM2")
 _QUAT = ("qx", "qy", "qz", "qw")
 ROTVEC_SUFFIXES: tuple[str, ...] = ("rx", "ry", "rz")
-# (feature suffixes, lake column suffixes that must be non-null for the group to exist)
 VELOCITY_SUFFIXES: tuple[str, ...] = ("dx", "dy", "dz")
+# (feature suffixes, lake column suffixes that must be non-null for the group to exist)
 _GROUPS: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...] = (
     (("x", "y", "z"), ("x", "y", "z")),
     (ROTVEC_SUFFIXES, _QUAT),
@@ -318,7 +318,8 @@ def standardize_within(x: np.ndarray, columns: Sequence[str], per_procedure: Seq
                        min_scale: float = DEFAULT_MIN_SCALE) -> np.ndarray:
     """``x`` with the columns named in ``per_procedure`` centred and scaled by their own mean
     and sd (sd floored at ``min_scale``): one procedure on its own scale."""
-    cols = [j for j, c in enumerate(columns) if c in set(per_procedure)]
+    within = set(per_procedure)
+    cols = [j for j, c in enumerate(columns) if c in within]
     if cols and x.shape[0]:
         sub = x[:, cols]
         x[:, cols] = (sub - sub.mean(axis=0)) / np.maximum(sub.std(axis=0), min_scale)

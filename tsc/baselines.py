@@ -26,6 +26,8 @@ from sklearn.base import BaseEstimator
 from sklearn.cluster import KMeans
 from sklearn.mixture import GaussianMixture
 
+from tsc.changepoints import changepoints, penalty
+
 
 def _check_demos(demos: Sequence[np.ndarray], times: Sequence[np.ndarray] | None
                  ) -> tuple[list[np.ndarray], list[np.ndarray] | None]:
@@ -208,7 +210,7 @@ class ChangePointSegmenter(_Segmenter):
     whatever ``d``). ``min_size``: the fewest frames of a segment. ``n_segments`` is the number
     of labels K-Means gives the segments (at most the number of segments found); the change
     points (``transitions_``) do not depend on it, so two consecutive segments may share a
-    label. Needs the ``ruptures`` package (``pip install -e '.[bench]'``).
+    label. The search and the penalty rule are :func:`tsc.changepoints.changepoints`.
     """
 
     def __init__(self, n_segments: int = 2, random_state: int | None = None,
@@ -220,8 +222,7 @@ class ChangePointSegmenter(_Segmenter):
         self.min_size = min_size
 
     def _penalty(self, n_frames: int, n_features: int) -> float:
-        per = n_features if self.kernel == "linear" else 1
-        return float(self.penalty) * per * float(np.log(n_frames))
+        return penalty(n_frames, n_features, float(self.penalty), self.kernel)
 
     def _check_params(self) -> None:
         if self.kernel not in CHANGE_POINT_KERNELS:
@@ -235,21 +236,13 @@ class ChangePointSegmenter(_Segmenter):
             ) -> ChangePointSegmenter:
         """Detect change points per demo, then label the segments; ``times`` is accepted for
         interface parity."""
-        try:
-            import ruptures
-        except ImportError as exc:  # an optional (bench) dependency
-            raise ImportError("ChangePointSegmenter needs the ruptures package: "
-                              "pip install -e '.[bench]'") from exc
         xs, _ = _check_demos(demos, times)
         lengths = [len(x) for x in xs]
         self._check_k(sum(lengths))
         self._check_params()
         zs = _standardise(xs)
-        bounds: list[np.ndarray] = []
-        for z in zs:
-            algo = ruptures.KernelCPD(kernel=self.kernel, min_size=int(self.min_size)).fit(z)
-            bkps = algo.predict(pen=self._penalty(*z.shape))[:-1]  # the last is len(z)
-            bounds.append(np.asarray(bkps, dtype=np.int64))
+        bounds = [changepoints(z, int(self.min_size), float(self.penalty), self.kernel)[:-1]
+                  for z in zs]  # the last end is len(z)
         edges = [np.concatenate([[0], b, [len(z)]]) for b, z in zip(bounds, zs, strict=True)]
         means = np.array([z[s:e].mean(axis=0) for z, ed in zip(zs, edges, strict=True)
                           for s, e in zip(ed[:-1], ed[1:], strict=True)])

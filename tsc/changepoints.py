@@ -18,14 +18,23 @@ import numpy as np
 import ruptures
 
 
-def changepoints(z: np.ndarray, min_size: int, penalty_factor: float) -> np.ndarray:
-    """End rows (exclusive, the last one ``len(z)``) of the segments of ``z`` (T, d)."""
+def changepoints(z: np.ndarray, min_size: int, penalty_factor: float,
+                 kernel: str = "linear") -> np.ndarray:
+    """End rows (exclusive, the last one ``len(z)``) of the segments of ``z`` (T, d), by
+    ``ruptures.KernelCPD`` (exact PELT). Penalty: ``penalty_factor * d * log T`` for the
+    ``linear`` kernel (least squares: BIC for a new mean of ``d`` unit-variance coordinates),
+    ``penalty_factor * log T`` for ``rbf`` (its cost per frame is bounded whatever ``d``)."""
     n, d = z.shape
     if n < 2 * min_size:
         return np.array([n], dtype=np.int64)
-    pen = float(penalty_factor) * d * np.log(n)
-    algo = ruptures.KernelCPD(kernel="linear", min_size=max(2, int(min_size))).fit(z)
-    return np.asarray(algo.predict(pen=pen), dtype=np.int64)
+    algo = ruptures.KernelCPD(kernel=kernel, min_size=int(min_size)).fit(z)
+    return np.asarray(algo.predict(pen=penalty(n, d, penalty_factor, kernel)), dtype=np.int64)
+
+
+def penalty(n_rows: int, n_features: int, penalty_factor: float, kernel: str = "linear") -> float:
+    """The penalty of one change point (see :func:`changepoints`)."""
+    per = n_features if kernel == "linear" else 1
+    return float(penalty_factor) * per * float(np.log(n_rows))
 
 
 def segment_majority(labels: np.ndarray, ends: np.ndarray) -> np.ndarray:
@@ -47,4 +56,4 @@ def changepoint_regimes(z: np.ndarray, labels: np.ndarray, min_size: int,
     standardised n(t) rows ``z``: the majority DP-GMM component of each segment."""
     if z.shape[0] != labels.shape[0]:
         raise ValueError(f"{z.shape[0]} n(t) rows but {labels.shape[0]} labels")
-    return segment_majority(labels, changepoints(z, min_size, penalty_factor))
+    return segment_majority(labels, changepoints(z, max(2, min_size), penalty_factor))
