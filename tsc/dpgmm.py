@@ -18,6 +18,8 @@ makes it fast on the long, highly autocorrelated n(t) series of TSC:
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from scipy.special import digamma, gammaln
 from sklearn.base import BaseEstimator
@@ -120,16 +122,26 @@ class DPGMM(BaseEstimator):
 
     def fit(self, X: np.ndarray, y: None = None) -> DPGMM:
         """Fit the variational posterior on (a subsample of) X; returns self."""
-        self._check_params()
         X = _check_X(X)
+        return self.fit_sampled(X.shape[0], lambda idx: X if idx is None else X[idx])
+
+    def fit_sampled(self, n_rows: int,
+                    take: Callable[[np.ndarray | None], np.ndarray]) -> DPGMM:
+        """The same fit as ``fit(X)`` on an ``X`` of ``n_rows`` rows that is never built:
+        ``take(idx)`` returns the rows ``X[idx]`` of the subsample (sorted indices), or all of
+        ``X`` for ``idx=None`` (when ``n_rows <= max_fit_samples``). The subsample and the
+        result are those of ``fit(X)`` under the same ``random_state``."""
+        self._check_params()
         rng = check_random_state(self.random_state)
-        n, d = X.shape
-        if self.max_fit_samples is not None and n > self.max_fit_samples:
-            idx = np.sort(rng.choice(n, size=int(self.max_fit_samples), replace=False))
-            Xf = X[idx]
+        if self.max_fit_samples is not None and n_rows > self.max_fit_samples:
+            idx = np.sort(rng.choice(n_rows, size=int(self.max_fit_samples), replace=False))
+            Xf = _check_X(take(idx))
         else:
-            Xf = X
-        nf = Xf.shape[0]
+            Xf = _check_X(take(None))
+        return self._fit_rows(Xf, rng)
+
+    def _fit_rows(self, Xf: np.ndarray, rng: np.random.RandomState) -> DPGMM:
+        nf, d = Xf.shape
         # Centre once: float32 products are then accurate, and the mean prior becomes 0.
         self._center = Xf.mean(axis=0)
         Xc64 = Xf - self._center
@@ -358,8 +370,10 @@ class DPGMM(BaseEstimator):
     def _log_resp(self, Xc: np.ndarray) -> np.ndarray:
         return self._e_step(Xc)[0]
 
-    def _e_step(self, Xc: np.ndarray) -> tuple[np.ndarray, float]:
-        n, d = Xc.shape
+    def _e_step_terms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-component constants, stacked precision factors and projected means of the
+        E-step's log-probabilities (shared by every chunk of rows)."""
+        d = self._means_c.shape[1]
         k = self._means_c.shape[0]
         a, b = self._wc
         dab = digamma(a + b)
@@ -377,17 +391,29 @@ class DPGMM(BaseEstimator):
             - 0.5 * d * np.log(self._nu)
             + 0.5 * (log_lambda - d / self._beta)
         )
-        dt = Xc.dtype
+        dt = self._work_dtype
         p_all = np.transpose(self._prec_chol, (1, 0, 2)).reshape(d, k * d).astype(dt)
         mp = np.einsum("kd,kde->ke", self._means_c, self._prec_chol).reshape(1, k * d).astype(dt)
-        log_resp = np.empty((n, k), dtype=np.float64)
+        return const, p_all, mp
+
+    @staticmethod
+    def _weighted_log_prob(xc: np.ndarray, terms: tuple[np.ndarray, ...]) -> np.ndarray:
+        """Unnormalised log responsibilities of the rows ``xc`` (one chunk)."""
+        const, p_all, mp = terms
+        k = const.size
+        y = xc.astype(p_all.dtype, copy=False) @ p_all
+        y -= mp
+        y3 = y.reshape(-1, k, p_all.shape[0])
+        quad = np.einsum("nkd,nkd->nk", y3, y3).astype(np.float64)
+        return const[None, :] - 0.5 * quad
+
+    def _e_step(self, Xc: np.ndarray) -> tuple[np.ndarray, float]:
+        n = Xc.shape[0]
+        terms = self._e_step_terms()
+        log_resp = np.empty((n, terms[0].size), dtype=np.float64)
         total = 0.0
         for s in range(0, n, _CHUNK_ROWS):
-            y = Xc[s : s + _CHUNK_ROWS] @ p_all
-            y -= mp
-            y3 = y.reshape(-1, k, d)
-            quad = np.einsum("nkd,nkd->nk", y3, y3).astype(np.float64)
-            lr = const[None, :] - 0.5 * quad
+            lr = self._weighted_log_prob(Xc[s : s + _CHUNK_ROWS], terms)
             top = lr.max(axis=1)
             norm = top + np.log(np.exp(lr - top[:, None]).sum(axis=1))
             log_resp[s : s + _CHUNK_ROWS] = lr - norm[:, None]
@@ -428,9 +454,11 @@ class DPGMM(BaseEstimator):
         self._check_fitted()
         X = _check_X(X, self.n_features_in_)
         labels = np.empty(X.shape[0], dtype=np.int64)
+        terms = self._e_step_terms()
+        # The argmax needs no normalisation (a per-row constant): no exp / log per row.
         for s in range(0, X.shape[0], _CHUNK_ROWS):
             chunk = self._centred(X[s : s + _CHUNK_ROWS])
-            labels[s : s + _CHUNK_ROWS] = self._log_resp(chunk).argmax(axis=1)
+            labels[s : s + _CHUNK_ROWS] = self._weighted_log_prob(chunk, terms).argmax(axis=1)
         return labels
 
     def fit_predict(self, X: np.ndarray, y: None = None) -> np.ndarray:

@@ -43,16 +43,25 @@ from tsc.changepoints import changepoint_regimes
 from tsc.compaction import compact_loops
 from tsc.dpgmm import DPGMM
 from tsc.regimes import (
+    DynamicsMerge,
     absorb_pruned,
-    merge_same_dynamics,
+    demo_chunks,
+    gather_window_rows,
+    label_dtype,
+    runs,
     smooth_labels,
     stacked_window_vectors,
+    window_moments,
 )
 from tsc.types import COMPACTED, KEPT, PRUNED, Segment, Segmentation, TransitionCluster
 from tsc.types import TransitionState as TState
 
 _SEED_MAX = np.iinfo(np.int32).max
 _TIME_DOF = 20.0  # Wishart dof of the time DP-GMM when its scale is the expected jitter
+_CHUNK_ROWS = 262_144  # n(t) rows built and labelled at a time (~60 MiB at 28 columns)
+_PCA_MAX_ROWS = 200_000  # rows the regime PCA sees at most (a seeded subsample beyond)
+_STATE_FIT_MAX = 10_000  # transition states the state DP-GMM is fitted on at most
+_TIME_FIT_MAX = 5_000  # transition times each time DP-GMM is fitted on at most
 
 
 def _as_demo(x: object, i: int, d: int | None) -> np.ndarray:
@@ -280,12 +289,49 @@ class TransitionStateClustering(BaseEstimator):
         return xs, taus
 
     # ---------------------------------------------------------------- regimes
-    def _regime_features(self, xs: list[np.ndarray]) -> np.ndarray:
-        n = stacked_window_vectors(xs, self.window)
-        z = (n - self.scaler_mean_) / self.scaler_scale_
-        if self.pca_ is not None:
-            z = self.pca_.transform(z)
+    def _fit_scaler(self, xs: list[np.ndarray]) -> None:
+        """Mean and scale of every n(t) column over all demos, without building n(t)."""
+        mean, sd, magnitude = window_moments(xs, self.window)
+        self.scaler_mean_ = mean
+        self.scaler_scale_ = np.where(sd > 1e-12 * max(1.0, magnitude), sd, 1.0)
+
+    def _rows(self, xs: list[np.ndarray], idx: np.ndarray | None = None) -> np.ndarray:
+        """Standardised n(t) rows of ``xs``: all of them, or the (sorted, stacked-numbered)
+        rows ``idx`` only. Standardised in place: the fit's largest arrays."""
+        if idx is None:
+            z = stacked_window_vectors(xs, self.window)
+        else:
+            z = gather_window_rows(xs, idx, self.window)
+        z -= self.scaler_mean_
+        z /= self.scaler_scale_
         return z
+
+    def _model_space(self, z: np.ndarray) -> np.ndarray:
+        return z if self.pca_ is None else self.pca_.transform(z)
+
+    def _fit_regime_model(self, xs: list[np.ndarray], seed_regime: int, seed_pca: int) -> None:
+        """PCA (if asked) and the regime DP-GMM, on rows gathered from the demos: n(t) as a
+        whole is never built (at 10,000 procedures it would be twice the input)."""
+        n_rows = sum(x.shape[0] - self.window for x in xs)
+        self.pca_ = None
+        if self.regime_pca_dims is not None and int(self.regime_pca_dims) < len(
+                self.scaler_mean_):
+            # Up to _PCA_MAX_ROWS rows the PCA sees all of them; beyond, a seeded subsample
+            # (the leading directions of millions of correlated rows are those of 200,000).
+            idx = None
+            if n_rows > _PCA_MAX_ROWS:
+                rng = np.random.RandomState(seed_pca)
+                idx = np.sort(rng.choice(n_rows, size=_PCA_MAX_ROWS, replace=False))
+            pca = PCA(n_components=int(self.regime_pca_dims), random_state=seed_pca)
+            self.pca_ = pca.fit(self._rows(xs, idx))
+        self.regime_model_ = DPGMM(
+            n_components=int(self.n_regimes_max),
+            weight_concentration_prior=self.weight_concentration_prior,
+            max_iter=int(self.dpgmm_max_iter),
+            tol=float(self.dpgmm_tol),
+            max_fit_samples=self.max_fit_samples,
+            random_state=seed_regime,
+        ).fit_sampled(n_rows, lambda idx: self._model_space(self._rows(xs, idx)))
 
     def _regime_gaussians_in_n_space(self) -> tuple[np.ndarray, np.ndarray]:
         """The regime components as Gaussians over the standardised n(t) (through the PCA
@@ -297,27 +343,51 @@ class TransitionStateClustering(BaseEstimator):
         extra = max(float(self.pca_.noise_variance_), 1e-6) * np.eye(comp.shape[1])
         return means @ comp + self.pca_.mean_, comp.T @ covs @ comp + extra
 
-    def _per_demo(self, stacked: np.ndarray, xs: list[np.ndarray]) -> list[np.ndarray]:
-        """Rows of an array stacked over the demos' n(t) (T_i - w rows each), per demo."""
-        return np.split(stacked, np.cumsum([x.shape[0] - self.window for x in xs])[:-1])
-
-    def _smoothed_components(self, z: np.ndarray, xs: list[np.ndarray]) -> list[np.ndarray]:
-        """Regime-model component of every n(t) row of ``z``, per demo: constant between the
-        change points of the demo's rows (``regime_changepoint_penalty``), else smoothed."""
-        comp = self._per_demo(self.regime_model_.predict(z), xs)
+    def _smoothed(self, comp: list[np.ndarray], z: list[np.ndarray]) -> list[np.ndarray]:
+        """Per demo: constant between the change points of the demo's rows ``z``
+        (``regime_changepoint_penalty``), else run-length smoothed."""
         min_run = int(self.min_segment_frames)
         if self.regime_changepoint_penalty is None:
             return [smooth_labels(c, min_run) for c in comp]
         penalty = float(self.regime_changepoint_penalty)
         return [changepoint_regimes(zd, c, min_run, penalty)
-                for zd, c in zip(self._per_demo(z, xs), comp, strict=True)]
+                for zd, c in zip(z, comp, strict=True)]
 
-    def _raw_regimes(self, xs: list[np.ndarray]) -> list[np.ndarray]:
-        """Regime-model component of every frame, smoothed, per demo (length T_i - w)."""
-        return self._smoothed_components(self._regime_features(xs), xs)
+    def _raw_regimes(self, xs: list[np.ndarray],
+                     merge: DynamicsMerge | None = None) -> list[np.ndarray]:
+        """Regime-model component of every n(t) row, smoothed, per demo (length T_i - w),
+        labelled a chunk of demos at a time (the fit's memory then does not grow with the
+        number of procedures beyond the per-frame labels, in the smallest integer type);
+        ``merge`` is fed each chunk's boundaries."""
+        dtype = label_dtype(self.regime_model_.means_.shape[0])
+        lengths = [x.shape[0] - self.window for x in xs]
+        out: list[np.ndarray] = []
+        for a, b in demo_chunks(lengths, _CHUNK_ROWS):
+            zn = self._rows(xs[a:b])
+            z = self._model_space(zn)
+            cut = np.cumsum(lengths[a:b])[:-1]
+            comp = np.split(self.regime_model_.predict(z).astype(dtype), cut)
+            comps = self._smoothed(comp, np.split(z, cut))
+            if merge is not None:
+                merge.add(np.split(zn, cut), comps)
+            out.extend(comps)
+        return out
 
     def _to_regime_ids(self, comps: list[np.ndarray]) -> list[np.ndarray]:
-        return [self.regime_map_[c] for c in comps]
+        regime_map = self.regime_map_.astype(label_dtype(self.regime_map_.size))
+        return [regime_map[c] for c in comps]
+
+    def _number_regimes(self, comps: list[np.ndarray], merged: np.ndarray) -> None:
+        """``regime_map_`` (component -> regime id) and ``n_regimes_``: the components present
+        after smoothing and merging, numbered by first appearance; the others after them."""
+        k = merged.size
+        order = list(dict.fromkeys(v for lab in comps for v in runs(lab)[0].tolist()))
+        regime_of = np.full(k, -1, dtype=np.int64)
+        regime_of[order] = np.arange(len(order))
+        unused = np.flatnonzero((regime_of < 0) & (merged == np.arange(k)))
+        regime_of[unused] = len(order) + np.arange(unused.size)  # never seen: pruned
+        self.regime_map_ = regime_of[merged]
+        self.n_regimes_ = len(order)
 
     # ----------------------------------------------------------- transitions
     def _demo_transitions(
@@ -385,53 +455,30 @@ class TransitionStateClustering(BaseEstimator):
         self.n_features_in_ = xs[0].shape[1]
         self.n_demos_ = n_demos
 
-        # Steps 1-2: n(t), standardised, DP-GMM regimes.
-        # Standardised in place: at hundreds of procedures n(t) is the largest array of the fit.
-        z = z_n = stacked_window_vectors(xs, self.window)
-        magnitude = max(1.0, float(z.max()), -float(z.min()))
-        self.scaler_mean_ = z.mean(axis=0)
-        z -= self.scaler_mean_
-        sd = np.sqrt(np.einsum("ij,ij->j", z, z) / z.shape[0])
-        self.scaler_scale_ = np.where(sd > 1e-12 * magnitude, sd, 1.0)
-        z /= self.scaler_scale_
-        self.pca_ = None
-        if self.regime_pca_dims is not None and int(self.regime_pca_dims) < z.shape[1]:
-            self.pca_ = PCA(n_components=int(self.regime_pca_dims), random_state=seed_pca).fit(z)
-            z = self.pca_.transform(z)
-        self.regime_model_ = DPGMM(
-            n_components=int(self.n_regimes_max),
-            weight_concentration_prior=self.weight_concentration_prior,
-            max_iter=int(self.dpgmm_max_iter),
-            tol=float(self.dpgmm_tol),
-            max_fit_samples=self.max_fit_samples,
-            random_state=seed_regime,
-        ).fit(z)
-        comps = self._smoothed_components(z, xs)
-        # Components with one linear dynamics are one regime (see regime_merge_tol).
+        # Steps 1-2: n(t), standardised, DP-GMM regimes (n(t) built a chunk at a time).
+        self._fit_scaler(xs)
+        self._fit_regime_model(xs, seed_regime, seed_pca)
         k = self.regime_model_.means_.shape[0]
-        merged = np.arange(k)
+        merge = None
         if self.regime_merge_tol is not None:
             means, covs = self._regime_gaussians_in_n_space()
-            rep = merge_same_dynamics(
-                self._per_demo(z_n, xs), comps, means, covs, self.n_features_in_,
-                float(self.regime_merge_tol), int(self.min_segment_frames),
-            )
+            merge = DynamicsMerge(means, covs, self.n_features_in_, int(self.min_segment_frames))
+        comps = self._raw_regimes(xs, merge)
+        # Components with one linear dynamics are one regime (see regime_merge_tol).
+        merged = np.arange(k)
+        if merge is not None:
+            rep = merge.result(float(self.regime_merge_tol))
             merged[list(rep)] = list(rep.values())
-            comps = [merged[c] for c in comps]
-        # Regime ids: components present after smoothing, numbered by first appearance.
-        order = list(dict.fromkeys(int(c) for lab in comps for c in lab.tolist()))
-        regime_of = np.full(k, -1, dtype=np.int64)
-        regime_of[order] = np.arange(len(order))
-        unused = np.flatnonzero((regime_of < 0) & (merged == np.arange(k)))
-        regime_of[unused] = len(order) + np.arange(unused.size)  # never seen: pruned
-        self.regime_map_ = regime_of[merged]
+            as_merged = merged.astype(label_dtype(k))
+            comps = [as_merged[c] for c in comps]
+        self._number_regimes(comps, merged)
         labels = self._to_regime_ids(comps)
-        self.n_regimes_ = len(order)
+        del comps
 
         # Step 4: regime pruning by the fraction of demos each regime appears in.
         frac = np.zeros(k, dtype=np.float64)
         for lab in labels:
-            frac[np.unique(lab)] += 1.0 / n_demos
+            frac[np.unique(runs(lab)[0])] += 1.0 / n_demos
         self.regime_demo_fraction_ = frac[: self.n_regimes_]
         if self.prune_regimes:
             pruned = np.flatnonzero(frac < float(self.rho) - 1e-12)
@@ -439,31 +486,34 @@ class TransitionStateClustering(BaseEstimator):
             pruned = np.arange(self.n_regimes_, k)
         self.pruned_regimes_ = pruned
         self._pruned_array = pruned
+        self._fit_transitions(xs, taus, labels, seed_state, seed_time)
+        self.regime_labels_ = [np.r_[lab, np.repeat(lab[-1:], self.window)] for lab in labels]
+        self.empty_reason_ = self._empty_reason(n_demos)
+        return self
 
-        # Steps 3 and 5: candidate transitions, pruning status, compaction.
+    def _fit_transitions(self, xs: list[np.ndarray], taus: list[np.ndarray],
+                         labels: list[np.ndarray], seed_state: int, seed_time: int) -> None:
+        """Steps 3 and 5-8: candidate transitions, their pruning and compaction per demo, then
+        the state clusters, time sub-clusters and cluster pruning; the segments."""
         all_states: list[TState] = []
         survivors: list[int] = []
+        first = [0]  # each demo's states are all_states[first[i] : first[i + 1]]
         for i, (x, tau, lab) in enumerate(zip(xs, taus, labels, strict=True)):
             st, keep = self._demo_transitions(i, x, tau, lab)
             survivors.extend(len(all_states) + j for j in keep)
             all_states.extend(st)
-
-        # Steps 6-8: state clusters, time sub-clusters, cluster pruning.
+            first.append(len(all_states))
         self.clusters_ = self._cluster_transitions(
-            all_states, survivors, n_demos, seed_state, seed_time,
+            all_states, survivors, len(xs), seed_state, seed_time,
             time_floor=min(float(t[0]) for t in taus),
             spans=self._shifted_spans(all_states, taus),
         )
         self.transition_states_ = all_states
-        self.regime_labels_ = [np.r_[lab, np.repeat(lab[-1:], self.window)] for lab in labels]
         self.transitions_, self.segments_ = [], []
         for i, x in enumerate(xs):
-            mine = [s for s in all_states if s.demo == i]
-            tr, seg = self._segments(mine, x.shape[0])
+            tr, seg = self._segments(all_states[first[i] : first[i + 1]], x.shape[0])
             self.transitions_.append(tr)
             self.segments_.append(seg)
-        self.empty_reason_ = self._empty_reason(n_demos)
-        return self
 
     def _empty_reason(self, n_demos: int) -> str | None:
         """Why no cluster was kept (None when one was): the largest supports found at each
@@ -509,16 +559,19 @@ class TransitionStateClustering(BaseEstimator):
 
     def _sub_dpgmm(
         self, n_components: int, seed: int, covariance_prior: float, dof: float | None = None,
-        merge: bool = True,
+        merge: bool = True, max_fit_samples: int = _STATE_FIT_MAX,
     ) -> DPGMM:
         # Few points: run the variational EM to a tight tolerance (cheap), so that redundant
-        # components are emptied by the DP prior instead of splitting true clusters.
+        # components are emptied by the DP prior instead of splitting true clusters. At fleet
+        # scale, on a seeded subsample of bounded size, then every point is assigned (as the
+        # regime DP-GMM does): the cost stays linear, and the number of clusters the DP prior
+        # supports does not grow with the number of procedures.
         return DPGMM(
             n_components=n_components,
             weight_concentration_prior=self.weight_concentration_prior,
             max_iter=2000,
             tol=1e-7,
-            max_fit_samples=None,
+            max_fit_samples=max_fit_samples,
             covariance_prior=covariance_prior,
             degrees_of_freedom_prior=dof,
             dtype="float64",
@@ -556,6 +609,7 @@ class TransitionStateClustering(BaseEstimator):
         global_cov = _robust_cov(pts, np.diag(sd**2)) if len(pts) >= 2 else np.diag(sd**2)
         groups: list[np.ndarray] = []
         rs_time = check_random_state(seed_time)
+        span_start, span_len = np.asarray(spans, dtype=np.float64).reshape(-1, 2).T
         for c in np.unique(s_lab):
             members = np.flatnonzero(s_lab == c)
             t = tms[members]
@@ -568,7 +622,7 @@ class TransitionStateClustering(BaseEstimator):
             visits = np.unique(dms[members], return_counts=True)[1]
             prior, dof = float(self.time_covariance_prior), None
             if self.time_jitter_fraction is not None and np.median(visits) >= 2:
-                t = np.array([(tms[j] - spans[dms[j]][0]) / spans[dms[j]][1] for j in members])
+                t = (tms[members] - span_start[dms[members]]) / span_len[dms[members]]
                 if t.std() > 0:
                     jit = (float(self.time_jitter_fraction) / float(t.std())) ** 2
                     if jit < prior:
@@ -581,7 +635,7 @@ class TransitionStateClustering(BaseEstimator):
                 # distinct suturing throws.
                 tm = self._sub_dpgmm(
                     int(self.n_time_clusters_max), int(rs_time.randint(_SEED_MAX)), prior, dof,
-                    merge=dof is None,
+                    merge=dof is None, max_fit_samples=_TIME_FIT_MAX,
                 )
                 t_lab = tm.fit_predict(((t - t.mean()) / t.std())[:, None])
             else:
