@@ -1,50 +1,188 @@
 """How a whole TSC fit scales with the number of procedures (nightly retraining budget).
 
-    .venv/bin/python benchmarks/tsc_scale.py                 # 40, 100, 200, 400 demos
-    .venv/bin/python benchmarks/tsc_scale.py --demos 40 200
+    .venv/bin/python benchmarks/tsc_scale.py --quick            # 100 / 200 / 400, minutes
+    .venv/bin/python benchmarks/tsc_scale.py                    # 1,000 / 2,000 / 5,000 / 10,000
+    .venv/bin/python benchmarks/tsc_scale.py --params pipeline --demos 1000 2000
+    .venv/bin/python benchmarks/tsc_scale.py --shape 8x1000 --demos 5000 10000
+    .venv/bin/python benchmarks/tsc_scale.py --demos 1000 2000 --before-src /path/to/old/checkout
 
-Simulated suturing demos (``tsc.synthetic.simulate_task``, 2,000 frames each at the simulator
-rate, 14 features, as in ``benchmarks/dpgmm.py``). For each size: wall time of
-``TransitionStateClustering().fit`` and the peak memory it allocates (tracemalloc, which
-numpy reports to, in a second fit), beside the size of the input itself.
+Data: simulated suturing (``tsc.synthetic.simulate_task``, the 14 features of
+``benchmarks/dpgmm.py``, about 2,000 frames each; ``--shape 8x1000``: per arm position and jaw,
+about 1,000 frames). Simulating one procedure takes ~0.3 s, so a pool of ``--pool`` distinct
+procedures is simulated once (cached under ``--cache``); larger fleets are the pool followed by
+copies of its procedures, each resampled to a random speed (0.85-1.15x, truth resampled with
+it) with fresh noise (sd 0.05 of a standardised column), so no two procedures are equal.
+
+Per size: the wall time of ``TransitionStateClustering(random_state=0, **params).fit``,
+t(n) / t(previous n) beside n / previous n, the peak memory the fit allocates beyond its input
+(tracemalloc, which numpy reports to, in a second, traced fit: tracing slows numpy-heavy code,
+so it is a separate run; ``--no-memory`` skips it), and the boundary F1 of the kept
+transitions against the simulator's true transitions at +-1 s (all procedures, and the pool's
+own). ``--params``: ``paper`` (the estimator's defaults) or ``pipeline``
+(``flows.training_flow.PRODUCT_TSC_PARAMS`` with rho 0.5, delta 0.05: per-procedure PELT
+change points; their share of the fit is printed). ``--before-src DIR``: the same fits, in a
+subprocess, with the ``tsc`` package of another checkout (the code before a change), side by
+side.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
 import sys
 import time
 import tracemalloc
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+import numpy as np
 
-from dpgmm import build  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
+if os.environ.get("TSC_SCALE_SRC"):  # --before-src: another checkout's tsc
+    sys.path.insert(0, os.environ["TSC_SCALE_SRC"])
+else:
+    sys.path.insert(0, str(ROOT))
+sys.path.insert(1, str(Path(__file__).resolve().parent))
 
+from dpgmm import demo_features  # noqa: E402
+
+import tsc  # noqa: E402
+import tsc.changepoints  # noqa: E402
 from tsc import TransitionStateClustering  # noqa: E402
+from tsc.metrics import boundary_scores  # noqa: E402
+from tsc.synthetic import simulate_task  # noqa: E402
+
+PARAMS = {
+    "paper": {},
+    "pipeline": {"regime_changepoint_penalty": 1.0, "regime_merge_tol": None, "rho": 0.5,
+                 "delta": 0.05},
+}
+SHAPES = {"14x2000": (2000, None), "8x1000": (1000, [0, 1, 2, 4, 7, 8, 9, 11])}
+CACHE = Path(os.environ.get("TMPDIR", "/tmp")) / "tsc_scale_cache"
+
+
+def pool(n: int, shape: str, cache: Path) -> tuple[list[np.ndarray], list[np.ndarray], float]:
+    """``n`` simulated suturing procedures of ``shape`` (standardised over the pool) with
+    their true transition frames; cached as one .npz."""
+    frames, cols = SHAPES[shape]
+    path = cache / f"suturing_{shape}_{n}.npz"
+    if path.exists():
+        f = np.load(path)
+        k = int(f["n"])
+        return [f[f"x{i}"] for i in range(k)], [f[f"t{i}"] for i in range(k)], float(f["hz"])
+    xs, trs, hz = [], [], 0.0
+    for d in simulate_task("suturing", n, seed=0):
+        x, _, hz = demo_features(d, frames)
+        step = max(1, int(round(d.n_frames / frames)))
+        xs.append(x if cols is None else x[:, cols])
+        trs.append(np.unique(np.asarray(d.true_transitions) // step))
+    allx = np.vstack(xs)
+    mu, sd = allx.mean(axis=0), allx.std(axis=0)
+    xs = [(x - mu) / np.where(sd > 0, sd, 1.0) for x in xs]
+    cache.mkdir(parents=True, exist_ok=True)
+    arrays = {f"x{i}": x for i, x in enumerate(xs)} | {f"t{i}": t for i, t in enumerate(trs)}
+    np.savez(path, n=n, hz=hz, **arrays)
+    return xs, trs, hz
+
+
+def fleet(xs: list[np.ndarray], trs: list[np.ndarray], n: int,
+          seed: int = 0) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The pool, then resampled noisy copies of it, ``n`` procedures in all."""
+    rng = np.random.default_rng(seed)
+    out, out_tr = list(xs[:n]), list(trs[:n])
+    for i in range(len(xs), n):
+        x, tr = xs[i % len(xs)], trs[i % len(xs)]
+        t_in = x.shape[0]
+        t_out = int(round(t_in * rng.uniform(0.85, 1.15)))
+        pos = np.linspace(0.0, t_in - 1.0, t_out)
+        lo = np.floor(pos).astype(np.int64)
+        hi = np.minimum(lo + 1, t_in - 1)
+        w = (pos - lo)[:, None]
+        out.append(x[lo] * (1 - w) + x[hi] * w + rng.normal(0.0, 0.05, (t_out, x.shape[1])))
+        out_tr.append(np.unique(np.rint(tr * (t_out - 1) / max(t_in - 1, 1)).astype(np.int64)))
+    return out, out_tr
+
+
+def f1(model: TransitionStateClustering, trs: list[np.ndarray], hz: float, n: int) -> float:
+    pred = [np.asarray(t, dtype=np.float64) / hz for t in model.transitions_[:n]]
+    true = [np.asarray(t, dtype=np.float64) / hz for t in trs[:n]]
+    return float(boundary_scores(true, pred, tolerance=1.0).f1)
+
+
+def measure(n: int, args: argparse.Namespace) -> dict:
+    xs, trs, hz = pool(args.pool, args.shape, args.cache)
+    xs, trs = fleet(xs, trs, n)
+    params = PARAMS[args.params]
+    cp_time = [0.0]
+    orig = tsc.changepoints.changepoints
+
+    def timed(*a: object, **k: object) -> np.ndarray:  # the change points' share of the fit
+        t0 = time.perf_counter()
+        out = orig(*a, **k)
+        cp_time[0] += time.perf_counter() - t0
+        return out
+
+    tsc.changepoints.changepoints = timed
+    t0 = time.perf_counter()
+    model = TransitionStateClustering(random_state=0, **params).fit(xs)
+    wall = time.perf_counter() - t0
+    tsc.changepoints.changepoints = orig
+    row = {"demos": n, "rows": sum(len(x) for x in xs), "input_mib": sum(
+        x.nbytes for x in xs) / 2**20, "fit_s": wall, "changepoints_s": cp_time[0],
+        "regimes": model.n_regimes_, "clusters": len(model.clusters_),
+        "kept": sum(not c.pruned for c in model.clusters_),
+        "f1": f1(model, trs, hz, n), "f1_pool": f1(model, trs, hz, min(n, args.pool))}
+    del model
+    if args.memory:
+        tracemalloc.start()
+        TransitionStateClustering(random_state=0, **params).fit(xs)
+        row["peak_mib"] = tracemalloc.get_traced_memory()[1] / 2**20
+        tracemalloc.stop()
+    return row
+
+
+def before(n: int, args: argparse.Namespace) -> dict:
+    """The same fit with another checkout's ``tsc`` (a subprocess; no memory trace)."""
+    cmd = [sys.executable, __file__, "--json", "--no-memory", "--demos", str(n), "--shape",
+           args.shape, "--params", args.params, "--pool", str(args.pool), "--cache",
+           str(args.cache)]
+    env = dict(os.environ, TSC_SCALE_SRC=str(args.before_src))
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--demos", type=int, nargs="+", default=[40, 100, 200, 400])
-    ap.add_argument("--frames", type=int, default=2000)
+    ap.add_argument("--demos", type=int, nargs="+", default=None)
+    ap.add_argument("--quick", action="store_true", help="100, 200 and 400 procedures")
+    ap.add_argument("--params", choices=sorted(PARAMS), default="paper")
+    ap.add_argument("--shape", choices=sorted(SHAPES), default="14x2000")
+    ap.add_argument("--pool", type=int, default=400, help="distinct simulated procedures")
+    ap.add_argument("--cache", type=Path, default=CACHE)
+    ap.add_argument("--no-memory", dest="memory", action="store_false")
+    ap.add_argument("--before-src", type=Path, default=None)
+    ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    print("| demos | rows | input MiB | fit s | fit peak MiB | regimes | clusters |")
-    print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
-    for n in args.demos:
-        xs, _, _ = build(n, args.frames, seed=0)
-        rows = sum(len(x) for x in xs)
-        t0 = time.perf_counter()
-        model = TransitionStateClustering(random_state=0).fit(xs)
-        wall = time.perf_counter() - t0
-        # Memory in a second, traced fit: tracing slows numpy-heavy code about 2x.
-        tracemalloc.start()
-        TransitionStateClustering(random_state=0).fit(xs)
-        _, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
-        size = sum(x.nbytes for x in xs) / 2**20
-        print(f"| {n} | {rows:,} | {size:.0f} | {wall:.1f} | {peak / 2**20:.0f} | "
-              f"{model.n_regimes_} | {len(model.clusters_)} |", flush=True)
+    sizes = args.demos or ([100, 200, 400] if args.quick else [1000, 2000, 5000, 10000])
+    if args.json:
+        print(json.dumps(measure(sizes[0], args)))
+        return 0
+    print(f"tsc from {Path(tsc.__file__).parent}; params {args.params} "
+          f"{PARAMS[args.params]}; shape {args.shape}; pool {args.pool}")
+    print("| procedures | rows | input MiB | fit s | t / t(prev) | change points s | "
+          "fit peak MiB | regimes | clusters (kept) | boundary F1 all / pool | before: fit s |")
+    print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    prev = None
+    for n in sizes:
+        r = measure(n, args)
+        ratio = f"{r['fit_s'] / prev['fit_s']:.2f} (n x{n / prev['demos']:.1f})" if prev else ""
+        old = f"{before(n, args)['fit_s']:.1f}" if args.before_src else ""
+        peak = f"{r['peak_mib']:.0f}" if "peak_mib" in r else ""
+        print(f"| {n:,} | {r['rows']:,} | {r['input_mib']:.0f} | {r['fit_s']:.1f} | {ratio} | "
+              f"{r['changepoints_s']:.1f} | {peak} | {r['regimes']} | {r['clusters']} "
+              f"({r['kept']}) | {r['f1']:.3f} / {r['f1_pool']:.3f} | {old} |", flush=True)
+        prev = r
     return 0
 
 

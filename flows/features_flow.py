@@ -16,14 +16,17 @@ its reason in :attr:`TaskFeatures.excluded`; the task goes on with the others.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 
 from prefect import flow, task
 from prefect.futures import as_completed
 
+from flows.artifacts import code_version
 from flows.summary import progress
 from ingest import features as F
 from ingest import lake
+from ingest.atomic import atomic_write_bytes
 from ingest.usability import unusable_reason
 from schemas.lake import FRAME, T_NS, T_S
 
@@ -36,13 +39,64 @@ class TaskFeatures:
     excluded: dict[str, str] = field(default_factory=dict)  # procedure_id -> why left out
 
 
+PART_FILE = "part.npz"  # beside each procedure's features.parquet
+
+
+def _part_code() -> str:
+    """The code a part depends on (its cache key holds this version)."""
+    return code_version("ingest.features", "ingest.usability", "schemas")
+
+
+def _procedure_part(data_root: str, task_name: str, pid: str, model_rate_hz: float,
+                    code: str) -> tuple[F.ProcedurePart | None, str | None]:
+    """``(part, None)`` or ``(None, why unusable)`` of one procedure, from its cached part
+    when its kinematics file (size, inode, mtime), the model rate and the code are unchanged
+    (a night with 1 % new procedures computes 1 % of the parts), else from the lake."""
+    st = lake.kinematics_path(data_root, task_name, pid).stat()
+    key = json.dumps([st.st_size, st.st_ino, st.st_mtime_ns, float(model_rate_hz), code])
+    path = lake.features_path(data_root, task_name, pid).with_name(PART_FILE)
+    if path.is_file():
+        hit = F.part_from_bytes(path.read_bytes(), key)
+        if hit is not None:
+            return hit
+    table = F.model_rows(lake.read_kinematics(data_root, task_name, pid), model_rate_hz)
+    why = unusable_reason(table)
+    part = None if why else F.procedure_part(table)
+    atomic_write_bytes(path, F.part_to_bytes(part, key, why), within=lake.lake_root(data_root))
+    return part, why
+
+
 @task(name="build-task-features", task_run_name="features {task_name}")
 def build_task_features(data_root: str, task_name: str, procedure_ids: list[str],
                         model_rate_hz: float = F.DEFAULT_MODEL_RATE_HZ) -> TaskFeatures:
-    """Read the task's kinematics, keep the model-rate rows, build and standardise the
-    features, write them to the lake."""
+    """Build and standardise the task's features from the lake's kinematics (the model-rate
+    rows), one procedure at a time (:class:`ingest.features.ProcedurePart`: no kinematics
+    table is held beyond its own procedure's), and write them to the lake."""
     if not procedure_ids:
         raise ValueError(f"task {task_name!r}: no procedures to build features for")
+    if not F.STREAMABLE:
+        return _build_from_tables(data_root, task_name, procedure_ids, model_rate_hz)
+    parts: dict[str, F.ProcedurePart] = {}
+    excluded: dict[str, str] = {}
+    code = _part_code()
+    for pid in procedure_ids:
+        part, why = _procedure_part(data_root, task_name, pid, model_rate_hz, code)
+        if why:
+            excluded[pid] = why
+        else:
+            parts[pid] = part
+    if not parts:
+        return TaskFeatures(task_name, [], None, excluded)
+    scaler = F.task_from_parts(parts)
+    for pid, part in parts.items():
+        F.write_features(data_root, task_name, pid, F.part_matrix(part, scaler), scaler.columns,
+                         part.t_ns, part.t_s, frame=part.frame)
+    return TaskFeatures(task_name, list(parts), scaler, excluded)
+
+
+def _build_from_tables(data_root: str, task_name: str, procedure_ids: list[str],
+                       model_rate_hz: float) -> TaskFeatures:
+    """Every kinematics table of the task at once (features that depend on the whole task)."""
     tables = {pid: F.model_rows(lake.read_kinematics(data_root, task_name, pid), model_rate_hz)
               for pid in procedure_ids}
     excluded = {pid: why for pid, t in tables.items() if (why := unusable_reason(t))}

@@ -27,6 +27,7 @@ from flows.artifacts import code_version, data_root_id
 from flows.defaults import PIPELINE_RATE_HZ
 from flows.summary import Rejection, progress
 from ingest import lake, pipeline
+from ingest.hash_cache import cached_sha256s
 from ingest.paths import safe_component
 
 INGEST_RETRIES = 2
@@ -112,14 +113,14 @@ class IngestReport:
     new_by_task: dict[str, list[str]] = field(default_factory=dict)
 
 
-def _hash_all(files: list[Path], report: IngestReport) -> list[tuple[Path, str]]:
-    hashed = []
-    for f in files:
-        try:
-            hashed.append((f, pipeline.file_sha256(f)))
-        except OSError as exc:
-            report.failed.append(Rejection(str(f), type(exc).__name__, str(exc)))
-    return hashed
+def _hash_all(files: list[Path], report: IngestReport,
+              data_root: str) -> list[tuple[Path, str]]:
+    # Unchanged files keep their remembered hash (ingest.hash_cache): an empty night reads
+    # no recording.
+    def failed(f: Path, exc: OSError) -> None:
+        report.failed.append(Rejection(str(f), type(exc).__name__, str(exc)))
+
+    return cached_sha256s(data_root, files, pipeline.file_sha256, failed)
 
 
 def _record(con: Any, outcome: pipeline.IngestOutcome, claimed: dict[str, str],
@@ -174,7 +175,7 @@ def ingest_flow(
         rejected_shas = set() if retry_rejected else warehouse.rejected_sources(con)
     todo: list[tuple[Path, str]] = []
     first_of: dict[str, Path] = {}
-    for f, sha in _hash_all(files, report):
+    for f, sha in _hash_all(files, report, str(data_root)):
         if sha in known_shas:
             report.skipped.append(str(f))
         elif sha in rejected_shas:

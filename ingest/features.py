@@ -205,6 +205,19 @@ def static_arm_exclusions(
         arm: float(np.mean([arm_spread(t, arm) for t in tables]))
         for arm in FEATURE_ARMS if arm_column(arm, "x") in columns
     }
+
+    def constant(c: str) -> bool:
+        v = np.concatenate([t.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
+                            for t in tables])
+        return v.size == 0 or np.ptp(v) == 0
+
+    return _static_columns(spreads, columns, constant, rel_fraction, abs_floor_m)
+
+
+def _static_columns(spreads: Mapping[str, float], columns: Sequence[str],
+                    constant: Any, rel_fraction: float, abs_floor_m: float) -> dict[str, str]:
+    """The rule of :func:`static_arm_exclusions` on the arms' mean spreads; ``constant(c)``:
+    whether column ``c`` is constant over the task."""
     if len(spreads) < 2:
         return {}
     top_arm = max(spreads, key=lambda a: spreads[a])
@@ -221,11 +234,8 @@ def static_arm_exclusions(
         for c in columns:
             if c in pose:
                 out[c] = why + "; pose excluded"
-            elif c.startswith(arm.lower() + "_"):
-                v = np.concatenate([t.column(c).to_numpy(zero_copy_only=False)
-                                    .astype(np.float64) for t in tables])
-                if v.size == 0 or np.ptp(v) == 0:
-                    out[c] = why + "; constant over the task"
+            elif c.startswith(arm.lower() + "_") and constant(c):
+                out[c] = why + "; constant over the task"
     return out
 
 
@@ -572,3 +582,121 @@ def read_features(data_root: str | os.PathLike, task: str, procedure_id: str) ->
         t_s=table.column(T_S).to_numpy(),
         frame=table.column(FRAME).to_numpy(),
     )
+
+
+# ------------------------------------------------------------ one procedure at a time
+#: A task's features can be built from per-procedure parts (:func:`procedure_part`) when no
+#: default column depends on the whole task beyond the static-arm rule (orientation does: it
+#: is relative to the task's mean orientation).
+STREAMABLE = ROTVEC_SUFFIXES not in DEFAULT_GROUP_SUFFIXES
+
+
+@dataclass
+class ProcedurePart:
+    """What one procedure contributes to its task's features, from its kinematics alone (so
+    a task is built one procedure at a time and a part can be cached): the features of every
+    default column this procedure has (position, velocity, jaw standardised within it), its
+    clock, and what the task's choices need (arm spreads, value ranges)."""
+
+    columns: list[str]
+    X: np.ndarray
+    t_ns: np.ndarray
+    t_s: np.ndarray
+    frame: np.ndarray
+    spreads: dict[str, float]  # arm -> arm_spread, arms with a position
+    ranges: dict[str, list[float]]  # arm column (not pose) -> [min, max] of its values
+
+
+def procedure_part(kinematics: pa.Table) -> ProcedurePart:
+    """The :class:`ProcedurePart` of one procedure's (model-rate) kinematics."""
+    try:
+        cols = select_feature_columns([kinematics])
+    except ValueError:  # no pose at all: the task-level choice raises as before
+        cols = []
+    x = procedure_features(kinematics, cols, None, per_procedure_columns(cols))[0] if cols \
+        else np.empty((kinematics.num_rows, 0))
+    pose_like = {"x", "y", "z", *ROTVEC_SUFFIXES, *VELOCITY_SUFFIXES}
+    ranges = {}
+    for c in cols:
+        if _arm_and_suffix(c)[1] not in pose_like:
+            v = kinematics.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
+            ranges[c] = [float(v.min()), float(v.max())] if v.size else [0.0, 0.0]
+    spreads = {a: arm_spread(kinematics, a) for a in FEATURE_ARMS
+               if arm_column(a, "x") in cols}
+    frame = kinematics.column(FRAME).to_numpy() if FRAME in kinematics.column_names else (
+        np.arange(kinematics.num_rows, dtype=np.int32))
+    return ProcedurePart(cols, x, kinematics.column(T_NS).to_numpy(),
+                         kinematics.column(T_S).to_numpy(), frame, spreads, ranges)
+
+
+def task_from_parts(parts: Mapping[str, ProcedurePart], *,
+                    min_scale: float = DEFAULT_MIN_SCALE) -> TaskStandardizer:
+    """The task's standardiser from its procedures' parts: the same columns, exclusions and
+    statistics as :func:`build_task_features` on their kinematics (which holds every table
+    at once); ``part_matrix`` then gives each procedure's standardised features."""
+    if not parts:
+        raise ValueError("task_from_parts needs at least one procedure")
+    if not STREAMABLE:
+        raise ValueError("the default features depend on the whole task: build_task_features")
+    plist = list(parts.values())
+    available = [c for c in all_feature_columns() if all(c in p.columns for p in plist)]
+    if not available:
+        raise ValueError(
+            "no feature column is present in every procedure (no PSM1/PSM2 pose in common)")
+    spreads = {a: float(np.mean([p.spreads[a] for p in plist]))
+               for a in FEATURE_ARMS if arm_column(a, "x") in available}
+
+    def constant(c: str) -> bool:
+        return max(p.ranges[c][1] for p in plist) == min(p.ranges[c][0] for p in plist)
+
+    excluded = _static_columns(spreads, available, constant, STATIC_REL_FRACTION,
+                               STATIC_ABS_FLOOR_M)
+    columns = [c for c in available if c not in excluded]
+    within = per_procedure_columns(columns)
+    return TaskStandardizer.fit([_select(p, columns) for p in plist], columns,
+                                min_scale=min_scale, reference={}, excluded=excluded,
+                                per_procedure=within)
+
+
+def _select(part: ProcedurePart, columns: Sequence[str]) -> np.ndarray:
+    # C order, as procedure_features returns it: the task's statistics then sum in the same
+    # order and the standardiser is bit-identical to build_task_features'.
+    return np.ascontiguousarray(part.X[:, [part.columns.index(c) for c in columns]])
+
+
+def part_matrix(part: ProcedurePart, scaler: TaskStandardizer) -> np.ndarray:
+    """One procedure's standardised features (the task's columns) from its part."""
+    return scaler.transform(_select(part, scaler.columns))
+
+
+def part_to_bytes(part: ProcedurePart | None, key: str, unusable: str | None) -> bytes:
+    """An .npz of ``part`` (None: an unusable procedure), with ``key`` (what it was made from)."""
+    import io
+
+    meta = {"key": key, "unusable": unusable}
+    arrays: dict[str, np.ndarray] = {}
+    if part is not None:
+        meta |= {"columns": part.columns, "spreads": part.spreads, "ranges": part.ranges}
+        arrays = {"X": part.X, "t_ns": part.t_ns, "t_s": part.t_s, "frame": part.frame}
+    buf = io.BytesIO()
+    np.savez(buf, meta=np.array(json.dumps(meta)), **arrays)
+    return buf.getvalue()
+
+
+def part_from_bytes(data: bytes, key: str) -> tuple[ProcedurePart | None, str | None] | None:
+    """``(part, unusable reason)`` stored by :func:`part_to_bytes` under ``key``; None when
+    the bytes are unreadable or were made from something else."""
+    import io
+
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as f:
+            meta = json.loads(str(f["meta"]))
+            if meta.get("key") != key:
+                return None
+            if "columns" not in meta:
+                return None, meta["unusable"]
+            part = ProcedurePart(list(meta["columns"]), f["X"], f["t_ns"], f["t_s"],
+                                 f["frame"], dict(meta["spreads"]), dict(meta["ranges"]))
+            return part, meta["unusable"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None

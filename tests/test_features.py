@@ -310,3 +310,38 @@ def test_task_features_do_not_depend_on_the_set_up_of_each_procedure():
     # the artifact's standardiser reproduces the features of a new procedure
     back = TaskStandardizer.from_dict(json.loads(json.dumps(sc_moved.to_dict())))
     np.testing.assert_allclose(back.features(moved["p1"]), feats["p1"], atol=1e-9)
+
+
+@pytest.mark.parametrize("make", [
+    lambda k: kin(n=90, seed=k),
+    lambda k: _kin_one_arm_static(k),  # a static arm: its pose and constant columns excluded
+    lambda k: kin(n=60, arms=("PSM1",), vision=(k % 2 == 0), seed=k),  # vision in some only
+])
+def test_a_task_built_one_procedure_at_a_time_equals_the_task_built_from_all_tables(make):
+    from ingest.features import (
+        part_from_bytes,
+        part_matrix,
+        part_to_bytes,
+        procedure_part,
+        task_from_parts,
+    )
+
+    tables = {f"p{k}": make(k) for k in range(4)}
+    feats, sc = build_task_features(tables)
+    # each part passes through its stored bytes, as the features flow caches it
+    parts = {pid: part_from_bytes(part_to_bytes(procedure_part(t), "key", None), "key")[0]
+             for pid, t in tables.items()}
+    streamed = task_from_parts(parts)
+    assert streamed.to_dict() == sc.to_dict()
+    for pid in tables:
+        np.testing.assert_array_equal(part_matrix(parts[pid], streamed), feats[pid])
+
+
+def test_a_stored_part_is_not_reused_for_other_inputs_or_unreadable_bytes():
+    from ingest.features import part_from_bytes, part_to_bytes, procedure_part
+
+    data = part_to_bytes(procedure_part(kin(n=40)), "kinematics v1", None)
+    assert part_from_bytes(data, "kinematics v2") is None
+    assert part_from_bytes(b"not an npz", "kinematics v1") is None
+    assert part_from_bytes(part_to_bytes(None, "k", "too few rows"), "k") == (None,
+                                                                               "too few rows")
