@@ -290,8 +290,19 @@ class TransitionStateClustering(BaseEstimator):
 
     # ---------------------------------------------------------------- regimes
     def _fit_scaler(self, xs: list[np.ndarray]) -> None:
-        """Mean and scale of every n(t) column over all demos, without building n(t)."""
-        mean, sd, magnitude = window_moments(xs, self.window)
+        """Mean and scale of every n(t) column over all demos; beyond one chunk of rows
+        without building n(t) (column sums per demo: the same statistics up to rounding)."""
+        if sum(x.shape[0] - self.window for x in xs) > _CHUNK_ROWS:
+            mean, sd, magnitude = window_moments(xs, self.window)
+        else:
+            # One chunk: the stacked rows themselves, summed in the same order as before
+            # chunking, so a fit of this size is bit for bit what it was (the fit is
+            # sensitive to rounding the way it is to its seed).
+            z = stacked_window_vectors(xs, self.window)
+            magnitude = max(float(z.max()), -float(z.min()))
+            mean = z.mean(axis=0)
+            z -= mean
+            sd = np.sqrt(np.einsum("ij,ij->j", z, z) / z.shape[0])
         self.scaler_mean_ = mean
         self.scaler_scale_ = np.where(sd > 1e-12 * max(1.0, magnitude), sd, 1.0)
 
