@@ -15,10 +15,11 @@ it) with fresh noise (sd 0.05 of a standardised column), so no two procedures ar
 
 Per size: the wall time of ``TransitionStateClustering(random_state=0, **params).fit``,
 t(n) / t(previous n) beside n / previous n, the peak memory the fit allocates beyond its input
-(tracemalloc, which numpy reports to, in a second, traced fit: tracing slows numpy-heavy code,
-so it is a separate run; ``--no-memory`` skips it), and the boundary F1 of the kept
-transitions against the simulator's true transitions at +-1 s (all procedures, and the pool's
-own). ``--params``: ``paper`` (the estimator's defaults) or ``pipeline``
+(``--memory trace``: tracemalloc, which numpy reports to, in a second, traced fit, as tracing
+slows numpy-heavy code; ``--memory rss``: each size in a fresh process, its RSS high-water mark
+beyond what it held before the fit, one untraced fit; ``none``), and the boundary F1 of the
+kept transitions against the simulator's true transitions at +-1 s (all procedures, and the
+pool's own). ``--params``: ``paper`` (the estimator's defaults) or ``pipeline``
 (``flows.training_flow.PRODUCT_TSC_PARAMS`` with rho 0.5, delta 0.05: per-procedure PELT
 change points; their share of the fit is printed). ``--before-src DIR``: the same fits, in a
 subprocess, with the ``tsc`` package of another checkout (the code before a change), side by
@@ -30,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -124,6 +126,7 @@ def measure(n: int, args: argparse.Namespace) -> dict:
         return out
 
     tsc.changepoints.changepoints = timed
+    rss0 = _rss_mib()
     t0 = time.perf_counter()
     model = TransitionStateClustering(random_state=0, **params).fit(xs)
     wall = time.perf_counter() - t0
@@ -134,7 +137,11 @@ def measure(n: int, args: argparse.Namespace) -> dict:
         "kept": sum(not c.pruned for c in model.clusters_),
         "f1": f1(model, trs, hz, n), "f1_pool": f1(model, trs, hz, min(n, args.pool))}
     del model
-    if args.memory:
+    if args.memory == "rss":
+        # The process's high-water mark beyond what it held before the fit (its input):
+        # one fit per size, no tracing; an upper bound of the fit's own allocations.
+        row["peak_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - rss0
+    elif args.memory == "trace":
         tracemalloc.start()
         TransitionStateClustering(random_state=0, **params).fit(xs)
         row["peak_mib"] = tracemalloc.get_traced_memory()[1] / 2**20
@@ -142,12 +149,22 @@ def measure(n: int, args: argparse.Namespace) -> dict:
     return row
 
 
+def _rss_mib() -> float:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
 def before(n: int, args: argparse.Namespace) -> dict:
     """The same fit with another checkout's ``tsc`` (a subprocess; no memory trace)."""
-    cmd = [sys.executable, __file__, "--json", "--no-memory", "--demos", str(n), "--shape",
-           args.shape, "--params", args.params, "--pool", str(args.pool), "--cache",
-           str(args.cache)]
-    env = dict(os.environ, TSC_SCALE_SRC=str(args.before_src))
+    return child(n, args, "none", {"TSC_SCALE_SRC": str(args.before_src)})
+
+
+def child(n: int, args: argparse.Namespace, memory: str, env: dict[str, str]) -> dict:
+    """One size measured in a fresh process (its own memory high-water mark)."""
+    cmd = [sys.executable, __file__, "--json", "--memory", memory, "--demos", str(n),
+           "--shape", args.shape, "--params", args.params, "--pool", str(args.pool),
+           "--cache", str(args.cache)]
+    env = dict(os.environ, **env)
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
@@ -160,7 +177,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shape", choices=sorted(SHAPES), default="14x2000")
     ap.add_argument("--pool", type=int, default=400, help="distinct simulated procedures")
     ap.add_argument("--cache", type=Path, default=CACHE)
-    ap.add_argument("--no-memory", dest="memory", action="store_false")
+    ap.add_argument("--memory", choices=("trace", "rss", "none"), default="trace",
+                    help="trace: tracemalloc peak in a second fit; rss: each size in its own "
+                         "process, the RSS high-water mark beyond its input (one fit)")
     ap.add_argument("--before-src", type=Path, default=None)
     ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -175,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     prev = None
     for n in sizes:
-        r = measure(n, args)
+        r = child(n, args, "rss", {}) if args.memory == "rss" else measure(n, args)
         ratio = f"{r['fit_s'] / prev['fit_s']:.2f} (n x{n / prev['demos']:.1f})" if prev else ""
         old = f"{before(n, args)['fit_s']:.1f}" if args.before_src else ""
         peak = f"{r['peak_mib']:.0f}" if "peak_mib" in r else ""

@@ -208,6 +208,8 @@ def ingest_flow(
     # The write connection is held only for this short recording step (queries can run while
     # files are being read). In path order, so which of two conflicting files wins is stable.
     claimed = dict(known_procs)
+    if not outcomes:  # nothing read (a night with nothing new): no second writer session
+        return report
     with warehouse.writer(data_root) as con:
         for outcome in _winners_first([o for _, o in sorted(outcomes, key=lambda fo: str(fo[0]))]):
             _record(con, outcome, claimed, report)
