@@ -68,13 +68,15 @@ MODEL_CODE: tuple[str, ...] = ("tsc", "ingest.features", "ingest.usability", "fl
 
 #: The product's regime model on recordings (the estimator's own defaults are the paper's,
 #: which ``benchmarks/paper_synthetic.py`` reproduces): regime labels constant between the
-#: change points of n(t) (``tsc.changepoints``), and no merge of components by their
-#: dynamics. On JIGSAWS suturing / knot tying the change points raised the precision of the
-#: candidate transitions from 0.33 to 0.47 at +-1 s; the merge then changed nothing there
-#: (boundary F1 0.56 / 0.61 with it, 0.55 / 0.63 without) but, on change-point segments,
-#: chained every component of the simulated circle cutting into one regime.
+#: change points of n(t) (``tsc.changepoints``), the grippers weighted in that search
+#: (:func:`_estimator`, ``ingest.features.changepoint_weights``), and no merge of components
+#: by their dynamics. On JIGSAWS suturing / knot tying the change points raised the precision
+#: of the candidate transitions from 0.33 to 0.47 at +-1 s, and the gripper weight (with this
+#: penalty, 1.5) boundary F1 from 0.55 / 0.63 to 0.60 / 0.64; the merge changed nothing there
+#: (0.56 / 0.61 with it, 0.55 / 0.63 without) but, on change-point segments, chained every
+#: component of the simulated circle cutting into one regime.
 PRODUCT_TSC_PARAMS: dict[str, Any] = {
-    "regime_changepoint_penalty": 1.0,
+    "regime_changepoint_penalty": 1.5,
     "regime_merge_tol": None,
 }
 
@@ -116,13 +118,18 @@ def _test_pause(stage: str) -> None:
         time.sleep(float(delay))
 
 
-def _estimator(params: dict[str, Any]) -> Any:
-    """TSC with the estimator's own parameters from ``params``; the others (e.g. the
-    kinematics rate) are provenance recorded with the model."""
+def _estimator(params: dict[str, Any], columns: list[str]) -> Any:
+    """TSC with the estimator's own parameters from ``params`` (the others, e.g. the
+    kinematics rate, are provenance recorded with the model) and the change-point weights of
+    the task's feature ``columns`` (a function of the columns and the feature code, which the
+    model id already carries)."""
     from tsc import TransitionStateClustering
 
     known = TransitionStateClustering().get_params()
-    return TransitionStateClustering(**{k: v for k, v in params.items() if k in known})
+    chosen = {k: v for k, v in params.items() if k in known}
+    if chosen.get("regime_changepoint_penalty") is not None:
+        chosen.setdefault("regime_changepoint_weights", F.changepoint_weights(columns))
+    return TransitionStateClustering(**chosen)
 
 
 @task(name="fit-tsc", cache_key_fn=_fit_cache_key, task_run_name="fit {task_name}")
@@ -145,7 +152,7 @@ def fit_task_model(
                                      ff.t_ns, ff.frame))
     shas = [p["source_sha256"] for p in procedures]
     model_id = model_id_for(task_name, params, shas)
-    est = _estimator(params)
+    est = _estimator(params, standardizer.columns)
     est.fit(demos, times=[c.times_s() for c in clocks])
     _test_pause(f"fitted {task_name}")
     rows = model_to_rows(est, model_id=model_id, task=task_name, params=params, clocks=clocks)

@@ -90,6 +90,12 @@ DEFAULT_GROUP_SUFFIXES: tuple[tuple[str, ...], ...] = (
 #: is how they change within one. Grasp (0/1) and penetration depth (physical) are kept as
 #: they are.
 PER_PROCEDURE_SUFFIXES: tuple[str, ...] = ("x", "y", "z", *VELOCITY_SUFFIXES, "jaw")
+#: Gripper columns (the jaw angle; grasp where a recording has it). A grasp or a release is
+#: where most gestures begin and end (on JIGSAWS suturing and knot tying the change points of
+#: the two jaw columns alone match the annotated switches at F1 0.60 / 0.61, +-1 s), yet they
+#: are 2 of the 14 columns: :func:`changepoint_weights` lets them count in TSC's change-point
+#: cost as much as all the others together.
+GRIPPER_SUFFIXES: tuple[str, ...] = ("jaw", "grasp")
 #: The tool-tip velocity is the derivative of the position rows TSC sees, smoothed by a
 #: centred moving average over this many seconds (surgical motions are under 2 Hz).
 VELOCITY_SMOOTHING_S = 0.5
@@ -111,6 +117,22 @@ _META_COLUMNS = b"tsc.feature_columns"
 def all_feature_columns() -> list[str]:
     """Every feature column the product knows, in canonical order."""
     return [arm_column(a, s) for a in FEATURE_ARMS for feats, _ in _GROUPS for s in feats]
+
+
+def changepoint_weights(columns: Sequence[str]) -> tuple[float, ...]:
+    """Per column, its weight in TSC's change-point cost
+    (``TransitionStateClustering(regime_changepoint_weights=...)``): the gripper columns
+    (:data:`GRIPPER_SUFFIXES`) ``sqrt(n_other / n_gripper)``, so their squared deviations
+    weigh as much as those of the other columns together; every other column 1. All 1 when a
+    task has no gripper column or nothing else."""
+    columns = list(columns)
+    gripper = [c.rsplit("_", 1)[-1] in GRIPPER_SUFFIXES for c in columns]
+    n_gripper = sum(gripper)
+    n_other = len(columns) - n_gripper
+    if n_gripper == 0 or n_other == 0:
+        return tuple(1.0 for _ in columns)
+    w = float(np.sqrt(n_other / n_gripper))
+    return tuple(w if g else 1.0 for g in gripper)
 
 
 def _group_available(table: pa.Table, arm: str, needed: tuple[str, ...]) -> bool:

@@ -52,3 +52,59 @@ def test_the_papers_per_frame_regimes_remain_available_and_the_penalty_is_checke
         assert all(t.size == 1 and abs(int(t[0]) - 60) <= 1 for t in m.transitions_)
     with pytest.raises(ValueError, match="regime_changepoint_penalty"):
         TransitionStateClustering(regime_changepoint_penalty=0.0).fit(demos)
+
+
+def _quiet_gripper_step(seed: int = 0) -> np.ndarray:
+    """Four motion columns of noise and a smooth gripper column that closes halfway: a step
+    too small, against the noise of the five columns, to pay the penalty unweighted."""
+    rng = np.random.default_rng(seed)
+    z = rng.normal(0, 1.0, (200, 5))
+    z[:, 4] *= 0.2
+    z[100:, 4] += 0.6
+    return z
+
+
+def test_weighting_a_column_finds_its_change_where_the_unweighted_search_does_not():
+    z = _quiet_gripper_step()
+    assert changepoints(z, 6, 1.0).tolist() == [200]
+    found = changepoints(z, 6, 1.0, weights=np.array([1, 1, 1, 1, 3.0]))
+    assert found.size == 2 and abs(int(found[0]) - 100) <= 3
+    # a weight is the same as scaling that column by hand
+    scaled = z.copy()
+    scaled[:, 4] *= 3.0
+    assert changepoints(scaled, 6, 1.0).tolist() == found.tolist()
+
+
+def test_change_point_weights_are_checked_at_fit_with_the_problem_named():
+    demos = [_quiet_gripper_step(seed) for seed in range(3)]
+    with pytest.raises(ValueError, match="3 given for 5 columns"):
+        TransitionStateClustering(regime_changepoint_penalty=1.0,
+                                  regime_changepoint_weights=[1.0, 1.0, 2.0]).fit(demos)
+    with pytest.raises(ValueError, match="finite and > 0"):
+        TransitionStateClustering(regime_changepoint_penalty=1.0,
+                                  regime_changepoint_weights=[1, 1, 1, 1, 0.0]).fit(demos)
+    with pytest.raises(ValueError, match="regime_pca_dims"):
+        TransitionStateClustering(regime_changepoint_weights=[1.0] * 5,
+                                  regime_pca_dims=2).fit(demos)
+
+
+def test_the_weights_reach_the_search_on_both_copies_of_each_column_in_n_t():
+    rng = np.random.default_rng(3)
+    demos = []
+    for _ in range(5):
+        x = _steps([0.0, 2.0, 0.5, 2.5], 40, noise=0.6, seed=int(rng.integers(100)))
+        gripper = np.where(np.arange(160) % 80 < 40, 0.0, 0.5) + rng.normal(0, 0.05, 160)
+        demos.append(np.column_stack([x, gripper]))
+    weights = np.array([1.0, 1.0, 1.0, 4.0])
+    params = dict(regime_changepoint_penalty=1.0, random_state=0, regime_merge_tol=None)
+    plain = TransitionStateClustering(**params).fit(demos)
+    weighted = TransitionStateClustering(**params, regime_changepoint_weights=weights).fit(demos)
+    for i, x in enumerate(demos):  # reference: the search by hand on the weighted n(t)
+        z = weighted._regime_features([x])
+        comp = weighted.regime_model_.predict(z)
+        expected = changepoint_regimes(z, comp, weighted.min_segment_frames, 1.0,
+                                       np.tile(weights, 2))
+        # (regime_labels_ repeat the last n(t) label for the final frame)
+        assert weighted.regime_labels_[i][:-1].tolist() == weighted.regime_map_[expected].tolist()
+    assert any(a.tolist() != b.tolist()
+               for a, b in zip(plain.regime_labels_, weighted.regime_labels_, strict=True))

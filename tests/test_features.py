@@ -310,3 +310,16 @@ def test_task_features_do_not_depend_on_the_set_up_of_each_procedure():
     # the artifact's standardiser reproduces the features of a new procedure
     back = TaskStandardizer.from_dict(json.loads(json.dumps(sc_moved.to_dict())))
     np.testing.assert_allclose(back.features(moved["p1"]), feats["p1"], atol=1e-9)
+
+
+def test_change_point_weights_let_the_grippers_count_as_much_as_the_other_columns():
+    from ingest.features import changepoint_weights
+
+    cols = [f"psm{a}_{s}" for a in (1, 2) for s in ("x", "y", "z", "dx", "dy", "dz", "jaw")]
+    w = np.asarray(changepoint_weights(cols))
+    gripper = np.array([c.endswith("_jaw") for c in cols])
+    assert np.allclose(w[~gripper], 1.0)
+    # squared weights: the two jaw columns weigh as much as the twelve others together
+    assert np.isclose(np.sum(w[gripper] ** 2), np.sum(w[~gripper] ** 2))
+    assert changepoint_weights(["psm1_x", "psm1_y"]) == (1.0, 1.0)
+    assert changepoint_weights(["psm1_jaw"]) == (1.0,)

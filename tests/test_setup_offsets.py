@@ -42,9 +42,10 @@ def _fit(procedures):
     from ingest.features import build_task_features
     from tsc.metrics import boundary_scores
 
-    feats, _ = build_task_features({f"p{k}": tab for k, (tab, _, _) in enumerate(procedures)})
+    feats, scaler = build_task_features(
+        {f"p{k}": tab for k, (tab, _, _) in enumerate(procedures)})
     times = [t for _, t, _ in procedures]
-    model = _estimator(model_params()).fit(list(feats.values()), times=times)
+    model = _estimator(model_params(), scaler.columns).fit(list(feats.values()), times=times)
     pred = [t[model.transitions_[k]] for k, t in enumerate(times)]
     return model, boundary_scores([truth for _, _, truth in procedures], pred, tolerance=1.0)
 

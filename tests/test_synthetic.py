@@ -297,7 +297,8 @@ def test_circle_cutting_is_segmented_with_the_papers_right_arm_features(tmp_path
     right = [j for j, c in enumerate(scaler.columns) if c.startswith("psm1_")]
     assert len(right) == 9
     xs = [feats[d.procedure_id][:, right] for d in demos]
-    m = _estimator(model_params(delta=0.1)).fit(xs, times=times)  # the pipeline's TSC
+    # the pipeline's TSC
+    m = _estimator(model_params(delta=0.1), [scaler.columns[j] for j in right]).fit(xs, times=times)
     pred = [[times[k][s.frame] for s in m.transition_states_ if s.demo == k
              and s.status == "kept"] for k in range(len(demos))]
     truth = [d.t_s[d.true_transitions] for d in demos]

@@ -39,7 +39,7 @@ from sklearn.covariance import ledoit_wolf
 from sklearn.decomposition import PCA
 from sklearn.utils import check_random_state
 
-from tsc.changepoints import changepoint_regimes
+from tsc.changepoints import changepoint_regimes, check_weights
 from tsc.compaction import compact_loops
 from tsc.dpgmm import DPGMM
 from tsc.regimes import (
@@ -124,6 +124,10 @@ class TransitionStateClustering(BaseEstimator):
         ``min_segment_frames``), each segment taking its most frequent DP-GMM component
         (``tsc.changepoints``; beyond the paper). ``None``: the per-frame labels with
         run-length smoothing, as in the paper.
+    regime_changepoint_weights : per feature of x (d values > 0), the weight of that feature
+        in the change-point cost (both its copies in n(t) are scaled by it before the search);
+        ``None``: every feature counts the same. The pipeline weights the grippers
+        (``ingest.features.changepoint_weights``). Not with ``regime_pca_dims``.
     regime_pca_dims : if set, PCA of the standardised n(t) to this many dims before the regime
         DP-GMM (faster at high dimension).
     weight_concentration_prior : DP concentration of every DP-GMM (None: 1 / truncation).
@@ -173,6 +177,7 @@ class TransitionStateClustering(BaseEstimator):
         min_segment_frames: int = 6,
         regime_merge_tol: float | None = 0.5,
         regime_changepoint_penalty: float | None = None,
+        regime_changepoint_weights: Sequence[float] | None = None,
         regime_pca_dims: int | None = None,
         weight_concentration_prior: float | None = None,
         max_fit_samples: int | None = 8000,
@@ -198,6 +203,7 @@ class TransitionStateClustering(BaseEstimator):
         self.min_segment_frames = min_segment_frames
         self.regime_merge_tol = regime_merge_tol
         self.regime_changepoint_penalty = regime_changepoint_penalty
+        self.regime_changepoint_weights = regime_changepoint_weights
         self.regime_pca_dims = regime_pca_dims
         self.weight_concentration_prior = weight_concentration_prior
         self.max_fit_samples = max_fit_samples
@@ -235,6 +241,9 @@ class TransitionStateClustering(BaseEstimator):
                 and not float(self.regime_changepoint_penalty) > 0):
             raise ValueError("regime_changepoint_penalty must be > 0 or None, got "
                              f"{self.regime_changepoint_penalty!r}")
+        if self.regime_changepoint_weights is not None and self.regime_pca_dims is not None:
+            raise ValueError("regime_changepoint_weights weigh the n(t) columns; they cannot be "
+                             "combined with regime_pca_dims (the search would see PCA axes)")
         if self.regime_merge_tol is not None and not float(self.regime_merge_tol) >= 0:
             raise ValueError(
                 f"regime_merge_tol must be >= 0 or None, got {self.regime_merge_tol!r}"
@@ -309,7 +318,11 @@ class TransitionStateClustering(BaseEstimator):
         if self.regime_changepoint_penalty is None:
             return [smooth_labels(c, min_run) for c in comp]
         penalty = float(self.regime_changepoint_penalty)
-        return [changepoint_regimes(zd, c, min_run, penalty)
+        weights = None
+        if self.regime_changepoint_weights is not None:
+            per_feature = check_weights(self.regime_changepoint_weights, xs[0].shape[1])
+            weights = np.tile(per_feature, int(self.window) + 1)  # n(t) = x(t+w) .. x(t)
+        return [changepoint_regimes(zd, c, min_run, penalty, weights)
                 for zd, c in zip(self._per_demo(z, xs), comp, strict=True)]
 
     def _raw_regimes(self, xs: list[np.ndarray]) -> list[np.ndarray]:
@@ -377,6 +390,8 @@ class TransitionStateClustering(BaseEstimator):
         """Fit TSC on a list of (T_i, d) demonstrations (optional per-demo times in seconds)."""
         self._check_params()
         xs, taus = self._check_demos(demos, times)
+        if self.regime_changepoint_weights is not None:
+            check_weights(self.regime_changepoint_weights, xs[0].shape[1])
         rs = check_random_state(self.random_state)
         seed_regime, seed_state, seed_time, seed_pca = (
             int(s) for s in rs.randint(_SEED_MAX, size=4)
