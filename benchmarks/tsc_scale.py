@@ -55,12 +55,26 @@ from tsc import TransitionStateClustering  # noqa: E402
 from tsc.metrics import boundary_scores  # noqa: E402
 from tsc.synthetic import simulate_task  # noqa: E402
 
-PARAMS = {
-    "paper": {},
-    "pipeline": {"regime_changepoint_penalty": 1.0, "regime_merge_tol": None, "rho": 0.5,
-                 "delta": 0.05},
-}
 SHAPES = {"14x2000": (2000, None), "8x1000": (1000, [0, 1, 2, 4, 7, 8, 9, 11])}
+# The 14 columns' names (benchmarks/dpgmm.py's order), for the pipeline's gripper weights.
+_NAMES = [f"{arm}_{c}" for arm in ("psm1", "psm2")
+          for c in ("x", "y", "z", "angle", "jaw", "grasp", "penetration")]
+
+
+def params_for(name: str, shape: str) -> dict:
+    """``paper``: the estimator's defaults. ``pipeline``: what the training flow fits with
+    (``flows.training_flow``: its TSC parameters, rho, delta and the change-point weights of
+    the columns)."""
+    if name == "paper":
+        return {}
+    from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO
+    from flows.training_flow import PRODUCT_TSC_PARAMS
+    from ingest.features import changepoint_weights
+
+    cols = SHAPES[shape][1]
+    names = _NAMES if cols is None else [_NAMES[c] for c in cols]
+    return {**PRODUCT_TSC_PARAMS, "rho": DEFAULT_RHO, "delta": DEFAULT_DELTA,
+            "regime_changepoint_weights": changepoint_weights(names)}
 CACHE = Path(os.environ.get("TMPDIR", "/tmp")) / "tsc_scale_cache"
 
 
@@ -115,7 +129,7 @@ def f1(model: TransitionStateClustering, trs: list[np.ndarray], hz: float, n: in
 def measure(n: int, args: argparse.Namespace) -> dict:
     xs, trs, hz = pool(args.pool, args.shape, args.cache)
     xs, trs = fleet(xs, trs, n)
-    params = PARAMS[args.params]
+    params = params_for(args.params, args.shape)
     cp_time = [0.0]
     orig = tsc.changepoints.changepoints
 
@@ -173,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--demos", type=int, nargs="+", default=None)
     ap.add_argument("--quick", action="store_true", help="100, 200 and 400 procedures")
-    ap.add_argument("--params", choices=sorted(PARAMS), default="paper")
+    ap.add_argument("--params", choices=("paper", "pipeline"), default="paper")
     ap.add_argument("--shape", choices=sorted(SHAPES), default="14x2000")
     ap.add_argument("--pool", type=int, default=400, help="distinct simulated procedures")
     ap.add_argument("--cache", type=Path, default=CACHE)
@@ -188,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(measure(sizes[0], args)))
         return 0
     print(f"tsc from {Path(tsc.__file__).parent}; params {args.params} "
-          f"{PARAMS[args.params]}; shape {args.shape}; pool {args.pool}")
+          f"{params_for(args.params, args.shape)}; shape {args.shape}; pool {args.pool}")
     print("| procedures | rows | input MiB | fit s | t / t(prev) | change points s | "
           "fit peak MiB | regimes | clusters (kept) | boundary F1 all / pool | before: fit s |")
     print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")

@@ -345,3 +345,16 @@ def test_a_stored_part_is_not_reused_for_other_inputs_or_unreadable_bytes():
     assert part_from_bytes(b"not an npz", "kinematics v1") is None
     assert part_from_bytes(part_to_bytes(None, "k", "too few rows"), "k") == (None,
                                                                                "too few rows")
+
+
+def test_change_point_weights_let_the_grippers_count_as_much_as_the_other_columns():
+    from ingest.features import changepoint_weights
+
+    cols = [f"psm{a}_{s}" for a in (1, 2) for s in ("x", "y", "z", "dx", "dy", "dz", "jaw")]
+    w = np.asarray(changepoint_weights(cols))
+    gripper = np.array([c.endswith("_jaw") for c in cols])
+    assert np.allclose(w[~gripper], 1.0)
+    # squared weights: the two jaw columns weigh as much as the twelve others together
+    assert np.isclose(np.sum(w[gripper] ** 2), np.sum(w[~gripper] ** 2))
+    assert changepoint_weights(["psm1_x", "psm1_y"]) == (1.0, 1.0)
+    assert changepoint_weights(["psm1_jaw"]) == (1.0,)
