@@ -9,9 +9,10 @@
 Data: simulated suturing (``tsc.synthetic.simulate_task``, the 14 features of
 ``benchmarks/dpgmm.py``, about 2,000 frames each; ``--shape 8x1000``: per arm position and jaw,
 about 1,000 frames). Simulating one procedure takes ~0.3 s, so a pool of ``--pool`` distinct
-procedures is simulated once (cached under ``--cache``); larger fleets are the pool followed by
-copies of its procedures, each resampled to a random speed (0.85-1.15x, truth resampled with
-it) with fresh noise (sd 0.05 of a standardised column), so no two procedures are equal.
+procedures is simulated once (cached under ``--cache``); a fleet of n procedures is n copies of
+pool procedures (procedure i of pool procedure i mod pool), each resampled to its own random
+speed (0.85-1.15x, truth resampled with it), so no two procedures are equal; beyond the pool's
+size, procedures repeat the pool's motions at other speeds.
 
 Per size: the wall time of ``TransitionStateClustering(random_state=0, **params).fit``,
 t(n) / t(previous n) beside n / previous n, the peak memory the fit allocates beyond its input
@@ -104,10 +105,13 @@ def pool(n: int, shape: str, cache: Path) -> tuple[list[np.ndarray], list[np.nda
 
 def fleet(xs: list[np.ndarray], trs: list[np.ndarray], n: int,
           seed: int = 0) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """The pool, then resampled noisy copies of it, ``n`` procedures in all."""
+    """``n`` procedures: procedure ``i`` is pool procedure ``i mod len(pool)`` resampled to
+    a random speed (0.85-1.15x, linear interpolation; its true transitions scaled with it).
+    Every procedure, the first copy of each pool procedure too, is made the same way, so
+    copies are no population of their own for the regime model to tell apart."""
     rng = np.random.default_rng(seed)
-    out, out_tr = list(xs[:n]), list(trs[:n])
-    for i in range(len(xs), n):
+    out, out_tr = [], []
+    for i in range(n):
         x, tr = xs[i % len(xs)], trs[i % len(xs)]
         t_in = x.shape[0]
         t_out = int(round(t_in * rng.uniform(0.85, 1.15)))
@@ -115,7 +119,7 @@ def fleet(xs: list[np.ndarray], trs: list[np.ndarray], n: int,
         lo = np.floor(pos).astype(np.int64)
         hi = np.minimum(lo + 1, t_in - 1)
         w = (pos - lo)[:, None]
-        out.append(x[lo] * (1 - w) + x[hi] * w + rng.normal(0.0, 0.05, (t_out, x.shape[1])))
+        out.append(x[lo] * (1 - w) + x[hi] * w)
         out_tr.append(np.unique(np.rint(tr * (t_out - 1) / max(t_in - 1, 1)).astype(np.int64)))
     return out, out_tr
 
