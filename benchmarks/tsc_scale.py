@@ -145,12 +145,12 @@ def measure(n: int, args: argparse.Namespace) -> dict:
 
     tsc.changepoints.changepoints = timed
     rss0 = _rss_mib()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     model = TransitionStateClustering(random_state=0, **params).fit(xs)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     tsc.changepoints.changepoints = orig
     row = {"demos": n, "rows": sum(len(x) for x in xs), "input_mib": sum(
-        x.nbytes for x in xs) / 2**20, "fit_s": wall, "changepoints_s": cp_time[0],
+        x.nbytes for x in xs) / 2**20, "fit_s": wall, "cpu_s": cpu, "changepoints_s": cp_time[0],
         "regimes": model.n_regimes_, "clusters": len(model.clusters_),
         "kept": sum(not c.pruned for c in model.clusters_),
         "f1": f1(model, trs, hz, n), "f1_pool": f1(model, trs, hz, min(n, args.pool))}
@@ -207,18 +207,23 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"tsc from {Path(tsc.__file__).parent}; params {args.params} "
           f"{params_for(args.params, args.shape)}; shape {args.shape}; pool {args.pool}")
-    print("| procedures | rows | input MiB | fit s | t / t(prev) | change points s | "
-          "fit peak MiB | regimes | clusters (kept) | boundary F1 all / pool | before: fit s |")
-    print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print("| procedures | rows | input MiB | fit s | t / t(prev) | fit CPU s | CPU / CPU(prev) | "
+          "change points s | fit peak MiB | regimes | clusters (kept) | boundary F1 all / pool "
+          "| before: fit s |")
+    print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
+          "| ---: |")
     prev = None
     for n in sizes:
         r = child(n, args, "rss", {}) if args.memory == "rss" else measure(n, args)
         ratio = f"{r['fit_s'] / prev['fit_s']:.2f} (n x{n / prev['demos']:.1f})" if prev else ""
+        # CPU time: what the fit itself costs, whatever else the shared machine runs.
+        cratio = f"{r['cpu_s'] / prev['cpu_s']:.2f}" if prev and "cpu_s" in prev else ""
         old = f"{before(n, args)['fit_s']:.1f}" if args.before_src else ""
         peak = f"{r['peak_mib']:.0f}" if "peak_mib" in r else ""
         print(f"| {n:,} | {r['rows']:,} | {r['input_mib']:.0f} | {r['fit_s']:.1f} | {ratio} | "
-              f"{r['changepoints_s']:.1f} | {peak} | {r['regimes']} | {r['clusters']} "
-              f"({r['kept']}) | {r['f1']:.3f} / {r['f1_pool']:.3f} | {old} |", flush=True)
+              f"{r.get('cpu_s', float('nan')):.1f} | {cratio} | {r['changepoints_s']:.1f} | "
+              f"{peak} | {r['regimes']} | {r['clusters']} ({r['kept']}) | "
+              f"{r['f1']:.3f} / {r['f1_pool']:.3f} | {old} |", flush=True)
         prev = r
     return 0
 
