@@ -30,6 +30,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 # The repository root goes first: with benchmarks/ first, benchmarks/ingest.py would shadow
 # the product's ingest package. jigsaws_bench is then found in benchmarks/ (sys.path[1]).
@@ -98,7 +100,26 @@ def _task_block(data: Path, task: str, run: pipeline.PipelineRun,
         "(all procedures, annotated or not).",
     ]
     block.notes += [f"model `{k}`: {v}" for k, v in tsc.extra.items()]
+    block.notes.append(_seed_spread(procs, core.feature_columns(data, task), rows))
     return block
+
+
+def _seed_spread(procs: list[core.BenchProcedure], columns: list[str],
+                 rows: list[core.Row]) -> str:
+    """A row of TSC's mean over :data:`core.TSC_SEEDS` (fitted here on the same features),
+    inserted after the product's row, and a note of the spread."""
+    seeded, table1, n_clusters = core.tsc_seed_rows(procs, columns)
+    seeds = core.TSC_SEEDS
+    rows.insert(1, core.mean_row(seeded, f"TSC, mean of random_state {seeds[0]}–{seeds[-1]}"))
+    f1 = np.array([r.f1_1s for r in seeded])
+    ts = np.array([e.tsc_surgeme for e in table1])
+    st = np.array([e.surgeme_tsc for e in table1])
+    return (f"Over random_state {', '.join(map(str, seeds))} (the product fits with 0): boundary "
+            f"F1 ±1 s {f1.mean():.2f} ± {f1.std():.2f} (min {f1.min():.2f}, max {f1.max():.2f}); "
+            f"TSC-Surgeme {100 * ts.mean():.0f} ± {100 * ts.std():.0f} %, Surgeme-TSC "
+            f"{100 * st.mean():.0f} ± {100 * st.std():.0f} %; kept clusters "
+            f"{min(n_clusters)}–{max(n_clusters)}; procedures without a kept transition "
+            f"{', '.join(str(r.n_no_boundary) for r in seeded)} (annotated ones).")
 
 
 def _check_args(args: argparse.Namespace) -> None:

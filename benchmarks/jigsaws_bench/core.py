@@ -48,6 +48,9 @@ CHANCE_SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)
 CHANGE_POINT_PENALTY = 1.0
 #: Fewest model rows of a change-point segment (0.5 s at the default 10 Hz model rate).
 CHANGE_POINT_MIN_SIZE = 5
+#: Random states of the "TSC over seeds" row: the product fits with 0; how far do the figures
+#: move with the fit's random state (the DP-GMMs' subsamples and seeding)?
+TSC_SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)
 
 
 @dataclass
@@ -95,6 +98,12 @@ def load_task(data_root: str | Path, task: str) -> list[BenchProcedure]:
             times_s=kin.column(T_S).to_numpy().astype(np.float64),
             gestures=np.asarray(kin.column(GESTURE_COLUMN).to_pylist(), dtype=object)))
     return out
+
+
+def feature_columns(data_root: str | Path, task: str) -> list[str]:
+    """The task's feature columns, as the pipeline wrote them (every procedure has the same)."""
+    first = lake.list_feature_procedures(data_root, task)[0]
+    return list(F.read_features(data_root, task, first).columns)
 
 
 def gesture_vocabulary(procs: Sequence[BenchProcedure]) -> list[str]:
@@ -165,6 +174,39 @@ def score(method: str, procs: Sequence[ProcedureLabels], *,
         boundaries_mean=float(np.mean([b.size for b in pred_b])),
         n_no_boundary=sum(b.size == 0 for b in pred_b), time_s=time_s, peak_mb=peak_mb,
         predictions=list(procs))
+
+
+def tsc_prediction(procs: Sequence[BenchProcedure], columns: Sequence[str],
+                   seed: int) -> tuple[list[ProcedureLabels], int]:
+    """The pipeline's TSC (``flows.training_flow``'s estimator and parameters) fitted in this
+    process on the same features with ``random_state=seed``; per procedure, the cluster that
+    opens each segment, and the number of kept clusters."""
+    from flows.training_flow import _estimator, model_params
+
+    est = _estimator(model_params(random_state=seed), list(columns))
+    est.fit([p.X for p in procs], times=[p.times_s[p.rows] for p in procs])
+    out = []
+    for p, segments, kept in zip(procs, est.segments_, est.transitions_, strict=True):
+        labels = np.full(p.rows.size, -1, dtype=np.int64)
+        for seg in segments:
+            labels[seg.start:seg.end] = -1 if seg.start_cluster is None else seg.start_cluster
+        out.append(procedure_labels(p, labels, kept))
+    return out, sum(not c.pruned for c in est.clusters_)
+
+
+def tsc_seed_rows(
+    procs: Sequence[BenchProcedure], columns: Sequence[str], seeds: Sequence[int] = TSC_SEEDS,
+) -> tuple[list[Row], list[Evaluation], list[int]]:
+    """:func:`tsc_prediction` for each seed: its row, its Table 1 evaluation (±1 s), and
+    its number of kept clusters."""
+    rows, table1, n_clusters = [], [], []
+    for seed in seeds:
+        (pred, n), t, mb = timed(lambda seed=seed: tsc_prediction(procs, columns, seed))
+        ev = evaluations(pred, n_clusters=n, name=f"seed {seed}")
+        rows.append(score(f"TSC seed {seed}", pred, evaluated=ev, time_s=t, peak_mb=mb))
+        table1.append(ev[TOLERANCES_S[0]])
+        n_clusters.append(n)
+    return rows, table1, n_clusters
 
 
 def timed(fn: Callable[[], Any]) -> tuple[Any, float, float]:
