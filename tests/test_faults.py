@@ -130,7 +130,8 @@ def test_one_task_failing_to_train_does_not_stop_the_others(prefect_harness, sim
     from flows import model_store, training_flow
 
     real = training_flow._estimator
-    monkeypatch.setattr(training_flow, "_estimator", lambda params: _FailsOnFourDemos(real(params)))
+    monkeypatch.setattr(training_flow, "_estimator",
+                        lambda params, columns: _FailsOnFourDemos(real(params, columns)))
     # model files hold only whitelisted classes: let the stand-in be stored like the real one
     monkeypatch.setitem(model_store.model_classes(), model_store.class_name(_FailsOnFourDemos),
                         _FailsOnFourDemos)
