@@ -18,21 +18,23 @@ from warehouse.queries import (
     run_named_query,
     run_sql,
 )
+from warehouse.reads import (
+    current_model,
+    known_sources,
+    model_procedure_ids,
+    procedures_for_task,
+    tasks_with_new_procedures,
+    tasks_with_other_params,
+)
 from warehouse.schema import CURRENT_VERSION, MIGRATIONS, ensure_schema, schema_version
 from warehouse.store import (
     TEST_SLEEP_ENV,
     add_procedure_segmentation,
-    current_model,
-    known_sources,
     make_model_current,
-    model_procedure_ids,
-    procedures_for_task,
     publish_model,
     record_evaluation,
     record_procedure,
     record_rejection,
-    tasks_with_new_procedures,
-    tasks_with_other_params,
 )
 from warehouse.views import refresh_lake_views
 

@@ -14,16 +14,15 @@ configuration is locked so no ``SET`` can undo it. DuckDB's ``allowed_directorie
 
 from __future__ import annotations
 
-import contextlib
 import os
 import re
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import duckdb
 
 from schemas.lake import LAKE_DIR
+from warehouse.sql import sql_literal
 
 WAREHOUSE_FILE = "warehouse.duckdb"
 
@@ -76,8 +75,8 @@ def connect(
     Raises :class:`WarehouseMissing` for a read-only open of a warehouse that does not exist,
     :class:`WarehouseBusy` when the lock is still held after ``wait_s`` seconds.
     A write open creates ``data_root`` and the database file if needed (the schema comes from
-    :func:`warehouse.ensure_schema`). A read-only open also (re)creates the lake views as
-    temporary views, so queries see the lake where it is now.
+    :func:`warehouse.ensure_schema`). A read-only open is locked down (:func:`lock_down`);
+    :func:`warehouse.reader` also refreshes its lake views.
     """
     path = warehouse_path(data_root)
     if read_only and not path.exists():
@@ -109,11 +108,6 @@ def connect(
             time.sleep(min(delay, max(0.0, wait_s - waited)))
             delay = min(delay * 2, 0.25)
     if read_only:
-        from warehouse.views import refresh_lake_views
-
-        with contextlib.suppress(duckdb.Error):
-            # Persistent views from the last run stay usable if the lake cannot be read.
-            refresh_lake_views(con, path.parent, temporary=True)
         try:
             lock_down(con, path.parent)
         except BaseException:
@@ -146,30 +140,7 @@ def lock_down(con: duckdb.DuckDBPyConnection, data_root: str | Path) -> None:
             raise WarehouseBusy("the warehouse is open in this process with external access "
                                 "on; close that connection first")
         return
-    from warehouse.views import sql_literal
-
     lake = str(Path(data_root).expanduser().resolve() / LAKE_DIR) + os.sep
     con.execute(f"SET allowed_directories = [{sql_literal(lake)}]")
     for name, value in LOCKED_SETTINGS:
         con.execute(f"SET {name} = {value}")
-
-
-def execute_all(con: duckdb.DuckDBPyConnection, sql: str, params: object = None) -> list[tuple]:
-    """Run one statement and fetch all rows (results stream in DuckDB 2: always finish them)."""
-    if params is None:
-        return con.execute(sql).fetchall()
-    return con.execute(sql, params).fetchall()
-
-
-@contextlib.contextmanager
-def transaction(con: duckdb.DuckDBPyConnection) -> Iterator[duckdb.DuckDBPyConnection]:
-    """``BEGIN`` … ``COMMIT``; ``ROLLBACK`` on any error (then re-raise)."""
-    con.execute("BEGIN TRANSACTION")
-    try:
-        yield con
-    except BaseException:
-        # After a failed statement DuckDB may already have aborted the transaction.
-        with contextlib.suppress(duckdb.Error):
-            con.execute("ROLLBACK")
-        raise
-    con.execute("COMMIT")

@@ -9,6 +9,8 @@ Two levels, because DuckDB allows one writing process or many readers, never bot
   never deleted (deleting a flock file races with a process about to lock it).
 * :func:`writer` -- a run holds the warehouse's write connection only while it publishes,
   so ``tsc-pipeline query`` (read-only) waits at most a publish, not a whole run.
+* :func:`reader` -- its mirror: a read-only, locked-down connection whose lake views are
+  refreshed as temporary views.
 """
 
 from __future__ import annotations
@@ -126,9 +128,13 @@ def writer(data_root: str | Path, wait_s: float = 30.0) -> Iterator[duckdb.DuckD
 
 @contextlib.contextmanager
 def reader(data_root: str | Path, wait_s: float = 10.0) -> Iterator[duckdb.DuckDBPyConnection]:
-    """Open the warehouse read-only (bounded wait for a publish), yield, close."""
+    """Open the warehouse read-only (bounded wait for a publish), (re)create the lake views as
+    temporary views so queries see the lake where it is now, yield the connection, close it."""
     con = connect(data_root, read_only=True, wait_s=wait_s)
     try:
+        with contextlib.suppress(duckdb.Error):
+            # Persistent views from the last run stay usable if the lake cannot be read.
+            refresh_lake_views(con, data_root, temporary=True)
         yield con
     finally:
         con.close()

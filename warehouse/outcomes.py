@@ -13,7 +13,7 @@ from collections.abc import Mapping
 
 import duckdb
 
-from warehouse.db import transaction
+from warehouse.sql import transaction
 
 EXCLUDED_NOTE = "excluded from training: "
 

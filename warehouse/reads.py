@@ -1,39 +1,42 @@
-"""Read-only lookups the reports, the evaluation, ``segment`` and ``export`` need.
+"""Every read of the warehouse tables: what the flows decide on (which sources are known,
+which tasks to retrain, the current model) and what the reports, the evaluation, ``segment``
+and ``export`` show.
 
-Added by the reports part (issue 5) as its own module so that ``warehouse/`` stays the only
-place SQL is written without touching ``store.py``. Every function returns dicts keyed by the
-column names of :mod:`schemas.warehouse`; ``state_mean``/``state_cov`` come back as lists.
+Rows come back as dicts keyed by the column names of :mod:`schemas.warehouse`;
+``state_mean``/``state_cov`` come back as lists. The writes are in :mod:`warehouse.store`.
 """
 
 from __future__ import annotations
 
+import json
+from collections.abc import Sequence
 from typing import Any
 
 import duckdb
 
 from schemas import warehouse as W
-from warehouse.schema import quote
-
-
-def _fetch(con: duckdb.DuckDBPyConnection, sql: str, params: list[Any]) -> list[dict[str, Any]]:
-    rows = con.execute(sql, params).fetchall()
-    names = [d[0] for d in con.description or []]
-    return [dict(zip(names, r, strict=True)) for r in rows]
+from warehouse.sql import fetch_dicts, quote
 
 
 def _cols(table: W.Table) -> str:
     return ", ".join(quote(c) for c in table.column_names)
 
 
+def model_task(con: duckdb.DuckDBPyConnection, model_id: str) -> str | None:
+    """The task of model ``model_id``, or None when there is no such model."""
+    rows = con.execute("SELECT task FROM models WHERE model_id = ?", [model_id]).fetchall()
+    return rows[0][0] if rows else None
+
+
 def model_row(con: duckdb.DuckDBPyConnection, model_id: str) -> dict[str, Any] | None:
     """The ``models`` row of ``model_id``, or None."""
-    rows = _fetch(con, f"SELECT {_cols(W.MODELS)} FROM models WHERE model_id = ?", [model_id])
+    rows = fetch_dicts(con, f"SELECT {_cols(W.MODELS)} FROM models WHERE model_id = ?", [model_id])
     return rows[0] if rows else None
 
 
 def procedure_row(con: duckdb.DuckDBPyConnection, procedure_id: str) -> dict[str, Any] | None:
     """The ``procedures`` row of ``procedure_id``, or None."""
-    rows = _fetch(
+    rows = fetch_dicts(
         con, f"SELECT {_cols(W.PROCEDURES)} FROM procedures WHERE procedure_id = ?",
         [procedure_id],
     )
@@ -42,7 +45,7 @@ def procedure_row(con: duckdb.DuckDBPyConnection, procedure_id: str) -> dict[str
 
 def procedure_by_sha256(con: duckdb.DuckDBPyConnection, sha256: str) -> dict[str, Any] | None:
     """The ``procedures`` row whose source has this sha256, or None."""
-    rows = _fetch(
+    rows = fetch_dicts(
         con, f"SELECT {_cols(W.PROCEDURES)} FROM procedures WHERE source_sha256 = ?", [sha256]
     )
     return rows[0] if rows else None
@@ -50,7 +53,7 @@ def procedure_by_sha256(con: duckdb.DuckDBPyConnection, sha256: str) -> dict[str
 
 def model_clusters(con: duckdb.DuckDBPyConnection, model_id: str) -> list[dict[str, Any]]:
     """Every ``transition_clusters`` row of a model (pruned ones too), by cluster_id."""
-    return _fetch(
+    return fetch_dicts(
         con,
         f"SELECT {_cols(W.TRANSITION_CLUSTERS)} FROM transition_clusters WHERE model_id = ? "
         "ORDER BY cluster_id",
@@ -68,7 +71,7 @@ def _model_rows(
     if procedure_id is not None:
         sql += " AND procedure_id = ?"
         params.append(procedure_id)
-    return _fetch(con, f"{sql} ORDER BY {order_by}", params)
+    return fetch_dicts(con, f"{sql} ORDER BY {order_by}", params)
 
 
 def model_transitions(
@@ -88,7 +91,7 @@ def model_segments(
 def segmented_procedures(con: duckdb.DuckDBPyConnection, model_id: str) -> list[dict[str, Any]]:
     """``procedures`` rows of every procedure the model has segments for, by procedure_id."""
     cols = ", ".join(f"p.{quote(c)}" for c in W.PROCEDURES.column_names)
-    return _fetch(
+    return fetch_dicts(
         con,
         f"SELECT {cols} FROM procedures p WHERE p.procedure_id IN "
         "(SELECT DISTINCT procedure_id FROM segments WHERE model_id = ?) ORDER BY p.procedure_id",
@@ -98,10 +101,73 @@ def segmented_procedures(con: duckdb.DuckDBPyConnection, model_id: str) -> list[
 
 def latest_evaluation(con: duckdb.DuckDBPyConnection, model_id: str) -> dict[str, Any] | None:
     """The most recent ``evaluations`` row of a model, or None."""
-    rows = _fetch(
+    rows = fetch_dicts(
         con,
         f"SELECT {_cols(W.EVALUATIONS)} FROM evaluations WHERE model_id = ? "
         "ORDER BY evaluated_at DESC LIMIT 1",
         [model_id],
     )
     return rows[0] if rows else None
+
+
+def known_sources(con: duckdb.DuckDBPyConnection) -> tuple[set[str], dict[str, str]]:
+    """(sha256 of every stored procedure, procedure_id -> sha256) for ingest's skip test."""
+    rows = con.execute("SELECT procedure_id, source_sha256 FROM procedures").fetchall()
+    by_id = {pid: sha for pid, sha in rows if sha is not None}
+    return set(by_id.values()), by_id
+
+
+def procedures_for_task(con: duckdb.DuckDBPyConnection, task: str) -> list[dict[str, Any]]:
+    """Every procedure row of ``task`` (dicts of the ``procedures`` columns), by procedure_id."""
+    return fetch_dicts(
+        con, "SELECT * FROM procedures WHERE task = ? ORDER BY procedure_id", [task]
+    )
+
+
+def tasks_with_new_procedures(con: duckdb.DuckDBPyConnection) -> list[str]:
+    """Tasks having procedures their current model was neither trained on nor excluded from
+    (:func:`warehouse.record_exclusions`), or no model yet."""
+    rows = con.execute(
+        "SELECT DISTINCT p.task FROM procedures p "
+        "LEFT JOIN models m ON m.task = p.task AND m.is_current "
+        "LEFT JOIN model_procedures mp ON mp.model_id = m.model_id "
+        "AND mp.procedure_id = p.procedure_id AND mp.role IN ('trained', 'excluded') "
+        "WHERE mp.procedure_id IS NULL ORDER BY p.task"
+    ).fetchall()
+    return [r[0] for r in rows]
+
+
+def tasks_with_other_params(
+    con: duckdb.DuckDBPyConnection, params: dict[str, Any], keys: Sequence[str]
+) -> list[str]:
+    """Tasks whose current model's ``params`` differ from ``params`` on any of ``keys``."""
+    rows = con.execute("SELECT task, params FROM models WHERE is_current ORDER BY task").fetchall()
+    out = []
+    for task, raw in rows:
+        stored = json.loads(raw) if isinstance(raw, str) else dict(raw or {})
+        if any(stored.get(k) != params.get(k) for k in keys):
+            out.append(task)
+    return out
+
+
+def current_model(con: duckdb.DuckDBPyConnection, task: str) -> dict[str, Any] | None:
+    """The current model row of ``task`` (``params`` parsed from JSON), or None."""
+    rows = fetch_dicts(con, "SELECT * FROM models WHERE task = ? AND is_current", [task])
+    if not rows:
+        return None
+    row = rows[0]
+    if isinstance(row.get("params"), str):
+        row["params"] = json.loads(row["params"])
+    return row
+
+
+def model_procedure_ids(
+    con: duckdb.DuckDBPyConnection, model_id: str, role: str | None = "trained"
+) -> list[str]:
+    """Procedure ids a model was trained on (``role='trained'``), applied to, or both (None)."""
+    sql = "SELECT procedure_id FROM model_procedures WHERE model_id = ?"
+    params: list[Any] = [model_id]
+    if role is not None:
+        sql += " AND role = ?"
+        params.append(role)
+    return [r[0] for r in con.execute(sql + " ORDER BY procedure_id", params).fetchall()]

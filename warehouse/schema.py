@@ -15,19 +15,13 @@ is an error: the contract never changes a type.
 
 from __future__ import annotations
 
-import datetime as dt
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import duckdb
 
 from schemas import warehouse as W
-from warehouse.db import transaction
-
-
-def quote(name: str) -> str:
-    """A quoted SQL identifier."""
-    return '"' + name.replace('"', '""') + '"'
+from warehouse.sql import quote, transaction, utcnow
 
 
 def create_table_sql(table: W.Table) -> str:
@@ -163,7 +157,7 @@ def ensure_schema(con: duckdb.DuckDBPyConnection, *, target_version: int | None 
                 mig.apply(con)
                 con.execute(
                     "INSERT INTO schema_version (version, applied_at) VALUES (?, ?)",
-                    [mig.version, _utcnow()],
+                    [mig.version, utcnow()],
                 )
             version = mig.version
     if target_version is None:
@@ -173,7 +167,3 @@ def ensure_schema(con: duckdb.DuckDBPyConnection, *, target_version: int | None 
                 for stmt in plan:
                     con.execute(stmt)
     return version
-
-
-def _utcnow() -> dt.datetime:
-    return dt.datetime.now(dt.UTC).replace(tzinfo=None)

@@ -1,4 +1,5 @@
-"""Writing and reading the warehouse tables: procedures, rejections, models, evaluations.
+"""Writing the warehouse tables: procedures, rejections, models, evaluations (the reads are
+in :mod:`warehouse.reads`).
 
 Every write is one short transaction. Rows come in as dicts keyed by the column names of
 :mod:`schemas.warehouse` (or pyarrow tables with those columns) and go in as one arrow table
@@ -22,8 +23,8 @@ import numpy as np
 import pyarrow as pa
 
 from schemas import warehouse as W
-from warehouse.db import transaction
-from warehouse.schema import quote
+from warehouse.reads import model_task
+from warehouse.sql import fetch_dicts, quote, transaction, utcnow
 
 Rows = Sequence[Mapping[str, Any]] | pa.Table
 
@@ -43,10 +44,6 @@ _DUCK_TO_ARROW: dict[str, pa.DataType] = {
     "VARCHAR[]": pa.list_(pa.string()),
 }
 _SHA256_RE = re.compile(r"^[0-9a-f]{64}$")
-
-
-def _utcnow() -> dt.datetime:
-    return dt.datetime.now(dt.UTC).replace(tzinfo=None)
 
 
 def arrow_schema(table: W.Table) -> pa.Schema:
@@ -157,14 +154,6 @@ def _insert(con: duckdb.DuckDBPyConnection, table: W.Table, data: pa.Table) -> N
         con.unregister(name)
 
 
-def _fetch_dicts(
-    con: duckdb.DuckDBPyConnection, sql: str, params: list | None = None
-) -> list[dict]:
-    rows = con.execute(sql, params or []).fetchall()
-    names = [d[0] for d in con.description or []]
-    return [dict(zip(names, r, strict=True)) for r in rows]
-
-
 # --- procedures and rejections -------------------------------------------------------------
 
 
@@ -203,7 +192,7 @@ def record_procedure(
     if start is not None and end is not None and int(start) > int(end):
         raise ValueError(f"{what}: start_ns {start} is after end_ns {end}")
     if row.get("ingested_at") is None:
-        row["ingested_at"] = _utcnow()
+        row["ingested_at"] = utcnow()
     data = to_arrow(W.PROCEDURES, [row], what=what, required=("procedure_id", "task", "status"))
     details = None
     if details_row is not None:
@@ -235,7 +224,7 @@ def record_rejection(con: duckdb.DuckDBPyConnection, row: Mapping[str, Any]) -> 
         )
     r["source_sha256"] = _check_sha(r.get("source_sha256"), what)
     if r.get("rejected_at") is None:
-        r["rejected_at"] = _utcnow()
+        r["rejected_at"] = utcnow()
     data = to_arrow(W.REJECTED_RECORDINGS, [r], what=what, required=("source_uri", "reason"))
     with transaction(con):
         if r["source_sha256"] is not None:
@@ -253,69 +242,6 @@ def record_rejection(con: duckdb.DuckDBPyConnection, row: Mapping[str, Any]) -> 
             return False
         _insert(con, W.REJECTED_RECORDINGS, data)
     return True
-
-
-def known_sources(con: duckdb.DuckDBPyConnection) -> tuple[set[str], dict[str, str]]:
-    """(sha256 of every stored procedure, procedure_id -> sha256) for ingest's skip test."""
-    rows = con.execute("SELECT procedure_id, source_sha256 FROM procedures").fetchall()
-    by_id = {pid: sha for pid, sha in rows if sha is not None}
-    return set(by_id.values()), by_id
-
-
-def procedures_for_task(con: duckdb.DuckDBPyConnection, task: str) -> list[dict[str, Any]]:
-    """Every procedure row of ``task`` (dicts of the ``procedures`` columns), by procedure_id."""
-    return _fetch_dicts(
-        con, "SELECT * FROM procedures WHERE task = ? ORDER BY procedure_id", [task]
-    )
-
-
-def tasks_with_new_procedures(con: duckdb.DuckDBPyConnection) -> list[str]:
-    """Tasks having procedures their current model was neither trained on nor excluded from
-    (:func:`record_exclusions`), or no model yet."""
-    rows = con.execute(
-        "SELECT DISTINCT p.task FROM procedures p "
-        "LEFT JOIN models m ON m.task = p.task AND m.is_current "
-        "LEFT JOIN model_procedures mp ON mp.model_id = m.model_id "
-        "AND mp.procedure_id = p.procedure_id AND mp.role IN ('trained', 'excluded') "
-        "WHERE mp.procedure_id IS NULL ORDER BY p.task"
-    ).fetchall()
-    return [r[0] for r in rows]
-
-
-def tasks_with_other_params(
-    con: duckdb.DuckDBPyConnection, params: dict[str, Any], keys: Sequence[str]
-) -> list[str]:
-    """Tasks whose current model's ``params`` differ from ``params`` on any of ``keys``."""
-    rows = con.execute("SELECT task, params FROM models WHERE is_current ORDER BY task").fetchall()
-    out = []
-    for task, raw in rows:
-        stored = json.loads(raw) if isinstance(raw, str) else dict(raw or {})
-        if any(stored.get(k) != params.get(k) for k in keys):
-            out.append(task)
-    return out
-
-
-def current_model(con: duckdb.DuckDBPyConnection, task: str) -> dict[str, Any] | None:
-    """The current model row of ``task`` (``params`` parsed from JSON), or None."""
-    rows = _fetch_dicts(con, "SELECT * FROM models WHERE task = ? AND is_current", [task])
-    if not rows:
-        return None
-    row = rows[0]
-    if isinstance(row.get("params"), str):
-        row["params"] = json.loads(row["params"])
-    return row
-
-
-def model_procedure_ids(
-    con: duckdb.DuckDBPyConnection, model_id: str, role: str | None = "trained"
-) -> list[str]:
-    """Procedure ids a model was trained on (``role='trained'``), applied to, or both (None)."""
-    sql = "SELECT procedure_id FROM model_procedures WHERE model_id = ?"
-    params: list[Any] = [model_id]
-    if role is not None:
-        sql += " AND role = ?"
-        params.append(role)
-    return [r[0] for r in con.execute(sql + " ORDER BY procedure_id", params).fetchall()]
 
 
 # --- models --------------------------------------------------------------------------------
@@ -436,7 +362,7 @@ def _procedures_by_id(
         return {}
     con.register("_tsc_ids", pa.table({"procedure_id": pa.array(list(procedure_ids), pa.string())}))
     try:
-        rows = _fetch_dicts(
+        rows = fetch_dicts(
             con,
             "SELECT p.procedure_id, p.task, p.start_ns, p.end_ns FROM procedures p "
             "JOIN _tsc_ids i ON i.procedure_id = p.procedure_id",
@@ -536,7 +462,7 @@ def publish_model(
     make_current = m.get("is_current") is None or bool(m["is_current"])
     m["is_current"] = make_current
     if m.get("trained_at") is None:
-        m["trained_at"] = _utcnow()
+        m["trained_at"] = utcnow()
     if m.get("n_procedures") is None:
         m["n_procedures"] = len(ids)
     elif int(m["n_procedures"]) != len(ids):
@@ -591,10 +517,9 @@ def make_model_current(con: duckdb.DuckDBPyConnection, model_id: str) -> None:
 
     Used when a run asks for the parameters of an older model of the same procedures: its rows
     are already in the warehouse, so nothing is re-inserted."""
-    rows = con.execute("SELECT task FROM models WHERE model_id = ?", [model_id]).fetchall()
-    if not rows:
+    task = model_task(con, model_id)
+    if task is None:
         raise ValueError(f"model {model_id!r} is not in the warehouse")
-    task = rows[0][0]
     with transaction(con):
         con.execute("UPDATE models SET is_current = false WHERE task = ? AND is_current", [task])
         con.execute("UPDATE models SET is_current = true WHERE model_id = ?", [model_id])
@@ -613,10 +538,9 @@ def add_procedure_segmentation(
     The procedure is recorded in model_procedures with role ``applied`` (unless the model was
     trained on it), so it still counts as new for :func:`tasks_with_new_procedures`.
     """
-    rows = con.execute("SELECT task FROM models WHERE model_id = ?", [model_id]).fetchall()
-    if not rows:
+    task = model_task(con, model_id)
+    if task is None:
         raise ValueError(f"model {model_id!r} is not in the warehouse")
-    task = rows[0][0]
     cluster_ids = {
         r[0]
         for r in con.execute(
@@ -649,12 +573,9 @@ def record_evaluation(con: duckdb.DuckDBPyConnection, row: Mapping[str, Any]) ->
     if not r.get("model_id"):
         raise ValueError("evaluation row: model_id is required")
     if r.get("evaluated_at") is None:
-        r["evaluated_at"] = _utcnow()
+        r["evaluated_at"] = utcnow()
     if r.get("task") is None:
-        found = con.execute(
-            "SELECT task FROM models WHERE model_id = ?", [r["model_id"]]
-        ).fetchall()
-        r["task"] = found[0][0] if found else None
+        r["task"] = model_task(con, r["model_id"])
     data = to_arrow(W.EVALUATIONS, [r], what=f"evaluation of model {r['model_id']!r}")
     with transaction(con):
         _insert(con, W.EVALUATIONS, data)

@@ -4,8 +4,8 @@ Each view reads ``<root>/lake/<kind>/*/*/*.parquet`` with hive partitioning, so 
 columns ``task`` and ``procedure_id`` (always VARCHAR: ids like ``001`` must not become
 integers) come first. Paths are absolute. A view's glob is re-read at query time, so files
 added later show up; but when the lake has no file yet the view is an empty SELECT with the
-right columns, and must be refreshed (``warehouse.writer`` does it on every open) once files
-exist.
+right columns, and must be refreshed once files exist (``warehouse.writer`` and
+``warehouse.reader`` do it on every open).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import duckdb
 import pyarrow as pa
 
 from schemas import lake as L
-from warehouse.schema import quote
+from warehouse.sql import quote, sql_literal
 
 KINEMATICS_VIEW = "kinematics"
 FEATURES_VIEW = "features"
@@ -30,11 +30,6 @@ _ARROW_TO_DUCKDB = {
     pa.bool_(): "BOOLEAN",
     pa.string(): "VARCHAR",
 }
-
-
-def sql_literal(text: str) -> str:
-    """``text`` as a quoted SQL string literal."""
-    return "'" + text.replace("'", "''") + "'"
 
 
 def _empty_select(schema: pa.Schema | None) -> str:
