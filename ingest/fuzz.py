@@ -39,9 +39,10 @@ import pyarrow.parquet as pq
 import zstandard
 
 from ingest.align import align_recording
+from ingest.mcap_records import MAGIC, Opcode
 from ingest.pipeline import ingest_file
 from ingest.plausibility import DEFAULT_LIMITS
-from ingest.reader import MAGIC, read_recording
+from ingest.reader import read_recording
 from ingest.types import RecordingData, RecordingRejected, TopicArrays
 from ingest.writer import demo_metadata, demo_streams, write_demo, write_recording
 from schemas.topics import ARMS, JAW, MEASURED_CP, PENETRATION, arm_column
@@ -52,7 +53,6 @@ STREAM_MUTATIONS = ("absurd_values", "outlier_timestamps", "hostile_metadata")
 MUTATIONS = BYTE_MUTATIONS + STREAM_MUTATIONS
 FAILURES = ("unexpected", "timeout", "memory", "violation")
 
-_OP_FOOTER, _OP_CHUNK, _OP_DATA_END = 0x02, 0x06, 0x0F
 _NON_UTF8_MARK = "@@not-utf-8@@"
 HOSTILE_STRINGS = (
     "../../../../tmp/ESC", "/etc/passwd", "..", ".", "sut'uring; DROP TABLE procedures;--",
@@ -182,13 +182,14 @@ def _huge_length(rng: np.random.Generator, data: bytearray) -> str:
     # the record's own length, or (in a chunk) its uncompressed size or records length, or
     # the first string/array length of the body
     fields = [(off + 1, "<Q", "record length")]
-    if op == _OP_CHUNK and length >= 40:
+    if op == Opcode.CHUNK and length >= 40:
         clen = struct.unpack_from("<I", data, off + 9 + 28)[0]
         fields += [(off + 9 + 16, "<Q", "chunk uncompressed size")]
         if off + 9 + 32 + clen + 8 <= len(data):
             fields += [(off + 9 + 32 + clen, "<Q", "chunk records length")]
     if length >= 4:
-        fields += [(off + 9 + (2 if op in (0x03, 0x04) else 0), "<I", "first length field")]
+        id_bytes = 2 if op in (Opcode.SCHEMA, Opcode.CHANNEL) else 0  # a u16 id comes first
+        fields += [(off + 9 + id_bytes, "<I", "first length field")]
     pos, fmt, name = fields[int(rng.integers(0, len(fields)))]
     value &= (1 << (8 * struct.calcsize(fmt))) - 1
     struct.pack_into(fmt, data, pos, value)
@@ -215,7 +216,7 @@ def _deflate(comp: str, records: bytes) -> bytes:
 def _damage_records(rng: np.random.Generator, rec: bytearray) -> str:
     """One kind of damage to a chunk's decompressed records."""
     kind = int(rng.integers(0, 6))
-    msgs = [off for op, off, _ in _walk(bytes(rec)) if op == 0x05]
+    msgs = [off for op, off, _ in _walk(bytes(rec)) if op == Opcode.MESSAGE]
     if kind == 0 or not msgs:
         return "inside: " + _byte_flip(rng, rec)
     if kind == 1:
@@ -250,7 +251,7 @@ def _chunk_damage(rng: np.random.Generator, data: bytearray) -> str:
     ends after its data section with a footer without summary (the summary's offsets would
     lie about the re-compressed chunk)."""
     recs = top_records(bytes(data))
-    chunks = [(off, ln) for op, off, ln in recs if op == _OP_CHUNK]
+    chunks = [(off, ln) for op, off, ln in recs if op == Opcode.CHUNK]
     if not chunks:
         return _byte_flip(rng, data)
     off, ln = chunks[int(rng.integers(0, len(chunks)))]
@@ -263,11 +264,11 @@ def _chunk_damage(rng: np.random.Generator, data: bytearray) -> str:
     packed = _deflate(comp, bytes(records))
     new = (struct.pack("<QQQI", start, end, len(records), zlib.crc32(records))
            + struct.pack("<I", clen) + comp.encode() + struct.pack("<Q", len(packed)) + packed)
-    stop = next((o for op, o, _ in recs if op in (_OP_DATA_END, _OP_FOOTER)), len(data))
-    out = (bytes(data[:off]) + struct.pack("<BQ", _OP_CHUNK, len(new)) + new
+    stop = next((o for op, o, _ in recs if op in (Opcode.DATA_END, Opcode.FOOTER)), len(data))
+    out = (bytes(data[:off]) + struct.pack("<BQ", Opcode.CHUNK, len(new)) + new
            + bytes(data[off + 9 + ln:stop])
-           + struct.pack("<BQI", _OP_DATA_END, 4, 0)
-           + struct.pack("<BQQQI", _OP_FOOTER, 20, 0, 0, 0) + MAGIC)
+           + struct.pack("<BQI", Opcode.DATA_END, 4, 0)
+           + struct.pack("<BQQQI", Opcode.FOOTER, 20, 0, 0, 0) + MAGIC)
     data[:] = out
     return f"chunk at byte {off} ({comp or 'uncompressed'}) {what}; CRC recomputed, no summary"
 

@@ -1,4 +1,4 @@
-"""Bounded chunk decompression, and the whole records of a chunk's decompressed prefix.
+"""Bounded chunk decompression, and the decompressed prefix of a chunk the file was cut inside.
 
 :func:`inflate` never produces more than one byte past what the chunk header declares (a
 compression bomb or a lying header shows as a length mismatch, never as an allocation). With
@@ -9,18 +9,15 @@ the output instead of raising: streaming decompression yields whatever decoded b
 * lz4 frames: whole blocks (64 KiB by default; a block stored uncompressed byte by byte);
 * uncompressed: every byte present.
 
-:func:`whole_records_end` then says where the last complete MCAP record of such a prefix ends,
-so the reader parses exactly the records that are wholly in it.
+:func:`ingest.mcap_records.whole_records_end` then says where the last complete MCAP record
+of such a prefix ends, so the reader parses exactly the records that are wholly in it.
 """
 
 from __future__ import annotations
 
-import struct
-
 import lz4.frame
 import zstandard
 
-_REC_HDR = struct.Struct("<BQ")
 _LZ4_STEP = 1 << 16  # prefix mode feeds lz4 this many input bytes at a time
 
 
@@ -78,13 +75,3 @@ def inflate(comp: str, raw: memoryview | bytes, usize: int, *, prefix: bool = Fa
         return b"".join(_lz4(raw, limit, prefix))
     raise InflateError(f"unsupported compression {comp!r}")
 
-
-def whole_records_end(data: bytes | memoryview) -> int:
-    """Offset just past the last MCAP record that lies wholly in ``data`` (0 if none)."""
-    pos, n = 0, len(data)
-    while pos + 9 <= n:
-        end = pos + 9 + _REC_HDR.unpack_from(data, pos)[1]
-        if end > n:
-            break
-        pos = end
-    return pos

@@ -343,7 +343,8 @@ def test_bulk_decoders_agree_with_mcap_ros2_on_arbitrary_payloads():
     from mcap_ros2._dynamic import generate_dynamic
 
     from ingest.cdr import FAST_DECODERS
-    from ingest.reader import _extract, _path_parts
+    from ingest.message_decoding import extract as _extract
+    from ingest.message_decoding import path_parts as _path_parts
     from schemas.topics import parse_topic
 
     specs = {MEASURED_CP.ros_type: MEASURED_CP, MEASURED_CV.ros_type: MEASURED_CV,
