@@ -1,14 +1,20 @@
 """``tsc-pipeline``: the command line (CONTRACT.md section 3). Also ``python -m flows.cli``.
 
-Subcommands live in one table, :data:`COMMANDS`. To add one (e.g. from ``reports/``), write
+Subcommands are :class:`~flows.commands.Command` entries of one table
+(:data:`flows.commands.COMMANDS`). This module registers the pipeline's own (run, demo, query,
+serve, import-jigsaws); :mod:`reports.cli` registers the reports' (report, evaluate, segment,
+export) when it is imported, which :func:`main` does. To add one elsewhere, write
 ``add_arguments(parser)`` and ``run(args) -> int`` and register them::
 
-    from flows.cli import Command, register
-    register(Command("report", "HTML report of a task's current model", add_args, run))
+    from flows.commands import Command, register
+    register(Command("hello", "say hello", add_args, run))
 
-or add a ``("name", "module:attribute")`` entry to :data:`PLUGINS`, where the attribute is a
-:class:`Command`; plugins are imported lazily, so a missing or broken one names itself in an
-error instead of breaking the other commands.
+or, for a package outside this one, add a ``("name", "module:attribute")`` entry to
+:data:`PLUGINS`, where the attribute is a :class:`Command`: imported lazily, so a missing or
+broken one names itself in an error instead of breaking the other commands.
+
+``tsc-pipeline --help`` imports no Prefect, numpy, pyarrow or scikit-learn: each command
+imports what it needs when it runs (``benchmarks/cli_help_time.py`` times it).
 """
 
 from __future__ import annotations
@@ -17,71 +23,46 @@ import argparse
 import importlib
 import os
 import sys
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 
 from flows import apply_prefect_env_defaults
+from flows.commands import (
+    COMMANDS,
+    EXIT_FILES_FAILED,
+    EXIT_OK,
+    EXIT_RUN_FAILED,
+    CliError,
+    Command,
+    add_data_option,
+    default_data_root,
+    register,
+)
+from flows.commands import data_root as _data_root
+from flows.config import ConfigError, PipelineConfig
+from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO, MODEL_RATE_HZ, PIPELINE_RATE_HZ
+from flows.runners import DEFAULT_RUNNER, RUNNERS
+from schemas.warehouse import QUERY_FORMATS
 
 # Before Prefect is imported (its settings are read at import): quiet Prefect's own logging
 # on the terminal; our progress lines and the summary say what happens.
 apply_prefect_env_defaults({"PREFECT_LOGGING_LEVEL": "WARNING"})
 
-EXIT_OK = 0
-EXIT_FILES_FAILED = 1  # the run finished but some files could not be processed (I/O errors)
-EXIT_RUN_FAILED = 2  # the run itself failed (bad arguments, busy warehouse, a crash)
+__all__ = [
+    "COMMANDS", "EXIT_FILES_FAILED", "EXIT_OK", "EXIT_RUN_FAILED", "PLUGINS", "CliError",
+    "Command", "build_parser", "default_data_root", "main", "register",
+]
 
-
-@dataclass(frozen=True)
-class Command:
-    """One subcommand: its name, one-line help, argument setup and entry point."""
-
-    name: str
-    help: str
-    add_arguments: Callable[[argparse.ArgumentParser], None]
-    run: Callable[[argparse.Namespace], int]
-
-
-COMMANDS: dict[str, Command] = {}
-
-#: Lazily imported commands: name -> "module:attribute" naming a :class:`Command`.
-PLUGINS: dict[str, str] = {
-    "report": "reports.cli:REPORT_COMMAND",
-    "evaluate": "reports.cli:EVALUATE_COMMAND",
-    "segment": "reports.cli:SEGMENT_COMMAND",
-    "export": "reports.cli:EXPORT_COMMAND",
-}
-
-
-def register(command: Command) -> Command:
-    """Add ``command`` to :data:`COMMANDS` (a later registration of the same name wins)."""
-    COMMANDS[command.name] = command
-    return command
-
-
-class CliError(Exception):
-    """A problem the user can fix; printed without a traceback, exit status 2."""
+#: Commands of other packages, imported lazily: name -> "module:attribute" naming a
+#: :class:`Command`.
+PLUGINS: dict[str, str] = {}
 
 
 # --- shared options ------------------------------------------------------------------------
 
 
-def default_data_root() -> str:
-    """``$TSC_DATA`` when set, else ``./data``."""
-    return os.environ.get("TSC_DATA") or "data"
-
-
-def _add_data(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", default=None, metavar="DIR",
-                   help="data root (default: $TSC_DATA, else ./data)")
-
-
 def _add_run_options(p: argparse.ArgumentParser) -> None:
-    from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO, PIPELINE_RATE_HZ
-    from flows.runners import DEFAULT_RUNNER, RUNNERS
-    from ingest.features import DEFAULT_MODEL_RATE_HZ
-
-    _add_data(p)
+    add_data_option(p)
     p.add_argument("--task", default=None,
                    help="task for recordings whose metadata names none (lower snake case)")
     p.add_argument("--rho", type=float, default=DEFAULT_RHO,
@@ -97,7 +78,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
                         f"(default {PIPELINE_RATE_HZ:g})")
     p.add_argument("--model-rate-hz", type=float, default=None,
                    help="rate of the rows TSC works on, Hz: every round(rate-hz / model-rate-hz)"
-                        f"-th kinematics row (default {DEFAULT_MODEL_RATE_HZ:g})")
+                        f"-th kinematics row (default {MODEL_RATE_HZ:g})")
     p.add_argument("--runner", choices=RUNNERS, default=DEFAULT_RUNNER,
                    help="task runner: threads (default) or dask")
     p.add_argument("--dask-address", default=None, metavar="ADDR",
@@ -107,10 +88,6 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--retry-rejected", action="store_true",
                    help="read files rejected by an earlier run again (e.g. after an upgrade); "
                         "by default they are skipped")
-
-
-def _data_root(args: argparse.Namespace) -> Path:
-    return Path(args.data or default_data_root())
 
 
 #: Commands that take the data root's run lock: refused at once on a busy data root.
@@ -125,7 +102,7 @@ def _refuse_busy_data_root(argv: Sequence[str]) -> None:
     if not argv or argv[0] not in LOCKING_COMMANDS:
         return
     early = argparse.ArgumentParser(add_help=False)
-    _add_data(early)
+    add_data_option(early)
     known, _ = early.parse_known_args(list(argv[1:]))
     from warehouse.locks import RunLocked, check_run_lock
 
@@ -135,23 +112,17 @@ def _refuse_busy_data_root(argv: Sequence[str]) -> None:
         raise CliError(str(exc)) from None
 
 
-def _pipeline_kwargs(args: argparse.Namespace) -> dict:
-    if args.dask_address and args.runner != "dask":
-        raise CliError("--dask-address needs --runner dask")
-    if not 0.0 < args.rho <= 1.0:
-        raise CliError(f"--rho must be in (0, 1], got {args.rho}")
-    if args.delta < 0:
-        raise CliError(f"--delta must be >= 0, got {args.delta}")
-    if args.rate_hz is not None and args.rate_hz <= 0:
-        raise CliError(f"--rate-hz must be > 0, got {args.rate_hz}")
-    if args.model_rate_hz is not None and args.model_rate_hz <= 0:
-        raise CliError(f"--model-rate-hz must be > 0, got {args.model_rate_hz}")
-    return dict(
-        data_root=str(_data_root(args)), task=args.task, rho=args.rho, delta=args.delta,
-        ingest_only=args.ingest_only, rate_hz=args.rate_hz, runner=args.runner,
-        dask_address=args.dask_address, workers=args.workers, model_rate_hz=args.model_rate_hz,
-        retry_rejected=args.retry_rejected,
-    )
+def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
+    """The run's options, validated once (an option out of range is a :class:`CliError`)."""
+    try:
+        return PipelineConfig(
+            data_root=str(_data_root(args)), task=args.task, rho=args.rho, delta=args.delta,
+            ingest_only=args.ingest_only, rate_hz=args.rate_hz, runner=args.runner,
+            dask_address=args.dask_address, workers=args.workers,
+            model_rate_hz=args.model_rate_hz, retry_rejected=args.retry_rejected,
+        )
+    except ConfigError as exc:
+        raise CliError(f"--{exc.option.replace('_', '-')} {exc.problem}") from None
 
 
 # --- run -----------------------------------------------------------------------------------
@@ -170,10 +141,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     if missing:
         raise CliError("no such file or folder: " + ", ".join(missing))
     set_progress(True)
-    kwargs = _pipeline_kwargs(args)
-    from flows.nightly import run_pipeline  # imports (and so starts) Prefect
+    config = _pipeline_config(args)
+    from flows.nightly import run_configured  # imports (and so starts) Prefect
 
-    summary = run_pipeline(paths=[str(p) for p in args.paths], **kwargs)
+    summary = run_configured([str(p) for p in args.paths], config)
     print(format_summary(summary))
     return EXIT_OK if summary.ok else EXIT_FILES_FAILED
 
@@ -200,10 +171,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
         truth_boundary_scores,
         write_demo_recordings,
     )
-    from flows.nightly import run_pipeline
+    from flows.nightly import run_configured
     from flows.summary import format_summary, progress, set_progress
 
-    kwargs = _pipeline_kwargs(args)  # bad options fail before anything is written
+    config = _pipeline_config(args)  # bad options fail before anything is written
     n_per_task = DEFAULT_PROCEDURES if args.procedures is None else args.procedures
     if n_per_task < 1:
         raise CliError(f"--procedures must be >= 1, got {n_per_task}")
@@ -213,7 +184,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     progress(f"demo: writing synthetic recordings under {incoming}")
     written = write_demo_recordings(incoming, n_per_task=n_per_task)
     progress(f"demo: {len(written)} files written; running the pipeline on them")
-    summary = run_pipeline(paths=[str(incoming)], **kwargs)
+    summary = run_configured([str(incoming)], config)
     print(format_summary(summary))
     for title, sql in DEMO_QUERIES:
         print(f"\n-- {title}\n$ tsc-pipeline query \"{sql}\" --data {data}")
@@ -234,14 +205,11 @@ register(Command("demo", "write synthetic recordings for several tasks, then run
 
 # --- query ---------------------------------------------------------------------------------
 
-FORMATS = ("table", "csv", "json")
-
-
 def _query_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("sql", metavar="SQL", nargs="?",
                    help="read-only SQL (tables of CONTRACT.md section 2)")
-    _add_data(p)
-    p.add_argument("--format", choices=FORMATS, default="table")
+    add_data_option(p)
+    p.add_argument("--format", choices=QUERY_FORMATS, default="table")
     p.add_argument("--wait", type=float, default=10.0, metavar="S",
                    help="seconds to wait while a run holds the warehouse (default 10)")
     p.add_argument("--named", metavar="NAME",
@@ -336,16 +304,16 @@ or skip Prefect scheduling and call the run from the system's cron, e.g. (cronta
 
 def cmd_serve(args: argparse.Namespace) -> int:
     """Serve the nightly flow as a deployment on a cron schedule (needs a Prefect server)."""
-    kwargs = _pipeline_kwargs(args)
+    config = _pipeline_config(args)
     if not os.environ.get("PREFECT_API_URL"):
         print(SERVE_NEEDS_SERVER.format(cron=args.cron, paths=" ".join(args.paths),
-                                        cwd=os.getcwd(), data=kwargs["data_root"]),
+                                        cwd=os.getcwd(), data=config.data_root),
               file=sys.stderr)
         return EXIT_RUN_FAILED
     from flows.nightly import serve_nightly
 
-    serve_nightly(paths=[str(Path(p).resolve()) for p in args.paths], cron=args.cron,
-                  name=args.name, **kwargs)
+    serve_nightly([str(Path(p).resolve()) for p in args.paths], cron=args.cron,
+                  name=args.name, config=config)
     return EXIT_OK
 
 
@@ -389,7 +357,13 @@ register(Command("import-jigsaws", "convert a JIGSAWS data set into MCAP recordi
 
 
 def _load_plugins() -> list[str]:
+    """Register the reports' commands and :data:`PLUGINS`; what could not be imported, in
+    words (the other commands still work)."""
     errors = []
+    try:
+        import reports.cli  # noqa: F401  (registers report, evaluate, segment, export)
+    except ImportError as exc:
+        errors.append(f"the reports' commands are unavailable ({exc})")
     for name, target in PLUGINS.items():
         if name in COMMANDS:
             continue

@@ -1,22 +1,36 @@
-"""Defaults of the run options, in a module that imports nothing heavy: the command line
-builds its parser (and refuses a busy data root) from them without importing Prefect."""
+"""The defaults of the pipeline's run options, in one place, in a module that imports nothing
+heavy: the command line builds its parser (and refuses a busy data root) from them without
+importing Prefect, numpy or pyarrow.
+
+TSC's ``rho`` and ``delta`` here are the *pipeline's*, chosen on recordings; the estimator's
+own defaults (``tsc.TransitionStateClustering``: rho 0.8, delta 0.01) are the paper's and stay
+so (``benchmarks/paper_synthetic.py`` reproduces the paper with them). A run always passes
+both explicitly (``flows.config.PipelineConfig`` -> ``flows.training_flow.model_params``), so
+the estimator's defaults never decide what the pipeline fits.
+"""
 
 from __future__ import annotations
 
-from schemas.lake import DEFAULT_RATE_HZ
+from schemas.rates import DEFAULT_MODEL_RATE_HZ, DEFAULT_RATE_HZ
 
 #: TSC's pruning: regimes and clusters must hold transitions of at least this fraction of the
 #: task's procedures. 0.5, not the paper's 80 % (the estimator's own default): on JIGSAWS
 #: suturing / knot tying 0.8 kept 7 / 3 clusters and boundary F1 0.37 / 0.48 at +-1 s, 0.5
 #: keeps 16 / 7 and 0.56 / 0.61 (README, "Choices worth knowing").
 DEFAULT_RHO = 0.5
-# Squared standardised units (see flows.training_flow's docstring). On the simulator's suturing
-# and needle passing recordings (10 Hz, 9 procedures each) every delta in 0.01 .. 0.1 keeps the
-# separate throws apart (boundary F1 0.83 / 0.69 at ±1 s); 0.3 already merges throws at
-# different insertion points (0.67 / 0.61) and 1.0 most of them (0.52 / 0.41): the paper's
-# rule, delta below the distance between insertion points. 0.05 sits inside that plateau.
+#: TSC's loop compaction threshold, in squared standardised units (see flows.training_flow's
+#: docstring); not the paper's 0.01 (the estimator's own default). On the simulator's
+#: suturing and needle passing recordings (10 Hz, 9 procedures each) every delta in
+#: 0.01 .. 0.1 keeps the separate throws apart (boundary F1 0.83 / 0.69 at ±1 s); 0.3 already
+#: merges throws at different insertion points (0.67 / 0.61) and 1.0 most of them
+#: (0.52 / 0.41): the paper's rule, delta below the distance between insertion points. 0.05
+#: sits inside that plateau.
 DEFAULT_DELTA = 0.05
 #: Kinematics rate of the pipeline's lake (``--rate-hz``): the aligner's 30 Hz default (issue
 #: 3). TSC itself works on fewer rows, at the model rate (``--model-rate-hz``,
-#: ``ingest.features.DEFAULT_MODEL_RATE_HZ``, 10 Hz), taken from the lake by the features step.
+#: :data:`MODEL_RATE_HZ`, 10 Hz), taken from the lake by the features step.
 PIPELINE_RATE_HZ = DEFAULT_RATE_HZ
+MODEL_RATE_HZ = DEFAULT_MODEL_RATE_HZ
+#: ``evaluate --tolerance-s``: a found boundary within this many seconds of an annotated one
+#: counts as a hit.
+DEFAULT_TOLERANCE_S = 1.0

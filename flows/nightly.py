@@ -19,18 +19,13 @@ from typing import Any
 from prefect import flow
 
 import warehouse
+from flows.config import PipelineConfig
+from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO
 from flows.features_flow import FeaturesReport, features_flow
-from flows.ingest_flow import PIPELINE_RATE_HZ, ingest_flow
+from flows.ingest_flow import ingest_flow
 from flows.runners import DEFAULT_RUNNER, default_workers, make_task_runner
 from flows.summary import RunSummary, progress
-from flows.training_flow import (
-    DEFAULT_DELTA,
-    DEFAULT_RHO,
-    REFIT_PARAM_KEYS,
-    model_params,
-    training_flow,
-)
-from ingest.features import DEFAULT_MODEL_RATE_HZ
+from flows.training_flow import REFIT_PARAM_KEYS, model_params, training_flow
 
 
 @contextlib.contextmanager
@@ -70,42 +65,60 @@ def nightly_flow(
     """Ingest ``paths`` into ``data_root`` (kinematics at ``rate_hz``, default 30 Hz); unless
     ``ingest_only``, rebuild the features of (at ``model_rate_hz``, default 10 Hz) and retrain
     every task that has procedures its current model was not trained on. Files rejected
-    before are skipped unless ``retry_rejected``."""
+    before are skipped unless ``retry_rejected``.
+
+    The parameters are :class:`~flows.config.PipelineConfig`'s fields, flat, as a deployment
+    of ``tsc-pipeline serve`` stores them; they are validated once, into that config."""
+    config = PipelineConfig(
+        data_root=data_root, task=task, rho=rho, delta=delta, ingest_only=ingest_only,
+        rate_hz=rate_hz, runner=runner, dask_address=dask_address, workers=workers,
+        model_rate_hz=model_rate_hz, retry_rejected=retry_rejected,
+    )
+    return _nightly(paths, config)
+
+
+def _nightly(paths: list[str], config: PipelineConfig) -> RunSummary:
     summary = RunSummary()
-    with warehouse.run_lock(data_root), task_runners(runner, dask_address, workers) as new_runner:
-        rep = ingest_flow.with_options(task_runner=new_runner())(paths, data_root, task, rate_hz,
-                                                                 retry_rejected)
-        summary.n_files = rep.n_files
-        summary.ingested, summary.salvaged, summary.skipped = rep.ingested, rep.salvaged, \
-            rep.skipped
-        summary.skipped_rejected = rep.skipped_rejected
-        summary.rejected, summary.failed = rep.rejected, rep.failed
-        if ingest_only:
+    data_root = config.data_root
+    with warehouse.run_lock(data_root), \
+            task_runners(config.runner, config.dask_address, config.workers) as new_runner:
+        rep = ingest_flow.with_options(task_runner=new_runner())(
+            paths, data_root, config.task, config.rate_hz, config.retry_rejected)
+        summary.record_ingest(rep)
+        if config.ingest_only:
             return summary.finish()
-        model_rate = float(model_rate_hz or DEFAULT_MODEL_RATE_HZ)
         # The lake and model rates shape the features: part of the model's identity and cache
         # key; `segment` takes the same rows of a new procedure with params["model_rate_hz"].
-        params = model_params(rho=rho, delta=delta, rate_hz=float(rate_hz or PIPELINE_RATE_HZ),
-                              model_rate_hz=model_rate)
-        with warehouse.writer(data_root) as con:
-            new = warehouse.tasks_with_new_procedures(con)
-            # A task whose current model was fitted with other TSC parameters is refitted
-            # too (the lake rate is not compared: it is fixed when a recording is ingested).
-            changed = warehouse.tasks_with_other_params(con, params, REFIT_PARAM_KEYS)
-            tasks = sorted(set(new) | set(changed))
-            procedures = {t: warehouse.procedures_for_task(con, t) for t in tasks}
+        params = model_params(rho=config.rho, delta=config.delta, rate_hz=config.lake_rate,
+                              model_rate_hz=config.model_rate)
+        tasks, procedures = _tasks_to_retrain(data_root, params)
         if not tasks:
             progress("train: no task received new procedures; nothing to retrain")
             return summary.finish()
-        progress(f"train: tasks to retrain: {', '.join(tasks)}"
-                 + (f" (parameters changed: {', '.join(sorted(set(changed) - set(new)))})"
-                    if set(changed) - set(new) else ""))
         feats = features_flow.with_options(task_runner=new_runner())(
             data_root, {t: [p["procedure_id"] for p in procs] for t, procs in procedures.items()},
-            model_rate)
+            config.model_rate)
         summary.failed_tasks.update(feats.failed)
         _train(summary, feats, procedures, params, data_root, new_runner)
     return summary.finish()
+
+
+def _tasks_to_retrain(
+    data_root: str, params: dict[str, Any]
+) -> tuple[list[str], dict[str, list[dict]]]:
+    """Tasks with new procedures or fitted with other parameters, and their procedures."""
+    with warehouse.writer(data_root) as con:
+        new = warehouse.tasks_with_new_procedures(con)
+        # A task whose current model was fitted with other TSC parameters is refitted
+        # too (the lake rate is not compared: it is fixed when a recording is ingested).
+        changed = warehouse.tasks_with_other_params(con, params, REFIT_PARAM_KEYS)
+        tasks = sorted(set(new) | set(changed))
+        procedures = {t: warehouse.procedures_for_task(con, t) for t in tasks}
+    if tasks:
+        only_changed = sorted(set(changed) - set(new))
+        progress(f"train: tasks to retrain: {', '.join(tasks)}"
+                 + (f" (parameters changed: {', '.join(only_changed)})" if only_changed else ""))
+    return tasks, procedures
 
 
 def _train(summary: RunSummary, feats: FeaturesReport, procedures: dict[str, list[dict]],
@@ -135,14 +148,20 @@ def _train(summary: RunSummary, feats: FeaturesReport, procedures: dict[str, lis
             progress(f"train: {t}: FAILED ({exc})")
 
 
-def run_pipeline(paths: list[str], data_root: str, **kwargs: Any) -> RunSummary:
+def run_configured(paths: list[str], config: PipelineConfig) -> RunSummary:
     """Run :func:`nightly_flow` (``tsc-pipeline run``) and return its summary; raises the flow's
     exception when the run itself failed."""
-    return nightly_flow(paths=list(paths), data_root=str(data_root), **kwargs)
+    return nightly_flow(paths=list(paths), **config.flow_parameters())
 
 
-def serve_nightly(paths: list[str], cron: str, name: str, data_root: str,
-                  **kwargs: Any) -> None:
+def run_pipeline(paths: list[str], data_root: str, **options: Any) -> RunSummary:
+    """:func:`run_configured` with the options given as :class:`PipelineConfig`'s fields
+    (``rho=``, ``ingest_only=``...); an unknown option is a TypeError, one out of range a
+    ``flows.config.ConfigError``, before anything runs."""
+    return run_configured(paths, PipelineConfig(data_root=str(data_root), **options))
+
+
+def serve_nightly(paths: list[str], cron: str, name: str, config: PipelineConfig) -> None:
     """Serve :func:`nightly_flow` as a deployment on ``cron`` (blocks; needs PREFECT_API_URL)."""
     nightly_flow.serve(name=name, cron=cron,
-                       parameters={"paths": list(paths), "data_root": str(data_root), **kwargs})
+                       parameters={"paths": list(paths), **config.flow_parameters()})

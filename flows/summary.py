@@ -6,6 +6,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 # Progress lines go to stderr only when the CLI switches them on: library and test use of the
 # flows stays quiet.
@@ -67,6 +68,14 @@ class RunSummary:
     not_retrained: dict[str, str] = field(default_factory=dict)
     started: float = field(default_factory=time.monotonic)
     elapsed_s: float = 0.0
+
+    def record_ingest(self, report: Any) -> None:
+        """The counts of the ingest flow's report (``flows.ingest_flow.IngestReport``)."""
+        self.n_files = report.n_files
+        self.ingested, self.salvaged, self.skipped = (report.ingested, report.salvaged,
+                                                      report.skipped)
+        self.skipped_rejected = report.skipped_rejected
+        self.rejected, self.failed = report.rejected, report.failed
 
     def finish(self) -> RunSummary:
         self.elapsed_s = time.monotonic() - self.started

@@ -61,6 +61,7 @@ import pyarrow.parquet as pq
 
 from ingest import lake
 from ingest.align import quat_to_rotvec
+from schemas import rates
 from schemas.lake import FRAME, T_NS, T_S
 from schemas.topics import arm_column
 
@@ -94,13 +95,9 @@ PER_PROCEDURE_SUFFIXES: tuple[str, ...] = ("x", "y", "z", *VELOCITY_SUFFIXES, "j
 #: centred moving average over this many seconds (surgical motions are under 2 Hz).
 VELOCITY_SMOOTHING_S = 0.5
 DEFAULT_MIN_SCALE = 1e-6
-#: Rate (Hz) of the rows TSC works on, separate from the lake's kinematics rate
-#: (``schemas.lake.DEFAULT_RATE_HZ``, 30 Hz): the features step keeps every ``stride``-th
-#: kinematics row, ``stride = round(lake rate / model rate)`` (:func:`model_rows`). 10 Hz:
-#: surgical motions are well under 2 Hz, and on the simulator's recordings TSC at 10 Hz found
-#: the true suturing boundaries with F1 0.83 (±1 s) against 0.60 at 30 Hz, with a third of the
-#: fit time (DPGMM over fewer, less autocorrelated frames).
-DEFAULT_MODEL_RATE_HZ = 10.0
+#: Rate (Hz) of the rows TSC works on, separate from the lake's kinematics rate: see
+#: ``schemas.rates`` (why 10 Hz) and :func:`model_rows`.
+DEFAULT_MODEL_RATE_HZ = rates.DEFAULT_MODEL_RATE_HZ
 # Static-arm rule (see the module docstring): fraction of the most active arm's spread, and
 # absolute floor (m), below which an arm's pose is excluded from a task's features.
 STATIC_REL_FRACTION = 0.15

@@ -1,25 +1,18 @@
 """The reports' subcommands for ``tsc-pipeline``: report, evaluate, segment, export.
 
-Registered through ``flows.cli.PLUGINS`` (``"name": "reports.cli:REPORT_COMMAND"`` ...), so a
-problem here never breaks the other commands.
+Registered in ``flows.commands.COMMANDS`` when this module is imported (``flows.cli.main``
+imports it, and a failed import never breaks the other commands). Each command imports its
+module (matplotlib, numpy, the estimator) only when it runs.
 """
 
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from flows.cli import EXIT_OK, CliError, Command, default_data_root
-
-
-def _data(args: argparse.Namespace) -> Path:
-    return Path(args.data or default_data_root())
-
-
-def _add_data(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", default=None, metavar="DIR",
-                   help="data root (default: $TSC_DATA, else ./data)")
-
+from flows.commands import EXIT_OK, CliError, Command, register
+from flows.commands import add_data_option as _add_data
+from flows.commands import data_root as _data
+from flows.defaults import DEFAULT_TOLERANCE_S
 
 # --- report --------------------------------------------------------------------------------
 
@@ -50,8 +43,6 @@ REPORT_COMMAND = Command("report", "HTML report (figures, segments, clusters) of
 
 
 def _evaluate_args(p: argparse.ArgumentParser) -> None:
-    from reports.evaluate import DEFAULT_TOLERANCE_S
-
     p.add_argument("--task", required=True, help="task whose current model is evaluated")
     _add_data(p)
     p.add_argument("--tolerance-s", type=float, default=DEFAULT_TOLERANCE_S, metavar="S",
@@ -134,3 +125,10 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 EXPORT_COMMAND = Command("export", "copy a recording with its segments as Foxglove channels",
                          _export_args, cmd_export)
+
+
+REPORT_COMMANDS: tuple[Command, ...] = (
+    REPORT_COMMAND, EVALUATE_COMMAND, SEGMENT_COMMAND, EXPORT_COMMAND,
+)
+for _command in REPORT_COMMANDS:
+    register(_command)

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 import warehouse
+from flows.defaults import DEFAULT_TOLERANCE_S
 from ingest import lake
 from schemas.lake import GESTURE_COLUMN, T_NS
 from schemas.warehouse import EVALUATIONS
@@ -37,7 +38,6 @@ from tsc import metrics
 from tsc.types import KEPT
 from warehouse import reads
 
-DEFAULT_TOLERANCE_S = 1.0
 DEFAULT_SURGEME_RHO = 0.8  # the paper's pruning threshold, applied to surgemes
 FIRST_SEGMENT_LABEL = -1
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import pyarrow as pa
 
+from schemas import rates
 from schemas.topics import ARM_TOPICS, ARMS, GESTURE, arm_column
 
 LAKE_DIR = "lake"
@@ -24,7 +25,7 @@ T_NS = "t_ns"  # log time of the frame, ns since the epoch
 T_S = "t_s"  # seconds from the procedure's first frame
 GESTURE_COLUMN = GESTURE.fields[0].suffix
 
-DEFAULT_RATE_HZ = 30.0
+DEFAULT_RATE_HZ = rates.DEFAULT_RATE_HZ  # the lake's clock (``schemas.rates``)
 
 _BOOL_SUFFIXES = {"grasp"}
 

@@ -197,3 +197,8 @@ EXTENSION_TABLES: tuple[Table, ...] = (
     SCHEMA_VERSION, PROCEDURE_DETAILS, EVALUATIONS, MODEL_PROCEDURES,
 )
 ALL_TABLES: tuple[Table, ...] = CONTRACT_TABLES + EXTENSION_TABLES
+
+#: How ``tsc-pipeline query --format`` prints a result (CONTRACT.md section 3), formatted by
+#: ``warehouse.queries.format_table``; here so the command line can list them without
+#: importing DuckDB.
+QUERY_FORMATS: tuple[str, ...] = ("table", "csv", "json")

@@ -18,7 +18,9 @@ from typing import Any
 import duckdb
 import pyarrow as pa
 
-FORMATS: tuple[str, ...] = ("table", "csv", "json")
+from schemas.warehouse import QUERY_FORMATS
+
+FORMATS = QUERY_FORMATS
 _PARAM_RE = re.compile(r"\$([A-Za-z_][A-Za-z0-9_]*)")
 _MAX_CELL = 60
 
