@@ -45,6 +45,7 @@ import numpy as np
 import pyarrow as pa
 
 from ingest.plausibility import CLOCK_ONLY, Limits, frame_cap, implausible, median_time
+from ingest.quaternions import quat_conj, quat_mul, quat_to_rotvec
 from ingest.types import RecordingData, RecordingRejected, TopicArrays
 from schemas.lake import DEFAULT_RATE_HZ, FRAME, GESTURE_COLUMN, KINEMATICS_SCHEMA, T_NS, T_S
 from schemas.topics import (
@@ -52,13 +53,15 @@ from schemas.topics import (
     GESTURE,
     MEASURED_CP,
     MEASURED_CV,
+    POSITION_SUFFIXES,
+    QUATERNION_SUFFIXES,
     TopicSpec,
     arm_column,
     parse_topic,
 )
 
-_QUAT_SUFFIXES = ("qx", "qy", "qz", "qw")
-_POS_SUFFIXES = ("x", "y", "z")
+_QUAT_SUFFIXES = QUATERNION_SUFFIXES
+_POS_SUFFIXES = POSITION_SUFFIXES
 _LIN_VEL_SUFFIXES = ("vx", "vy", "vz")
 _ANG_VEL_SUFFIXES = ("wx", "wy", "wz")
 
@@ -178,37 +181,6 @@ def sign_continuous(q: np.ndarray) -> np.ndarray:
     return q * sign[:, None]
 
 
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (n,4) xyzw quaternions."""
-    ax, ay, az, aw = a.T
-    bx, by, bz, bw = b.T
-    return np.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        axis=1,
-    )
-
-
-def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
-    """Rotation vectors (n,3) of xyzw quaternions (n,4), angle in [0, 2*pi).
-
-    The sign of ``q`` is respected (no canonicalisation to ``w >= 0``), so a sign-continuous
-    quaternion sequence maps to a continuous rotation-vector sequence.
-    """
-    q = np.asarray(q, dtype=np.float64)
-    v = q[:, :3]
-    s = np.linalg.norm(v, axis=1)
-    angle = 2.0 * np.arctan2(s, q[:, 3])
-    # angle/s -> 2/w as s -> 0 (small-angle limit), avoiding 0/0.
-    with np.errstate(invalid="ignore", divide="ignore"):
-        scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0 / q[:, 3])
-    return v * scale[:, None]
-
-
 def angular_velocity(q: np.ndarray, t_s: np.ndarray) -> np.ndarray:
     """World-frame angular velocity (n,3) from xyzw quaternions sampled at ``t_s``.
 
@@ -220,8 +192,7 @@ def angular_velocity(q: np.ndarray, t_s: np.ndarray) -> np.ndarray:
         return np.zeros((n, 3))
     lo = np.concatenate([[0], np.arange(n - 2), [n - 2]])
     hi = np.concatenate([[1], np.arange(2, n), [n - 1]])
-    conj = q[lo] * np.array([-1.0, -1.0, -1.0, 1.0])
-    dq = _quat_mul(q[hi], conj)
+    dq = quat_mul(q[hi], quat_conj(q[lo]))
     dq *= np.where(dq[:, 3:4] < 0, -1.0, 1.0)  # shortest rotation between the two frames
     dt = t_s[hi] - t_s[lo]
     rv = quat_to_rotvec(dq)

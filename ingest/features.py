@@ -60,13 +60,13 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ingest import lake
-from ingest.align import quat_to_rotvec
+from ingest.quaternions import quat_conj, quat_mul, quat_to_rotvec
 from schemas import rates
 from schemas.lake import FRAME, T_NS, T_S
-from schemas.topics import arm_column
+from schemas.topics import QUATERNION_SUFFIXES, arm_column
 
 FEATURE_ARMS: tuple[str, ...] = ("PSM1", "PSM2")
-_QUAT = ("qx", "qy", "qz", "qw")
+_QUAT = QUATERNION_SUFFIXES
 ROTVEC_SUFFIXES: tuple[str, ...] = ("rx", "ry", "rz")
 VELOCITY_SUFFIXES: tuple[str, ...] = ("dx", "dy", "dz")
 # (feature suffixes, lake column suffixes that must be non-null for the group to exist)
@@ -232,21 +232,6 @@ def _quats(table: pa.Table, arm: str) -> np.ndarray:
     ).astype(np.float64)
 
 
-def _conj(q: np.ndarray) -> np.ndarray:
-    return q * np.array([-1.0, -1.0, -1.0, 1.0])
-
-
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ], axis=-1)
-
-
 def orientation_reference(tables: Iterable[pa.Table]) -> dict[str, list[float]]:
     """Per arm, the mean orientation (xyzw unit quaternion) over all frames of ``tables``.
 
@@ -282,7 +267,7 @@ def _rotvec(kinematics: pa.Table, arm: str,
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     if reference is not None and arm in reference:
         r = np.asarray(reference[arm], dtype=np.float64)
-        q = _qmul(_conj(r / np.linalg.norm(r))[None, :], q)
+        q = quat_mul(quat_conj(r / np.linalg.norm(r))[None, :], q)
     q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)
     return quat_to_rotvec(q)
 

@@ -36,7 +36,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas.topics import JAW, MEASURED_CP, MEASURED_CV, PENETRATION, TopicSpec
+from schemas.topics import (
+    JAW,
+    MEASURED_CP,
+    MEASURED_CV,
+    PENETRATION,
+    QUATERNION_SUFFIXES,
+    TopicSpec,
+)
 
 
 @dataclass(frozen=True)
@@ -82,6 +89,19 @@ CLOCK_ONLY = Limits(workspace_m=None, quat_norm_tol=None, jaw_limit_rad=None,
 DEFAULT_LIMITS = Limits()
 
 
+#: The limits of :mod:`ingest.usability`, which judges procedures already in the lake before
+#: a fit: far wider than :class:`Limits` (a procedure ingested before those checks existed may
+#: hold anything; these catch only what no robot can produce, so a procedure the ingest kept
+#: always passes). Largest magnitude a feature input can physically have, by lake column
+#: suffix (unit).
+ABSURD_ABOVE: dict[str, tuple[float, str]] = {
+    "x": (10.0, "m"), "y": (10.0, "m"), "z": (10.0, "m"),
+    "jaw": (2 * np.pi, "rad"), "penetration": (1.0, "m"),
+}
+#: A quaternion whose norm is outside this range is not a rotation the lake could have stored.
+QUAT_NORM_RANGE = (0.5, 2.0)
+
+
 def implausible(spec: TopicSpec, values: dict[str, np.ndarray], limits: Limits) -> np.ndarray:
     """Boolean mask of samples with a value outside ``limits`` (NaN compares as plausible:
     non-finite samples are counted apart, by the aligner)."""
@@ -90,7 +110,7 @@ def implausible(spec: TopicSpec, values: dict[str, np.ndarray], limits: Limits) 
     for suffix, bound in limits.bounds(spec).items():
         bad |= np.abs(values[suffix]) > bound
     if spec is MEASURED_CP and limits.quat_norm_tol is not None:
-        qx, qy, qz, qw = (values[s] for s in ("qx", "qy", "qz", "qw"))
+        qx, qy, qz, qw = (values[s] for s in QUATERNION_SUFFIXES)
         with np.errstate(over="ignore", invalid="ignore"):
             norm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
             bad |= np.abs(norm - 1.0) > limits.quat_norm_tol

@@ -9,8 +9,9 @@ calls :func:`unusable_reason` on each procedure's model-rate rows; a procedure w
 is left out of that night's fit, the reason is noted in ``procedure_details`` and shown in the
 run summary, and the task is fitted on the others.
 
-The limits are far outside any real workspace (the ingest keeps positions within a few metres),
-so genuine data never trips them: they catch what is impossible, not what is unusual.
+The limits (``ingest.plausibility.ABSURD_ABOVE``, beside the ingest's own) are far outside
+any real workspace (the ingest keeps positions within a few metres), so genuine data never
+trips them: they catch what is impossible, not what is unusual.
 """
 
 from __future__ import annotations
@@ -20,18 +21,12 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from ingest.features import FEATURE_ARMS
-from schemas.topics import arm_column
+from ingest.plausibility import ABSURD_ABOVE, QUAT_NORM_RANGE
+from schemas.topics import QUATERNION_SUFFIXES, arm_column
 
 #: Fewest model-rate rows (1 s at the default 10 Hz) a procedure needs to be segmented.
 MIN_MODEL_ROWS = 10
-#: Largest magnitude a feature input can physically have, by lake column suffix (unit).
-ABSURD_ABOVE: dict[str, tuple[float, str]] = {
-    "x": (10.0, "m"), "y": (10.0, "m"), "z": (10.0, "m"),
-    "jaw": (2 * np.pi, "rad"), "penetration": (1.0, "m"),
-}
-_QUAT = ("qx", "qy", "qz", "qw")
-#: A quaternion whose norm is outside this range is not a rotation the lake could have stored.
-QUAT_NORM_RANGE = (0.5, 2.0)
+_QUAT = QUATERNION_SUFFIXES
 
 
 def _values(table: pa.Table, name: str) -> np.ndarray | None:

@@ -35,6 +35,8 @@ from ingest import lake
 from schemas.lake import GESTURE_COLUMN, T_NS
 from schemas.warehouse import EVALUATIONS
 from tsc import metrics
+from tsc.labels import fill_forward
+from tsc.labels import runs as label_runs
 from tsc.types import KEPT
 from warehouse import reads
 
@@ -97,20 +99,16 @@ def filled_gestures(gestures: np.ndarray) -> np.ndarray | None:
     first label), so that gaps in the annotation are not counted as switches. None when the
     procedure has no label at all."""
     g = np.array(["" if v is None else str(v) for v in gestures], dtype=object)
-    labelled = np.flatnonzero(g != "")
-    if labelled.size == 0:
+    labelled = g != ""
+    if not labelled.any():
         return None
-    idx = np.maximum.accumulate(np.where(g != "", np.arange(g.size), -1))
-    idx[idx < 0] = labelled[0]
-    return g[idx]
+    return fill_forward(g, labelled)
 
 
 def _runs(labels: np.ndarray) -> list[tuple[str, int, int]]:
-    if labels.size == 0:
-        return []
-    starts = np.concatenate([[0], metrics.boundaries_from_labels(labels)])
-    ends = np.concatenate([starts[1:], [labels.size]])
-    return [(labels[s], int(s), int(e)) for s, e in zip(starts, ends, strict=True)]
+    """(label, start, end) of each run of equal labels, end exclusive."""
+    values, starts, lengths = label_runs(labels)
+    return [(v, int(s), int(s + n)) for v, s, n in zip(values, starts, lengths, strict=True)]
 
 
 def _collapse_repeats(

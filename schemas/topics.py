@@ -91,6 +91,10 @@ GESTURE = TopicSpec(
     per_arm=False,
 )
 
+#: The field suffixes of a pose's position and its xyzw orientation quaternion.
+POSITION_SUFFIXES: tuple[str, ...] = tuple(f.suffix for f in MEASURED_CP.fields[:3])
+QUATERNION_SUFFIXES: tuple[str, ...] = tuple(f.suffix for f in MEASURED_CP.fields[3:])
+
 ARM_TOPICS: tuple[TopicSpec, ...] = (MEASURED_CP, MEASURED_CV, JAW, GRASP, PENETRATION)
 ALL_TOPICS: tuple[TopicSpec, ...] = ARM_TOPICS + (GESTURE,)
 

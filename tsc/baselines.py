@@ -27,6 +27,7 @@ from sklearn.cluster import KMeans
 from sklearn.mixture import GaussianMixture
 
 from tsc.changepoints import changepoints, penalty
+from tsc.labels import label_changes
 
 
 def _check_demos(demos: Sequence[np.ndarray], times: Sequence[np.ndarray] | None
@@ -70,7 +71,7 @@ def _split(labels: np.ndarray, lengths: list[int]) -> list[np.ndarray]:
 
 
 def _transitions(labels: list[np.ndarray]) -> list[np.ndarray]:
-    return [(np.flatnonzero(y[1:] != y[:-1]) + 1).astype(np.int64) for y in labels]
+    return [label_changes(y) for y in labels]
 
 
 class _Segmenter(BaseEstimator):

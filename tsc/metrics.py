@@ -16,6 +16,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from sklearn.metrics import normalized_mutual_info_score
 
+from tsc.labels import label_changes, runs
+
 LabelsLike = np.ndarray | Sequence[np.ndarray] | Sequence[int]
 
 
@@ -146,10 +148,8 @@ def boundary_scores(true_boundaries: LabelsLike, pred_boundaries: LabelsLike,
                0.0 if n_pred == 0 or n_true == 0 else _f1(precision, recall))
 
 
-def boundaries_from_labels(labels: np.ndarray) -> np.ndarray:
-    """Frames where the label changes (the first frame of each new segment)."""
-    labels = np.asarray(labels)
-    return (np.flatnonzero(labels[1:] != labels[:-1]) + 1).astype(np.int64)
+#: Frames where the label changes (the first frame of each new segment).
+boundaries_from_labels = label_changes
 
 
 def labels_from_boundaries(boundaries: np.ndarray, n_frames: int) -> np.ndarray:
@@ -165,12 +165,8 @@ def labels_from_boundaries(boundaries: np.ndarray, n_frames: int) -> np.ndarray:
 
 def _segments(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(label, start, end) of each run of equal labels, end exclusive."""
-    if labels.size == 0:
-        e = np.zeros(0, dtype=np.int64)
-        return labels[:0], e, e
-    starts = np.concatenate([[0], boundaries_from_labels(labels)])
-    ends = np.concatenate([starts[1:], [labels.size]])
-    return labels[starts], starts, ends
+    values, starts, lengths = runs(labels)
+    return values, starts, starts + lengths
 
 
 def _levenshtein(a: Sequence, b: Sequence) -> int:

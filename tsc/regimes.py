@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from tsc.labels import fill_forward, runs
+
 
 def window_vectors(x: np.ndarray, window: int) -> np.ndarray:
     """The paper's n(t) = [x(t+w); ...; x(t+1); x(t)] for t = 0 .. T-w-1, shape (T-w, d(w+1)).
@@ -31,17 +33,6 @@ def stacked_window_vectors(xs: list[np.ndarray], window: int) -> np.ndarray:
             out[row : row + t, j * d : (j + 1) * d] = x[k : k + t]
         row += t
     return out
-
-
-def runs(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Run-length encoding: (values, starts, lengths)."""
-    labels = np.asarray(labels)
-    if labels.size == 0:
-        empty = np.zeros(0, dtype=np.int64)
-        return labels[:0], empty, empty
-    starts = np.r_[0, np.flatnonzero(labels[1:] != labels[:-1]) + 1]
-    lengths = np.diff(np.r_[starts, labels.size])
-    return labels[starts], starts, lengths
 
 
 def smooth_labels(labels: np.ndarray, min_run: int) -> np.ndarray:
@@ -91,11 +82,7 @@ def absorb_pruned(labels: np.ndarray, pruned: np.ndarray) -> np.ndarray:
         return labels.copy()
     if is_pruned.all():
         return np.full_like(labels, -1)
-    idx = np.where(~is_pruned, np.arange(labels.size), -1)
-    np.maximum.accumulate(idx, out=idx)  # index of the last non-pruned frame so far
-    first = int(np.flatnonzero(~is_pruned)[0])
-    idx[idx < 0] = first
-    return labels[idx]
+    return fill_forward(labels, ~is_pruned)
 
 
 class _Conditional:

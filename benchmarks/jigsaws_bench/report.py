@@ -25,6 +25,7 @@ import numpy as np  # noqa: E402
 from ingest.atomic import atomic_output  # noqa: E402
 from reports.colors import cluster_hex  # noqa: E402
 from reports.evaluate import Evaluation, ProcedureLabels, filled_gestures  # noqa: E402
+from tsc.labels import label_changes  # noqa: E402
 
 from .core import CHANGE_POINT_MIN_SIZE, CHANGE_POINT_PENALTY, Row, boundary_frames  # noqa: E402
 
@@ -160,7 +161,7 @@ def _timeline(ax: Any, strips: Sequence[tuple[str, ProcedureLabels | None]],
             continue
         if name == "annotated":
             f = filled_gestures(p.gestures)
-            runs = _runs(f, p.times_s, np.flatnonzero(f[1:] != f[:-1]) + 1)
+            runs = _runs(f, p.times_s, label_changes(f))
             colors = [_gesture_color(str(g), vocab) for _, _, g in runs]
         else:
             runs = _runs(p.pred, p.times_s, boundary_frames(p))
