@@ -147,6 +147,24 @@ def transition_row(ts: Any, *, model_id: str, clock: ProcedureClock) -> dict[str
     }
 
 
+def cluster_row(c: Any, *, model_id: str, task: str) -> dict[str, Any]:
+    """The ``transition_clusters`` row of one fitted ``tsc.TransitionCluster``."""
+    return {
+        "model_id": model_id,
+        "cluster_id": int(c.cluster_id),
+        "task": task,
+        "state_mean": [float(v) for v in np.ravel(c.state_mean)],
+        "state_cov": [float(v) for v in np.ravel(np.asarray(c.state_cov), order="C")],
+        # recorded time (seconds from the procedure's start, like transitions.t_s), not
+        # the loop-compaction-shifted clock of time_lo/time_hi that segment() tests against
+        "time_lo_s": float(_recorded(c.time_lo_recorded, c.time_lo)),
+        "time_hi_s": float(_recorded(c.time_hi_recorded, c.time_hi)),
+        "n_transitions": int(c.n_transitions),
+        "n_procedures": int(c.n_demos),
+        "pruned": bool(c.pruned),
+    }
+
+
 def model_to_rows(
     model: Any,
     *,
@@ -167,23 +185,7 @@ def model_to_rows(
             f"{len(clocks)} procedure clocks given"
         )
     trained_at = trained_at or datetime.now(UTC).replace(tzinfo=None)
-    clusters = [
-        {
-            "model_id": model_id,
-            "cluster_id": int(c.cluster_id),
-            "task": task,
-            "state_mean": [float(v) for v in np.ravel(c.state_mean)],
-            "state_cov": [float(v) for v in np.ravel(np.asarray(c.state_cov), order="C")],
-            # recorded time (seconds from the procedure's start, like transitions.t_s), not
-            # the loop-compaction-shifted clock of time_lo/time_hi that segment() tests against
-            "time_lo_s": float(_recorded(c.time_lo_recorded, c.time_lo)),
-            "time_hi_s": float(_recorded(c.time_hi_recorded, c.time_hi)),
-            "n_transitions": int(c.n_transitions),
-            "n_procedures": int(c.n_demos),
-            "pruned": bool(c.pruned),
-        }
-        for c in model.clusters_
-    ]
+    clusters = [cluster_row(c, model_id=model_id, task=task) for c in model.clusters_]
     transitions: list[dict[str, Any]] = []
     kept_by_demo: list[list[tuple[int, int | None]]] = [[] for _ in clocks]
     for ts in model.transition_states_:

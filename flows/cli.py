@@ -418,8 +418,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    # Run the table of the importable module ``flows.cli`` (not this ``__main__`` copy), so
-    # commands registered from other modules via ``flows.cli.register`` are there too.
-    from flows.cli import main as _main
-
-    sys.exit(_main())
+    # The command table lives in flows.commands, so this ``__main__`` copy of the module and
+    # the importable ``flows.cli`` register into the same one.
+    sys.exit(main())

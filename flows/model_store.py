@@ -95,14 +95,9 @@ def _encode_object(obj: Any, arrays: dict[str, np.ndarray], where: str) -> dict[
     return {"t": "object", "class": name, "state": state}
 
 
-def _encode(obj: Any, arrays: dict[str, np.ndarray], where: str) -> Any:
-    """One node of the tree (arrays go into ``arrays``); ``where`` names it in errors."""
-    if obj is None or isinstance(obj, bool | str):
-        return obj
-    if isinstance(obj, int):
-        return obj
-    if isinstance(obj, float):
-        return _encode_float(obj)
+def _encode_numpy(obj: np.ndarray | np.generic | np.dtype, arrays: dict[str, np.ndarray],
+                  where: str) -> dict[str, Any]:
+    """An array (stored in ``arrays``, named in the tree), a NumPy scalar or a dtype."""
     if isinstance(obj, np.ndarray):
         if obj.dtype.hasobject:
             raise ModelFormatError(f"cannot store {where}: an array of Python objects")
@@ -115,10 +110,21 @@ def _encode(obj: Any, arrays: dict[str, np.ndarray], where: str) -> Any:
         v = obj.item()
         return {"t": "scalar", "dtype": obj.dtype.str,
                 "v": _encode_float(v) if isinstance(v, float) else v}
-    if isinstance(obj, np.dtype):
-        if obj.hasobject:
-            raise ModelFormatError(f"cannot store {where}: object dtype")
-        return {"t": "dtype", "v": obj.str}
+    if obj.hasobject:
+        raise ModelFormatError(f"cannot store {where}: object dtype")
+    return {"t": "dtype", "v": obj.str}
+
+
+def _encode(obj: Any, arrays: dict[str, np.ndarray], where: str) -> Any:
+    """One node of the tree (arrays go into ``arrays``); ``where`` names it in errors."""
+    if obj is None or isinstance(obj, bool | str):
+        return obj
+    if isinstance(obj, int):
+        return obj
+    if isinstance(obj, float):
+        return _encode_float(obj)
+    if isinstance(obj, np.ndarray | np.generic | np.dtype):
+        return _encode_numpy(obj, arrays, where)
     if isinstance(obj, list):
         return [_encode(v, arrays, f"{where}[{i}]") for i, v in enumerate(obj)]
     if isinstance(obj, tuple):

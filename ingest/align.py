@@ -277,52 +277,11 @@ def _check_frames(rec: RecordingData, nonempty: list[_Clean], clock_start: int, 
         )
 
 
-def align_recording(rec: RecordingData, rate_hz: float = DEFAULT_RATE_HZ,
-                    limits: Limits = CLOCK_ONLY) -> AlignedProcedure:
-    """Resample a recording's contract topics onto one ``rate_hz`` clock.
-
-    ``limits`` (:mod:`ingest.plausibility`): the default checks only what the clock needs
-    (time outliers, the frame cap); the pipeline passes ``DEFAULT_LIMITS`` (physical limits
-    too). Raises ``RecordingRejected`` with reason ``no_pose_topics`` when no ``measured_cp``
-    sample survives cleaning, ``implausible_values`` / ``implausible_timestamps`` (see
-    :mod:`ingest.plausibility`), and ``ValueError`` for a non-positive rate or malformed arrays.
-    """
-    if not (rate_hz > 0 and np.isfinite(rate_hz)):
-        raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
-    counters = {"nonfinite": 0, "duplicates": 0, "out_of_order": 0, "implausible": 0}
-    cleaned: list[_Clean] = []
-    for name, ta in rec.topics.items():
-        parsed = parse_topic(name)
-        if parsed is None:
-            continue
-        spec, arm = parsed
-        cleaned.append(_clean_topic(ta, spec, arm, counters, limits))
-    notes: list[str] = []
-    _screen_values(rec, cleaned, limits, notes)
-    n_time_outliers = _drop_time_outliers(rec, cleaned, limits, notes)
-
-    poses = [c for c in cleaned if c.spec is MEASURED_CP and c.t.size]
-    if not poses:
-        raise RecordingRejected(
-            rec.source_uri, "no_pose_topics",
-            "no usable measured_cp sample (no pose topic, or every pose sample non-finite)",
-        )
-    nonempty = [c for c in cleaned if c.t.size]
-    start_ns = int(min(c.t[0] for c in nonempty))
-    end_ns = int(max(c.t[-1] for c in nonempty))
-    clock_start = int(min(c.t[0] for c in poses))
-    _check_frames(rec, nonempty, clock_start, end_ns, rate_hz, limits)
-    frames_ns = _frame_clock(clock_start, end_ns, rate_hz)
-    n_frames = int(frames_ns.size)
-    t_s = (frames_ns - clock_start) / 1e9
-
-    columns: dict[str, pa.Array] = {
-        FRAME: pa.array(np.arange(n_frames, dtype=np.int32)),
-        T_NS: pa.array(frames_ns),
-        T_S: pa.array(t_s),
-    }
-    by_key = {(c.spec.kind, c.arm): c for c in nonempty}
-    for c in nonempty:
+def _sample_as_of(cleaned: list[_Clean], frames_ns: np.ndarray, clock_start: int,
+                  columns: dict[str, pa.Array], notes: list[str]) -> None:
+    """Each topic's last sample at or before each frame, into ``columns`` (frames before a
+    topic's first sample take that sample, and a note says so; gestures stay unlabelled)."""
+    for c in cleaned:
         idx = np.searchsorted(c.t, frames_ns, side="right") - 1
         n_before = int(np.count_nonzero(idx < 0))
         if c.spec is GESTURE:
@@ -339,28 +298,24 @@ def align_recording(rec: RecordingData, rate_hz: float = DEFAULT_RATE_HZ,
         for f in c.spec.fields:
             columns[arm_column(c.arm, f.suffix)] = pa.array(c.values[f.suffix][idx])
 
-    arms = sorted({c.arm for c in poses}, key=ARMS.index)
-    derived: list[str] = []
-    for arm in arms:
-        if (MEASURED_CV.kind, arm) in by_key:
-            continue
-        pos = np.stack(
-            [columns[arm_column(arm, s)].to_numpy() for s in _POS_SUFFIXES], axis=1
-        )
-        q = np.stack([columns[arm_column(arm, s)].to_numpy() for s in _QUAT_SUFFIXES], axis=1)
-        if n_frames > 1:
-            lin = np.gradient(pos, t_s, axis=0)
-        else:
-            lin = np.zeros_like(pos)
-        ang = angular_velocity(q, t_s)
-        for i, s in enumerate(_LIN_VEL_SUFFIXES):
-            columns[arm_column(arm, s)] = pa.array(lin[:, i])
-        for i, s in enumerate(_ANG_VEL_SUFFIXES):
-            columns[arm_column(arm, s)] = pa.array(ang[:, i])
-        derived.append(arm)
-    if derived:
-        notes.append(f"velocity derived from poses for {', '.join(derived)} (no measured_cv)")
 
+def _derive_velocity(arm: str, columns: dict[str, pa.Array], t_s: np.ndarray) -> None:
+    """An arm's linear and angular velocity from its aligned poses (no measured_cv)."""
+    pos = np.stack([columns[arm_column(arm, s)].to_numpy() for s in _POS_SUFFIXES], axis=1)
+    q = np.stack([columns[arm_column(arm, s)].to_numpy() for s in _QUAT_SUFFIXES], axis=1)
+    if t_s.size > 1:
+        lin = np.gradient(pos, t_s, axis=0)
+    else:
+        lin = np.zeros_like(pos)
+    ang = angular_velocity(q, t_s)
+    for i, s in enumerate(_LIN_VEL_SUFFIXES):
+        columns[arm_column(arm, s)] = pa.array(lin[:, i])
+    for i, s in enumerate(_ANG_VEL_SUFFIXES):
+        columns[arm_column(arm, s)] = pa.array(ang[:, i])
+
+
+def _kinematics_table(columns: dict[str, pa.Array], n_frames: int) -> pa.Table:
+    """The lake table: every column of ``KINEMATICS_SCHEMA``, all-null where absent."""
     arrays = []
     for fld in KINEMATICS_SCHEMA:
         col = columns.get(fld.name)
@@ -368,15 +323,61 @@ def align_recording(rec: RecordingData, rate_hz: float = DEFAULT_RATE_HZ,
             arrays.append(pa.nulls(n_frames, type=fld.type))
         else:
             arrays.append(col.cast(fld.type))
-    table = pa.Table.from_arrays(arrays, schema=KINEMATICS_SCHEMA)
+    return pa.Table.from_arrays(arrays, schema=KINEMATICS_SCHEMA)
+
+
+def align_recording(rec: RecordingData, rate_hz: float = DEFAULT_RATE_HZ,
+                    limits: Limits = CLOCK_ONLY) -> AlignedProcedure:
+    """Resample a recording's contract topics onto one ``rate_hz`` clock.
+
+    ``limits`` (:mod:`ingest.plausibility`): the default checks only what the clock needs
+    (time outliers, the frame cap); the pipeline passes ``DEFAULT_LIMITS`` (physical limits
+    too). Raises ``RecordingRejected`` with reason ``no_pose_topics`` when no ``measured_cp``
+    sample survives cleaning, ``implausible_values`` / ``implausible_timestamps`` (see
+    :mod:`ingest.plausibility`), and ``ValueError`` for a non-positive rate or malformed arrays.
+    """
+    if not (rate_hz > 0 and np.isfinite(rate_hz)):
+        raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
+    counters = {"nonfinite": 0, "duplicates": 0, "out_of_order": 0, "implausible": 0}
+    cleaned = [_clean_topic(ta, *parsed, counters, limits) for name, ta in rec.topics.items()
+               if (parsed := parse_topic(name)) is not None]
+    notes: list[str] = []
+    _screen_values(rec, cleaned, limits, notes)
+    n_time_outliers = _drop_time_outliers(rec, cleaned, limits, notes)
+
+    poses = [c for c in cleaned if c.spec is MEASURED_CP and c.t.size]
+    if not poses:
+        raise RecordingRejected(
+            rec.source_uri, "no_pose_topics",
+            "no usable measured_cp sample (no pose topic, or every pose sample non-finite)",
+        )
+    nonempty = [c for c in cleaned if c.t.size]
+    end_ns = int(max(c.t[-1] for c in nonempty))
+    clock_start = int(min(c.t[0] for c in poses))
+    _check_frames(rec, nonempty, clock_start, end_ns, rate_hz, limits)
+    frames_ns = _frame_clock(clock_start, end_ns, rate_hz)
+    t_s = (frames_ns - clock_start) / 1e9
+    columns: dict[str, pa.Array] = {
+        FRAME: pa.array(np.arange(frames_ns.size, dtype=np.int32)),
+        T_NS: pa.array(frames_ns),
+        T_S: pa.array(t_s),
+    }
+    _sample_as_of(nonempty, frames_ns, clock_start, columns, notes)
+    arms = sorted({c.arm for c in poses}, key=ARMS.index)
+    measured_cv = {c.arm for c in nonempty if c.spec is MEASURED_CV}
+    derived = [arm for arm in arms if arm not in measured_cv]
+    for arm in derived:
+        _derive_velocity(arm, columns, t_s)
+    if derived:
+        notes.append(f"velocity derived from poses for {', '.join(derived)} (no measured_cv)")
     return AlignedProcedure(
-        table=table,
+        table=_kinematics_table(columns, int(frames_ns.size)),
         n_dropped_nonfinite=counters["nonfinite"],
         n_duplicate_timestamps=counters["duplicates"],
         n_out_of_order=counters["out_of_order"],
-        start_ns=start_ns,
+        start_ns=int(min(c.t[0] for c in nonempty)),
         end_ns=end_ns,
-        n_frames=n_frames,
+        n_frames=int(frames_ns.size),
         rate_hz=float(rate_hz),
         arms=arms,
         derived_velocity_arms=derived,

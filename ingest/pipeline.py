@@ -91,6 +91,14 @@ def _clean_str(value: Any) -> str | None:
     return s or None
 
 
+class _Decided(Exception):
+    """The file's outcome is decided before the lake is written (rejected, or skipped)."""
+
+    def __init__(self, outcome: IngestOutcome) -> None:
+        super().__init__(outcome.message)
+        self.outcome = outcome
+
+
 def ingest_file(
     path: str | os.PathLike,
     data_root: str | os.PathLike,
@@ -115,78 +123,19 @@ def ingest_file(
     sha = file_sha256(path)  # OSError propagates: transient I/O is the flow's to retry
     if sha in known_sha256s:
         return IngestOutcome("skipped", uri, sha, message="same sha256 already ingested")
-
     try:
-        rec = _read(path, require_task=task_override is None)
-        aligned = align_recording(rec, rate_hz=rate_hz, limits=limits)
-    except RecordingRejected as exc:
-        if isinstance(exc.__cause__, OSError):
-            # The reader wraps I/O failures; an I/O error is transient: the flow retries.
-            raise exc.__cause__ from exc
-        return _rejected(uri, sha, exc.reason, exc.message)
-    except OSError:
-        raise
-    except Exception as exc:  # unknown damage or a bug: reject this file, keep the loop going
-        return _rejected(uri, sha, "unreadable", f"{path.name}: {type(exc).__name__}: {exc}")
-
-    md = {k: v for k, v in (rec.metadata or {}).items()}
-    notes: list[str] = []
-    procedure_id = _clean_str(md.get("procedure_id"))
-    if procedure_id is None:
-        procedure_id = path.stem
-        notes.append(f"no procedure_id in metadata: using the file stem {procedure_id!r}")
-    task = _clean_str(task_override) or _clean_str(md.get("task"))
-    if task is None:
-        return _rejected(uri, sha, "missing_task",
-                         f"{path.name}: the 'procedure' metadata has no task and no task "
-                         "was given on the command line")
-    if task_override and _clean_str(md.get("task")) not in (None, task):
-        notes.append(f"task {md.get('task')!r} in the recording overridden by {task!r}")
-
-    known = known_procedures.get(procedure_id)
-    if known is not None and known != sha:
-        return _rejected(uri, sha, "conflict",
-                         f"{path.name}: procedure_id {procedure_id!r} is already ingested "
-                         f"from different bytes (sha256 {known}); not overwritten",
-                         task=task, procedure_id=procedure_id)
-    if known == sha:
-        return IngestOutcome("skipped", uri, sha, task=task, procedure_id=procedure_id,
-                             message="procedure already ingested from the same bytes")
-    try:
-        kin_path = lake.kinematics_path(data_root, task, procedure_id)
-    except lake.UnsafePathError as exc:
-        return _rejected(uri, sha, "unreadable", f"{path.name}: {exc}")
-    # A lake file from other bytes that the warehouse does not know (a run that crashed before
-    # recording it, or a concurrent ingest of a same-id file): refuse rather than overwrite.
-    on_disk = lake.stored_sha256(kin_path)
-    if on_disk is not None and on_disk != sha:
-        return _rejected(uri, sha, "conflict",
-                         f"{path.name}: the lake already holds procedure_id {procedure_id!r} "
-                         f"from different bytes (sha256 {on_disk}); not overwritten",
-                         task=task, procedure_id=procedure_id)
-
-    skill = _clean_str(md.get("skill"))
-    if skill is not None and skill.lower() in SKILL_LEVELS:
-        skill = skill.lower()
-    elif skill is not None:
-        notes.append(f"unknown skill {skill!r} (expected one of {', '.join(SKILL_LEVELS)}): "
-                     "stored as NULL")
-        skill = None
-    notes.extend(aligned.notes)
-
-    try:
-        # A new procedure is published only if nobody else created it meanwhile (a concurrent
-        # ingest of another file with the same id); re-ingesting our own bytes may replace.
-        lake_path = lake.write_kinematics(data_root, task, procedure_id, aligned.table,
-                                          source_sha256=sha, exclusive=on_disk is None)
-    except FileExistsError:
-        winner = lake.stored_sha256(kin_path)
-        if winner != sha:
-            return _rejected(uri, sha, "conflict",
-                             f"{path.name}: procedure_id {procedure_id!r} was just written to "
-                             f"the lake from different bytes (sha256 {winner}); not "
-                             "overwritten", task=task, procedure_id=procedure_id)
-        lake_path = kin_path
+        rec, aligned = _read_aligned(path, uri, sha, task_override, rate_hz, limits)
+        md = {k: v for k, v in (rec.metadata or {}).items()}
+        notes: list[str] = []
+        procedure_id, task = _identity(path, uri, sha, md, task_override, notes)
+        kin_path, on_disk = _check_unclaimed(path, uri, sha, data_root, task, procedure_id,
+                                             known_procedures)
+        skill = _skill(md, notes)
+        notes.extend(aligned.notes)
+        lake_path = _write_lake(path, uri, sha, data_root, task, procedure_id, aligned.table,
+                                kin_path, on_disk)
+    except _Decided as decided:
+        return decided.outcome
     status = rec.status if rec.status in ("ok", "salvaged") else "ok"
     proc = _procedure_row(procedure_id, task, _clean_str(md.get("operator")), skill, uri, sha,
                           aligned, status)
@@ -194,6 +143,106 @@ def ingest_file(
     return IngestOutcome(status, uri, sha, task=task, procedure_id=procedure_id,
                          procedure_row=proc, details_row=details, lake_path=lake_path,
                          notes=notes)
+
+
+def _read_aligned(
+    path: Path, uri: str, sha: str, task_override: str | None, rate_hz: float, limits: Limits
+) -> tuple[RecordingData, AlignedProcedure]:
+    """The recording, read and aligned; a file that cannot be is rejected (_Decided)."""
+    try:
+        rec = _read(path, require_task=task_override is None)
+        return rec, align_recording(rec, rate_hz=rate_hz, limits=limits)
+    except RecordingRejected as exc:
+        if isinstance(exc.__cause__, OSError):
+            # The reader wraps I/O failures; an I/O error is transient: the flow retries.
+            raise exc.__cause__ from exc
+        raise _Decided(_rejected(uri, sha, exc.reason, exc.message)) from None
+    except OSError:
+        raise
+    except Exception as exc:  # unknown damage or a bug: reject this file, keep the loop going
+        raise _Decided(_rejected(uri, sha, "unreadable",
+                                 f"{path.name}: {type(exc).__name__}: {exc}")) from None
+
+
+def _identity(path: Path, uri: str, sha: str, md: dict[str, Any], task_override: str | None,
+              notes: list[str]) -> tuple[str, str]:
+    """(procedure_id, task) of a recording: its metadata's, the file stem, the override."""
+    procedure_id = _clean_str(md.get("procedure_id"))
+    if procedure_id is None:
+        procedure_id = path.stem
+        notes.append(f"no procedure_id in metadata: using the file stem {procedure_id!r}")
+    task = _clean_str(task_override) or _clean_str(md.get("task"))
+    if task is None:
+        raise _Decided(_rejected(uri, sha, "missing_task",
+                                 f"{path.name}: the 'procedure' metadata has no task and no "
+                                 "task was given on the command line"))
+    if task_override and _clean_str(md.get("task")) not in (None, task):
+        notes.append(f"task {md.get('task')!r} in the recording overridden by {task!r}")
+    return procedure_id, task
+
+
+def _check_unclaimed(
+    path: Path, uri: str, sha: str, data_root: str | os.PathLike, task: str,
+    procedure_id: str, known_procedures: dict[str, str],
+) -> tuple[Path, str | None]:
+    """The lake path of a procedure no other bytes hold, in the warehouse or the lake, and the
+    sha256 of the lake file already there (ours), if any. Else _Decided: rejected
+    ``conflict``, or skipped when the warehouse has it from these bytes."""
+    known = known_procedures.get(procedure_id)
+    if known is not None and known != sha:
+        raise _Decided(_rejected(uri, sha, "conflict",
+                                 f"{path.name}: procedure_id {procedure_id!r} is already "
+                                 f"ingested from different bytes (sha256 {known}); not "
+                                 "overwritten", task=task, procedure_id=procedure_id))
+    if known == sha:
+        raise _Decided(IngestOutcome("skipped", uri, sha, task=task, procedure_id=procedure_id,
+                                     message="procedure already ingested from the same bytes"))
+    try:
+        kin_path = lake.kinematics_path(data_root, task, procedure_id)
+    except lake.UnsafePathError as exc:
+        raise _Decided(_rejected(uri, sha, "unreadable", f"{path.name}: {exc}")) from None
+    # A lake file from other bytes that the warehouse does not know (a run that crashed before
+    # recording it, or a concurrent ingest of a same-id file): refuse rather than overwrite.
+    on_disk = lake.stored_sha256(kin_path)
+    if on_disk is not None and on_disk != sha:
+        raise _Decided(_rejected(uri, sha, "conflict",
+                                 f"{path.name}: the lake already holds procedure_id "
+                                 f"{procedure_id!r} from different bytes (sha256 {on_disk}); "
+                                 "not overwritten", task=task, procedure_id=procedure_id))
+    return kin_path, on_disk
+
+
+def _skill(md: dict[str, Any], notes: list[str]) -> str | None:
+    """The recording's skill level, lower case; an unknown one is noted and stored as NULL."""
+    skill = _clean_str(md.get("skill"))
+    if skill is not None and skill.lower() in SKILL_LEVELS:
+        return skill.lower()
+    if skill is not None:
+        notes.append(f"unknown skill {skill!r} (expected one of {', '.join(SKILL_LEVELS)}): "
+                     "stored as NULL")
+    return None
+
+
+def _write_lake(
+    path: Path, uri: str, sha: str, data_root: str | os.PathLike, task: str,
+    procedure_id: str, table: Any, kin_path: Path, on_disk: str | None,
+) -> Path:
+    """Write the procedure's kinematics to the lake; _Decided (``conflict``) when another
+    file with the same id was written there meanwhile."""
+    try:
+        # A new procedure is published only if nobody else created it meanwhile (a concurrent
+        # ingest of another file with the same id); re-ingesting our own bytes may replace.
+        return lake.write_kinematics(data_root, task, procedure_id, table,
+                                     source_sha256=sha, exclusive=on_disk is None)
+    except FileExistsError:
+        winner = lake.stored_sha256(kin_path)
+        if winner != sha:
+            raise _Decided(_rejected(uri, sha, "conflict",
+                                     f"{path.name}: procedure_id {procedure_id!r} was just "
+                                     "written to the lake from different bytes (sha256 "
+                                     f"{winner}); not overwritten", task=task,
+                                     procedure_id=procedure_id)) from None
+        return kin_path
 
 
 def _procedure_row(

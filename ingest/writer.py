@@ -144,6 +144,63 @@ def _cdr_payloads(spec: TopicSpec, arm: str | None, t: np.ndarray,
     raise ValueError(f"no CDR encoder for {spec.ros_type}")
 
 
+_Encoded = tuple[str, TopicSpec, bool, np.ndarray, Any]  # topic, spec, as JSON, times, payloads
+
+
+def _encode_streams(streams: Mapping[str, TopicArrays], json_topics: frozenset[str]
+                    ) -> list[_Encoded]:
+    """Every stream's payloads (JSON for ``json_topics``, else CDR), checked."""
+    encoded: list[_Encoded] = []
+    for topic, ta in streams.items():
+        parsed = parse_topic(topic)
+        if parsed is None:
+            raise ValueError(f"{topic!r} is not a contract topic (see schemas.topics)")
+        spec, arm = parsed
+        t = _check_stream(topic, spec, ta)
+        as_json = topic in json_topics
+        payloads = (_json_payloads if as_json else _cdr_payloads)(spec, arm, t, ta.values)
+        encoded.append((topic, spec, as_json, t, payloads))
+    return encoded
+
+
+def _register_channels(writer: Writer, encoded: list[_Encoded]) -> list[int]:
+    """One schema per message type and encoding, one channel per stream; the channel ids."""
+    schema_ids: dict[tuple[str, bool], int] = {}
+    channel_ids: list[int] = []
+    for topic, spec, as_json, _t, _p in encoded:
+        key = (spec.ros_type, as_json)
+        if key not in schema_ids:
+            if as_json:
+                data = json.dumps(JSON_SCHEMAS[spec.ros_type]).encode()
+                enc = JSONSCHEMA_ENCODING
+            else:
+                data = ROS2MSG_DEFINITIONS[spec.ros_type].encode()
+                enc = ROS2MSG_SCHEMA_ENCODING
+            schema_ids[key] = writer.register_schema(spec.ros_type, enc, data)
+        channel_ids.append(writer.register_channel(
+            topic, JSON_ENCODING if as_json else CDR_ENCODING, schema_ids[key],
+        ))
+    return channel_ids
+
+
+def _write_messages(writer: Writer, encoded: list[_Encoded], channel_ids: list[int]) -> None:
+    """Every stream's messages, interleaved in log-time order; ties keep the streams' order
+    (stable sort)."""
+    all_t = np.concatenate([e[3] for e in encoded]) if encoded else np.empty(0, np.int64)
+    which = np.concatenate(
+        [np.full(len(e[3]), i, dtype=np.int32) for i, e in enumerate(encoded)]
+    ) if encoded else np.empty(0, np.int32)
+    index = np.concatenate([np.arange(len(e[3])) for e in encoded]) if encoded else which
+    order = np.argsort(all_t, kind="stable")
+    sources = [
+        e[4].payloads() if isinstance(e[4], cdr.EncodedBatch) else e[4] for e in encoded
+    ]
+    add = writer.add_message
+    for w, i, t in zip(which[order].tolist(), index[order].tolist(),
+                       all_t[order].tolist(), strict=True):
+        add(channel_ids[w], t, sources[w][i], t, i)
+
+
 def write_recording(
     path: str | os.PathLike[str],
     metadata: Mapping[str, str],
@@ -171,27 +228,8 @@ def write_recording(
     for k, v in metadata.items():
         if not isinstance(k, str) or not isinstance(v, str):
             raise ValueError(f"metadata must map str to str, got {k!r}: {v!r}")
-
     # Encode every stream first: a bad stream fails before any file exists.
-    encoded: list[tuple[str, TopicSpec, bool, np.ndarray, Any]] = []
-    for topic, ta in streams.items():
-        parsed = parse_topic(topic)
-        if parsed is None:
-            raise ValueError(f"{topic!r} is not a contract topic (see schemas.topics)")
-        spec, arm = parsed
-        t = _check_stream(topic, spec, ta)
-        as_json = topic in json_topics
-        payloads = (_json_payloads if as_json else _cdr_payloads)(spec, arm, t, ta.values)
-        encoded.append((topic, spec, as_json, t, payloads))
-
-    # Interleave in log-time order; ties keep the streams' order (stable sort).
-    all_t = np.concatenate([e[3] for e in encoded]) if encoded else np.empty(0, np.int64)
-    which = np.concatenate(
-        [np.full(len(e[3]), i, dtype=np.int32) for i, e in enumerate(encoded)]
-    ) if encoded else np.empty(0, np.int32)
-    index = np.concatenate([np.arange(len(e[3])) for e in encoded]) if encoded else which
-    order = np.argsort(all_t, kind="stable")
-
+    encoded = _encode_streams(streams, json_topics)
     with atomic_output(path) as fh:
         if with_summary:
             writer = Writer(fh, chunk_size=chunk_size, compression=_COMPRESSION[compression])
@@ -204,28 +242,7 @@ def write_recording(
         writer.start(profile=PROFILE, library=LIBRARY)
         # Metadata first: a recorder that crashes mid-run still leaves the task behind.
         writer.add_metadata(PROCEDURE_METADATA_NAME, dict(metadata))
-        schema_ids: dict[tuple[str, bool], int] = {}
-        channel_ids: list[int] = []
-        for topic, spec, as_json, _t, _p in encoded:
-            key = (spec.ros_type, as_json)
-            if key not in schema_ids:
-                if as_json:
-                    data = json.dumps(JSON_SCHEMAS[spec.ros_type]).encode()
-                    enc = JSONSCHEMA_ENCODING
-                else:
-                    data = ROS2MSG_DEFINITIONS[spec.ros_type].encode()
-                    enc = ROS2MSG_SCHEMA_ENCODING
-                schema_ids[key] = writer.register_schema(spec.ros_type, enc, data)
-            channel_ids.append(writer.register_channel(
-                topic, JSON_ENCODING if as_json else CDR_ENCODING, schema_ids[key],
-            ))
-        sources = [
-            e[4].payloads() if isinstance(e[4], cdr.EncodedBatch) else e[4] for e in encoded
-        ]
-        add = writer.add_message
-        for w, i, t in zip(which[order].tolist(), index[order].tolist(),
-                           all_t[order].tolist(), strict=True):
-            add(channel_ids[w], t, sources[w][i], t, i)
+        _write_messages(writer, encoded, _register_channels(writer, encoded))
         writer.finish()
     return path
 

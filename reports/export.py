@@ -22,6 +22,7 @@ import os
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -264,71 +265,75 @@ def write_export(
 
 def _copy_with_added(
     src: Path,
-    out,
+    out: Any,
     added: list[tuple[int, int, str, dict]],
     summary: ExportSummary,
     note: list[str],
 ) -> None:
-    writer: Writer | None = None
-    schema_map: dict[int, int] = {0: 0}
-    channel_map: dict[int, int] = {}
-    new_channels: dict[str, int] = {}
+    copier = _Copier(src, out, added, summary)
+    for rec in _records(src, note):
+        copier.copy(rec)
+    if copier.writer is None:
+        raise ExportError(f"{src}: not a readable MCAP file ({'; '.join(note) or 'no header'})")
+    copier.emit_added_until(copier.writer, None)
+    copier.writer.finish()
 
-    def start(profile: str = "", library: str = "") -> Writer:
-        w = Writer(out, compression=CompressionType.ZSTD)
+
+class _Copier:
+    """The records of the original, written again (ids renumbered by the new writer), with the
+    ``added`` messages (a heap by log time) interleaved."""
+
+    def __init__(self, src: Path, out: Any, added: list[tuple[int, int, str, dict]],
+                 summary: ExportSummary) -> None:
+        self.src, self.out, self.added, self.summary = src, out, added, summary
+        self.writer: Writer | None = None
+        self.schema_map: dict[int, int] = {0: 0}
+        self.channel_map: dict[int, int] = {}
+        self.new_channels: dict[str, int] = {}
+
+    def _start(self, profile: str = "", library: str = "") -> Writer:
+        w = Writer(self.out, compression=CompressionType.ZSTD)
         w.start(profile=profile, library=library or "tsc-pipeline export")
         return w
 
-    def emit_added_until(w: Writer, t_ns: int | None) -> None:
+    def emit_added_until(self, w: Writer, t_ns: int | None) -> None:
         # Added messages are interleaved in log-time order so that a reader that plays the
         # file front to back (no index) still sees each one at its time.
-        while added and (t_ns is None or added[0][0] <= t_ns):
-            t, _, topic, msg = heapq.heappop(added)
-            if topic not in new_channels:
+        while self.added and (t_ns is None or self.added[0][0] <= t_ns):
+            t, _, topic, msg = heapq.heappop(self.added)
+            if topic not in self.new_channels:
                 name, schema = (
                     (fg.LOG_SCHEMA_NAME, fg.LOG_JSON_SCHEMA)
                     if topic == fg.TSC_SEGMENTS_TOPIC
                     else (fg.SCENE_UPDATE_SCHEMA_NAME, fg.SCENE_UPDATE_JSON_SCHEMA)
                 )
                 sid = w.register_schema(name, JSONSCHEMA_ENCODING, fg.schema_bytes(schema))
-                new_channels[topic] = w.register_channel(topic, JSON_ENCODING, sid)
+                self.new_channels[topic] = w.register_channel(topic, JSON_ENCODING, sid)
             data = json.dumps(msg, separators=(",", ":")).encode()
-            w.add_message(new_channels[topic], log_time=t, data=data, publish_time=t)
+            w.add_message(self.new_channels[topic], log_time=t, data=data, publish_time=t)
             if topic == fg.TSC_SEGMENTS_TOPIC:
-                summary.n_segment_logs += 1
+                self.summary.n_segment_logs += 1
             else:
-                summary.n_transition_updates += 1
+                self.summary.n_transition_updates += 1
 
-    for rec in _records(src, note):
+    def copy(self, rec: Any) -> None:
+        """One record of the original."""
         if isinstance(rec, Header):
-            if writer is None:
-                writer = start(rec.profile, rec.library)
-            continue
-        if writer is None:  # no header record: cannot happen for a file StreamReader accepts
-            writer = start()
+            if self.writer is None:
+                self.writer = self._start(rec.profile, rec.library)
+            return
+        if self.writer is None:  # no header record: cannot happen for a file StreamReader accepts
+            self.writer = self._start()
+        writer, summary = self.writer, self.summary
         if isinstance(rec, Schema):
-            if rec.id not in schema_map:  # summary sections repeat schemas
-                schema_map[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+            if rec.id not in self.schema_map:  # summary sections repeat schemas
+                self.schema_map[rec.id] = writer.register_schema(rec.name, rec.encoding,
+                                                                 rec.data)
                 summary.n_schemas_copied += 1
         elif isinstance(rec, Channel):
-            if rec.id not in channel_map:
-                if rec.schema_id not in schema_map:
-                    raise ExportError(
-                        f"{src}: channel {rec.topic!r} refers to unknown schema {rec.schema_id}"
-                    )
-                channel_map[rec.id] = writer.register_channel(
-                    rec.topic, rec.message_encoding, schema_map[rec.schema_id], dict(rec.metadata)
-                )
-                summary.n_channels_copied += 1
+            self._channel(writer, rec)
         elif isinstance(rec, Message):
-            if rec.channel_id not in channel_map:
-                raise ExportError(f"{src}: message on unknown channel {rec.channel_id}")
-            emit_added_until(writer, rec.log_time)
-            writer.add_message(
-                channel_map[rec.channel_id], log_time=rec.log_time, data=rec.data,
-                publish_time=rec.publish_time, sequence=rec.sequence,
-            )
-            summary.n_messages_copied += 1
+            self._message(writer, rec)
         elif isinstance(rec, Metadata):
             writer.add_metadata(rec.name, dict(rec.metadata))
             summary.n_metadata_copied += 1
@@ -339,10 +344,28 @@ def _copy_with_added(
             )
             summary.n_attachments_copied += 1
         # Chunk/index/statistics/summary records are rebuilt by the writer.
-    if writer is None:
-        raise ExportError(f"{src}: not a readable MCAP file ({'; '.join(note) or 'no header'})")
-    emit_added_until(writer, None)
-    writer.finish()
+
+    def _channel(self, writer: Writer, rec: Channel) -> None:
+        if rec.id in self.channel_map:
+            return
+        if rec.schema_id not in self.schema_map:
+            raise ExportError(
+                f"{self.src}: channel {rec.topic!r} refers to unknown schema {rec.schema_id}"
+            )
+        self.channel_map[rec.id] = writer.register_channel(
+            rec.topic, rec.message_encoding, self.schema_map[rec.schema_id], dict(rec.metadata)
+        )
+        self.summary.n_channels_copied += 1
+
+    def _message(self, writer: Writer, rec: Message) -> None:
+        if rec.channel_id not in self.channel_map:
+            raise ExportError(f"{self.src}: message on unknown channel {rec.channel_id}")
+        self.emit_added_until(writer, rec.log_time)
+        writer.add_message(
+            self.channel_map[rec.channel_id], log_time=rec.log_time, data=rec.data,
+            publish_time=rec.publish_time, sequence=rec.sequence,
+        )
+        self.summary.n_messages_copied += 1
 
 
 # --- from the warehouse and the lake --------------------------------------------------------

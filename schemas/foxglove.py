@@ -119,7 +119,8 @@ def _primitive(title: str, description: str, props: dict[str, Any]) -> dict[str,
     return {"title": title, "description": description, "type": "object", "properties": props}
 
 
-def _scene_entity() -> dict[str, Any]:
+def _shape_primitives() -> dict[str, dict[str, Any]]:
+    """The solid primitives of a scene entity: arrows, cubes, spheres, cylinders."""
     arrow = _primitive("foxglove.ArrowPrimitive", "A primitive representing an arrow", {
         "pose": _pose("Position of the arrow's tail and orientation of the arrow"),
         "shaft_length": _num("Length of the arrow shaft"),
@@ -146,6 +147,11 @@ def _scene_entity() -> dict[str, Any]:
         "top_scale": _num("0-1, ratio of the diameter of the cylinder's top face"),
         "color": _color("Color of the cylinder"),
     })
+    return {"arrow": arrow, "cube": cube, "sphere": sphere, "cylinder": cylinder}
+
+
+def _drawn_primitives() -> dict[str, dict[str, Any]]:
+    """The other primitives of a scene entity: lines, triangles, texts, models."""
     line_type = {
         "title": "foxglove.LineType",
         "description": "Drawing primitive to use for lines",
@@ -189,6 +195,11 @@ def _scene_entity() -> dict[str, Any]:
         "media_type": {"type": "string", "description": "Media type of embedded model"},
         "data": {"type": "string", "contentEncoding": "base64", "description": "Embedded model"},
     })
+    return {"line": line, "triangles": triangles, "text": text, "model": model}
+
+
+def _scene_entity() -> dict[str, Any]:
+    p = {**_shape_primitives(), **_drawn_primitives()}
     key_value = _primitive("foxglove.KeyValuePair", "A key with its associated value", {
         "key": {"type": "string", "description": "Key"},
         "value": {"type": "string", "description": "Value"},
@@ -201,14 +212,14 @@ def _scene_entity() -> dict[str, Any]:
                               "should be automatically removed. Zero: remain visible."),
         "frame_locked": {"type": "boolean", "description": "Follow the frame `frame_id`"},
         "metadata": _array(key_value, "Additional user-provided metadata"),
-        "arrows": _array(arrow, "Arrow primitives"),
-        "cubes": _array(cube, "Cube primitives"),
-        "spheres": _array(sphere, "Sphere primitives"),
-        "cylinders": _array(cylinder, "Cylinder primitives"),
-        "lines": _array(line, "Line primitives"),
-        "triangles": _array(triangles, "Triangle list primitives"),
-        "texts": _array(text, "Text primitives"),
-        "models": _array(model, "Model primitives"),
+        "arrows": _array(p["arrow"], "Arrow primitives"),
+        "cubes": _array(p["cube"], "Cube primitives"),
+        "spheres": _array(p["sphere"], "Sphere primitives"),
+        "cylinders": _array(p["cylinder"], "Cylinder primitives"),
+        "lines": _array(p["line"], "Line primitives"),
+        "triangles": _array(p["triangles"], "Triangle list primitives"),
+        "texts": _array(p["text"], "Text primitives"),
+        "models": _array(p["model"], "Model primitives"),
     })
 
 

@@ -16,11 +16,13 @@ give the same arrays, bit for bit.
 from __future__ import annotations
 
 import zlib
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+from tsc.labels import label_changes
 
 # Arm names as the dVRK calls them. ``tsc`` may not import ``schemas`` (DESIGN.md), so the
 # two patient-side arms the simulator drives are named here.
@@ -121,73 +123,115 @@ def switched_linear_system(
     # Contractions chosen so that each regime takes about `half` frames.
     a0 = (r_switch / float(np.linalg.norm(start - c0))) ** (1.0 / half)
     a1 = 0.93 ** (50.0 / half)
-    mats = (a0 * _rot2(-0.25), a1 * np.eye(2))
-    centres = (c0, c1)
-    step = 0.05  # a typical step length, for the spurious drift
+    system = _SwitchedSystem(length=length, half=half, start=start, r_switch=r_switch,
+                             mats=(a0 * _rot2(-0.25), a1 * np.eye(2)), centres=(c0, c1),
+                             process_noise=process_noise)
     out = SwitchedSystemData([], [], [], [], [])
     for _ in range(n_demos):
-        x = start + rng.normal(0.0, 0.1, 2)
-        radius = r_switch + rng.normal(0.0, 0.05)
-        n1 = length - half + int(rng.integers(-3, 4))
-        spur_regime = int(rng.integers(0, 2)) if rng.random() < spurious_rate else -1
-        loop_regime = int(rng.integers(0, 2)) if rng.random() < loop_rate else -1
-        states: list[np.ndarray] = []
-        labels: list[int] = []
-        spur: list[bool] = []
-        loops: list[tuple[int, int]] = []
-        switch = 0
-        for regime in (0, 1):
-            if regime == 1:
-                switch = len(states)
-            start_state, seg_start = x.copy(), len(states)
-            # Where, within the regime's own clock, the corruptions happen.
-            spur_len = int(round(rng.uniform(0.10, 0.25) * half))
-            spur_at = int(rng.integers(int(0.2 * half), int(0.6 * half)))
-            a_sp = rng.uniform(0.9, 1.05) * _rot2(rng.uniform(-0.3, 0.3))
-            b_sp = rng.normal(0.0, 1.0, 2)
-            b_sp *= step / max(float(np.linalg.norm(b_sp)), 1e-9)
-            y = y_origin = x
-            loop_at = int(rng.integers(int(0.3 * half), int(0.7 * half)))
-            looped = False
-            k = 0  # frames of this regime since its (latest) start
-            k_all = 0  # frames of this regime in all, loops included
-            while True:
-                in_spur = regime == spur_regime and spur_at <= k_all < spur_at + spur_len
-                if in_spur and k_all == spur_at:
-                    y, y_origin = x.copy(), x.copy()
-                states.append((y if in_spur else x).copy())
-                labels.append(regime)
-                spur.append(bool(in_spur))
-                k += 1
-                k_all += 1
-                if in_spur:
-                    y = y_origin + a_sp @ (y - y_origin) + b_sp + rng.normal(0, process_noise, 2)
-                if regime == 0:
-                    # State-dependent switch (the cap only guarantees termination).
-                    near = float(np.linalg.norm(x - c0)) < radius
-                    if (k > 5 and near) or k > 3 * half:
-                        break
-                elif k >= n1:
-                    break
-                if regime == loop_regime and not looped and k == loop_at:
-                    # An inserted loop: return to the start of the regime and repeat it.
-                    loops.append((seg_start, len(states)))
-                    looped, k = True, 0
-                    x = start_state + rng.normal(0.0, process_noise, 2)
-                    continue
-                x = centres[regime] + mats[regime] @ (x - centres[regime])
-                x = x + rng.normal(0.0, process_noise, 2)
-            if regime == 0:
-                x = c1 + mats[1] @ (x - c1)
-        arr = np.asarray(states)
+        trace = _switched_demo(rng, system, spurious_rate, loop_rate)
+        arr = np.asarray(trace.states)
         if noise > 0:
             arr = arr + rng_obs.normal(0.0, noise, arr.shape)
         out.demos.append(arr)
-        out.labels.append(np.asarray(labels, dtype=np.int64))
-        out.transitions.append(np.array([switch], dtype=np.int64))
-        out.spurious.append(np.asarray(spur, dtype=bool))
-        out.loops.append(loops)
+        out.labels.append(np.asarray(trace.labels, dtype=np.int64))
+        out.transitions.append(np.array([trace.switch], dtype=np.int64))
+        out.spurious.append(np.asarray(trace.spur, dtype=bool))
+        out.loops.append(trace.loops)
     return out
+
+
+@dataclass(frozen=True)
+class _SwitchedSystem:
+    """The fixed parts of :func:`switched_linear_system`'s system."""
+
+    length: int  # nominal frames of a demo
+    half: int  # nominal frames of a regime
+    start: np.ndarray  # where every demo starts (plus noise)
+    r_switch: float  # nominal radius about c_0 where regime 0 ends
+    mats: tuple[np.ndarray, np.ndarray]  # A_0, A_1
+    centres: tuple[np.ndarray, np.ndarray]  # c_0, c_1
+    process_noise: float
+    step: float = 0.05  # a typical step length, for the spurious drift
+
+
+@dataclass
+class _DemoTrace:
+    """One demo of :func:`switched_linear_system` as it is generated."""
+
+    states: list[np.ndarray] = field(default_factory=list)
+    labels: list[int] = field(default_factory=list)
+    spur: list[bool] = field(default_factory=list)
+    loops: list[tuple[int, int]] = field(default_factory=list)
+    switch: int = 0  # the frame regime 1 starts
+
+
+def _switched_demo(rng: np.random.Generator, system: _SwitchedSystem, spurious_rate: float,
+                   loop_rate: float) -> _DemoTrace:
+    x = system.start + rng.normal(0.0, 0.1, 2)
+    radius = system.r_switch + rng.normal(0.0, 0.05)
+    n1 = system.length - system.half + int(rng.integers(-3, 4))
+    spur_regime = int(rng.integers(0, 2)) if rng.random() < spurious_rate else -1
+    loop_regime = int(rng.integers(0, 2)) if rng.random() < loop_rate else -1
+    trace = _DemoTrace()
+    for regime in (0, 1):
+        if regime == 1:
+            trace.switch = len(trace.states)
+        x = _run_regime(rng, system, trace, regime, x, radius=radius, n1=n1,
+                        spurious=regime == spur_regime, looping=regime == loop_regime)
+        if regime == 0:
+            c1 = system.centres[1]
+            x = c1 + system.mats[1] @ (x - c1)
+    return trace
+
+
+def _run_regime(rng: np.random.Generator, system: _SwitchedSystem, trace: _DemoTrace,
+                regime: int, x: np.ndarray, *, radius: float, n1: int, spurious: bool,
+                looping: bool) -> np.ndarray:
+    """Append one regime's frames to ``trace`` from state ``x``; the state it ends in."""
+    half, process_noise = system.half, system.process_noise
+    centre, mat = system.centres[regime], system.mats[regime]
+    start_state, seg_start = x.copy(), len(trace.states)
+    # Where, within the regime's own clock, the corruptions happen.
+    spur_len = int(round(rng.uniform(0.10, 0.25) * half))
+    spur_at = int(rng.integers(int(0.2 * half), int(0.6 * half)))
+    a_sp = rng.uniform(0.9, 1.05) * _rot2(rng.uniform(-0.3, 0.3))
+    b_sp = rng.normal(0.0, 1.0, 2)
+    b_sp *= system.step / max(float(np.linalg.norm(b_sp)), 1e-9)
+    y = y_origin = x
+    loop_at = int(rng.integers(int(0.3 * half), int(0.7 * half)))
+    looped = False
+    k = 0  # frames of this regime since its (latest) start
+    k_all = 0  # frames of this regime in all, loops included
+    while True:
+        in_spur = spurious and spur_at <= k_all < spur_at + spur_len
+        if in_spur and k_all == spur_at:
+            y, y_origin = x.copy(), x.copy()
+        trace.states.append((y if in_spur else x).copy())
+        trace.labels.append(regime)
+        trace.spur.append(bool(in_spur))
+        k += 1
+        k_all += 1
+        if in_spur:
+            y = y_origin + a_sp @ (y - y_origin) + b_sp + rng.normal(0, process_noise, 2)
+        if _regime_ends(regime, k, x, system, radius, n1):
+            return x
+        if looping and not looped and k == loop_at:
+            # An inserted loop: return to the start of the regime and repeat it.
+            trace.loops.append((seg_start, len(trace.states)))
+            looped, k = True, 0
+            x = start_state + rng.normal(0.0, process_noise, 2)
+            continue
+        x = centre + mat @ (x - centre)
+        x = x + rng.normal(0.0, process_noise, 2)
+
+
+def _regime_ends(regime: int, k: int, x: np.ndarray, system: _SwitchedSystem, radius: float,
+                 n1: int) -> bool:
+    if regime == 0:
+        # State-dependent switch (the cap only guarantees termination).
+        near = float(np.linalg.norm(x - system.centres[0])) < radius
+        return (k > 5 and near) or k > 3 * system.half
+    return k >= n1
 
 
 # --------------------------------------------------------------------------------------------
@@ -337,6 +381,29 @@ def _time_scaling(n: int, pause: tuple[float, int] | None) -> np.ndarray:
                            frac + (1 - frac) * _min_jerk(n_b)])[:n]
 
 
+def _throw(task: str, x: float, p: Callable[..., np.ndarray], down: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray], np.ndarray, tuple, list]:
+    """One throw at insertion point ``x``: (entry, exit, push path, push rotation, push
+    penetration, pull path), through tissue (suturing) or a ring (needle passing)."""
+    if task == "suturing":
+        entry = p(x, -0.006, _SURFACE_Z)
+        exit_ = p(x, 0.006, _SURFACE_Z)
+        # The needle tip arcs below the surface (penetration) and out the other side.
+        push_path = [p(x, -0.003, _SURFACE_Z - 0.010), exit_]
+        push_rot = down + [0.9, 0.0, 0.0]
+        pull_path = [p(x - 0.01, 0.02, _SURFACE_Z + 0.03), p(x - 0.025, 0.03, 0.045)]
+        return entry, exit_, push_path, push_rot, _BELOW_SURFACE, pull_path
+    ring_z = _SURFACE_Z + 0.015
+    entry = p(x, -0.012, ring_z)
+    exit_ = p(x, 0.010, ring_z + 0.002)
+    push_path = [p(x, 0.0, ring_z - 0.004), exit_]
+    push_rot = down + [0.0, 0.0, 0.8]
+    # No tissue: "penetration" is the needle's depth past the ring's plane.
+    push_pen = ("depth", 1, float(entry[1]) + 0.012, 1.0)
+    pull_path = [p(x - 0.005, 0.03, ring_z + 0.01), p(x - 0.02, 0.035, 0.04)]
+    return entry, exit_, push_path, push_rot, push_pen, pull_path
+
+
 def _suturing_like_plan(task: str, rng: np.random.Generator, sk: _Skill) -> list[_Step]:
     """Plan for suturing (needle arcs through a tissue phantom) or needle passing (rings)."""
     steps = task_steps(task)
@@ -357,23 +424,7 @@ def _suturing_like_plan(task: str, rng: np.random.Generator, sk: _Skill) -> list
                       {RIGHT_ARM: False, LEFT_ARM: False}))
     for k in range(4):
         x = -0.018 + 0.012 * k  # insertion points 1.2 cm apart along the incision
-        if task == "suturing":
-            entry = p(x, -0.006, _SURFACE_Z)
-            exit_ = p(x, 0.006, _SURFACE_Z)
-            # The needle tip arcs below the surface (penetration) and out the other side.
-            push_path = [p(x, -0.003, _SURFACE_Z - 0.010), exit_]
-            push_rot = down + [0.9, 0.0, 0.0]
-            pull_path = [p(x - 0.01, 0.02, _SURFACE_Z + 0.03), p(x - 0.025, 0.03, 0.045)]
-            push_pen = _BELOW_SURFACE
-        else:
-            ring_z = _SURFACE_Z + 0.015
-            entry = p(x, -0.012, ring_z)
-            exit_ = p(x, 0.010, ring_z + 0.002)
-            push_path = [p(x, 0.0, ring_z - 0.004), exit_]
-            push_rot = down + [0.0, 0.0, 0.8]
-            # No tissue: "penetration" is the needle's depth past the ring's plane.
-            push_pen = ("depth", 1, float(entry[1]) + 0.012, 1.0)
-            pull_path = [p(x - 0.005, 0.03, ring_z + 0.01), p(x - 0.02, 0.035, 0.04)]
+        entry, exit_, push_path, push_rot, push_pen, pull_path = _throw(task, x, p, down)
         wait_left = exit_ + np.array([-0.004, 0.008, 0.006])
         plan.append(_Step(idx[f"position_{k + 1}"], "G2", 3.5,
                           {RIGHT_ARM: [entry + [0.01, -0.01, 0.02], entry],
@@ -508,6 +559,46 @@ def _tremor(n: int, sigma: float, rng: np.random.Generator, rate_hz: float) -> n
     return out
 
 
+def _step_clock(st: _Step, rng: np.random.Generator, sk: _Skill, rate_hz: float
+                ) -> tuple[int, np.ndarray]:
+    """A step's frame count (its duration at the operator's pace, plus any pause) and its
+    time scaling over those frames."""
+    dur = st.duration * sk.duration_scale * max(0.5, 1 + rng.normal(0.0, sk.duration_jitter))
+    n = max(int(round(dur * rate_hz)), 10)
+    pause = None
+    if rng.random() < sk.pause_prob:
+        hold = int(round(rng.uniform(0.6, 1.5) * rate_hz))
+        n += hold
+        pause = (float(rng.uniform(0.3, 0.7)), hold)
+    return n, _time_scaling(n, pause)
+
+
+def _penetration(mode: tuple, p: np.ndarray, s: np.ndarray, n: int, rng: np.random.Generator
+                 ) -> np.ndarray:
+    """One arm's penetration depth over a step's ``n`` frames (``_Step.penetration``'s
+    ``mode``; ``p`` the arm's positions, ``s`` the step's time scaling)."""
+    if mode[0] == "depth":
+        # Truncated depth past the surface (kinematic, as in the paper).
+        _, axis, level, sign = mode
+        return np.clip(sign * (p[:, axis] - level), 0.0, 0.02)
+    if mode[0] == "residual":
+        # The needle is still in the tissue when the left arm takes it: the depth
+        # drops from a few mm to 0 over the first third of the pull.
+        d0 = rng.uniform(0.003, 0.005)
+        return np.clip(d0 * (1 - s / 0.33), 0.0, None)
+    return np.zeros(n)
+
+
+def _noisy_orientation(q: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Measured orientations: noise, renormalised, the sign kept continuous."""
+    q = q + rng.normal(0.0, 0.002, q.shape)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    # Keep the quaternion sign continuous (q and -q are the same rotation).
+    flips = np.sign(np.sum(q[1:] * q[:-1], axis=1))
+    q[1:] *= np.cumprod(np.where(flips == 0, 1.0, flips))[:, None]
+    return q
+
+
 def _render(plan: list[_Step], failed_at: list[int], rng: np.random.Generator, sk: _Skill,
             rate_hz: float) -> dict[str, object]:
     """Turn a plan into per-frame arrays."""
@@ -525,14 +616,7 @@ def _render(plan: list[_Step], failed_at: list[int], rng: np.random.Generator, s
     starts: list[int] = []
     frame = 0
     for st in plan:
-        dur = st.duration * sk.duration_scale * max(0.5, 1 + rng.normal(0.0, sk.duration_jitter))
-        n = max(int(round(dur * rate_hz)), 10)
-        pause = None
-        if rng.random() < sk.pause_prob:
-            hold = int(round(rng.uniform(0.6, 1.5) * rate_hz))
-            n += hold
-            pause = (float(rng.uniform(0.3, 0.7)), hold)
-        s = _time_scaling(n, pause)
+        n, s = _step_clock(st, rng, sk, rate_hz)
         starts.append(frame)
         for a in SIM_ARMS:
             if a in st.moves:
@@ -543,23 +627,10 @@ def _render(plan: list[_Step], failed_at: list[int], rng: np.random.Generator, s
             else:
                 p = np.repeat(cur_pos[a][None, :], n, axis=0)
                 q = np.repeat(cur_q[a][None, :], n, axis=0)
-            g = np.full(n, st.grasp[a], dtype=bool)
-            mode = st.penetration.get(a, ("",))
-            if mode[0] == "depth":
-                # Truncated depth past the surface (kinematic, as in the paper).
-                _, axis, level, sign = mode
-                depth = np.clip(sign * (p[:, axis] - level), 0.0, 0.02)
-            elif mode[0] == "residual":
-                # The needle is still in the tissue when the left arm takes it: the depth
-                # drops from a few mm to 0 over the first third of the pull.
-                d0 = rng.uniform(0.003, 0.005)
-                depth = np.clip(d0 * (1 - s / 0.33), 0.0, None)
-            else:
-                depth = np.zeros(n)
             pos[a].append(p)
             quat[a].append(q)
-            grasp[a].append(g)
-            pen[a].append(depth)
+            grasp[a].append(np.full(n, st.grasp[a], dtype=bool))
+            pen[a].append(_penetration(st.penetration.get(a, ("",)), p, s, n, rng))
             cut[a].append(np.full(n, st.cutting and a == RIGHT_ARM))
             cur_grasp[a] = st.grasp[a]
         gestures.append(np.full(n, st.gesture, dtype=object))
@@ -570,18 +641,13 @@ def _render(plan: list[_Step], failed_at: list[int], rng: np.random.Generator, s
     for a in SIM_ARMS:
         p = np.concatenate(pos[a]) + _tremor(total, sk.tremor_m, rng, rate_hz)
         p += rng.normal(0.0, 0.00002, p.shape)  # encoder / kinematics noise, 20 um
-        q = np.concatenate(quat[a])
-        q = q + rng.normal(0.0, 0.002, q.shape)
-        q /= np.linalg.norm(q, axis=1, keepdims=True)
-        # Keep the quaternion sign continuous (q and -q are the same rotation).
-        flips = np.sign(np.sum(q[1:] * q[:-1], axis=1))
-        q[1:] *= np.cumprod(np.where(flips == 0, 1.0, flips))[:, None]
+        q = _noisy_orientation(np.concatenate(quat[a]), rng)
         g = np.concatenate(grasp[a])
         jaw = _jaw_from_grasp(g, np.concatenate(cut[a]), rate_hz, rng)
         arms[a] = {"position": p, "orientation": q, "jaw": jaw, "grasp": g,
                    "penetration": np.concatenate(pen[a])}
     regime_arr = np.concatenate(regimes)
-    changes = np.flatnonzero(np.diff(regime_arr) != 0) + 1
+    changes = label_changes(regime_arr)
     loops: list[tuple[int, int]] = []
     for i in failed_at:
         # failed attempt at plan[i], re-position at plan[i + 1], retry at plan[i + 2].

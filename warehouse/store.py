@@ -261,34 +261,60 @@ def _check_procedure_segmentation(
     trans: list[dict],
     cluster_ids: set[int],
 ) -> None:
-    """Check one procedure's transitions and segments against the contract (ValueError)."""
-    pid = proc["procedure_id"]
-    what = f"procedure {pid!r}"
+    """Check one procedure's transitions and segments against the contract (ValueError);
+    fill the segments' missing ``duration_s``."""
+    what = f"procedure {proc['procedure_id']!r}"
     start_ns, end_ns = proc.get("start_ns"), proc.get("end_ns")
     if start_ns is None or end_ns is None:
         raise ValueError(f"{what}: no start_ns/end_ns in the procedures table")
     for t in trans:
-        status, cid = t.get("status"), t.get("cluster_id")
-        if status not in W.TRANSITION_STATUSES:
-            raise ValueError(
-                f"{what}: transition status {status!r} not in {list(W.TRANSITION_STATUSES)}"
-            )
-        if status == "kept" and cid is None:
-            raise ValueError(f"{what}: kept transition at t_ns={t.get('t_ns')} has no cluster_id")
-        if status != "kept" and cid is not None:
-            raise ValueError(
-                f"{what}: {status} transition at t_ns={t.get('t_ns')} has cluster_id {cid}; "
-                "cluster_id must be NULL unless kept"
-            )
-        if cid is not None and cid not in cluster_ids:
-            raise ValueError(f"{what}: transition cluster_id {cid} is not a cluster of the model")
-        if t.get("t_ns") is None or not start_ns <= t["t_ns"] <= end_ns:
-            raise ValueError(
-                f"{what}: transition t_ns={t.get('t_ns')} outside [{start_ns}, {end_ns}]"
-            )
+        _check_transition(what, t, start_ns, end_ns, cluster_ids)
     if not segs:
         raise ValueError(f"{what}: no segments")
     segs = sorted(segs, key=lambda s: (s.get("segment_index") is None, s.get("segment_index")))
+    _check_span(what, segs, start_ns, end_ns)
+    for i, s in enumerate(segs):
+        _check_segment(what, i, s, single_instant=len(segs) == 1 and start_ns == end_ns,
+                       cluster_ids=cluster_ids)
+    for i, (a, b) in enumerate(zip(segs, segs[1:], strict=False)):
+        _check_join(what, i, a, b)
+    inner = [s["start_ns"] for s in segs[1:]]
+    kept = sorted({t["t_ns"] for t in trans if t.get("status") == "kept"})
+    if inner != kept:
+        raise ValueError(
+            f"{what}: the inner segment boundaries {inner} are not its kept transitions {kept}"
+        )
+    for s in segs:
+        if s.get("duration_s") is None:
+            s["duration_s"] = (s["end_ns"] - s["start_ns"]) / 1e9
+
+
+def _check_transition(
+    what: str, t: Mapping[str, Any], start_ns: int, end_ns: int, cluster_ids: set[int]
+) -> None:
+    """A transition's status and cluster agree, and it lies in the procedure's span."""
+    status, cid = t.get("status"), t.get("cluster_id")
+    if status not in W.TRANSITION_STATUSES:
+        raise ValueError(
+            f"{what}: transition status {status!r} not in {list(W.TRANSITION_STATUSES)}"
+        )
+    if status == "kept" and cid is None:
+        raise ValueError(f"{what}: kept transition at t_ns={t.get('t_ns')} has no cluster_id")
+    if status != "kept" and cid is not None:
+        raise ValueError(
+            f"{what}: {status} transition at t_ns={t.get('t_ns')} has cluster_id {cid}; "
+            "cluster_id must be NULL unless kept"
+        )
+    if cid is not None and cid not in cluster_ids:
+        raise ValueError(f"{what}: transition cluster_id {cid} is not a cluster of the model")
+    if t.get("t_ns") is None or not start_ns <= t["t_ns"] <= end_ns:
+        raise ValueError(
+            f"{what}: transition t_ns={t.get('t_ns')} outside [{start_ns}, {end_ns}]"
+        )
+
+
+def _check_span(what: str, segs: list[dict], start_ns: int, end_ns: int) -> None:
+    """Segments (sorted) count from 0 and span the procedure, open at both ends."""
     idx = [s.get("segment_index") for s in segs]
     if idx != list(range(len(segs))):
         raise ValueError(f"{what}: segment_index must count 0..{len(segs) - 1}, got {idx}")
@@ -304,48 +330,49 @@ def _check_procedure_segmentation(
         raise ValueError(f"{what}: first segment's start_cluster_id must be NULL")
     if segs[-1].get("end_cluster_id") is not None:
         raise ValueError(f"{what}: last segment's end_cluster_id must be NULL")
-    for i, s in enumerate(segs):
-        if s.get("start_ns") is None or s.get("end_ns") is None:
-            raise ValueError(f"{what}: segment {i} has no start_ns/end_ns")
-        if not (s["start_ns"] < s["end_ns"] or (len(segs) == 1 and start_ns == end_ns)):
-            raise ValueError(
-                f"{what}: segment {i} is empty or reversed: [{s['start_ns']}, {s['end_ns']})"
-            )
-        sf, ef = s.get("start_frame"), s.get("end_frame")
-        if sf is not None and ef is not None and sf > ef:
-            raise ValueError(f"{what}: segment {i} start_frame {sf} > end_frame {ef}")
-        d = s.get("duration_s")
-        if d is not None and (not math.isfinite(d) or d < 0):
-            raise ValueError(f"{what}: segment {i} duration_s {d} is not a finite duration")
-        for key in ("start_cluster_id", "end_cluster_id"):
-            cid = s.get(key)
-            if cid is not None and cid not in cluster_ids:
-                raise ValueError(f"{what}: segment {i} {key} {cid} is not a cluster of the model")
-    for i, (a, b) in enumerate(zip(segs, segs[1:], strict=False)):
-        if a["end_ns"] != b["start_ns"]:
-            raise ValueError(
-                f"{what}: segment {i} ends at {a['end_ns']} but segment {i + 1} starts at "
-                f"{b['start_ns']} (segments must be contiguous)"
-            )
-        if a.get("end_frame") is not None and a.get("end_frame") != b.get("start_frame"):
-            raise ValueError(
-                f"{what}: segment {i} end_frame {a['end_frame']} != segment {i + 1} "
-                f"start_frame {b.get('start_frame')}"
-            )
-        if a.get("end_cluster_id") != b.get("start_cluster_id"):
-            raise ValueError(
-                f"{what}: boundary {i}/{i + 1}: end_cluster_id {a.get('end_cluster_id')} != "
-                f"start_cluster_id {b.get('start_cluster_id')}"
-            )
-    inner = [s["start_ns"] for s in segs[1:]]
-    kept = sorted({t["t_ns"] for t in trans if t.get("status") == "kept"})
-    if inner != kept:
+
+
+def _check_segment(
+    what: str, i: int, s: Mapping[str, Any], *, single_instant: bool, cluster_ids: set[int]
+) -> None:
+    """One segment on its own: bounds, frames, duration, clusters. ``single_instant``: the
+    procedure's only segment, of a procedure that starts and ends at the same time."""
+    if s.get("start_ns") is None or s.get("end_ns") is None:
+        raise ValueError(f"{what}: segment {i} has no start_ns/end_ns")
+    if not (s["start_ns"] < s["end_ns"] or single_instant):
         raise ValueError(
-            f"{what}: the inner segment boundaries {inner} are not its kept transitions {kept}"
+            f"{what}: segment {i} is empty or reversed: [{s['start_ns']}, {s['end_ns']})"
         )
-    for s in segs:
-        if s.get("duration_s") is None:
-            s["duration_s"] = (s["end_ns"] - s["start_ns"]) / 1e9
+    sf, ef = s.get("start_frame"), s.get("end_frame")
+    if sf is not None and ef is not None and sf > ef:
+        raise ValueError(f"{what}: segment {i} start_frame {sf} > end_frame {ef}")
+    d = s.get("duration_s")
+    if d is not None and (not math.isfinite(d) or d < 0):
+        raise ValueError(f"{what}: segment {i} duration_s {d} is not a finite duration")
+    for key in ("start_cluster_id", "end_cluster_id"):
+        cid = s.get(key)
+        if cid is not None and cid not in cluster_ids:
+            raise ValueError(f"{what}: segment {i} {key} {cid} is not a cluster of the model")
+
+
+def _check_join(what: str, i: int, a: Mapping[str, Any], b: Mapping[str, Any]) -> None:
+    """Segment ``i`` (``a``) ends where segment ``i + 1`` (``b``) starts, in time, frame and
+    cluster."""
+    if a["end_ns"] != b["start_ns"]:
+        raise ValueError(
+            f"{what}: segment {i} ends at {a['end_ns']} but segment {i + 1} starts at "
+            f"{b['start_ns']} (segments must be contiguous)"
+        )
+    if a.get("end_frame") is not None and a.get("end_frame") != b.get("start_frame"):
+        raise ValueError(
+            f"{what}: segment {i} end_frame {a['end_frame']} != segment {i + 1} "
+            f"start_frame {b.get('start_frame')}"
+        )
+    if a.get("end_cluster_id") != b.get("start_cluster_id"):
+        raise ValueError(
+            f"{what}: boundary {i}/{i + 1}: end_cluster_id {a.get('end_cluster_id')} != "
+            f"start_cluster_id {b.get('start_cluster_id')}"
+        )
 
 
 def _group(rows: list[dict], key: str) -> dict[Any, list[dict]]:
@@ -432,6 +459,44 @@ def _check_one_current(con: duckdb.DuckDBPyConnection, task: str) -> None:
         raise RuntimeError(f"task {task!r} would have {n} current models")
 
 
+def _complete_model_row(m: dict[str, Any], ids: list[str], what: str) -> bool:
+    """Fill a model row's defaults (current, trained now, on ``ids``); True when it is to
+    become its task's current model."""
+    make_current = m.get("is_current") is None or bool(m["is_current"])
+    m["is_current"] = make_current
+    if m.get("trained_at") is None:
+        m["trained_at"] = utcnow()
+    if m.get("n_procedures") is None:
+        m["n_procedures"] = len(ids)
+    elif int(m["n_procedures"]) != len(ids):
+        raise ValueError(f"{what}: n_procedures {m['n_procedures']} but {len(ids)} procedure_ids")
+    return make_current
+
+
+def _model_clusters(clusters: Rows, model_id: str, task: str, what: str) -> list[dict]:
+    """A model's ``transition_clusters`` rows, filled and checked: unique ids, a time interval
+    that is one, a ``d x d`` covariance for a ``d``-dimensional mean."""
+    cl = to_arrow(W.TRANSITION_CLUSTERS, clusters, what="transition_clusters",
+                  required=set(W.TRANSITION_CLUSTERS.column_names) - {"model_id", "task"}
+                  ).to_pylist()
+    _fill(cl, "model_id", model_id, "transition_clusters")
+    _fill(cl, "task", task, "transition_clusters")
+    cluster_ids = [c.get("cluster_id") for c in cl]
+    if None in cluster_ids or len(set(cluster_ids)) != len(cluster_ids):
+        raise ValueError(f"{what}: cluster_id must be set and unique, got {cluster_ids}")
+    for c in cl:
+        lo, hi = c.get("time_lo_s"), c.get("time_hi_s")
+        if lo is not None and hi is not None and lo > hi:
+            raise ValueError(f"{what}: cluster {c['cluster_id']} time_lo_s {lo} > time_hi_s {hi}")
+        mean, cov = c.get("state_mean"), c.get("state_cov")
+        if mean is not None and cov is not None and len(cov) != len(mean) ** 2:
+            raise ValueError(
+                f"{what}: cluster {c['cluster_id']} state_cov has {len(cov)} values, expected "
+                f"{len(mean)}^2 (row-major d x d)"
+            )
+    return cl
+
+
 def publish_model(
     con: duckdb.DuckDBPyConnection,
     model_row: Mapping[str, Any],
@@ -459,32 +524,9 @@ def publish_model(
     ids = list(procedure_ids)
     if not ids:
         raise ValueError(f"{what}: no procedure_ids")
-    make_current = m.get("is_current") is None or bool(m["is_current"])
-    m["is_current"] = make_current
-    if m.get("trained_at") is None:
-        m["trained_at"] = utcnow()
-    if m.get("n_procedures") is None:
-        m["n_procedures"] = len(ids)
-    elif int(m["n_procedures"]) != len(ids):
-        raise ValueError(f"{what}: n_procedures {m['n_procedures']} but {len(ids)} procedure_ids")
-    cl = to_arrow(W.TRANSITION_CLUSTERS, clusters, what="transition_clusters",
-                  required=set(W.TRANSITION_CLUSTERS.column_names) - {"model_id", "task"}
-                  ).to_pylist()
-    _fill(cl, "model_id", model_id, "transition_clusters")
-    _fill(cl, "task", task, "transition_clusters")
-    cluster_ids = [c.get("cluster_id") for c in cl]
-    if None in cluster_ids or len(set(cluster_ids)) != len(cluster_ids):
-        raise ValueError(f"{what}: cluster_id must be set and unique, got {cluster_ids}")
-    for c in cl:
-        lo, hi = c.get("time_lo_s"), c.get("time_hi_s")
-        if lo is not None and hi is not None and lo > hi:
-            raise ValueError(f"{what}: cluster {c['cluster_id']} time_lo_s {lo} > time_hi_s {hi}")
-        mean, cov = c.get("state_mean"), c.get("state_cov")
-        if mean is not None and cov is not None and len(cov) != len(mean) ** 2:
-            raise ValueError(
-                f"{what}: cluster {c['cluster_id']} state_cov has {len(cov)} values, expected "
-                f"{len(mean)}^2 (row-major d x d)"
-            )
+    make_current = _complete_model_row(m, ids, what)
+    cl = _model_clusters(clusters, model_id, task, what)
+    cluster_ids = [c["cluster_id"] for c in cl]
     if m.get("n_transition_clusters") is None:
         m["n_transition_clusters"] = sum(1 for c in cl if not c.get("pruned"))
     model_tbl = to_arrow(W.MODELS, [m], what=what)
