@@ -11,6 +11,9 @@ into Prefect tasks and flows:
 - :mod:`flows.runners`       task runner choice (threads or Dask)
 - :mod:`flows.summary`       the end-of-run summary and progress lines
 - :mod:`flows.demo`          synthetic recordings for ``tsc-pipeline demo``
+- :mod:`flows.defaults`      every run default, in one place (imports nothing heavy)
+- :mod:`flows.config`        ``PipelineConfig``: one run's options, typed and validated once
+- :mod:`flows.commands`      the command table (``Command``, ``register``), shared with ``reports``
 - :mod:`flows.cli`           ``tsc-pipeline`` (``python -m flows.cli``)
 
 Importing this package sets Prefect environment defaults *before* Prefect is imported
