@@ -1,4 +1,5 @@
-"""Writing and reading the warehouse tables: procedures, rejections, models, evaluations.
+"""Writing the warehouse tables: procedures, rejections, models, evaluations (the reads are
+in :mod:`warehouse.reads`).
 
 Every write is one short transaction. Rows come in as dicts keyed by the column names of
 :mod:`schemas.warehouse` (or pyarrow tables with those columns) and go in as one arrow table
@@ -22,8 +23,8 @@ import numpy as np
 import pyarrow as pa
 
 from schemas import warehouse as W
-from warehouse.db import transaction
-from warehouse.schema import quote
+from warehouse.reads import model_task
+from warehouse.sql import fetch_dicts, quote, transaction, utcnow
 
 Rows = Sequence[Mapping[str, Any]] | pa.Table
 
@@ -43,10 +44,6 @@ _DUCK_TO_ARROW: dict[str, pa.DataType] = {
     "VARCHAR[]": pa.list_(pa.string()),
 }
 _SHA256_RE = re.compile(r"^[0-9a-f]{64}$")
-
-
-def _utcnow() -> dt.datetime:
-    return dt.datetime.now(dt.UTC).replace(tzinfo=None)
 
 
 def arrow_schema(table: W.Table) -> pa.Schema:
@@ -157,14 +154,6 @@ def _insert(con: duckdb.DuckDBPyConnection, table: W.Table, data: pa.Table) -> N
         con.unregister(name)
 
 
-def _fetch_dicts(
-    con: duckdb.DuckDBPyConnection, sql: str, params: list | None = None
-) -> list[dict]:
-    rows = con.execute(sql, params or []).fetchall()
-    names = [d[0] for d in con.description or []]
-    return [dict(zip(names, r, strict=True)) for r in rows]
-
-
 # --- procedures and rejections -------------------------------------------------------------
 
 
@@ -203,7 +192,7 @@ def record_procedure(
     if start is not None and end is not None and int(start) > int(end):
         raise ValueError(f"{what}: start_ns {start} is after end_ns {end}")
     if row.get("ingested_at") is None:
-        row["ingested_at"] = _utcnow()
+        row["ingested_at"] = utcnow()
     data = to_arrow(W.PROCEDURES, [row], what=what, required=("procedure_id", "task", "status"))
     details = None
     if details_row is not None:
@@ -235,7 +224,7 @@ def record_rejection(con: duckdb.DuckDBPyConnection, row: Mapping[str, Any]) -> 
         )
     r["source_sha256"] = _check_sha(r.get("source_sha256"), what)
     if r.get("rejected_at") is None:
-        r["rejected_at"] = _utcnow()
+        r["rejected_at"] = utcnow()
     data = to_arrow(W.REJECTED_RECORDINGS, [r], what=what, required=("source_uri", "reason"))
     with transaction(con):
         if r["source_sha256"] is not None:
@@ -255,69 +244,6 @@ def record_rejection(con: duckdb.DuckDBPyConnection, row: Mapping[str, Any]) -> 
     return True
 
 
-def known_sources(con: duckdb.DuckDBPyConnection) -> tuple[set[str], dict[str, str]]:
-    """(sha256 of every stored procedure, procedure_id -> sha256) for ingest's skip test."""
-    rows = con.execute("SELECT procedure_id, source_sha256 FROM procedures").fetchall()
-    by_id = {pid: sha for pid, sha in rows if sha is not None}
-    return set(by_id.values()), by_id
-
-
-def procedures_for_task(con: duckdb.DuckDBPyConnection, task: str) -> list[dict[str, Any]]:
-    """Every procedure row of ``task`` (dicts of the ``procedures`` columns), by procedure_id."""
-    return _fetch_dicts(
-        con, "SELECT * FROM procedures WHERE task = ? ORDER BY procedure_id", [task]
-    )
-
-
-def tasks_with_new_procedures(con: duckdb.DuckDBPyConnection) -> list[str]:
-    """Tasks having procedures their current model was neither trained on nor excluded from
-    (:func:`record_exclusions`), or no model yet."""
-    rows = con.execute(
-        "SELECT DISTINCT p.task FROM procedures p "
-        "LEFT JOIN models m ON m.task = p.task AND m.is_current "
-        "LEFT JOIN model_procedures mp ON mp.model_id = m.model_id "
-        "AND mp.procedure_id = p.procedure_id AND mp.role IN ('trained', 'excluded') "
-        "WHERE mp.procedure_id IS NULL ORDER BY p.task"
-    ).fetchall()
-    return [r[0] for r in rows]
-
-
-def tasks_with_other_params(
-    con: duckdb.DuckDBPyConnection, params: dict[str, Any], keys: Sequence[str]
-) -> list[str]:
-    """Tasks whose current model's ``params`` differ from ``params`` on any of ``keys``."""
-    rows = con.execute("SELECT task, params FROM models WHERE is_current ORDER BY task").fetchall()
-    out = []
-    for task, raw in rows:
-        stored = json.loads(raw) if isinstance(raw, str) else dict(raw or {})
-        if any(stored.get(k) != params.get(k) for k in keys):
-            out.append(task)
-    return out
-
-
-def current_model(con: duckdb.DuckDBPyConnection, task: str) -> dict[str, Any] | None:
-    """The current model row of ``task`` (``params`` parsed from JSON), or None."""
-    rows = _fetch_dicts(con, "SELECT * FROM models WHERE task = ? AND is_current", [task])
-    if not rows:
-        return None
-    row = rows[0]
-    if isinstance(row.get("params"), str):
-        row["params"] = json.loads(row["params"])
-    return row
-
-
-def model_procedure_ids(
-    con: duckdb.DuckDBPyConnection, model_id: str, role: str | None = "trained"
-) -> list[str]:
-    """Procedure ids a model was trained on (``role='trained'``), applied to, or both (None)."""
-    sql = "SELECT procedure_id FROM model_procedures WHERE model_id = ?"
-    params: list[Any] = [model_id]
-    if role is not None:
-        sql += " AND role = ?"
-        params.append(role)
-    return [r[0] for r in con.execute(sql + " ORDER BY procedure_id", params).fetchall()]
-
-
 # --- models --------------------------------------------------------------------------------
 
 
@@ -335,34 +261,60 @@ def _check_procedure_segmentation(
     trans: list[dict],
     cluster_ids: set[int],
 ) -> None:
-    """Check one procedure's transitions and segments against the contract (ValueError)."""
-    pid = proc["procedure_id"]
-    what = f"procedure {pid!r}"
+    """Check one procedure's transitions and segments against the contract (ValueError);
+    fill the segments' missing ``duration_s``."""
+    what = f"procedure {proc['procedure_id']!r}"
     start_ns, end_ns = proc.get("start_ns"), proc.get("end_ns")
     if start_ns is None or end_ns is None:
         raise ValueError(f"{what}: no start_ns/end_ns in the procedures table")
     for t in trans:
-        status, cid = t.get("status"), t.get("cluster_id")
-        if status not in W.TRANSITION_STATUSES:
-            raise ValueError(
-                f"{what}: transition status {status!r} not in {list(W.TRANSITION_STATUSES)}"
-            )
-        if status == "kept" and cid is None:
-            raise ValueError(f"{what}: kept transition at t_ns={t.get('t_ns')} has no cluster_id")
-        if status != "kept" and cid is not None:
-            raise ValueError(
-                f"{what}: {status} transition at t_ns={t.get('t_ns')} has cluster_id {cid}; "
-                "cluster_id must be NULL unless kept"
-            )
-        if cid is not None and cid not in cluster_ids:
-            raise ValueError(f"{what}: transition cluster_id {cid} is not a cluster of the model")
-        if t.get("t_ns") is None or not start_ns <= t["t_ns"] <= end_ns:
-            raise ValueError(
-                f"{what}: transition t_ns={t.get('t_ns')} outside [{start_ns}, {end_ns}]"
-            )
+        _check_transition(what, t, start_ns, end_ns, cluster_ids)
     if not segs:
         raise ValueError(f"{what}: no segments")
     segs = sorted(segs, key=lambda s: (s.get("segment_index") is None, s.get("segment_index")))
+    _check_span(what, segs, start_ns, end_ns)
+    for i, s in enumerate(segs):
+        _check_segment(what, i, s, single_instant=len(segs) == 1 and start_ns == end_ns,
+                       cluster_ids=cluster_ids)
+    for i, (a, b) in enumerate(zip(segs, segs[1:], strict=False)):
+        _check_join(what, i, a, b)
+    inner = [s["start_ns"] for s in segs[1:]]
+    kept = sorted({t["t_ns"] for t in trans if t.get("status") == "kept"})
+    if inner != kept:
+        raise ValueError(
+            f"{what}: the inner segment boundaries {inner} are not its kept transitions {kept}"
+        )
+    for s in segs:
+        if s.get("duration_s") is None:
+            s["duration_s"] = (s["end_ns"] - s["start_ns"]) / 1e9
+
+
+def _check_transition(
+    what: str, t: Mapping[str, Any], start_ns: int, end_ns: int, cluster_ids: set[int]
+) -> None:
+    """A transition's status and cluster agree, and it lies in the procedure's span."""
+    status, cid = t.get("status"), t.get("cluster_id")
+    if status not in W.TRANSITION_STATUSES:
+        raise ValueError(
+            f"{what}: transition status {status!r} not in {list(W.TRANSITION_STATUSES)}"
+        )
+    if status == "kept" and cid is None:
+        raise ValueError(f"{what}: kept transition at t_ns={t.get('t_ns')} has no cluster_id")
+    if status != "kept" and cid is not None:
+        raise ValueError(
+            f"{what}: {status} transition at t_ns={t.get('t_ns')} has cluster_id {cid}; "
+            "cluster_id must be NULL unless kept"
+        )
+    if cid is not None and cid not in cluster_ids:
+        raise ValueError(f"{what}: transition cluster_id {cid} is not a cluster of the model")
+    if t.get("t_ns") is None or not start_ns <= t["t_ns"] <= end_ns:
+        raise ValueError(
+            f"{what}: transition t_ns={t.get('t_ns')} outside [{start_ns}, {end_ns}]"
+        )
+
+
+def _check_span(what: str, segs: list[dict], start_ns: int, end_ns: int) -> None:
+    """Segments (sorted) count from 0 and span the procedure, open at both ends."""
     idx = [s.get("segment_index") for s in segs]
     if idx != list(range(len(segs))):
         raise ValueError(f"{what}: segment_index must count 0..{len(segs) - 1}, got {idx}")
@@ -378,48 +330,49 @@ def _check_procedure_segmentation(
         raise ValueError(f"{what}: first segment's start_cluster_id must be NULL")
     if segs[-1].get("end_cluster_id") is not None:
         raise ValueError(f"{what}: last segment's end_cluster_id must be NULL")
-    for i, s in enumerate(segs):
-        if s.get("start_ns") is None or s.get("end_ns") is None:
-            raise ValueError(f"{what}: segment {i} has no start_ns/end_ns")
-        if not (s["start_ns"] < s["end_ns"] or (len(segs) == 1 and start_ns == end_ns)):
-            raise ValueError(
-                f"{what}: segment {i} is empty or reversed: [{s['start_ns']}, {s['end_ns']})"
-            )
-        sf, ef = s.get("start_frame"), s.get("end_frame")
-        if sf is not None and ef is not None and sf > ef:
-            raise ValueError(f"{what}: segment {i} start_frame {sf} > end_frame {ef}")
-        d = s.get("duration_s")
-        if d is not None and (not math.isfinite(d) or d < 0):
-            raise ValueError(f"{what}: segment {i} duration_s {d} is not a finite duration")
-        for key in ("start_cluster_id", "end_cluster_id"):
-            cid = s.get(key)
-            if cid is not None and cid not in cluster_ids:
-                raise ValueError(f"{what}: segment {i} {key} {cid} is not a cluster of the model")
-    for i, (a, b) in enumerate(zip(segs, segs[1:], strict=False)):
-        if a["end_ns"] != b["start_ns"]:
-            raise ValueError(
-                f"{what}: segment {i} ends at {a['end_ns']} but segment {i + 1} starts at "
-                f"{b['start_ns']} (segments must be contiguous)"
-            )
-        if a.get("end_frame") is not None and a.get("end_frame") != b.get("start_frame"):
-            raise ValueError(
-                f"{what}: segment {i} end_frame {a['end_frame']} != segment {i + 1} "
-                f"start_frame {b.get('start_frame')}"
-            )
-        if a.get("end_cluster_id") != b.get("start_cluster_id"):
-            raise ValueError(
-                f"{what}: boundary {i}/{i + 1}: end_cluster_id {a.get('end_cluster_id')} != "
-                f"start_cluster_id {b.get('start_cluster_id')}"
-            )
-    inner = [s["start_ns"] for s in segs[1:]]
-    kept = sorted({t["t_ns"] for t in trans if t.get("status") == "kept"})
-    if inner != kept:
+
+
+def _check_segment(
+    what: str, i: int, s: Mapping[str, Any], *, single_instant: bool, cluster_ids: set[int]
+) -> None:
+    """One segment on its own: bounds, frames, duration, clusters. ``single_instant``: the
+    procedure's only segment, of a procedure that starts and ends at the same time."""
+    if s.get("start_ns") is None or s.get("end_ns") is None:
+        raise ValueError(f"{what}: segment {i} has no start_ns/end_ns")
+    if not (s["start_ns"] < s["end_ns"] or single_instant):
         raise ValueError(
-            f"{what}: the inner segment boundaries {inner} are not its kept transitions {kept}"
+            f"{what}: segment {i} is empty or reversed: [{s['start_ns']}, {s['end_ns']})"
         )
-    for s in segs:
-        if s.get("duration_s") is None:
-            s["duration_s"] = (s["end_ns"] - s["start_ns"]) / 1e9
+    sf, ef = s.get("start_frame"), s.get("end_frame")
+    if sf is not None and ef is not None and sf > ef:
+        raise ValueError(f"{what}: segment {i} start_frame {sf} > end_frame {ef}")
+    d = s.get("duration_s")
+    if d is not None and (not math.isfinite(d) or d < 0):
+        raise ValueError(f"{what}: segment {i} duration_s {d} is not a finite duration")
+    for key in ("start_cluster_id", "end_cluster_id"):
+        cid = s.get(key)
+        if cid is not None and cid not in cluster_ids:
+            raise ValueError(f"{what}: segment {i} {key} {cid} is not a cluster of the model")
+
+
+def _check_join(what: str, i: int, a: Mapping[str, Any], b: Mapping[str, Any]) -> None:
+    """Segment ``i`` (``a``) ends where segment ``i + 1`` (``b``) starts, in time, frame and
+    cluster."""
+    if a["end_ns"] != b["start_ns"]:
+        raise ValueError(
+            f"{what}: segment {i} ends at {a['end_ns']} but segment {i + 1} starts at "
+            f"{b['start_ns']} (segments must be contiguous)"
+        )
+    if a.get("end_frame") is not None and a.get("end_frame") != b.get("start_frame"):
+        raise ValueError(
+            f"{what}: segment {i} end_frame {a['end_frame']} != segment {i + 1} "
+            f"start_frame {b.get('start_frame')}"
+        )
+    if a.get("end_cluster_id") != b.get("start_cluster_id"):
+        raise ValueError(
+            f"{what}: boundary {i}/{i + 1}: end_cluster_id {a.get('end_cluster_id')} != "
+            f"start_cluster_id {b.get('start_cluster_id')}"
+        )
 
 
 def _group(rows: list[dict], key: str) -> dict[Any, list[dict]]:
@@ -436,7 +389,7 @@ def _procedures_by_id(
         return {}
     con.register("_tsc_ids", pa.table({"procedure_id": pa.array(list(procedure_ids), pa.string())}))
     try:
-        rows = _fetch_dicts(
+        rows = fetch_dicts(
             con,
             "SELECT p.procedure_id, p.task, p.start_ns, p.end_ns FROM procedures p "
             "JOIN _tsc_ids i ON i.procedure_id = p.procedure_id",
@@ -506,6 +459,44 @@ def _check_one_current(con: duckdb.DuckDBPyConnection, task: str) -> None:
         raise RuntimeError(f"task {task!r} would have {n} current models")
 
 
+def _complete_model_row(m: dict[str, Any], ids: list[str], what: str) -> bool:
+    """Fill a model row's defaults (current, trained now, on ``ids``); True when it is to
+    become its task's current model."""
+    make_current = m.get("is_current") is None or bool(m["is_current"])
+    m["is_current"] = make_current
+    if m.get("trained_at") is None:
+        m["trained_at"] = utcnow()
+    if m.get("n_procedures") is None:
+        m["n_procedures"] = len(ids)
+    elif int(m["n_procedures"]) != len(ids):
+        raise ValueError(f"{what}: n_procedures {m['n_procedures']} but {len(ids)} procedure_ids")
+    return make_current
+
+
+def _model_clusters(clusters: Rows, model_id: str, task: str, what: str) -> list[dict]:
+    """A model's ``transition_clusters`` rows, filled and checked: unique ids, a time interval
+    that is one, a ``d x d`` covariance for a ``d``-dimensional mean."""
+    cl = to_arrow(W.TRANSITION_CLUSTERS, clusters, what="transition_clusters",
+                  required=set(W.TRANSITION_CLUSTERS.column_names) - {"model_id", "task"}
+                  ).to_pylist()
+    _fill(cl, "model_id", model_id, "transition_clusters")
+    _fill(cl, "task", task, "transition_clusters")
+    cluster_ids = [c.get("cluster_id") for c in cl]
+    if None in cluster_ids or len(set(cluster_ids)) != len(cluster_ids):
+        raise ValueError(f"{what}: cluster_id must be set and unique, got {cluster_ids}")
+    for c in cl:
+        lo, hi = c.get("time_lo_s"), c.get("time_hi_s")
+        if lo is not None and hi is not None and lo > hi:
+            raise ValueError(f"{what}: cluster {c['cluster_id']} time_lo_s {lo} > time_hi_s {hi}")
+        mean, cov = c.get("state_mean"), c.get("state_cov")
+        if mean is not None and cov is not None and len(cov) != len(mean) ** 2:
+            raise ValueError(
+                f"{what}: cluster {c['cluster_id']} state_cov has {len(cov)} values, expected "
+                f"{len(mean)}^2 (row-major d x d)"
+            )
+    return cl
+
+
 def publish_model(
     con: duckdb.DuckDBPyConnection,
     model_row: Mapping[str, Any],
@@ -533,32 +524,9 @@ def publish_model(
     ids = list(procedure_ids)
     if not ids:
         raise ValueError(f"{what}: no procedure_ids")
-    make_current = m.get("is_current") is None or bool(m["is_current"])
-    m["is_current"] = make_current
-    if m.get("trained_at") is None:
-        m["trained_at"] = _utcnow()
-    if m.get("n_procedures") is None:
-        m["n_procedures"] = len(ids)
-    elif int(m["n_procedures"]) != len(ids):
-        raise ValueError(f"{what}: n_procedures {m['n_procedures']} but {len(ids)} procedure_ids")
-    cl = to_arrow(W.TRANSITION_CLUSTERS, clusters, what="transition_clusters",
-                  required=set(W.TRANSITION_CLUSTERS.column_names) - {"model_id", "task"}
-                  ).to_pylist()
-    _fill(cl, "model_id", model_id, "transition_clusters")
-    _fill(cl, "task", task, "transition_clusters")
-    cluster_ids = [c.get("cluster_id") for c in cl]
-    if None in cluster_ids or len(set(cluster_ids)) != len(cluster_ids):
-        raise ValueError(f"{what}: cluster_id must be set and unique, got {cluster_ids}")
-    for c in cl:
-        lo, hi = c.get("time_lo_s"), c.get("time_hi_s")
-        if lo is not None and hi is not None and lo > hi:
-            raise ValueError(f"{what}: cluster {c['cluster_id']} time_lo_s {lo} > time_hi_s {hi}")
-        mean, cov = c.get("state_mean"), c.get("state_cov")
-        if mean is not None and cov is not None and len(cov) != len(mean) ** 2:
-            raise ValueError(
-                f"{what}: cluster {c['cluster_id']} state_cov has {len(cov)} values, expected "
-                f"{len(mean)}^2 (row-major d x d)"
-            )
+    make_current = _complete_model_row(m, ids, what)
+    cl = _model_clusters(clusters, model_id, task, what)
+    cluster_ids = [c["cluster_id"] for c in cl]
     if m.get("n_transition_clusters") is None:
         m["n_transition_clusters"] = sum(1 for c in cl if not c.get("pruned"))
     model_tbl = to_arrow(W.MODELS, [m], what=what)
@@ -591,10 +559,9 @@ def make_model_current(con: duckdb.DuckDBPyConnection, model_id: str) -> None:
 
     Used when a run asks for the parameters of an older model of the same procedures: its rows
     are already in the warehouse, so nothing is re-inserted."""
-    rows = con.execute("SELECT task FROM models WHERE model_id = ?", [model_id]).fetchall()
-    if not rows:
+    task = model_task(con, model_id)
+    if task is None:
         raise ValueError(f"model {model_id!r} is not in the warehouse")
-    task = rows[0][0]
     with transaction(con):
         con.execute("UPDATE models SET is_current = false WHERE task = ? AND is_current", [task])
         con.execute("UPDATE models SET is_current = true WHERE model_id = ?", [model_id])
@@ -613,10 +580,9 @@ def add_procedure_segmentation(
     The procedure is recorded in model_procedures with role ``applied`` (unless the model was
     trained on it), so it still counts as new for :func:`tasks_with_new_procedures`.
     """
-    rows = con.execute("SELECT task FROM models WHERE model_id = ?", [model_id]).fetchall()
-    if not rows:
+    task = model_task(con, model_id)
+    if task is None:
         raise ValueError(f"model {model_id!r} is not in the warehouse")
-    task = rows[0][0]
     cluster_ids = {
         r[0]
         for r in con.execute(
@@ -649,12 +615,9 @@ def record_evaluation(con: duckdb.DuckDBPyConnection, row: Mapping[str, Any]) ->
     if not r.get("model_id"):
         raise ValueError("evaluation row: model_id is required")
     if r.get("evaluated_at") is None:
-        r["evaluated_at"] = _utcnow()
+        r["evaluated_at"] = utcnow()
     if r.get("task") is None:
-        found = con.execute(
-            "SELECT task FROM models WHERE model_id = ?", [r["model_id"]]
-        ).fetchall()
-        r["task"] = found[0][0] if found else None
+        r["task"] = model_task(con, r["model_id"])
     data = to_arrow(W.EVALUATIONS, [r], what=f"evaluation of model {r['model_id']!r}")
     with transaction(con):
         _insert(con, W.EVALUATIONS, data)
