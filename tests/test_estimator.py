@@ -696,3 +696,18 @@ def test_a_model_that_keeps_nothing_says_why_and_which_rho_would_keep_something(
 def test_a_model_of_procedures_without_any_transition_says_so() -> None:
     m = TransitionStateClustering(random_state=0).fit(_step_demos(0, 3))
     assert m.clusters_ == [] and "no transition" in m.empty_reason_
+
+
+def test_parameters_are_keyword_only_and_an_unfitted_model_says_so_in_scikit_learns_terms():
+    from sklearn.exceptions import NotFittedError
+
+    from tsc.dpgmm import DPGMM
+
+    with pytest.raises(TypeError):
+        TransitionStateClustering(1, 0.8)  # type: ignore[misc]
+    with pytest.raises(TypeError):
+        DPGMM(20)  # type: ignore[misc]
+    with pytest.raises(NotFittedError, match="not fitted yet: call fit first"):
+        TransitionStateClustering().segment(np.zeros((10, 2)))
+    with pytest.raises(NotFittedError, match="not fitted yet"):
+        DPGMM().predict(np.zeros((3, 2)))

@@ -25,6 +25,7 @@ from scipy.special import digamma, gammaln
 from sklearn.base import BaseEstimator
 from sklearn.cluster import kmeans_plusplus
 from sklearn.utils import check_random_state
+from sklearn.utils.validation import check_is_fitted
 
 _CHUNK_ROWS = 8192
 
@@ -73,6 +74,7 @@ class DPGMM(BaseEstimator):
 
     def __init__(
         self,
+        *,
         n_components: int = 20,
         weight_concentration_prior: float | None = None,
         mean_precision_prior: float = 1.0,
@@ -434,8 +436,7 @@ class DPGMM(BaseEstimator):
 
     # -------------------------------------------------------------- prediction
     def _check_fitted(self) -> None:
-        if not hasattr(self, "means_"):
-            raise ValueError("this DPGMM is not fitted yet: call fit(X) first")
+        check_is_fitted(self, "means_", msg="this DPGMM is not fitted yet: call fit(X) first")
 
     def _centred(self, X: np.ndarray) -> np.ndarray:
         return (X - self._center).astype(self._work_dtype)

@@ -38,6 +38,7 @@ from sklearn.base import BaseEstimator
 from sklearn.covariance import ledoit_wolf
 from sklearn.decomposition import PCA
 from sklearn.utils import check_random_state
+from sklearn.utils.validation import check_is_fitted
 
 from tsc.changepoints import changepoint_regimes, check_weights
 from tsc.compaction import compact_loops
@@ -177,6 +178,7 @@ class TransitionStateClustering(BaseEstimator):
 
     def __init__(
         self,
+        *,
         window: int = 1,
         rho: float = 0.8,
         delta: float = 0.01,
@@ -718,8 +720,9 @@ class TransitionStateClustering(BaseEstimator):
 
     # --------------------------------------------------------------- segment
     def _check_fitted(self) -> None:
-        if not hasattr(self, "clusters_"):
-            raise ValueError("this TransitionStateClustering is not fitted yet: call fit first")
+        # NotFittedError is a ValueError too (scikit-learn's convention)
+        check_is_fitted(self, "clusters_",
+                        msg="this TransitionStateClustering is not fitted yet: call fit first")
 
     def segment(self, demo: np.ndarray, times: np.ndarray | None = None) -> Segmentation:
         """Segment a new demonstration with the fitted model (no refit).
