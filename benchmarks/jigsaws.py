@@ -100,15 +100,14 @@ def _task_block(data: Path, task: str, run: pipeline.PipelineRun,
         "(all procedures, annotated or not).",
     ]
     block.notes += [f"model `{k}`: {v}" for k, v in tsc.extra.items()]
-    block.notes.append(_seed_spread(procs, core.feature_columns(data, task), rows))
+    block.notes.append(_seed_spread(procs, rows))
     return block
 
 
-def _seed_spread(procs: list[core.BenchProcedure], columns: list[str],
-                 rows: list[core.Row]) -> str:
+def _seed_spread(procs: list[core.BenchProcedure], rows: list[core.Row]) -> str:
     """A row of TSC's mean over :data:`core.TSC_SEEDS` (fitted here on the same features),
     inserted after the product's row, and a note of the spread."""
-    seeded, table1, n_clusters = core.tsc_seed_rows(procs, columns)
+    seeded, table1, n_clusters = core.tsc_seed_rows(procs)
     seeds = core.TSC_SEEDS
     rows.insert(1, core.mean_row(seeded, f"TSC, mean of random_state {seeds[0]}–{seeds[-1]}"))
     f1 = np.array([r.f1_1s for r in seeded])

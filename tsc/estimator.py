@@ -377,8 +377,8 @@ class TransitionStateClustering(BaseEstimator):
             return [smooth_labels(c, min_run) for c in comp]
         penalty = float(self.regime_changepoint_penalty)
         weights = None
-        if self.regime_changepoint_weights is not None:
-            per_feature = check_weights(self.regime_changepoint_weights, self.n_features_in_)
+        if self.regime_changepoint_weights is not None:  # checked once, in fit
+            per_feature = np.asarray(self.regime_changepoint_weights, dtype=np.float64)
             weights = np.tile(per_feature, int(self.window) + 1)  # n(t) = x(t+w) .. x(t)
         return [changepoint_regimes(zd, c, min_run, penalty, weights)
                 for zd, c in zip(z, comp, strict=True)]

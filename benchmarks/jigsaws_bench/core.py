@@ -59,6 +59,7 @@ class BenchProcedure:
 
     procedure_id: str
     X: np.ndarray  # (n, d) standardised features at the model rate, as the pipeline wrote them
+    columns: list[str]  # the d feature columns of X (the same in every procedure of a task)
     rows: np.ndarray  # (n,) lake kinematics frame of each feature row
     times_s: np.ndarray  # (T,) seconds from the procedure's start, every lake frame
     gestures: np.ndarray  # (T,) object: annotated gesture, "" or None = unlabelled
@@ -94,16 +95,11 @@ def load_task(data_root: str | Path, task: str) -> list[BenchProcedure]:
         feat = F.read_features(data_root, task, pid)
         kin = lake.read_kinematics(data_root, task, pid)
         out.append(BenchProcedure(
-            procedure_id=pid, X=feat.X, rows=np.asarray(feat.frame, dtype=np.int64),
+            procedure_id=pid, X=feat.X, columns=list(feat.columns),
+            rows=np.asarray(feat.frame, dtype=np.int64),
             times_s=kin.column(T_S).to_numpy().astype(np.float64),
             gestures=np.asarray(kin.column(GESTURE_COLUMN).to_pylist(), dtype=object)))
     return out
-
-
-def feature_columns(data_root: str | Path, task: str) -> list[str]:
-    """The task's feature columns, as the pipeline wrote them (every procedure has the same)."""
-    first = lake.list_feature_procedures(data_root, task)[0]
-    return list(F.read_features(data_root, task, first).columns)
 
 
 def gesture_vocabulary(procs: Sequence[BenchProcedure]) -> list[str]:
@@ -176,14 +172,14 @@ def score(method: str, procs: Sequence[ProcedureLabels], *,
         predictions=list(procs))
 
 
-def tsc_prediction(procs: Sequence[BenchProcedure], columns: Sequence[str],
+def tsc_prediction(procs: Sequence[BenchProcedure],
                    seed: int) -> tuple[list[ProcedureLabels], int]:
     """The pipeline's TSC (``flows.training_flow``'s estimator and parameters) fitted in this
     process on the same features with ``random_state=seed``; per procedure, the cluster that
     opens each segment, and the number of kept clusters."""
     from flows.training_flow import _estimator, model_params
 
-    est = _estimator(model_params(random_state=seed), list(columns))
+    est = _estimator(model_params(random_state=seed), procs[0].columns)
     est.fit([p.X for p in procs], times=[p.times_s[p.rows] for p in procs])
     out = []
     for p, segments, kept in zip(procs, est.segments_, est.transitions_, strict=True):
@@ -195,13 +191,13 @@ def tsc_prediction(procs: Sequence[BenchProcedure], columns: Sequence[str],
 
 
 def tsc_seed_rows(
-    procs: Sequence[BenchProcedure], columns: Sequence[str], seeds: Sequence[int] = TSC_SEEDS,
+    procs: Sequence[BenchProcedure], seeds: Sequence[int] = TSC_SEEDS,
 ) -> tuple[list[Row], list[Evaluation], list[int]]:
     """:func:`tsc_prediction` for each seed: its row, its Table 1 evaluation (±1 s), and
     its number of kept clusters."""
     rows, table1, n_clusters = [], [], []
     for seed in seeds:
-        (pred, n), t, mb = timed(lambda seed=seed: tsc_prediction(procs, columns, seed))
+        (pred, n), t, mb = timed(lambda seed=seed: tsc_prediction(procs, seed))
         ev = evaluations(pred, n_clusters=n, name=f"seed {seed}")
         rows.append(score(f"TSC seed {seed}", pred, evaluated=ev, time_s=t, peak_mb=mb))
         table1.append(ev[TOLERANCES_S[0]])
