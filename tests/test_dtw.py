@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from dtaidistance import dtw
 
-from tsc.dtw import aligned_l2, dtw_path
+from tsc.dtw import aligned_l2, aligned_l2_lower_bound, dtw_path
 
 
 def test_c_extension_is_used() -> None:
@@ -57,3 +57,45 @@ def test_bad_input() -> None:
         aligned_l2(np.zeros((4, 2)), np.zeros((4, 3)))
     with pytest.raises(ValueError, match="empty"):
         aligned_l2(np.zeros((0, 2)), np.zeros((4, 2)))
+
+
+def _nearest_frame_bound(a: np.ndarray, b: np.ndarray) -> float:
+    """Reference: per frame of a, the squared distance to its nearest frame of b, averaged."""
+    a, b = np.atleast_2d(a.T).T, np.atleast_2d(b.T).T
+    return float(np.mean([min(float(((f - g) ** 2).sum()) for g in b) for f in a]))
+
+
+def test_the_lower_bound_is_each_frames_nearest_distance_averaged() -> None:
+    rng = np.random.default_rng(3)
+    for n, m, d in [(5, 7, 1), (30, 12, 4), (17, 17, 14)]:
+        a, b = rng.normal(size=(n, d)), rng.normal(size=(m, d))
+        assert aligned_l2_lower_bound(a, b) == pytest.approx(_nearest_frame_bound(a, b), rel=1e-12)
+    assert aligned_l2_lower_bound(np.array([0.0, 1, 2]), np.array([0.0, 0, 1, 3])) \
+        == pytest.approx(1 / 3)
+
+
+def test_the_lower_bound_never_exceeds_the_aligned_distance() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        n, m = rng.integers(1, 60, size=2)
+        d = int(rng.integers(1, 6))
+        a = np.cumsum(rng.normal(size=(n, d)), axis=0)
+        b = np.cumsum(rng.normal(size=(m, d)), axis=0) * rng.uniform(0.1, 2)
+        max_len = int(rng.integers(10, 80))
+        assert aligned_l2_lower_bound(a, b, max_len) <= aligned_l2(a, b, max_len) * (1 + 1e-12)
+
+
+def test_the_lower_bound_resamples_long_segments_as_the_distance_does() -> None:
+    rng = np.random.default_rng(5)
+    a, b = rng.normal(size=(3000, 3)), rng.normal(size=(900, 3))
+    idx_a = np.linspace(0, 2999, 100).round().astype(int)
+    idx_b = np.linspace(0, 899, 100).round().astype(int)
+    assert aligned_l2_lower_bound(a, b, max_len=100) == pytest.approx(
+        _nearest_frame_bound(a[idx_a], b[idx_b]), rel=1e-12)
+
+
+def test_the_lower_bound_rejects_what_the_distance_rejects() -> None:
+    with pytest.raises(ValueError, match="different dimensions"):
+        aligned_l2_lower_bound(np.zeros((4, 2)), np.zeros((4, 3)))
+    with pytest.raises(ValueError, match="empty"):
+        aligned_l2_lower_bound(np.zeros((0, 2)), np.zeros((4, 2)))

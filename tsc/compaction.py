@@ -6,12 +6,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tsc.dtw import aligned_l2
+from tsc.dtw import aligned_l2, aligned_l2_lower_bound
+
+# A bound above delta by this relative margin proves d > delta whatever the rounding of
+# either computation (both are sums of a few hundred terms: relative errors ~1e-13).
+_BOUND_MARGIN = 1e-9
 
 
 @dataclass
 class CompactionResult:
-    """``compacted``: bool per input transition; ``shift``: per frame, time to subtract."""
+    """``compacted``: bool per input transition; ``shift``: per frame, time to subtract;
+    ``distances``: ``(frame a, frame b, d)`` per repetition compared, ``d`` NaN where it was
+    not measured (``delta = inf``, or its lower bound already exceeded ``delta``)."""
 
     compacted: np.ndarray
     shift: np.ndarray
@@ -49,6 +55,9 @@ def compact_loops(
     of non-pruned regimes: only those are compared, so a pruned return motion absorbed into a
     failed attempt does not hide the repetition (pruning comes first "to take advantage of
     the removal of outlier regimes during the looping process", section 4.4).
+
+    A pair whose :func:`tsc.dtw.aligned_l2_lower_bound` exceeds ``delta`` is not a loop and
+    is not aligned (the same decision as the DTW's, for a fraction of its cost).
     """
     frames = np.asarray(frames, dtype=np.int64)
     n = frames.size
@@ -67,6 +76,8 @@ def compact_loops(
         seg_b = _valid_part(x, bounds[b], bounds[b + 1], valid)
         if np.isinf(delta):  # compact every repetition: no need to measure
             d, loop = float("nan"), True
+        elif aligned_l2_lower_bound(seg_a, seg_b, max_len) > delta * (1 + _BOUND_MARGIN):
+            d, loop = float("nan"), False  # d >= its bound > delta: no need to align
         else:
             d = aligned_l2(seg_a, seg_b, max_len=max_len)
             loop = d <= delta

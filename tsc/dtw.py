@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 from dtaidistance import dtw as _dtw
+from scipy.spatial.distance import cdist
 
 _C_CHECKED = False
 
@@ -68,3 +69,20 @@ def aligned_l2(a: np.ndarray, b: np.ndarray, max_len: int = 400) -> float:
     per_t = np.bincount(path[:, 0], weights=sq, minlength=n)
     counts = np.bincount(path[:, 0], minlength=n)
     return float((per_t / counts).mean())
+
+
+def aligned_l2_lower_bound(a: np.ndarray, b: np.ndarray, max_len: int = 400) -> float:
+    """A lower bound of ``aligned_l2(a, b, max_len)`` without the alignment: every frame of
+    ``a`` (resampled as there) at the squared distance of its *nearest* frame of ``b``,
+    averaged over ``a``'s frames. Whatever path DTW finds, the frames of ``b`` aligned to a
+    frame of ``a`` are no nearer than the nearest one, so their average is at least that
+    distance. One ``n x m`` distance matrix in C, a fraction of the DTW's cost, and at fleet
+    scale nearly every repetition compared is far from being a loop (``d`` tens of times the
+    paper's ``delta``): loop compaction aligns only the pairs this bound does not decide."""
+    a = _downsample(_as_series(a), max_len)
+    b = _downsample(_as_series(b), max_len)
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"segments have different dimensions: {a.shape[1]} vs {b.shape[1]}")
+    if a.shape[0] == 0 or b.shape[0] == 0:
+        raise ValueError("cannot align an empty segment")
+    return float(cdist(a, b, "sqeuclidean").min(axis=1).mean())
