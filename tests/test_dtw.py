@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from dtaidistance import dtw
 
-from tsc.dtw import aligned_l2, aligned_l2_lower_bound, dtw_path
+from tsc.dtw import aligned_l2, aligned_l2_exceeds, aligned_l2_lower_bound, dtw_path
 
 
 def test_c_extension_is_used() -> None:
@@ -99,3 +99,31 @@ def test_the_lower_bound_rejects_what_the_distance_rejects() -> None:
         aligned_l2_lower_bound(np.zeros((4, 2)), np.zeros((4, 3)))
     with pytest.raises(ValueError, match="empty"):
         aligned_l2_lower_bound(np.zeros((0, 2)), np.zeros((4, 2)))
+
+
+def _box_reference(a: np.ndarray, b: np.ndarray) -> float:
+    """Reference: per frame of a, the squared distance to b's bounding box, averaged."""
+    lo, hi = b.min(axis=0), b.max(axis=0)
+    return float(np.mean([sum(max(lo[k] - f[k], 0.0, f[k] - hi[k]) ** 2 for k in range(f.size))
+                          for f in a]))
+
+
+def test_exceeds_says_whether_the_box_or_the_nearest_frame_bound_is_above_the_bound() -> None:
+    rng = np.random.default_rng(6)
+    for _ in range(100):
+        n, m, d = (int(v) for v in rng.integers(1, 30, size=3))
+        a = rng.normal(size=(n, d)) + rng.uniform(0, 2)
+        b = rng.normal(size=(m, d)) * rng.uniform(0.1, 1.5)
+        box, near = _box_reference(a, b), _nearest_frame_bound(a, b)
+        assert box <= near * (1 + 1e-12)
+        for bound in (0.5 * box, 0.5 * (box + near), 2 * near + 1e-3):
+            assert aligned_l2_exceeds(a, b, bound) == (box > bound or near > bound)
+            # with loop compaction's margin for rounding, the distance is above the bound too
+            if aligned_l2_exceeds(a, b, bound * (1 + 1e-9)):
+                assert aligned_l2(a, b) > bound
+
+
+def test_exceeds_is_false_for_a_copy_and_a_zero_bound() -> None:
+    a = np.cumsum(np.random.default_rng(7).normal(size=(40, 3)), axis=0)
+    assert not aligned_l2_exceeds(a, a, 0.0)
+    assert aligned_l2_exceeds(a, a + 1e-3, 0.0)

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tsc.dtw import aligned_l2, aligned_l2_lower_bound
+from tsc.dtw import aligned_l2, aligned_l2_exceeds
 
 # A bound above delta by this relative margin proves d > delta whatever the rounding of
 # either computation (both are sums of a few hundred terms: relative errors ~1e-13).
@@ -56,8 +56,9 @@ def compact_loops(
     failed attempt does not hide the repetition (pruning comes first "to take advantage of
     the removal of outlier regimes during the looping process", section 4.4).
 
-    A pair whose :func:`tsc.dtw.aligned_l2_lower_bound` exceeds ``delta`` is not a loop and
-    is not aligned (the same decision as the DTW's, for a fraction of its cost).
+    A pair whose lower bounds of ``d`` (:func:`tsc.dtw.aligned_l2_exceeds`) exceed ``delta``
+    is not a loop and is not aligned (the same decision as the DTW's, for a fraction of its
+    cost).
     """
     frames = np.asarray(frames, dtype=np.int64)
     n = frames.size
@@ -76,7 +77,7 @@ def compact_loops(
         seg_b = _valid_part(x, bounds[b], bounds[b + 1], valid)
         if np.isinf(delta):  # compact every repetition: no need to measure
             d, loop = float("nan"), True
-        elif aligned_l2_lower_bound(seg_a, seg_b, max_len) > delta * (1 + _BOUND_MARGIN):
+        elif aligned_l2_exceeds(seg_a, seg_b, delta * (1 + _BOUND_MARGIN), max_len):
             d, loop = float("nan"), False  # d >= its bound > delta: no need to align
         else:
             d = aligned_l2(seg_a, seg_b, max_len=max_len)

@@ -71,18 +71,42 @@ def aligned_l2(a: np.ndarray, b: np.ndarray, max_len: int = 400) -> float:
     return float((per_t / counts).mean())
 
 
-def aligned_l2_lower_bound(a: np.ndarray, b: np.ndarray, max_len: int = 400) -> float:
-    """A lower bound of ``aligned_l2(a, b, max_len)`` without the alignment: every frame of
-    ``a`` (resampled as there) at the squared distance of its *nearest* frame of ``b``,
-    averaged over ``a``'s frames. Whatever path DTW finds, the frames of ``b`` aligned to a
-    frame of ``a`` are no nearer than the nearest one, so their average is at least that
-    distance. One ``n x m`` distance matrix in C, a fraction of the DTW's cost, and at fleet
-    scale nearly every repetition compared is far from being a loop (``d`` tens of times the
-    paper's ``delta``): loop compaction aligns only the pairs this bound does not decide."""
+def _checked_pair(a: np.ndarray, b: np.ndarray, max_len: int) -> tuple[np.ndarray, np.ndarray]:
+    """``a`` and ``b`` as :func:`aligned_l2` compares them (resampled to ``max_len``)."""
     a = _downsample(_as_series(a), max_len)
     b = _downsample(_as_series(b), max_len)
     if a.shape[1] != b.shape[1]:
         raise ValueError(f"segments have different dimensions: {a.shape[1]} vs {b.shape[1]}")
     if a.shape[0] == 0 or b.shape[0] == 0:
         raise ValueError("cannot align an empty segment")
+    return a, b
+
+
+def _box_bound(a: np.ndarray, b: np.ndarray) -> float:
+    """Every frame of ``a`` at the squared distance of ``b``'s bounding box, averaged: no
+    frame of ``b`` is nearer than its box (a weaker bound than the nearest frame's, in
+    O((n + m) d))."""
+    gap = np.maximum(b.min(axis=0) - a, 0.0) + np.maximum(a - b.max(axis=0), 0.0)
+    return float(np.einsum("ij,ij->i", gap, gap).mean())
+
+
+def aligned_l2_lower_bound(a: np.ndarray, b: np.ndarray, max_len: int = 400) -> float:
+    """A lower bound of ``aligned_l2(a, b, max_len)`` without the alignment: every frame of
+    ``a`` (resampled as there) at the squared distance of its *nearest* frame of ``b``,
+    averaged over ``a``'s frames. Whatever path DTW finds, the frames of ``b`` aligned to a
+    frame of ``a`` are no nearer than the nearest one, so their average is at least that
+    distance. One ``n x m`` distance matrix in C, a fraction of the DTW's cost."""
+    a, b = _checked_pair(a, b, max_len)
     return float(cdist(a, b, "sqeuclidean").min(axis=1).mean())
+
+
+def aligned_l2_exceeds(a: np.ndarray, b: np.ndarray, bound: float, max_len: int = 400) -> bool:
+    """Whether a lower bound of ``aligned_l2(a, b, max_len)`` already exceeds ``bound`` (then
+    so does the distance; ``False`` says nothing): the bounding-box bound first, then
+    :func:`aligned_l2_lower_bound`'s. At fleet scale nearly every repetition loop compaction
+    compares is far from a loop (``d`` tens of times the paper's ``delta``): the box decides
+    ~90 % of them, the nearest frames the rest, and only pairs near ``delta`` are aligned."""
+    a, b = _checked_pair(a, b, max_len)
+    if _box_bound(a, b) > bound:
+        return True
+    return float(cdist(a, b, "sqeuclidean").min(axis=1).mean()) > bound
