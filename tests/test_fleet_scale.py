@@ -96,3 +96,23 @@ def test_a_fit_labelled_in_many_chunks_keeps_the_per_frame_labels_compact(monkey
     np.testing.assert_allclose(many.scaler_scale_, one.scaler_scale_, rtol=1e-12)
     assert many.n_regimes_ == one.n_regimes_
     assert [t.tolist() for t in many.transitions_] == [t.tolist() for t in one.transitions_]
+
+
+def test_the_dynamics_merge_scored_in_any_order_and_recorded_in_order_decides_as_added():
+    rng = np.random.default_rng(5)
+    means = rng.normal(size=(3, 4))
+    covs = np.stack([np.cov(rng.normal(size=(50, 4)), rowvar=False) + np.eye(4)
+                     for _ in range(3)])
+    rows = [rng.normal(size=(60, 4)) for _ in range(9)]
+    labels = [np.repeat(rng.permutation(3), 20) for _ in range(9)]
+    added = DynamicsMerge(means, covs, 2, 6)
+    for a, b in demo_chunks([len(r) for r in rows], 130):
+        added.add(rows[a:b], labels[a:b])
+    scored = DynamicsMerge(means, covs, 2, 6)
+    chunks = demo_chunks([len(r) for r in rows], 130)
+    results = {ab: scored.score(rows[ab[0]:ab[1]], labels[ab[0]:ab[1]]) for ab in chunks[::-1]}
+    assert scored.result(1.0) == {}  # scoring records nothing
+    for ab in chunks:
+        scored.record(results[ab])
+    for tol in (0.0, 1.0, 10.0, 1e9):
+        assert scored.result(tol) == added.result(tol)

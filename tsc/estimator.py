@@ -43,6 +43,7 @@ from sklearn.utils.validation import check_is_fitted
 from tsc.changepoints import changepoint_regimes, check_weights
 from tsc.compaction import compact_loops
 from tsc.dpgmm import DPGMM
+from tsc.parallel import ordered_map
 from tsc.regimes import (
     DynamicsMerge,
     absorb_pruned,
@@ -392,14 +393,20 @@ class TransitionStateClustering(BaseEstimator):
         dtype = label_dtype(self.regime_model_.means_.shape[0])
         lengths = [x.shape[0] - self.window for x in xs]
         out: list[np.ndarray] = []
-        for a, b in demo_chunks(lengths, _CHUNK_ROWS):
+
+        def chunk(ab: tuple[int, int]) -> tuple[list[np.ndarray], tuple | None]:
+            a, b = ab
             zn = self._rows(xs[a:b])
             z = self._model_space(zn)
             cut = np.cumsum(lengths[a:b])[:-1]
             comp = np.split(self.regime_model_.predict(z).astype(dtype), cut)
             comps = self._smoothed(comp, np.split(z, cut))
+            return comps, None if merge is None else merge.score(np.split(zn, cut), comps)
+
+        # The chunks on every core, in order (tsc.parallel: the same labels as a plain loop).
+        for comps, scored in ordered_map(chunk, demo_chunks(lengths, _CHUNK_ROWS)):
             if merge is not None:
-                merge.add(np.split(zn, cut), comps)
+                merge.record(scored)
             out.extend(comps)
         return out
 

@@ -215,10 +215,18 @@ class DynamicsMerge:
     def add(self, rows: list[np.ndarray], labels: list[np.ndarray]) -> None:
         """Score the boundaries of these demos (``rows``: each one's n(t) rows in the space of
         the components, ``labels``: its per-row component labels)."""
+        self.record(self.score(rows, labels))
+
+    def score(self, rows: list[np.ndarray], labels: list[np.ndarray]) -> tuple:
+        """What :meth:`add` records for these demos, without recording it: the labels seen,
+        and per boundary its (lo label, hi label) and the losses of each. Changes nothing
+        but a cache of the components' conditionals, so chunks may be scored by several
+        threads at once and recorded in order (:meth:`record`)."""
+        seen: set[int] = set()
         parts, a_all, b_all, own_all, side_all = [], [], [], [], []
         n_bound = 0
         for z, lab in zip(rows, labels, strict=True):
-            self._seen.update(np.unique(lab).tolist())
+            seen.update(np.unique(lab).tolist())
             ctx = boundary_context(lab, self.context)
             if ctx["a"].size == 0:
                 continue
@@ -229,7 +237,7 @@ class DynamicsMerge:
             side_all.append(ctx["side"])
             n_bound += ctx["a"].size
         if not n_bound:
-            return
+            return seen, None, None
         x, owner, side = np.vstack(parts), np.concatenate(own_all), np.concatenate(side_all)
         a, b = np.concatenate(a_all), np.concatenate(b_all)
         # Mean log-likelihood of each (boundary, side) window under a's and under b's
@@ -241,17 +249,32 @@ class DynamicsMerge:
             ll = np.empty(x.shape[0])
             for c in np.unique(comp).tolist():
                 sel = comp == c
-                if c not in self._conditionals:
-                    self._conditionals[c] = _Conditional(self._means[c], self._covs[c],
-                                                         self._n_next)
-                ll[sel] = self._conditionals[c].log_likelihood(x[sel])
+                ll[sel] = self._conditional(c).log_likelihood(x[sel])
             mean[which] = (np.bincount(key, ll, minlength=2 * n_bound) / count).reshape(-1, 2)
         loss_a = mean["a"][:, 0] - mean["b"][:, 0]  # a's frames under b's dynamics
         loss_b = mean["b"][:, 1] - mean["a"][:, 1]
         swap = a > b
-        self._pairs.append(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1))
-        self._losses.append(np.stack([np.where(swap, loss_b, loss_a),
-                                      np.where(swap, loss_a, loss_b)], axis=1))
+        pairs = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)
+        losses = np.stack([np.where(swap, loss_b, loss_a), np.where(swap, loss_a, loss_b)],
+                          axis=1)
+        return seen, pairs, losses
+
+    def record(self, scored: tuple) -> None:
+        """Record what :meth:`score` returned for a chunk (chunks in the order of the demos)."""
+        seen, pairs, losses = scored
+        self._seen.update(seen)
+        if pairs is not None:
+            self._pairs.append(pairs)
+            self._losses.append(losses)
+
+    def _conditional(self, c: int) -> _Conditional:
+        """Component ``c``'s conditional, built on first use (a deterministic function of the
+        component: two threads building it at once build the same)."""
+        cond = self._conditionals.get(c)
+        if cond is None:
+            cond = _Conditional(self._means[c], self._covs[c], self._n_next)
+            self._conditionals[c] = cond
+        return cond
 
     def result(self, tol: float) -> dict[int, int]:
         """``{label: representative}`` for every label seen (see :func:`merge_same_dynamics`)."""
