@@ -90,3 +90,13 @@ def test_a_repetition_far_beyond_delta_is_not_aligned(monkeypatch) -> None:
                         np.arange(70.0), delta=0.01)
     assert res.compacted.tolist() == [False, False, False]
     assert np.isnan(res.distances[0][2])
+
+
+def test_a_repetition_is_the_next_transition_with_the_same_pair() -> None:
+    from tsc.compaction import _next_repetition
+
+    pairs = [(0, 1), (1, 0), (0, 1), (1, 2), (0, 1), (1, 0)]
+    ref = [next((k for k in range(i + 1, len(pairs)) if pairs[k] == pairs[i]), -1)
+           for i in range(len(pairs))]
+    assert _next_repetition(pairs).tolist() == ref == [2, 5, 4, -1, -1, -1]
+    assert _next_repetition([]).tolist() == []

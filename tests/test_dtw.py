@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from dtaidistance import dtw
 
-from tsc.dtw import aligned_l2, aligned_l2_exceeds, aligned_l2_lower_bound, dtw_path
+from tsc.dtw import aligned_l2, aligned_l2_lower_bound, box_lower_bounds, dtw_path
 
 
 def test_c_extension_is_used() -> None:
@@ -108,22 +108,30 @@ def _box_reference(a: np.ndarray, b: np.ndarray) -> float:
                           for f in a]))
 
 
-def test_exceeds_says_whether_the_box_or_the_nearest_frame_bound_is_above_the_bound() -> None:
+def test_box_bounds_are_each_frames_distance_to_the_other_segment_s_box_averaged() -> None:
     rng = np.random.default_rng(6)
-    for _ in range(100):
-        n, m, d = (int(v) for v in rng.integers(1, 30, size=3))
-        a = rng.normal(size=(n, d)) + rng.uniform(0, 2)
-        b = rng.normal(size=(m, d)) * rng.uniform(0.1, 1.5)
-        box, near = _box_reference(a, b), _nearest_frame_bound(a, b)
-        assert box <= near * (1 + 1e-12)
-        for bound in (0.5 * box, 0.5 * (box + near), 2 * near + 1e-3):
-            assert aligned_l2_exceeds(a, b, bound) == (box > bound or near > bound)
-            # with loop compaction's margin for rounding, the distance is above the bound too
-            if aligned_l2_exceeds(a, b, bound * (1 + 1e-9)):
-                assert aligned_l2(a, b) > bound
+    parts = [rng.normal(size=(int(rng.integers(1, 30)), 4)) * rng.uniform(0.1, 2)
+             + rng.uniform(0, 2) for _ in range(12)]
+    a_idx, b_idx = rng.integers(0, 12, size=40), rng.integers(0, 12, size=40)
+    got = box_lower_bounds(parts, a_idx, b_idx)
+    for k, (i, j) in enumerate(zip(a_idx, b_idx, strict=True)):
+        assert got[k] == pytest.approx(_box_reference(parts[i], parts[j]), rel=1e-12, abs=1e-15)
+        assert got[k] <= aligned_l2_lower_bound(parts[i], parts[j]) * (1 + 1e-12)
+        assert got[k] <= aligned_l2(parts[i], parts[j]) * (1 + 1e-12)
+    assert box_lower_bounds(parts, [], []).shape == (0,)
 
 
-def test_exceeds_is_false_for_a_copy_and_a_zero_bound() -> None:
-    a = np.cumsum(np.random.default_rng(7).normal(size=(40, 3)), axis=0)
-    assert not aligned_l2_exceeds(a, a, 0.0)
-    assert aligned_l2_exceeds(a, a + 1e-3, 0.0)
+def test_box_bounds_resample_long_segments_as_the_distance_does() -> None:
+    rng = np.random.default_rng(8)
+    a, b = rng.normal(size=(3000, 2)), rng.normal(size=(900, 2)) * 0.1
+    idx_a = np.linspace(0, 2999, 50).round().astype(int)
+    idx_b = np.linspace(0, 899, 50).round().astype(int)
+    assert box_lower_bounds([a, b], [0], [1], max_len=50)[0] == pytest.approx(
+        _box_reference(a[idx_a], b[idx_b]), rel=1e-12)
+    # one-dimensional series are one column, as for the distance
+    assert box_lower_bounds([np.array([0.0, 5.0]), np.array([1.0, 2.0])], [0], [1])[0] \
+        == pytest.approx(0.5 * (1 + 9))
+    with pytest.raises(ValueError, match="empty"):
+        box_lower_bounds([np.zeros((0, 2)), np.zeros((3, 2))], [0], [1])
+    with pytest.raises(ValueError, match="different dimensions"):
+        box_lower_bounds([np.zeros((2, 2)), np.zeros((3, 3))], [0], [1])

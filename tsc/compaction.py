@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tsc.dtw import aligned_l2, aligned_l2_exceeds
+from tsc.dtw import aligned_l2, aligned_l2_lower_bound, box_lower_bounds
 
 # A bound above delta by this relative margin proves d > delta whatever the rounding of
 # either computation (both are sums of a few hundred terms: relative errors ~1e-13).
@@ -56,9 +56,10 @@ def compact_loops(
     failed attempt does not hide the repetition (pruning comes first "to take advantage of
     the removal of outlier regimes during the looping process", section 4.4).
 
-    A pair whose lower bounds of ``d`` (:func:`tsc.dtw.aligned_l2_exceeds`) exceed ``delta``
-    is not a loop and is not aligned (the same decision as the DTW's, for a fraction of its
-    cost).
+    A pair for which a lower bound of ``d`` exceeds ``delta`` is not a loop and is not
+    aligned (the same decision as the DTW's, for a fraction of its cost): the bounding-box
+    bound of every candidate pair at once (:func:`tsc.dtw.box_lower_bounds`), then the
+    nearest-frame bound (:func:`tsc.dtw.aligned_l2_lower_bound`) of a pair it leaves open.
     """
     frames = np.asarray(frames, dtype=np.int64)
     n = frames.size
@@ -67,20 +68,27 @@ def compact_loops(
     shift = np.zeros(tau.shape[0], dtype=np.float64)
     distances: list[tuple[int, int, float]] = []
     bounds = np.r_[frames, end]
+    # Transition i is only ever compared with its next repetition: every candidate pair is
+    # known before the scan, and their bounds are computed together.
+    nxt = _next_repetition(pairs)
+    parts = [_valid_part(x, bounds[k], bounds[k + 1], valid) for k in range(n)]
+    limit = delta * (1 + _BOUND_MARGIN)
+    box = np.full(n, -np.inf)
+    cand = np.flatnonzero(nxt >= 0)
+    if not np.isinf(delta) and cand.size:
+        box[cand] = box_lower_bounds(parts, cand, nxt[cand], max_len)
     i = 0
     while i < n:
-        b = next((k for k in range(i + 1, n) if pairs[k] == pairs[i]), None)
-        if b is None:
+        b = int(nxt[i])
+        if b < 0:
             i += 1
             continue
-        seg_a = _valid_part(x, bounds[i], bounds[i + 1], valid)
-        seg_b = _valid_part(x, bounds[b], bounds[b + 1], valid)
         if np.isinf(delta):  # compact every repetition: no need to measure
             d, loop = float("nan"), True
-        elif aligned_l2_exceeds(seg_a, seg_b, delta * (1 + _BOUND_MARGIN), max_len):
+        elif box[i] > limit or aligned_l2_lower_bound(parts[i], parts[b], max_len) > limit:
             d, loop = float("nan"), False  # d >= its bound > delta: no need to align
         else:
-            d = aligned_l2(seg_a, seg_b, max_len=max_len)
+            d = aligned_l2(parts[i], parts[b], max_len=max_len)
             loop = d <= delta
         distances.append((int(frames[i]), int(frames[b]), d))
         if loop:
@@ -90,3 +98,14 @@ def compact_loops(
         else:
             i += 1
     return CompactionResult(compacted=compacted, shift=shift, distances=distances)
+
+
+def _next_repetition(pairs: list[tuple[int, int]]) -> np.ndarray:
+    """Per transition, the index of the next one with the same (from, to) pair, else -1."""
+    out = np.full(len(pairs), -1, dtype=np.int64)
+    last: dict[tuple[int, int], int] = {}
+    for k in range(len(pairs) - 1, -1, -1):
+        key = (int(pairs[k][0]), int(pairs[k][1]))
+        out[k] = last.get(key, -1)
+        last[key] = k
+    return out

@@ -82,14 +82,6 @@ def _checked_pair(a: np.ndarray, b: np.ndarray, max_len: int) -> tuple[np.ndarra
     return a, b
 
 
-def _box_bound(a: np.ndarray, b: np.ndarray) -> float:
-    """Every frame of ``a`` at the squared distance of ``b``'s bounding box, averaged: no
-    frame of ``b`` is nearer than its box (a weaker bound than the nearest frame's, in
-    O((n + m) d))."""
-    gap = np.maximum(b.min(axis=0) - a, 0.0) + np.maximum(a - b.max(axis=0), 0.0)
-    return float(np.einsum("ij,ij->i", gap, gap).mean())
-
-
 def aligned_l2_lower_bound(a: np.ndarray, b: np.ndarray, max_len: int = 400) -> float:
     """A lower bound of ``aligned_l2(a, b, max_len)`` without the alignment: every frame of
     ``a`` (resampled as there) at the squared distance of its *nearest* frame of ``b``,
@@ -100,13 +92,29 @@ def aligned_l2_lower_bound(a: np.ndarray, b: np.ndarray, max_len: int = 400) -> 
     return float(cdist(a, b, "sqeuclidean").min(axis=1).mean())
 
 
-def aligned_l2_exceeds(a: np.ndarray, b: np.ndarray, bound: float, max_len: int = 400) -> bool:
-    """Whether a lower bound of ``aligned_l2(a, b, max_len)`` already exceeds ``bound`` (then
-    so does the distance; ``False`` says nothing): the bounding-box bound first, then
-    :func:`aligned_l2_lower_bound`'s. At fleet scale nearly every repetition loop compaction
-    compares is far from a loop (``d`` tens of times the paper's ``delta``): the box decides
-    ~90 % of them, the nearest frames the rest, and only pairs near ``delta`` are aligned."""
-    a, b = _checked_pair(a, b, max_len)
-    if _box_bound(a, b) > bound:
-        return True
-    return float(cdist(a, b, "sqeuclidean").min(axis=1).mean()) > bound
+def box_lower_bounds(parts: list[np.ndarray], a_idx: np.ndarray, b_idx: np.ndarray,
+                     max_len: int = 400) -> np.ndarray:
+    """Per pair ``k``, a lower bound of ``aligned_l2(parts[a_idx[k]], parts[b_idx[k]],
+    max_len)``, all pairs in one pass: every frame of the first (resampled as there) at the
+    squared distance of the second's bounding box, averaged. No frame of the second is nearer
+    than its box, so neither is the average of those DTW aligns to a frame. Weaker than
+    :func:`aligned_l2_lower_bound`, but a few array operations for all the pairs of a demo:
+    at fleet scale it alone shows ~90 % of the repetitions loop compaction compares to be far
+    from a loop (``d`` tens of times the paper's ``delta``)."""
+    a_idx, b_idx = np.asarray(a_idx, dtype=np.int64), np.asarray(b_idx, dtype=np.int64)
+    if a_idx.size == 0:
+        return np.zeros(0)
+    ds = [_downsample(_as_series(p), max_len) for p in parts]
+    lens = np.array([p.shape[0] for p in ds], dtype=np.int64)
+    if lens.min() == 0:
+        raise ValueError("cannot align an empty segment")
+    if len({p.shape[1] for p in ds}) > 1:
+        raise ValueError("segments have different dimensions")
+    rows = np.concatenate(ds)
+    starts = np.r_[0, np.cumsum(lens)[:-1]]
+    lo, hi = np.minimum.reduceat(rows, starts), np.maximum.reduceat(rows, starts)
+    first = np.concatenate([ds[i] for i in a_idx.tolist()])
+    owner = np.repeat(np.arange(a_idx.size), lens[a_idx])
+    box = b_idx[owner]
+    gap = np.maximum(np.maximum(lo[box] - first, first - hi[box]), 0.0)
+    return np.bincount(owner, np.einsum("ij,ij->i", gap, gap), a_idx.size) / lens[a_idx]
