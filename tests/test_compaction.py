@@ -100,3 +100,22 @@ def test_a_repetition_is_the_next_transition_with_the_same_pair() -> None:
            for i in range(len(pairs))]
     assert _next_repetition(pairs).tolist() == ref == [2, 5, 4, -1, -1, -1]
     assert _next_repetition([]).tolist() == []
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_compared_rows_are_every_segment_s_valid_part_resampled_concatenated(seed) -> None:
+    from tsc.compaction import _compared_rows, _valid_part
+    from tsc.dtw import resample_index
+
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(300, 3))
+    bounds = np.r_[np.sort(rng.choice(np.arange(5, 299), 8, replace=False)), 300]
+    valid = rng.random(300) > 0.3
+    valid[bounds[2]:bounds[3]] = False  # a segment with no valid frame: all of its frames
+    for mask in (None, valid):
+        for max_len in (4, 30, 400):
+            rows, lens = _compared_rows(x, bounds, mask, max_len)
+            ref = [_valid_part(x, bounds[k], bounds[k + 1], mask) for k in range(8)]
+            ref = [p[resample_index(len(p), max_len)] for p in ref]
+            assert lens.tolist() == [len(p) for p in ref]
+            np.testing.assert_array_equal(rows, np.concatenate(ref))

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 from dtaidistance import dtw
 
-from tsc.dtw import aligned_l2, aligned_l2_lower_bound, box_lower_bounds, dtw_path
+from tsc.dtw import (
+    aligned_l2,
+    aligned_l2_lower_bound,
+    box_lower_bounds,
+    dtw_path,
+    resample_index,
+)
 
 
 def test_c_extension_is_used() -> None:
@@ -108,30 +114,32 @@ def _box_reference(a: np.ndarray, b: np.ndarray) -> float:
                           for f in a]))
 
 
+def _concatenated(parts, max_len=400):
+    ds = [np.atleast_2d(p.T).T[resample_index(len(p), max_len)] for p in parts]
+    return np.concatenate(ds), np.array([len(p) for p in ds])
+
+
 def test_box_bounds_are_each_frames_distance_to_the_other_segment_s_box_averaged() -> None:
     rng = np.random.default_rng(6)
     parts = [rng.normal(size=(int(rng.integers(1, 30)), 4)) * rng.uniform(0.1, 2)
              + rng.uniform(0, 2) for _ in range(12)]
     a_idx, b_idx = rng.integers(0, 12, size=40), rng.integers(0, 12, size=40)
-    got = box_lower_bounds(parts, a_idx, b_idx)
+    got = box_lower_bounds(*_concatenated(parts), a_idx, b_idx)
     for k, (i, j) in enumerate(zip(a_idx, b_idx, strict=True)):
         assert got[k] == pytest.approx(_box_reference(parts[i], parts[j]), rel=1e-12, abs=1e-15)
         assert got[k] <= aligned_l2_lower_bound(parts[i], parts[j]) * (1 + 1e-12)
         assert got[k] <= aligned_l2(parts[i], parts[j]) * (1 + 1e-12)
-    assert box_lower_bounds(parts, [], []).shape == (0,)
+    assert box_lower_bounds(*_concatenated(parts), [], []).shape == (0,)
+    with pytest.raises(ValueError, match="empty"):
+        box_lower_bounds(np.zeros((3, 2)), np.array([0, 3]), [0], [1])
 
 
-def test_box_bounds_resample_long_segments_as_the_distance_does() -> None:
+def test_resampling_keeps_short_segments_and_spreads_long_ones_as_the_distance_does() -> None:
+    assert resample_index(5, 10).tolist() == [0, 1, 2, 3, 4]
+    idx = resample_index(3000, 50)
+    assert idx.size == 50 and idx[0] == 0 and idx[-1] == 2999 and np.all(np.diff(idx) > 0)
     rng = np.random.default_rng(8)
     a, b = rng.normal(size=(3000, 2)), rng.normal(size=(900, 2)) * 0.1
-    idx_a = np.linspace(0, 2999, 50).round().astype(int)
-    idx_b = np.linspace(0, 899, 50).round().astype(int)
-    assert box_lower_bounds([a, b], [0], [1], max_len=50)[0] == pytest.approx(
-        _box_reference(a[idx_a], b[idx_b]), rel=1e-12)
-    # one-dimensional series are one column, as for the distance
-    assert box_lower_bounds([np.array([0.0, 5.0]), np.array([1.0, 2.0])], [0], [1])[0] \
-        == pytest.approx(0.5 * (1 + 9))
-    with pytest.raises(ValueError, match="empty"):
-        box_lower_bounds([np.zeros((0, 2)), np.zeros((3, 2))], [0], [1])
-    with pytest.raises(ValueError, match="different dimensions"):
-        box_lower_bounds([np.zeros((2, 2)), np.zeros((3, 3))], [0], [1])
+    got = box_lower_bounds(*_concatenated([a, b], 50), [0], [1])[0]
+    assert got == pytest.approx(_box_reference(a[idx], b[resample_index(900, 50)]), rel=1e-12)
+    assert got <= aligned_l2(a, b, max_len=50)

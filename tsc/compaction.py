@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tsc.dtw import aligned_l2, aligned_l2_lower_bound, box_lower_bounds
+from tsc.dtw import aligned_l2, aligned_l2_lower_bound, box_lower_bounds, resample_index
 
 # A bound above delta by this relative margin proves d > delta whatever the rounding of
 # either computation (both are sums of a few hundred terms: relative errors ~1e-13).
@@ -71,12 +71,12 @@ def compact_loops(
     # Transition i is only ever compared with its next repetition: every candidate pair is
     # known before the scan, and their bounds are computed together.
     nxt = _next_repetition(pairs)
-    parts = [_valid_part(x, bounds[k], bounds[k + 1], valid) for k in range(n)]
     limit = delta * (1 + _BOUND_MARGIN)
     box = np.full(n, -np.inf)
     cand = np.flatnonzero(nxt >= 0)
     if not np.isinf(delta) and cand.size:
-        box[cand] = box_lower_bounds(parts, cand, nxt[cand], max_len)
+        rows, lens = _compared_rows(x, bounds, valid, max_len)
+        box[cand] = box_lower_bounds(rows, lens, cand, nxt[cand])
     i = 0
     while i < n:
         b = int(nxt[i])
@@ -85,11 +85,14 @@ def compact_loops(
             continue
         if np.isinf(delta):  # compact every repetition: no need to measure
             d, loop = float("nan"), True
-        elif box[i] > limit or aligned_l2_lower_bound(parts[i], parts[b], max_len) > limit:
-            d, loop = float("nan"), False  # d >= its bound > delta: no need to align
         else:
-            d = aligned_l2(parts[i], parts[b], max_len=max_len)
-            loop = d <= delta
+            seg_a = _valid_part(x, bounds[i], bounds[i + 1], valid)
+            seg_b = _valid_part(x, bounds[b], bounds[b + 1], valid)
+            if box[i] > limit or aligned_l2_lower_bound(seg_a, seg_b, max_len) > limit:
+                d, loop = float("nan"), False  # d >= its bound > delta: no need to align
+            else:
+                d = aligned_l2(seg_a, seg_b, max_len=max_len)
+                loop = d <= delta
         distances.append((int(frames[i]), int(frames[b]), d))
         if loop:
             compacted[i:b] = True
@@ -98,6 +101,29 @@ def compact_loops(
         else:
             i += 1
     return CompactionResult(compacted=compacted, shift=shift, distances=distances)
+
+
+def _compared_rows(x: np.ndarray, bounds: np.ndarray, valid: np.ndarray | None,
+                   max_len: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every segment ``[bounds[k], bounds[k + 1])`` as the distance compares it (its valid
+    frames, or all of them when none is; resampled to ``max_len``), concatenated, and their
+    lengths: the :func:`_valid_part` of each, without a Python step per segment."""
+    first, sizes = int(bounds[0]), np.diff(bounds)
+    seg = np.repeat(np.arange(sizes.size), sizes)
+    keep = np.ones(seg.size, dtype=bool) if valid is None else valid[first:].astype(bool)
+    if valid is not None:
+        keep |= (np.bincount(seg, keep, sizes.size) == 0)[seg]  # no valid frame: all of them
+    frames = first + np.flatnonzero(keep)
+    lens = np.bincount(seg[keep], minlength=sizes.size)
+    long = np.flatnonzero(lens > max_len)
+    if long.size:  # resampled as tsc.dtw does it
+        starts = np.cumsum(lens) - lens
+        take = [np.arange(s, s + n) for s, n in zip(starts.tolist(), lens.tolist(), strict=True)]
+        for k in long.tolist():
+            take[k] = starts[k] + resample_index(int(lens[k]), max_len)
+        frames = frames[np.concatenate(take)]
+        lens = np.minimum(lens, max_len)
+    return x[frames], lens
 
 
 def _next_repetition(pairs: list[tuple[int, int]]) -> np.ndarray:

@@ -28,8 +28,7 @@ def _require_c() -> None:
 def _downsample(s: np.ndarray, max_len: int) -> np.ndarray:
     if s.shape[0] <= max_len:
         return s
-    idx = np.linspace(0, s.shape[0] - 1, max_len).round().astype(np.int64)
-    return s[idx]
+    return s[resample_index(s.shape[0], max_len)]
 
 
 def _as_series(x: np.ndarray) -> np.ndarray:
@@ -92,29 +91,39 @@ def aligned_l2_lower_bound(a: np.ndarray, b: np.ndarray, max_len: int = 400) -> 
     return float(cdist(a, b, "sqeuclidean").min(axis=1).mean())
 
 
-def box_lower_bounds(parts: list[np.ndarray], a_idx: np.ndarray, b_idx: np.ndarray,
-                     max_len: int = 400) -> np.ndarray:
-    """Per pair ``k``, a lower bound of ``aligned_l2(parts[a_idx[k]], parts[b_idx[k]],
-    max_len)``, all pairs in one pass: every frame of the first (resampled as there) at the
-    squared distance of the second's bounding box, averaged. No frame of the second is nearer
-    than its box, so neither is the average of those DTW aligns to a frame. Weaker than
-    :func:`aligned_l2_lower_bound`, but a few array operations for all the pairs of a demo:
-    at fleet scale it alone shows ~90 % of the repetitions loop compaction compares to be far
-    from a loop (``d`` tens of times the paper's ``delta``)."""
+def resample_index(n: int, max_len: int) -> np.ndarray:
+    """The frames of an ``n``-frame segment that :func:`aligned_l2` compares (all of them, or
+    ``max_len`` uniformly spread when longer)."""
+    if n <= max_len:
+        return np.arange(n)
+    return np.linspace(0, n - 1, max_len).round().astype(np.int64)
+
+
+def box_lower_bounds(rows: np.ndarray, lens: np.ndarray, a_idx: np.ndarray,
+                     b_idx: np.ndarray) -> np.ndarray:
+    """Per pair ``k``, a lower bound of ``aligned_l2(seg[a_idx[k]], seg[b_idx[k]])``, all pairs
+    in one pass. ``rows`` are the segments as :func:`aligned_l2` compares them (each resampled
+    to ``max_len``, :func:`resample_index`), concatenated, ``lens`` their lengths (>= 1).
+    The bound: every frame of the first at the squared distance of the second's bounding box,
+    averaged. No frame of the second is nearer than its box, so neither is the average of
+    those DTW aligns to a frame. Weaker than :func:`aligned_l2_lower_bound`, but a few array
+    operations for all the pairs of a demo: at fleet scale it alone shows ~90 % of the
+    repetitions loop compaction compares to be far from a loop (``d`` tens of times the
+    paper's ``delta``)."""
     a_idx, b_idx = np.asarray(a_idx, dtype=np.int64), np.asarray(b_idx, dtype=np.int64)
+    lens = np.asarray(lens, dtype=np.int64)
     if a_idx.size == 0:
         return np.zeros(0)
-    ds = [_downsample(_as_series(p), max_len) for p in parts]
-    lens = np.array([p.shape[0] for p in ds], dtype=np.int64)
-    if lens.min() == 0:
+    if lens.min() < 1:
         raise ValueError("cannot align an empty segment")
-    if len({p.shape[1] for p in ds}) > 1:
-        raise ValueError("segments have different dimensions")
-    rows = np.concatenate(ds)
-    starts = np.r_[0, np.cumsum(lens)[:-1]]
+    rows = rows.reshape(rows.shape[0], -1)
+    starts = np.cumsum(lens) - lens
     lo, hi = np.minimum.reduceat(rows, starts), np.maximum.reduceat(rows, starts)
-    first = np.concatenate([ds[i] for i in a_idx.tolist()])
-    owner = np.repeat(np.arange(a_idx.size), lens[a_idx])
+    # The rows of every first segment, in pair order, and the pair each belongs to.
+    n_a = lens[a_idx]
+    owner = np.repeat(np.arange(a_idx.size), n_a)
+    first = rows[np.repeat(starts[a_idx], n_a) + np.arange(owner.size)
+                 - np.repeat(np.cumsum(n_a) - n_a, n_a)]
     box = b_idx[owner]
     gap = np.maximum(np.maximum(lo[box] - first, first - hi[box]), 0.0)
-    return np.bincount(owner, np.einsum("ij,ij->i", gap, gap), a_idx.size) / lens[a_idx]
+    return np.bincount(owner, np.einsum("ij,ij->i", gap, gap), a_idx.size) / n_a
