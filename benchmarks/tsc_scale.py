@@ -22,9 +22,11 @@ beyond what it held before the fit, one untraced fit; ``none``), and the boundar
 kept transitions against the simulator's true transitions at +-1 s (all procedures, and the
 pool's own). ``--params``: ``paper`` (the estimator's defaults) or ``pipeline``
 (``flows.training_flow.PRODUCT_TSC_PARAMS`` with rho 0.5, delta 0.05: per-procedure PELT
-change points; their share of the fit is printed). ``--before-src DIR``: the same fits, in a
-subprocess, with the ``tsc`` package of another checkout (the code before a change), side by
-side.
+change points; their share of the fit is printed, summed over the fit's worker threads).
+The fit labels n(t) on ``tsc.parallel.default_workers()`` threads (``TSC_WORKERS=1``: one);
+``fit CPU s`` is the process's CPU time over all its threads. ``--before-src DIR``: the same
+fits, in a subprocess, with the ``tsc`` package of another checkout (the code before a
+change), side by side.
 """
 
 from __future__ import annotations
