@@ -63,20 +63,14 @@ def compact_loops(
     """
     frames = np.asarray(frames, dtype=np.int64)
     n = frames.size
-    end = x.shape[0]
     compacted = np.zeros(n, dtype=bool)
     shift = np.zeros(tau.shape[0], dtype=np.float64)
     distances: list[tuple[int, int, float]] = []
-    bounds = np.r_[frames, end]
+    bounds = np.r_[frames, x.shape[0]]
     # Transition i is only ever compared with its next repetition: every candidate pair is
     # known before the scan, and their bounds are computed together.
     nxt = _next_repetition(pairs)
-    limit = delta * (1 + _BOUND_MARGIN)
-    box = np.full(n, -np.inf)
-    cand = np.flatnonzero(nxt >= 0)
-    if not np.isinf(delta) and cand.size:
-        rows, lens = _compared_rows(x, bounds, valid, max_len)
-        box[cand] = box_lower_bounds(rows, lens, cand, nxt[cand])
+    box = _box_bounds(x, bounds, nxt, valid, max_len, delta)
     i = 0
     while i < n:
         b = int(nxt[i])
@@ -86,13 +80,7 @@ def compact_loops(
         if np.isinf(delta):  # compact every repetition: no need to measure
             d, loop = float("nan"), True
         else:
-            seg_a = _valid_part(x, bounds[i], bounds[i + 1], valid)
-            seg_b = _valid_part(x, bounds[b], bounds[b + 1], valid)
-            if box[i] > limit or aligned_l2_lower_bound(seg_a, seg_b, max_len) > limit:
-                d, loop = float("nan"), False  # d >= its bound > delta: no need to align
-            else:
-                d = aligned_l2(seg_a, seg_b, max_len=max_len)
-                loop = d <= delta
+            d, loop = _distance(x, bounds, i, b, valid, max_len, delta, box[i])
         distances.append((int(frames[i]), int(frames[b]), d))
         if loop:
             compacted[i:b] = True
@@ -101,6 +89,31 @@ def compact_loops(
         else:
             i += 1
     return CompactionResult(compacted=compacted, shift=shift, distances=distances)
+
+
+def _box_bounds(x: np.ndarray, bounds: np.ndarray, nxt: np.ndarray, valid: np.ndarray | None,
+                max_len: int, delta: float) -> np.ndarray:
+    """Per transition, the bounding-box lower bound of its distance to its next repetition
+    (-inf where it has none, or ``delta`` is inf: no bound needed)."""
+    box = np.full(nxt.size, -np.inf)
+    cand = np.flatnonzero(nxt >= 0)
+    if not np.isinf(delta) and cand.size:
+        rows, lens = _compared_rows(x, bounds, valid, max_len)
+        box[cand] = box_lower_bounds(rows, lens, cand, nxt[cand])
+    return box
+
+
+def _distance(x: np.ndarray, bounds: np.ndarray, i: int, b: int, valid: np.ndarray | None,
+              max_len: int, delta: float, box: float) -> tuple[float, bool]:
+    """``(d, d <= delta)`` for segments ``i`` and ``b``; ``d`` NaN (not a loop) when a lower
+    bound of it (``box``, then the nearest frames') already exceeds ``delta``."""
+    limit = delta * (1 + _BOUND_MARGIN)
+    seg_a = _valid_part(x, bounds[i], bounds[i + 1], valid)
+    seg_b = _valid_part(x, bounds[b], bounds[b + 1], valid)
+    if box > limit or aligned_l2_lower_bound(seg_a, seg_b, max_len) > limit:
+        return float("nan"), False  # d >= its bound > delta: no need to align
+    d = aligned_l2(seg_a, seg_b, max_len=max_len)
+    return d, d <= delta
 
 
 def _compared_rows(x: np.ndarray, bounds: np.ndarray, valid: np.ndarray | None,
