@@ -108,3 +108,22 @@ def test_the_weights_reach_the_search_on_both_copies_of_each_column_in_n_t():
         assert weighted.regime_labels_[i][:-1].tolist() == weighted.regime_map_[expected].tolist()
     assert any(a.tolist() != b.tolist()
                for a, b in zip(plain.regime_labels_, weighted.regime_labels_, strict=True))
+
+
+def test_relabelled_regimes_keep_the_change_points_and_take_the_best_kept_component():
+    rng = np.random.default_rng(4)
+    demos = [_steps([0.0, 2.0, 0.5, 2.5], 40, noise=0.3, seed=int(rng.integers(100)))
+             for _ in range(6)]
+    demos[2] = _steps([0.0, 2.0, 5.0, 2.5], 40, noise=0.3, seed=7)  # a level nobody else has
+    params = dict(regime_changepoint_penalty=1.0, random_state=0, regime_merge_tol=None,
+                  rho=0.8)
+    relabelled = TransitionStateClustering(**params, regime_pruning="relabel").fit(demos)
+    allowed = relabelled.regime_components_
+    assert allowed is not None and not allowed.all()
+    for i, x in enumerate(demos):  # reference: the search by hand, then the kept components
+        z = relabelled._regime_features([x])
+        expected = changepoint_regimes(z, relabelled.regime_model_.predict(z, allowed),
+                                       relabelled.min_segment_frames, 1.0)
+        assert allowed[expected].all()
+        assert relabelled.regime_labels_[i][:-1].tolist() == \
+            relabelled.regime_map_[expected].tolist()

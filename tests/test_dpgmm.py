@@ -107,3 +107,22 @@ def test_bad_input_messages() -> None:
         DPGMM(n_components=0).fit(np.zeros((3, 2)))
     with pytest.raises(ValueError, match="dtype"):
         DPGMM(dtype="float16").fit(np.zeros((3, 2)))
+
+
+def test_predict_among_some_components_is_the_argmax_of_their_posteriors_only() -> None:
+    rng = np.random.default_rng(3)
+    x = np.vstack([rng.normal(c, 0.3, size=(200, 2)) for c in ([0, 0], [4, 0], [0, 4])])
+    model = DPGMM(n_components=6, random_state=0).fit(x)
+    k = model.means_.shape[0]  # the fit may have emptied and dropped some
+    assert k >= 2
+    allowed = np.zeros(k, dtype=bool)
+    allowed[np.unique(model.predict(x))[1:]] = True  # the first used component is left out
+    log_proba = model.predict_log_proba(x)
+    expected = np.flatnonzero(allowed)[np.argmax(log_proba[:, allowed], axis=1)]
+    np.testing.assert_array_equal(model.predict(x, allowed), expected)
+    assert set(np.unique(expected)) <= set(np.flatnonzero(allowed))
+    np.testing.assert_array_equal(model.predict(x, np.ones(k, dtype=bool)), model.predict(x))
+    with pytest.raises(ValueError, match=f"boolean mask of the {k} components with at least one"):
+        model.predict(x, np.zeros(k, dtype=bool))
+    with pytest.raises(ValueError, match=f"got shape \\({k + 1},\\)"):
+        model.predict(x, np.ones(k + 1, dtype=bool))

@@ -285,6 +285,31 @@ def test_regime_pruning_removes_a_spurious_regime_seen_in_one_demo() -> None:
     )
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_relabelled_pruning_describes_an_unusual_demo_by_the_shared_regimes(seed: int) -> None:
+    # Demo 3's operator is shakier after the first move: its noisier moves are regimes of
+    # their own, seen in 1 of 10 demos. Absorbed (the paper), they leave it no transition;
+    # relabelled by the kept regimes, it gets the same moves as everyone else.
+    demos, truth = reach_demos(n_demos=10, seed=seed)
+    first = int(truth[3][0])
+    shaky = demos[3].copy()
+    shaky[first:] += np.random.default_rng(seed + 100).normal(0.0, 0.2, shaky[first:].shape)
+    demos[3] = shaky
+    absorbed = TransitionStateClustering(random_state=0).fit(demos)
+    relabelled = TransitionStateClustering(regime_pruning="relabel", random_state=0).fit(demos)
+    check_invariants(relabelled, demos)
+    assert absorbed.transitions_[3].size == 0
+    found = relabelled.transitions_[3]
+    assert found.size >= 2 and all(near(truth[3], int(f), 10) for f in found)
+    for i in range(len(demos)):  # the usual demos are segmented as before
+        if i != 3:
+            np.testing.assert_array_equal(relabelled.transitions_[i], absorbed.transitions_[i])
+    pruned_first = np.isin(absorbed.regime_map_, absorbed.pruned_regimes_)
+    np.testing.assert_array_equal(relabelled.regime_components_, ~pruned_first)
+    seg = relabelled.segment(demos[3])
+    assert seg.transitions.size >= 2 and all(near(truth[3], int(f), 10) for f in seg.transitions)
+
+
 def test_loop_compaction_in_fit_with_time_shift() -> None:
     rng = np.random.default_rng(5)
     demos = []
@@ -478,6 +503,7 @@ def test_window_parameter() -> None:
         ([np.zeros((5, 2))], {"delta": -1.0}, "delta must be >= 0"),
         ([np.zeros((5, 2))], {"window": 0}, "window must be"),
         ([np.zeros((5, 2))], {"regime_merge_tol": -1.0}, "regime_merge_tol must be >= 0"),
+        ([np.zeros((5, 2))], {"regime_pruning": "drop"}, "regime_pruning must be one of absorb"),
         ([np.zeros((5, 2, 2))], {}, "must be a \\(T, d\\) array"),
     ],
 )

@@ -69,12 +69,18 @@ def segment_majority(labels: np.ndarray, ends: np.ndarray) -> np.ndarray:
     return out
 
 
+def regime_breaks(z: np.ndarray, min_size: int, penalty_factor: float,
+                  weights: np.ndarray | None = None) -> np.ndarray:
+    """The segment ends of one demo's standardised n(t) rows ``z`` (columns scaled by
+    ``weights``, if given) that its regime labels are held constant between."""
+    return changepoints(z, max(2, min_size), penalty_factor, weights=weights)
+
+
 def changepoint_regimes(z: np.ndarray, labels: np.ndarray, min_size: int,
                         penalty_factor: float, weights: np.ndarray | None = None) -> np.ndarray:
     """Per-frame regime labels of one demo, constant between the change points of its
-    standardised n(t) rows ``z`` (columns scaled by ``weights``, if given): the majority
-    DP-GMM component of each segment."""
+    standardised n(t) rows ``z`` (:func:`regime_breaks`): the majority DP-GMM component of
+    each segment."""
     if z.shape[0] != labels.shape[0]:
         raise ValueError(f"{z.shape[0]} n(t) rows but {labels.shape[0]} labels")
-    return segment_majority(labels, changepoints(z, max(2, min_size), penalty_factor,
-                                                 weights=weights))
+    return segment_majority(labels, regime_breaks(z, min_size, penalty_factor, weights))

@@ -450,12 +450,23 @@ class DPGMM(BaseEstimator):
         """Posterior responsibilities ``(n_samples, n_components)``; rows sum to 1."""
         return np.exp(self.predict_log_proba(X))
 
-    def predict(self, X: np.ndarray) -> np.ndarray:
-        """Most likely component of every row (in chunks: memory independent of n)."""
+    def predict(self, X: np.ndarray, components: np.ndarray | None = None) -> np.ndarray:
+        """Most likely component of every row (in chunks: memory independent of n).
+
+        ``components``: a boolean mask over the components; only those marked compete (the
+        mixture without the others, renormalised), e.g. once some were pruned. ``None``: all.
+        """
         self._check_fitted()
         X = _check_X(X, self.n_features_in_)
         labels = np.empty(X.shape[0], dtype=np.int64)
         terms = self._e_step_terms()
+        if components is not None:
+            allowed = np.asarray(components, dtype=bool)
+            if allowed.shape != terms[0].shape or not allowed.any():
+                raise ValueError(f"components must be a boolean mask of the "
+                                 f"{terms[0].size} components with at least one True, got "
+                                 f"shape {allowed.shape} with {int(allowed.sum())} True")
+            terms = (np.where(allowed, terms[0], -np.inf), *terms[1:])
         # The argmax needs no normalisation (a per-row constant): no exp / log per row.
         for s in range(0, X.shape[0], _CHUNK_ROWS):
             chunk = self._centred(X[s : s + _CHUNK_ROWS])

@@ -40,7 +40,7 @@ from sklearn.decomposition import PCA
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 
-from tsc.changepoints import changepoint_regimes, check_weights
+from tsc.changepoints import check_weights, regime_breaks, segment_majority
 from tsc.compaction import compact_loops
 from tsc.dpgmm import DPGMM
 from tsc.regimes import (
@@ -60,6 +60,7 @@ from tsc.types import TransitionState as TState
 _SEED_MAX = np.iinfo(np.int32).max
 _TIME_DOF = 20.0  # Wishart dof of the time DP-GMM when its scale is the expected jitter
 _CHUNK_ROWS = 262_144  # n(t) rows built and labelled at a time (~60 MiB at 28 columns)
+_REGIME_PRUNING = ("absorb", "relabel")
 _PCA_MAX_ROWS = 200_000  # rows the regime PCA sees at most (a seeded subsample beyond)
 _STATE_FIT_MAX = 10_000  # transition states the state DP-GMM is fitted on at most
 _TIME_FIT_MAX = 5_000  # transition times each time DP-GMM is fitted on at most
@@ -138,6 +139,13 @@ class TransitionStateClustering(BaseEstimator):
         in the change-point cost (both its copies in n(t) are scaled by it before the search);
         ``None``: every feature counts the same. The pipeline weights the grippers
         (``ingest.features.changepoint_weights``). Not with ``regime_pca_dims``.
+    regime_pruning : what becomes of the frames of a pruned regime. ``"absorb"`` (the paper's
+        Algorithm 1, line 5): they join the preceding kept regime, so a demo that lives in
+        regimes of its own (another operator or set-up) loses its transitions with them.
+        ``"relabel"``: the pruned regimes leave the regime model, and every frame is labelled
+        again by the kept ones (each frame's most likely kept component; the same change
+        points), so such a demo is described by the shared regimes; regimes that then fall
+        under ``rho`` are absorbed. ``segment`` uses the model so reduced. Beyond the paper.
     regime_pca_dims : if set, PCA of the standardised n(t) to this many dims before the regime
         DP-GMM (faster at high dimension).
     weight_concentration_prior : DP concentration of every DP-GMM (None: 1 / truncation).
@@ -189,6 +197,7 @@ class TransitionStateClustering(BaseEstimator):
         regime_merge_tol: float | None = 0.5,
         regime_changepoint_penalty: float | None = None,
         regime_changepoint_weights: Sequence[float] | None = None,
+        regime_pruning: str = "absorb",
         regime_pca_dims: int | None = None,
         weight_concentration_prior: float | None = None,
         max_fit_samples: int | None = 8000,
@@ -215,6 +224,7 @@ class TransitionStateClustering(BaseEstimator):
         self.regime_merge_tol = regime_merge_tol
         self.regime_changepoint_penalty = regime_changepoint_penalty
         self.regime_changepoint_weights = regime_changepoint_weights
+        self.regime_pruning = regime_pruning
         self.regime_pca_dims = regime_pca_dims
         self.weight_concentration_prior = weight_concentration_prior
         self.max_fit_samples = max_fit_samples
@@ -259,6 +269,9 @@ class TransitionStateClustering(BaseEstimator):
             raise ValueError(
                 f"regime_merge_tol must be >= 0 or None, got {self.regime_merge_tol!r}"
             )
+        if self.regime_pruning not in _REGIME_PRUNING:
+            raise ValueError(f"regime_pruning must be one of {', '.join(_REGIME_PRUNING)}, got "
+                             f"{self.regime_pruning!r}")
         if self.regime_pca_dims is not None and int(self.regime_pca_dims) < 1:
             raise ValueError(f"regime_pca_dims must be >= 1 or None, got {self.regime_pca_dims!r}")
         if not (0.0 < self.segment_chi2_quantile < 1.0):
@@ -350,6 +363,7 @@ class TransitionStateClustering(BaseEstimator):
                 idx = np.sort(rng.choice(n_rows, size=_PCA_MAX_ROWS, replace=False))
             pca = PCA(n_components=int(self.regime_pca_dims), random_state=seed_pca)
             self.pca_ = pca.fit(self._rows(xs, idx))
+        self.regime_components_ = None  # all compete, until regimes are pruned ("relabel")
         self.regime_model_ = DPGMM(
             n_components=int(self.n_regimes_max),
             weight_concentration_prior=self.weight_concentration_prior,
@@ -369,39 +383,70 @@ class TransitionStateClustering(BaseEstimator):
         extra = max(float(self.pca_.noise_variance_), 1e-6) * np.eye(comp.shape[1])
         return means @ comp + self.pca_.mean_, comp.T @ covs @ comp + extra
 
-    def _smoothed(self, comp: list[np.ndarray], z: list[np.ndarray]) -> list[np.ndarray]:
-        """Per demo: constant between the change points of the demo's rows ``z``
-        (``regime_changepoint_penalty``), else run-length smoothed."""
-        min_run = int(self.min_segment_frames)
-        if self.regime_changepoint_penalty is None:
-            return [smooth_labels(c, min_run) for c in comp]
-        penalty = float(self.regime_changepoint_penalty)
+    def _breaks(self, z: np.ndarray) -> np.ndarray:
+        """The change points of one demo's rows ``z`` (``regime_changepoint_penalty``)."""
         weights = None
         if self.regime_changepoint_weights is not None:  # checked once, in fit
             per_feature = np.asarray(self.regime_changepoint_weights, dtype=np.float64)
             weights = np.tile(per_feature, int(self.window) + 1)  # n(t) = x(t+w) .. x(t)
-        return [changepoint_regimes(zd, c, min_run, penalty, weights)
-                for zd, c in zip(z, comp, strict=True)]
+        return regime_breaks(z, int(self.min_segment_frames),
+                             float(self.regime_changepoint_penalty), weights)
 
-    def _raw_regimes(self, xs: list[np.ndarray],
-                     merge: DynamicsMerge | None = None) -> list[np.ndarray]:
+    def _smoothed(self, comp: list[np.ndarray],
+                  breaks: list[np.ndarray] | None) -> list[np.ndarray]:
+        """Per demo: constant between its change points ``breaks`` (with
+        ``regime_changepoint_penalty``), else run-length smoothed."""
+        if breaks is None:
+            return [smooth_labels(c, int(self.min_segment_frames)) for c in comp]
+        return [segment_majority(c, e) for c, e in zip(comp, breaks, strict=True)]
+
+    def _raw_regimes(self, xs: list[np.ndarray], merge: DynamicsMerge | None = None,
+                     breaks: list[np.ndarray] | None = None) -> list[np.ndarray]:
         """Regime-model component of every n(t) row, smoothed, per demo (length T_i - w),
         labelled a chunk of demos at a time (the fit's memory then does not grow with the
         number of procedures beyond the per-frame labels, in the smallest integer type);
-        ``merge`` is fed each chunk's boundaries."""
+        ``merge`` is fed each chunk's boundaries. ``breaks``: per demo change points, reused
+        when it holds them all (labelling the same rows again), else filled."""
         dtype = label_dtype(self.regime_model_.means_.shape[0])
         lengths = [x.shape[0] - self.window for x in xs]
+        reuse = breaks is not None and len(breaks) == len(xs)
         out: list[np.ndarray] = []
         for a, b in demo_chunks(lengths, _CHUNK_ROWS):
             zn = self._rows(xs[a:b])
             z = self._model_space(zn)
             cut = np.cumsum(lengths[a:b])[:-1]
-            comp = np.split(self.regime_model_.predict(z).astype(dtype), cut)
-            comps = self._smoothed(comp, np.split(z, cut))
+            comp = np.split(self.regime_model_.predict(z, self.regime_components_)
+                            .astype(dtype), cut)
+            known = None
+            if self.regime_changepoint_penalty is not None:
+                known = breaks[a:b] if reuse else [self._breaks(zd) for zd in np.split(z, cut)]
+                if breaks is not None and not reuse:
+                    breaks.extend(known)
+            comps = self._smoothed(comp, known)
             if merge is not None:
                 merge.add(np.split(zn, cut), comps)
             out.extend(comps)
         return out
+
+    def _regime_labels(self, comps: list[np.ndarray], merged: np.ndarray) -> list[np.ndarray]:
+        """Per demo regime ids of the smoothed components ``comps``, merged components one
+        regime (``merged``: component -> its representative); numbers the regimes."""
+        if np.any(merged != np.arange(merged.size)):
+            as_merged = merged.astype(label_dtype(merged.size))
+            comps = [as_merged[c] for c in comps]
+        self._number_regimes(comps, merged)
+        return self._to_regime_ids(comps)
+
+    def _prune_regimes(self, labels: list[np.ndarray], k: int) -> np.ndarray:
+        """Regime ids under ``rho`` (``regime_demo_fraction_``: each regime's share of the
+        demos it appears in); only the unused ones when ``prune_regimes`` is off."""
+        frac = np.zeros(k, dtype=np.float64)
+        for lab in labels:
+            frac[np.unique(runs(lab)[0])] += 1.0 / len(labels)
+        self.regime_demo_fraction_ = frac[: self.n_regimes_]
+        if self.prune_regimes:
+            return np.flatnonzero(frac < float(self.rho) - 1e-12)
+        return np.arange(self.n_regimes_, k)  # components no demo uses (segment() may)
 
     def _to_regime_ids(self, comps: list[np.ndarray]) -> list[np.ndarray]:
         regime_map = self.regime_map_.astype(label_dtype(self.regime_map_.size))
@@ -495,27 +540,25 @@ class TransitionStateClustering(BaseEstimator):
         if self.regime_merge_tol is not None:
             means, covs = self._regime_gaussians_in_n_space()
             merge = DynamicsMerge(means, covs, self.n_features_in_, int(self.min_segment_frames))
-        comps = self._raw_regimes(xs, merge)
+        breaks: list[np.ndarray] = []
+        comps = self._raw_regimes(xs, merge, breaks)
         # Components with one linear dynamics are one regime (see regime_merge_tol).
         merged = np.arange(k)
         if merge is not None:
             rep = merge.result(float(self.regime_merge_tol))
             merged[list(rep)] = list(rep.values())
-            as_merged = merged.astype(label_dtype(k))
-            comps = [as_merged[c] for c in comps]
-        self._number_regimes(comps, merged)
-        labels = self._to_regime_ids(comps)
+        labels = self._regime_labels(comps, merged)
         del comps
 
         # Step 4: regime pruning by the fraction of demos each regime appears in.
-        frac = np.zeros(k, dtype=np.float64)
-        for lab in labels:
-            frac[np.unique(runs(lab)[0])] += 1.0 / n_demos
-        self.regime_demo_fraction_ = frac[: self.n_regimes_]
-        if self.prune_regimes:
-            pruned = np.flatnonzero(frac < float(self.rho) - 1e-12)
-        else:  # only components no demo uses (they can appear in segment())
-            pruned = np.arange(self.n_regimes_, k)
+        pruned = self._prune_regimes(labels, k)
+        if (self.regime_pruning == "relabel" and self.prune_regimes
+                and np.any(pruned < self.n_regimes_)):
+            active = ~np.isin(self.regime_map_, pruned)
+            if active.any():  # the kept regimes label every frame again (same change points)
+                self.regime_components_ = active
+                labels = self._regime_labels(self._raw_regimes(xs, None, breaks), merged)
+                pruned = self._prune_regimes(labels, k)
         self.pruned_regimes_ = pruned
         self._pruned_array = pruned
         self._fit_transitions(xs, taus, labels, seed_state, seed_time)
