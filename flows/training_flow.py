@@ -74,10 +74,14 @@ MODEL_CODE: tuple[str, ...] = ("tsc", "ingest.features", "ingest.usability", "fl
 #: of the candidate transitions from 0.33 to 0.47 at +-1 s, and the gripper weight (with this
 #: penalty, 1.5) boundary F1 from 0.55 / 0.63 to 0.60 / 0.64; the merge changed nothing there
 #: (0.56 / 0.61 with it, 0.55 / 0.63 without) but, on change-point segments, chained every
-#: component of the simulated circle cutting into one regime.
+#: component of the simulated circle cutting into one regime. Pruned regimes are relabelled
+#: (``regime_pruning``), not absorbed: a procedure whose operator or set-up has regimes of its
+#: own is described by the shared ones instead of losing its transitions (README, "Choices
+#: worth knowing").
 PRODUCT_TSC_PARAMS: dict[str, Any] = {
     "regime_changepoint_penalty": 1.5,
     "regime_merge_tol": None,
+    "regime_pruning": "relabel",
 }
 
 
