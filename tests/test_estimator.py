@@ -645,10 +645,9 @@ def _time_subclusters(
         for i, ts in enumerate(times_per_demo) for t in ts
     ]
     model = TransitionStateClustering(random_state=0, **params)
-    clusters = model._cluster_transitions(
-        states, list(range(len(states))), len(times_per_demo), 0, 1, time_floor=0.0,
-        spans=[(0.0, d) for d in durations],
-    )
+    # each demo's clock runs from 0 to its duration (no compacted loop)
+    taus = [np.array([0.0, d]) for d in durations]
+    clusters = model._cluster_transitions(states, list(range(len(states))), taus, 0, 1)
     return sorted(c.n_transitions for c in clusters)
 
 

@@ -31,6 +31,7 @@ cluster reports its window on both clocks (``time_lo``/``time_hi`` shifted,
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 from scipy.stats import chi2
@@ -43,19 +44,26 @@ from sklearn.utils.validation import check_is_fitted
 from tsc.changepoints import changepoint_regimes, check_weights
 from tsc.compaction import compact_loops
 from tsc.dpgmm import DPGMM
+from tsc.labels import label_changes, runs
 from tsc.regimes import (
     DynamicsMerge,
     absorb_pruned,
     demo_chunks,
     gather_window_rows,
     label_dtype,
-    runs,
     smooth_labels,
     stacked_window_vectors,
     window_moments,
 )
-from tsc.types import COMPACTED, KEPT, PRUNED, Segment, Segmentation, TransitionCluster
-from tsc.types import TransitionState as TState
+from tsc.types import (
+    COMPACTED,
+    KEPT,
+    PRUNED,
+    Segment,
+    Segmentation,
+    TransitionCluster,
+    TransitionState,
+)
 
 _SEED_MAX = np.iinfo(np.int32).max
 _TIME_DOF = 20.0  # Wishart dof of the time DP-GMM when its scale is the expected jitter
@@ -91,6 +99,40 @@ def _as_times(t: object, i: int, n: int) -> np.ndarray:
     if a.size > 1 and np.any(np.diff(a) < 0):
         raise ValueError(f"times[{i}] is not non-decreasing")
     return a
+
+
+class _Seeds(NamedTuple):
+    """The seed of every random step of one fit, drawn from ``random_state`` in this order."""
+
+    regime: int
+    state: int
+    time: int
+    pca: int
+
+
+class _Survivors(NamedTuple):
+    """The transitions that survived regime pruning and compaction, one row each: what steps
+    6-8 cluster."""
+
+    points: np.ndarray  # the state x at each transition, (n, d)
+    shifted_time: np.ndarray  # the algorithm's clock (after loop compaction)
+    recorded_time: np.ndarray  # the recordings' clock
+    demo: np.ndarray  # the demo each comes from
+
+    @classmethod
+    def of(cls, states: list[TransitionState]) -> _Survivors:
+        return cls(
+            points=np.vstack([s.state for s in states]),
+            shifted_time=np.array([s.shifted_time for s in states]),
+            recorded_time=np.array([s.time for s in states]),
+            demo=np.array([s.demo for s in states]),
+        )
+
+
+def _scale(points: np.ndarray) -> np.ndarray:
+    """Per column standard deviation, 1 for a constant column (it stays constant)."""
+    sd = points.std(axis=0)
+    return np.where(sd > 0, sd, 1.0)
 
 
 def _robust_cov(points: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -422,41 +464,27 @@ class TransitionStateClustering(BaseEstimator):
     # ----------------------------------------------------------- transitions
     def _demo_transitions(
         self, demo: int, x: np.ndarray, tau: np.ndarray, labels: np.ndarray
-    ) -> tuple[list[TState], list[int]]:
-        """Candidate transitions of one demo after regime pruning and compaction.
-
-        Returns every candidate (status pruned/compacted set, survivors provisionally kept)
-        and the indices of the survivors.
-        """
-        eff = absorb_pruned(labels, self._pruned_array)
-        rows = np.flatnonzero(labels[1:] != labels[:-1]) + 1  # frame of the first new row
-        alive = [int(f) for f in rows if eff[f - 1] != eff[f]]
-        pairs = [(int(eff[f - 1]), int(eff[f])) for f in alive]
-        if self.compact and len(alive) > 1:
-            ok = ~np.isin(labels, self._pruned_array)
-            valid = np.r_[ok, np.repeat(ok[-1:], x.shape[0] - labels.size)]
-            res = compact_loops(
-                x, np.asarray(alive), pairs, tau, float(self.delta), valid=valid
-            )
-            compacted = dict(zip(alive, res.compacted.tolist(), strict=True))
-            shift = res.shift
-        else:
-            compacted = dict.fromkeys(alive, False)
-            shift = np.zeros(tau.shape[0])
-        states: list[TState] = []
-        keep_idx: list[int] = []
-        alive_set = set(alive)
-        for f in rows.tolist():
-            if f in alive_set:
+    ) -> tuple[list[TransitionState], list[int]]:
+        """Steps 3-5 on one demo (``fit`` and ``segment`` alike): every candidate transition,
+        with its status (pruned with its regimes, compacted, or provisionally kept), and the
+        indices of the kept ones."""
+        frames = label_changes(labels)  # step 3: the first row of every new regime
+        effective = absorb_pruned(labels, self._pruned_array)  # step 4 (regimes of fit)
+        alive = [int(f) for f in frames if effective[f - 1] != effective[f]]
+        compacted, shift = self._compact(x, tau, labels, effective, alive)  # step 5
+        states: list[TransitionState] = []
+        kept: list[int] = []
+        for f in frames.tolist():
+            if f in compacted:  # survived regime pruning
                 status = COMPACTED if compacted[f] else KEPT
-                r_from, r_to = int(eff[f - 1]), int(eff[f])
+                r_from, r_to = int(effective[f - 1]), int(effective[f])
             else:
                 status = PRUNED
                 r_from, r_to = int(labels[f - 1]), int(labels[f])
             if status == KEPT:
-                keep_idx.append(len(states))
+                kept.append(len(states))
             states.append(
-                TState(
+                TransitionState(
                     demo=demo,
                     frame=int(f),
                     time=float(tau[f]),
@@ -468,84 +496,110 @@ class TransitionStateClustering(BaseEstimator):
                     shifted_time=float(tau[f] - shift[f]),
                 )
             )
-        return states, keep_idx
+        return states, kept
+
+    def _compact(self, x: np.ndarray, tau: np.ndarray, labels: np.ndarray,
+                 effective: np.ndarray, alive: list[int]) -> tuple[dict[int, bool], np.ndarray]:
+        """Step 5 (section 4.4) on one demo: whether each transition ``alive`` after regime
+        pruning is a compacted loop, and per frame the time the loops before it removed."""
+        if not (self.compact and len(alive) > 1):
+            return dict.fromkeys(alive, False), np.zeros(tau.shape[0])
+        pairs = [(int(effective[f - 1]), int(effective[f])) for f in alive]
+        ok = ~np.isin(labels, self._pruned_array)
+        valid = np.r_[ok, np.repeat(ok[-1:], x.shape[0] - labels.size)]
+        res = compact_loops(x, np.asarray(alive), pairs, tau, float(self.delta), valid=valid)
+        return dict(zip(alive, res.compacted.tolist(), strict=True)), res.shift
 
     # ------------------------------------------------------------------- fit
     def fit(
         self, demos: Sequence[np.ndarray], times: Sequence[np.ndarray] | None = None
     ) -> TransitionStateClustering:
-        """Fit TSC on a list of (T_i, d) demonstrations (optional per-demo times in seconds)."""
+        """Fit TSC on a list of (T_i, d) demonstrations (optional per-demo times in seconds).
+
+        Algorithm 1, one method a step (the module docstring says what each step does)."""
+        xs, taus, seeds = self._start_fit(demos, times)
+        labels = self._fit_regimes(xs, seeds)  # steps 1-2
+        # Which regimes step 4 prunes follows from the labels alone; steps 3-5 then run per
+        # demo, as segment() runs them on a new one.
+        self._prune_regimes(labels)
+        states, survivors, first = self._fit_transitions(xs, taus, labels)  # steps 3-5
+        self.clusters_ = self._cluster_transitions(  # steps 6-8
+            states, survivors, taus, seeds.state, seeds.time
+        )
+        self.transition_states_ = states
+        self.transitions_, self.segments_ = [], []
+        for i, x in enumerate(xs):
+            tr, seg = self._segments(states[first[i] : first[i + 1]], x.shape[0])
+            self.transitions_.append(tr)
+            self.segments_.append(seg)
+        self.regime_labels_ = [np.r_[lab, np.repeat(lab[-1:], self.window)] for lab in labels]
+        self.empty_reason_ = self._empty_reason(len(xs))
+        return self
+
+    def _start_fit(
+        self, demos: Sequence[np.ndarray], times: Sequence[np.ndarray] | None
+    ) -> tuple[list[np.ndarray], list[np.ndarray], _Seeds]:
+        """The checked parameters and demos, and the seed of every random step."""
         self._check_params()
         xs, taus = self._check_demos(demos, times)
         if self.regime_changepoint_weights is not None:
             check_weights(self.regime_changepoint_weights, xs[0].shape[1])
         rs = check_random_state(self.random_state)
-        seed_regime, seed_state, seed_time, seed_pca = (
-            int(s) for s in rs.randint(_SEED_MAX, size=4)
-        )
-        n_demos = len(xs)
+        seeds = _Seeds(*(int(s) for s in rs.randint(_SEED_MAX, size=4)))
         self.n_features_in_ = xs[0].shape[1]
-        self.n_demos_ = n_demos
+        self.n_demos_ = len(xs)
+        return xs, taus, seeds
 
-        # Steps 1-2: n(t), standardised, DP-GMM regimes (n(t) built a chunk at a time).
+    def _fit_regimes(self, xs: list[np.ndarray], seeds: _Seeds) -> list[np.ndarray]:
+        """Steps 1-2: n(t) standardised, the regime DP-GMM, its labels smoothed and its
+        components with one linear dynamics merged (``regime_merge_tol``), numbered; per demo
+        the regime of every n(t) row (n(t) built a chunk at a time)."""
         self._fit_scaler(xs)
-        self._fit_regime_model(xs, seed_regime, seed_pca)
+        self._fit_regime_model(xs, seeds.regime, seeds.pca)
         k = self.regime_model_.means_.shape[0]
         merge = None
         if self.regime_merge_tol is not None:
             means, covs = self._regime_gaussians_in_n_space()
             merge = DynamicsMerge(means, covs, self.n_features_in_, int(self.min_segment_frames))
-        comps = self._raw_regimes(xs, merge)
-        # Components with one linear dynamics are one regime (see regime_merge_tol).
+        components = self._raw_regimes(xs, merge)
         merged = np.arange(k)
         if merge is not None:
-            rep = merge.result(float(self.regime_merge_tol))
-            merged[list(rep)] = list(rep.values())
+            representative = merge.result(float(self.regime_merge_tol))
+            merged[list(representative)] = list(representative.values())
             as_merged = merged.astype(label_dtype(k))
-            comps = [as_merged[c] for c in comps]
-        self._number_regimes(comps, merged)
-        labels = self._to_regime_ids(comps)
-        del comps
+            components = [as_merged[c] for c in components]
+        self._number_regimes(components, merged)
+        return self._to_regime_ids(components)
 
-        # Step 4: regime pruning by the fraction of demos each regime appears in.
-        frac = np.zeros(k, dtype=np.float64)
+    def _prune_regimes(self, labels: list[np.ndarray]) -> None:
+        """Step 4 (section 4.3): the regimes whose frames come from fewer than a fraction
+        ``rho`` of the demos (``pruned_regimes_``); their transitions are pruned per demo."""
+        n_demos = len(labels)
+        frac = np.zeros(self.regime_model_.means_.shape[0], dtype=np.float64)
         for lab in labels:
             frac[np.unique(runs(lab)[0])] += 1.0 / n_demos
         self.regime_demo_fraction_ = frac[: self.n_regimes_]
         if self.prune_regimes:
             pruned = np.flatnonzero(frac < float(self.rho) - 1e-12)
         else:  # only components no demo uses (they can appear in segment())
-            pruned = np.arange(self.n_regimes_, k)
+            pruned = np.arange(self.n_regimes_, frac.size)
         self.pruned_regimes_ = pruned
         self._pruned_array = pruned
-        self._fit_transitions(xs, taus, labels, seed_state, seed_time)
-        self.regime_labels_ = [np.r_[lab, np.repeat(lab[-1:], self.window)] for lab in labels]
-        self.empty_reason_ = self._empty_reason(n_demos)
-        return self
 
-    def _fit_transitions(self, xs: list[np.ndarray], taus: list[np.ndarray],
-                         labels: list[np.ndarray], seed_state: int, seed_time: int) -> None:
-        """Steps 3 and 5-8: candidate transitions, their pruning and compaction per demo, then
-        the state clusters, time sub-clusters and cluster pruning; the segments."""
-        all_states: list[TState] = []
+    def _fit_transitions(
+        self, xs: list[np.ndarray], taus: list[np.ndarray], labels: list[np.ndarray]
+    ) -> tuple[list[TransitionState], list[int], list[int]]:
+        """Steps 3-5 on every demo: all candidate transitions, the indices of the kept ones,
+        and where each demo's start (demo i's are ``states[first[i] : first[i + 1]]``)."""
+        states: list[TransitionState] = []
         survivors: list[int] = []
-        first = [0]  # each demo's states are all_states[first[i] : first[i + 1]]
+        first = [0]
         for i, (x, tau, lab) in enumerate(zip(xs, taus, labels, strict=True)):
-            st, keep = self._demo_transitions(i, x, tau, lab)
-            survivors.extend(len(all_states) + j for j in keep)
-            all_states.extend(st)
-            first.append(len(all_states))
-        self.clusters_ = self._cluster_transitions(
-            all_states, survivors, len(xs), seed_state, seed_time,
-            time_floor=min(float(t[0]) for t in taus),
-            spans=self._shifted_spans(all_states, taus),
-        )
-        self.transition_states_ = all_states
-        self.transitions_, self.segments_ = [], []
-        for i, x in enumerate(xs):
-            tr, seg = self._segments(all_states[first[i] : first[i + 1]], x.shape[0])
-            self.transitions_.append(tr)
-            self.segments_.append(seg)
+            demo_states, kept = self._demo_transitions(i, x, tau, lab)
+            survivors.extend(len(states) + j for j in kept)
+            states.extend(demo_states)
+            first.append(len(states))
+        return states, survivors, first
 
     def _empty_reason(self, n_demos: int) -> str | None:
         """Why no cluster was kept (None when one was): the largest supports found at each
@@ -572,7 +626,8 @@ class TransitionStateClustering(BaseEstimator):
                 f"{rho:.2f}; rho <= {best:.2f} keeps at least that cluster")
 
     @staticmethod
-    def _shifted_spans(states: list[TState], taus: list[np.ndarray]) -> list[tuple[float, float]]:
+    def _shifted_spans(states: list[TransitionState],
+                       taus: list[np.ndarray]) -> list[tuple[float, float]]:
         """(start, duration) of every demo on the compaction-shifted clock: the recorded
         duration minus the time its compacted loops removed."""
         removed = [0.0] * len(taus)
@@ -611,103 +666,137 @@ class TransitionStateClustering(BaseEstimator):
             random_state=seed,
         )
 
+    # -------------------------------------------------------------- clusters
     def _cluster_transitions(
-        self,
-        states: list[TState],
-        survivors: list[int],
-        n_demos: int,
-        seed_state: int,
-        seed_time: int,
-        time_floor: float,
-        spans: list[tuple[float, float]],
+        self, states: list[TransitionState], survivors: list[int], taus: list[np.ndarray],
+        seed_state: int, seed_time: int,
     ) -> list[TransitionCluster]:
-        # ``time_floor``: the earliest time of any demo; a window never starts before it.
+        """Steps 6-8 on the transitions ``states[j]``, ``j`` in ``survivors``: state clusters,
+        their time sub-clusters, each sub-cluster a ``TransitionCluster``, pruned by ``rho``
+        (the states take the cluster, or the pruned status, of theirs)."""
         if not survivors:
             return []
-        pts = np.vstack([states[j].state for j in survivors])
-        tms = np.array([states[j].shifted_time for j in survivors])  # the algorithm's time
-        rec = np.array([states[j].time for j in survivors])  # the recordings' clock
-        dms = np.array([states[j].demo for j in survivors])
-        # State clustering in standardised space (scale-free); ellipsoids reported in x units.
-        mu, sd = pts.mean(axis=0), pts.std(axis=0)
-        sd = np.where(sd > 0, sd, 1.0)
-        if len(survivors) >= 2:
-            model = self._sub_dpgmm(
-                int(self.n_clusters_max), seed_state, float(self.cluster_covariance_prior)
-            )
-            s_lab = model.fit_predict((pts - mu) / sd)
-        else:
-            s_lab = np.zeros(1, dtype=np.int64)
-        global_cov = _robust_cov(pts, np.diag(sd**2)) if len(pts) >= 2 else np.diag(sd**2)
-        groups: list[np.ndarray] = []
-        rs_time = check_random_state(seed_time)
+        found = _Survivors.of([states[j] for j in survivors])
+        state_labels = self._state_clusters(found.points, seed_state)  # step 6
+        groups = self._time_sub_clusters(  # step 7
+            state_labels, found, self._shifted_spans(states, taus), seed_time
+        )
+        time_floor = min(float(t[0]) for t in taus)  # a window never starts before it
+        clusters, groups = self._prune_clusters(groups, found, len(taus), time_floor)  # 8
+        for c, g in zip(clusters, groups, strict=True):
+            for j in g.tolist():
+                st = states[survivors[j]]
+                if c.pruned:
+                    st.status = PRUNED
+                else:
+                    st.cluster = c.cluster_id
+        return clusters
+
+    def _state_clusters(self, points: np.ndarray, seed: int) -> np.ndarray:
+        """Step 6 (section 4.5): the DP-GMM over the transition states, in standardised space
+        (scale-free; the ellipsoids are reported in x units)."""
+        if points.shape[0] < 2:
+            return np.zeros(1, dtype=np.int64)
+        model = self._sub_dpgmm(
+            int(self.n_clusters_max), seed, float(self.cluster_covariance_prior)
+        )
+        return model.fit_predict((points - points.mean(axis=0)) / _scale(points))
+
+    def _time_sub_clusters(self, state_labels: np.ndarray, found: _Survivors,
+                           spans: list[tuple[float, float]], seed: int) -> list[np.ndarray]:
+        """Step 7 (section 4.6): each state cluster split by a DP-GMM over its transitions'
+        times; the members (indices into ``found``) of every sub-cluster.
+
+        Time sub-clusters separate distinct visits of one state region (circle cutting
+        passes a point twice, suturing repeats a throw), not the timing jitter of one
+        transition (see ``time_jitter_fraction`` and :meth:`_time_axis`)."""
+        rs = check_random_state(seed)
         span_start, span_len = np.asarray(spans, dtype=np.float64).reshape(-1, 2).T
-        for c in np.unique(s_lab):
-            members = np.flatnonzero(s_lab == c)
-            t = tms[members]
-            # Time sub-clusters separate distinct visits of one state region (circle cutting
-            # passes a point twice, suturing repeats a throw), not the timing jitter of one
-            # transition. A region the demos visit once: the Wishart prior is the full spread
-            # of its times (no split). A region the (median) demo visits several times: time
-            # as a fraction of the demo's (shifted) duration, where a demo twice as slow makes
-            # the same repetition at the same fraction, and a prior sd of the expected jitter.
-            visits = np.unique(dms[members], return_counts=True)[1]
-            prior, dof = float(self.time_covariance_prior), None
-            if self.time_jitter_fraction is not None and np.median(visits) >= 2:
-                t = (tms[members] - span_start[dms[members]]) / span_len[dms[members]]
-                if t.std() > 0:
-                    jit = (float(self.time_jitter_fraction) / float(t.std())) ** 2
-                    if jit < prior:
-                        dof = _TIME_DOF
-                        prior = dof * jit
-            if members.size >= 2 and t.std() > 0 and int(self.n_time_clusters_max) > 1:
-                # With the jitter prior (dof set), which already says how wide one visit is,
-                # no merge moves: their DP partition bonus (~14 nats for two visits of 10
-                # transitions) outweighs the evidence of visits 5 prior sds apart and merged
-                # distinct suturing throws.
-                tm = self._sub_dpgmm(
-                    int(self.n_time_clusters_max), int(rs_time.randint(_SEED_MAX)), prior, dof,
-                    merge=dof is None, max_fit_samples=_TIME_FIT_MAX,
-                )
-                t_lab = tm.fit_predict(((t - t.mean()) / t.std())[:, None])
-            else:
-                t_lab = np.zeros(members.size, dtype=np.int64)
-            for tc in np.unique(t_lab):
-                groups.append(members[t_lab == tc])
-        # Cluster ids numbered by time-interval midpoint (as the paper's figures).
-        groups.sort(key=lambda g: (float(tms[g].mean()), int(g.min())))
+        groups: list[np.ndarray] = []
+        for c in np.unique(state_labels):
+            members = np.flatnonzero(state_labels == c)
+            t, prior, dof = self._time_axis(
+                found.shifted_time[members], found.demo[members], span_start, span_len
+            )
+            time_labels = self._split_times(t, prior, dof, rs)
+            for tc in np.unique(time_labels):
+                groups.append(members[time_labels == tc])
+        return groups
+
+    def _time_axis(self, shifted_time: np.ndarray, demo: np.ndarray, span_start: np.ndarray,
+                   span_len: np.ndarray) -> tuple[np.ndarray, float, float | None]:
+        """The times of one state cluster's transitions that step 7 splits, and the Wishart
+        scale and dof of its DP-GMM. A region the demos visit once: the seconds, and a prior
+        of the full spread of its times (no split). A region the (median) demo visits several
+        times: time as a fraction of the demo's (shifted) duration, where a demo twice as slow
+        makes the same repetition at the same fraction, and a prior sd of the expected
+        jitter."""
+        visits = np.unique(demo, return_counts=True)[1]
+        prior, dof = float(self.time_covariance_prior), None
+        t = shifted_time
+        if self.time_jitter_fraction is not None and np.median(visits) >= 2:
+            t = (shifted_time - span_start[demo]) / span_len[demo]
+            if t.std() > 0:
+                jitter_prior = (float(self.time_jitter_fraction) / float(t.std())) ** 2
+                if jitter_prior < prior:
+                    dof = _TIME_DOF
+                    prior = dof * jitter_prior
+        return t, prior, dof
+
+    def _split_times(self, t: np.ndarray, prior: float, dof: float | None,
+                     rs: np.random.RandomState) -> np.ndarray:
+        """The time sub-cluster of each of ``t`` (one state cluster); a seed is drawn from
+        ``rs`` only for a cluster that can split."""
+        if not (t.size >= 2 and t.std() > 0 and int(self.n_time_clusters_max) > 1):
+            return np.zeros(t.size, dtype=np.int64)
+        # With the jitter prior (dof set), which already says how wide one visit is, no merge
+        # moves: their DP partition bonus (~14 nats for two visits of 10 transitions)
+        # outweighs the evidence of visits 5 prior sds apart and merged distinct suturing
+        # throws.
+        model = self._sub_dpgmm(
+            int(self.n_time_clusters_max), int(rs.randint(_SEED_MAX)), prior, dof,
+            merge=dof is None, max_fit_samples=_TIME_FIT_MAX,
+        )
+        return model.fit_predict(((t - t.mean()) / t.std())[:, None])
+
+    def _prune_clusters(
+        self, groups: list[np.ndarray], found: _Survivors, n_demos: int, time_floor: float
+    ) -> tuple[list[TransitionCluster], list[np.ndarray]]:
+        """Step 8 (section 5.3): a ``TransitionCluster`` of every group, numbered by its time
+        (as the paper's figures), pruned when its transitions come from fewer than a fraction
+        ``rho`` of the demos; the groups in that order."""
+        groups = sorted(groups, key=lambda g: (float(found.shifted_time[g].mean()), int(g.min())))
+        points = found.points
+        global_cov = _robust_cov(points, np.diag(_scale(points) ** 2))
         clusters: list[TransitionCluster] = []
         for cid, g in enumerate(groups):
-            t = tms[g]
-            n_d = int(np.unique(dms[g]).size)
-            half = float(self.time_sd_factor) * float(t.std())
-            r = rec[g]
-            half_r = float(self.time_sd_factor) * float(r.std())
-            pruned = bool(self.prune_clusters and n_d / n_demos < float(self.rho) - 1e-12)
+            n_d = int(np.unique(found.demo[g]).size)
+            lo, hi = self._time_window(found.shifted_time[g], time_floor)
+            lo_recorded, hi_recorded = self._time_window(found.recorded_time[g], time_floor)
             clusters.append(
                 TransitionCluster(
                     cluster_id=cid,
-                    state_mean=pts[g].mean(axis=0),
-                    state_cov=_robust_cov(pts[g], global_cov),
-                    time_lo=max(float(t.mean()) - half, time_floor),
-                    time_hi=float(t.mean()) + half,
+                    state_mean=points[g].mean(axis=0),
+                    state_cov=_robust_cov(points[g], global_cov),
+                    time_lo=lo,
+                    time_hi=hi,
                     n_transitions=int(g.size),
                     n_demos=n_d,
-                    pruned=pruned,
-                    time_lo_recorded=max(float(r.mean()) - half_r, time_floor),
-                    time_hi_recorded=float(r.mean()) + half_r,
+                    pruned=bool(self.prune_clusters and n_d / n_demos < float(self.rho) - 1e-12),
+                    time_lo_recorded=lo_recorded,
+                    time_hi_recorded=hi_recorded,
                 )
             )
-            for j in g.tolist():
-                st = states[survivors[j]]
-                if pruned:
-                    st.status = PRUNED
-                else:
-                    st.cluster = cid
-        return clusters
+        return clusters, groups
+
+    def _time_window(self, t: np.ndarray, time_floor: float) -> tuple[float, float]:
+        """Mean -+ ``time_sd_factor`` sd of ``t``, never starting before ``time_floor``."""
+        half = float(self.time_sd_factor) * float(t.std())
+        return max(float(t.mean()) - half, time_floor), float(t.mean()) + half
 
     @staticmethod
-    def _segments(states: list[TState], n_frames: int) -> tuple[np.ndarray, list[Segment]]:
+    def _segments(states: list[TransitionState],
+                  n_frames: int) -> tuple[np.ndarray, list[Segment]]:
         kept = sorted((s.frame, s.cluster) for s in states if s.status == KEPT)
         frames = np.array([f for f, _ in kept], dtype=np.int64)
         bounds = [0, *frames.tolist(), n_frames]
