@@ -19,6 +19,7 @@ makes it fast on the long, highly autocorrelated n(t) series of TSC:
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import ClassVar
 
 import numpy as np
 from scipy.special import digamma, gammaln
@@ -26,6 +27,8 @@ from sklearn.base import BaseEstimator
 from sklearn.cluster import kmeans_plusplus
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
+
+from tsc.params import Constraint, Interval, Options, check_params
 
 _CHUNK_ROWS = 8192
 
@@ -106,21 +109,20 @@ class DPGMM(BaseEstimator):
         self.random_state = random_state
 
     # ------------------------------------------------------------------ fitting
+    #: What each checked parameter accepts (``tsc.params``), in the order they are checked;
+    #: the priors that depend on the data are checked in the fit.
+    _parameter_table: ClassVar[dict[str, list[Constraint]]] = {
+        "n_components": [Interval("count", 1, None)],
+        "weight_concentration_prior": [Interval("real", 0, None, closed="neither"), None],
+        "mean_precision_prior": [Interval("real", 0, None, closed="neither")],
+        "reg_covar": [Interval("real", 0, None)],
+        "max_iter": [Interval("count", 1, None)],
+        "dtype": [Options(("float32", "float64"))],
+        "max_fit_samples": [Interval("count", 1, None), None],
+    }
+
     def _check_params(self) -> None:
-        if int(self.n_components) < 1:
-            raise ValueError(f"n_components must be >= 1, got {self.n_components}")
-        if self.weight_concentration_prior is not None and self.weight_concentration_prior <= 0:
-            raise ValueError("weight_concentration_prior must be > 0")
-        if self.mean_precision_prior <= 0:
-            raise ValueError("mean_precision_prior must be > 0")
-        if self.reg_covar < 0:
-            raise ValueError("reg_covar must be >= 0")
-        if self.max_iter < 1:
-            raise ValueError("max_iter must be >= 1")
-        if self.dtype not in ("float32", "float64"):
-            raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
-        if self.max_fit_samples is not None and self.max_fit_samples < 1:
-            raise ValueError("max_fit_samples must be >= 1 or None")
+        check_params(self.get_params(deep=False), self._parameter_table)
 
     def fit(self, X: np.ndarray, y: None = None) -> DPGMM:
         """Fit the variational posterior on (a subsample of) X; returns self."""

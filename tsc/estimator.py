@@ -31,7 +31,7 @@ cluster reports its window on both clocks (``time_lo``/``time_hi`` shifted,
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 from scipy.stats import chi2
@@ -45,6 +45,7 @@ from tsc.changepoints import changepoint_regimes, check_weights
 from tsc.compaction import compact_loops
 from tsc.dpgmm import DPGMM
 from tsc.labels import label_changes, runs
+from tsc.params import Constraint, Interval, check_params
 from tsc.regimes import (
     DynamicsMerge,
     absorb_pruned,
@@ -274,45 +275,31 @@ class TransitionStateClustering(BaseEstimator):
         self.random_state = random_state
 
     # ------------------------------------------------------------- validation
+    #: What each checked parameter accepts (``tsc.params``), in the order they are checked.
+    _parameter_table: ClassVar[dict[str, list[Constraint]]] = {
+        "window": [Interval("integer", 1, None)],
+        "rho": [Interval("real", 0, 1, closed="right")],
+        "delta": [Interval("real", 0, None, note="or inf")],
+        "n_regimes_max": [Interval("count", 1, None)],
+        "n_clusters_max": [Interval("count", 1, None)],
+        "n_time_clusters_max": [Interval("count", 1, None)],
+        "min_segment_frames": [Interval("count", 1, None)],
+        "regime_changepoint_penalty": [Interval("real", 0, None, closed="neither"), None],
+        "regime_merge_tol": [Interval("real", 0, None), None],
+        "regime_pca_dims": [Interval("count", 1, None), None],
+        "segment_chi2_quantile": [Interval("real", 0, 1, closed="neither")],
+        "cluster_covariance_prior": [Interval("real", 0, None, closed="neither")],
+        "time_covariance_prior": [Interval("real", 0, None, closed="neither")],
+        "time_jitter_fraction": [Interval("real", 0, None, closed="neither"), None],
+        "time_sd_factor": [Interval("real", 0, None)],
+        "segment_time_margin": [Interval("real", 0, None)],
+    }
+
     def _check_params(self) -> None:
-        if not isinstance(self.window, int | np.integer) or self.window < 1:
-            raise ValueError(f"window must be an integer >= 1, got {self.window!r}")
-        if not (0.0 < float(self.rho) <= 1.0):
-            raise ValueError(f"rho must be in (0, 1], got {self.rho!r}")
-        try:
-            delta = float(self.delta)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"delta must be a number >= 0 (or inf), got {self.delta!r}") from exc
-        if np.isnan(delta) or delta < 0:
-            raise ValueError(f"delta must be >= 0 (or inf), got {self.delta!r}")
-        for name in ("n_regimes_max", "n_clusters_max", "n_time_clusters_max"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
-        if int(self.min_segment_frames) < 1:
-            raise ValueError(f"min_segment_frames must be >= 1, got {self.min_segment_frames!r}")
-        if (self.regime_changepoint_penalty is not None
-                and not float(self.regime_changepoint_penalty) > 0):
-            raise ValueError("regime_changepoint_penalty must be > 0 or None, got "
-                             f"{self.regime_changepoint_penalty!r}")
+        check_params(self.get_params(deep=False), self._parameter_table)
         if self.regime_changepoint_weights is not None and self.regime_pca_dims is not None:
             raise ValueError("regime_changepoint_weights weigh the n(t) columns; they cannot be "
                              "combined with regime_pca_dims (the search would see PCA axes)")
-        if self.regime_merge_tol is not None and not float(self.regime_merge_tol) >= 0:
-            raise ValueError(
-                f"regime_merge_tol must be >= 0 or None, got {self.regime_merge_tol!r}"
-            )
-        if self.regime_pca_dims is not None and int(self.regime_pca_dims) < 1:
-            raise ValueError(f"regime_pca_dims must be >= 1 or None, got {self.regime_pca_dims!r}")
-        if not (0.0 < self.segment_chi2_quantile < 1.0):
-            raise ValueError("segment_chi2_quantile must be in (0, 1)")
-        if not (self.cluster_covariance_prior > 0 and self.time_covariance_prior > 0):
-            raise ValueError("cluster_covariance_prior and time_covariance_prior must be > 0")
-        if self.time_jitter_fraction is not None and not self.time_jitter_fraction > 0:
-            raise ValueError(
-                f"time_jitter_fraction must be > 0 or None, got {self.time_jitter_fraction!r}"
-            )
-        if self.time_sd_factor < 0 or self.segment_time_margin < 0:
-            raise ValueError("time_sd_factor and segment_time_margin must be >= 0")
 
     def _check_demos(
         self, demos: Sequence[np.ndarray], times: Sequence[np.ndarray] | None
