@@ -145,15 +145,35 @@ class DPGMM(BaseEstimator):
         return self._fit_rows(Xf, rng)
 
     def _fit_rows(self, Xf: np.ndarray, rng: np.random.RandomState) -> DPGMM:
-        nf, d = Xf.shape
+        """The fit on the rows ``Xf``: priors, k-means++ seeding, variational EM, then merge
+        moves and EM again."""
         # Centre once: float32 products are then accurate, and the mean prior becomes 0.
         self._center = Xf.mean(axis=0)
         Xc64 = Xf - self._center
         self._work_dtype = np.dtype(self.dtype)
         Xc = Xc64.astype(self._work_dtype)
-        self.n_features_in_ = d
+        self.n_features_in_ = Xf.shape[1]
+        self._set_priors(Xc64)
+        k = int(min(self.n_components, Xf.shape[0]))
+        resp = self._init_resp(Xc, k, rng)
+        self._m_step(Xc, resp)
+        self.n_iter_ = 0
+        self.n_merges_ = 0
+        log_resp = self._run_em(Xc)
+        for _ in range(int(self.max_merge_rounds) if self.merge else 0):
+            groups = self._merge_plan()
+            if len(groups) == self._nk.size:
+                break
+            log_resp = self._merge(Xc, log_resp, groups)
+        self._finalise()
+        labels = self._log_resp(Xc).argmax(axis=1)
+        self.n_active_ = int(np.unique(labels).size)
+        return self
 
-        # Priors (scikit-learn defaults, so benchmarks compare like with like).
+    def _set_priors(self, Xc64: np.ndarray) -> None:
+        """The Dirichlet-process and Normal-Wishart priors (scikit-learn's defaults, so the
+        benchmarks compare like with like) for the centred rows ``Xc64``."""
+        nf, d = Xc64.shape
         self._alpha = (
             1.0 / self.n_components
             if self.weight_concentration_prior is None
@@ -178,26 +198,16 @@ class DPGMM(BaseEstimator):
         floor = max(self.reg_covar, 1e-9 * max(np.trace(cov_prior) / d, 1e-12))
         self._cov_prior = cov_prior + floor * np.eye(d)
 
-        k = int(min(self.n_components, nf))
-        resp = self._init_resp(Xc, k, rng)
-        self._m_step(Xc, resp)
-        self.n_iter_ = 0
-        self.n_merges_ = 0
-        log_resp = self._run_em(Xc)
-        for _ in range(int(self.max_merge_rounds) if self.merge else 0):
-            groups = self._merge_plan()
-            if len(groups) == self._nk.size:
-                break
-            self.n_merges_ += self._nk.size - len(groups)
-            r = np.exp(log_resp)
-            merged = np.stack([r[:, g].sum(axis=1) for g in groups], axis=1)
-            merged /= np.maximum(merged.sum(axis=1, keepdims=True), 1e-300)
-            self._m_step(Xc, merged)
-            log_resp = self._run_em(Xc)
-        self._finalise()
-        labels = self._log_resp(Xc).argmax(axis=1)
-        self.n_active_ = int(np.unique(labels).size)
-        return self
+    def _merge(self, Xc: np.ndarray, log_resp: np.ndarray, groups: list[list[int]]
+               ) -> np.ndarray:
+        """One round of merge moves: each of ``groups`` becomes one component (its members'
+        responsibilities summed), then EM again; the new log responsibilities."""
+        self.n_merges_ += self._nk.size - len(groups)
+        r = np.exp(log_resp)
+        merged = np.stack([r[:, g].sum(axis=1) for g in groups], axis=1)
+        merged /= np.maximum(merged.sum(axis=1, keepdims=True), 1e-300)
+        self._m_step(Xc, merged)
+        return self._run_em(Xc)
 
     def _run_em(self, Xc: np.ndarray) -> np.ndarray:
         """Variational EM from the current posterior until the tolerance; last log resp."""
@@ -355,7 +365,7 @@ class DPGMM(BaseEstimator):
         self._means_c, self._cov, self._prec_chol = means, cov, prec_chol
         # Stick-breaking Beta posteriors: v_k ~ Beta(1 + N_k, alpha + sum_{j>k} N_j).
         tail = np.concatenate((np.cumsum(nk[::-1])[::-1][1:], [0.0]))
-        self._wc = (1.0 + nk, self._alpha + tail)
+        self.weight_concentration_ = (1.0 + nk, self._alpha + tail)
 
     def _precision_cholesky(self, cov: np.ndarray) -> np.ndarray:
         """Batched ``inv(chol(cov)).T`` so that ``x^T cov^-1 x = ||x @ P||^2``."""
@@ -379,7 +389,7 @@ class DPGMM(BaseEstimator):
         E-step's log-probabilities (shared by every chunk of rows)."""
         d = self._means_c.shape[1]
         k = self._means_c.shape[0]
-        a, b = self._wc
+        a, b = self.weight_concentration_
         dab = digamma(a + b)
         e_log_v = digamma(a) - dab
         e_log_1mv = digamma(b) - dab
@@ -425,14 +435,13 @@ class DPGMM(BaseEstimator):
         return log_resp, total / n
 
     def _finalise(self) -> None:
-        a, b = self._wc
+        a, b = self.weight_concentration_
         ev = a / (a + b)
         w = ev * np.concatenate(([1.0], np.cumprod(1.0 - ev[:-1])))
         self.weights_ = w / w.sum()
         self.means_ = self._means_c + self._center
         self.covariances_ = self._cov.copy()
         self.precisions_cholesky_ = self._prec_chol.copy()
-        self.weight_concentration_ = (a.copy(), b.copy())
         self.mean_precision_ = self._beta.copy()
         self.degrees_of_freedom_ = self._nu.copy()
 
