@@ -80,11 +80,11 @@ def test_gmm_time_uses_times_when_given() -> None:
 @pytest.mark.parametrize("cls", ALL)
 def test_bad_input_is_rejected_clearly(cls) -> None:
     good = [np.zeros((10, 2)), np.ones((10, 2))]
-    with pytest.raises(ValueError, match="demos is empty"):
+    with pytest.raises(ValueError, match="no demos"):
         cls().fit([])
     with pytest.raises(ValueError, match="wrap it in a list"):
         cls().fit(np.zeros((10, 2)))
-    with pytest.raises(ValueError, match="demo 1 has 3 features but demo 0 has 2"):
+    with pytest.raises(ValueError, match="demo 1 has dimension 3, demo 0 has dimension 2"):
         cls().fit([np.zeros((10, 2)), np.zeros((10, 3))])
     bad = np.zeros((10, 2))
     bad[3, 1] = np.nan
@@ -94,7 +94,7 @@ def test_bad_input_is_rejected_clearly(cls) -> None:
         cls(n_segments=0).fit(good)
     with pytest.raises(ValueError, match="exceeds the 20 frames"):
         cls(n_segments=21).fit(good)
-    with pytest.raises(ValueError, match="times has 1 entries but demos has 2"):
+    with pytest.raises(ValueError, match="times has 1 arrays for 2 demos"):
         cls().fit(good, times=[np.arange(10)])
 
 
@@ -153,3 +153,28 @@ def test_tsc_is_best_under_spurious_regimes() -> None:
     others = {f"{cls.__name__} k={k}": _mean_f1(_base(cls, k), kw, seeds)
               for cls in ALL for k in (2, 3)}
     assert tsc > max(others.values()), (tsc, others)
+
+
+@pytest.mark.parametrize(
+    ("demos", "times"),
+    [
+        ([], None),
+        (np.zeros((10, 2)), None),
+        ([np.zeros((10, 2)), np.zeros((10, 3))], None),
+        ([np.full((10, 2), np.inf)], None),
+        ([np.zeros((10, 2, 2))], None),
+        ([np.zeros((10, 2))], [np.arange(9)]),
+        ([np.zeros((10, 2))], [np.arange(10)[::-1]]),
+    ],
+)
+def test_baselines_and_tsc_reject_bad_demos_with_one_message(demos, times) -> None:
+    """One check of the demos (tsc.demos): the same input, the same message (only the fewest
+    frames differ: TSC needs window + 1)."""
+    from tsc import TransitionStateClustering
+
+    messages = set()
+    for est in (*(cls() for cls in ALL), TransitionStateClustering()):
+        with pytest.raises(ValueError) as err:
+            est.fit(demos, times)
+        messages.add(str(err.value))
+    assert len(messages) == 1, messages

@@ -27,36 +27,8 @@ from sklearn.cluster import KMeans
 from sklearn.mixture import GaussianMixture
 
 from tsc.changepoints import changepoints, penalty
+from tsc.demos import check_demos
 from tsc.labels import label_changes
-
-
-def _check_demos(demos: Sequence[np.ndarray], times: Sequence[np.ndarray] | None
-                 ) -> tuple[list[np.ndarray], list[np.ndarray] | None]:
-    if isinstance(demos, np.ndarray) and demos.ndim == 2:
-        raise ValueError("demos must be a list of (T_i, d) arrays, got a single 2-D array: "
-                         "wrap it in a list")
-    out = [np.asarray(x, dtype=float) for x in demos]
-    if not out:
-        raise ValueError("demos is empty: need at least one (T_i, d) array")
-    d = None
-    for i, x in enumerate(out):
-        if x.ndim != 2 or x.shape[0] < 2:
-            raise ValueError(f"demo {i}: expected a (T, d) array with T >= 2, got {x.shape}")
-        if d is None:
-            d = x.shape[1]
-        elif x.shape[1] != d:
-            raise ValueError(f"demo {i} has {x.shape[1]} features but demo 0 has {d}")
-        if not np.isfinite(x).all():
-            raise ValueError(f"demo {i} contains NaN or infinite values")
-    tt = None
-    if times is not None:
-        tt = [np.asarray(t, dtype=float) for t in times]
-        if len(tt) != len(out):
-            raise ValueError(f"times has {len(tt)} entries but demos has {len(out)}")
-        for i, (t, x) in enumerate(zip(tt, out, strict=True)):
-            if t.shape != (x.shape[0],):
-                raise ValueError(f"times[{i}] has shape {t.shape}, expected ({x.shape[0]},)")
-    return out, tt
 
 
 def _standardise(demos: list[np.ndarray]) -> list[np.ndarray]:
@@ -104,7 +76,7 @@ class KMeansSegmenter(_Segmenter):
     def fit(self, demos: Sequence[np.ndarray], times: Sequence[np.ndarray] | None = None
             ) -> KMeansSegmenter:
         """Cluster all frames of all demos; ``times`` is accepted for interface parity."""
-        xs, _ = _check_demos(demos, times)
+        xs, _ = check_demos(demos, times)
         lengths = [len(x) for x in xs]
         self._check_k(sum(lengths))
         km = KMeans(self.n_segments, n_init=self.n_init, random_state=self.random_state)
@@ -132,11 +104,9 @@ class GMMTimeSegmenter(_Segmenter):
     def fit(self, demos: Sequence[np.ndarray], times: Sequence[np.ndarray] | None = None
             ) -> GMMTimeSegmenter:
         """Fit the GMM on ``[state, time]`` of every frame and label each frame."""
-        xs, ts = _check_demos(demos, times)
+        xs, ts = check_demos(demos, times)
         lengths = [len(x) for x in xs]
         self._check_k(sum(lengths))
-        if ts is None:
-            ts = [np.arange(n, dtype=float) for n in lengths]
         tnorm = []
         for t in ts:
             span = t[-1] - t[0]
@@ -170,7 +140,7 @@ class GMMHMMSegmenter(_Segmenter):
         """Fit the HMM on the standardised states; ``times`` is accepted for interface parity."""
         from hmmlearn.hmm import GMMHMM, GaussianHMM
 
-        xs, _ = _check_demos(demos, times)
+        xs, _ = check_demos(demos, times)
         lengths = [len(x) for x in xs]
         self._check_k(sum(lengths))
         if self.n_mix < 1:
@@ -237,7 +207,7 @@ class ChangePointSegmenter(_Segmenter):
             ) -> ChangePointSegmenter:
         """Detect change points per demo, then label the segments; ``times`` is accepted for
         interface parity."""
-        xs, _ = _check_demos(demos, times)
+        xs, _ = check_demos(demos, times)
         lengths = [len(x) for x in xs]
         self._check_k(sum(lengths))
         self._check_params()

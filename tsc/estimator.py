@@ -43,6 +43,7 @@ from sklearn.utils.validation import check_is_fitted
 
 from tsc.changepoints import changepoint_regimes, check_weights
 from tsc.compaction import compact_loops
+from tsc.demos import check_demo, check_demos, check_times
 from tsc.dpgmm import DPGMM
 from tsc.labels import label_changes, runs
 from tsc.params import Constraint, Interval, check_params
@@ -72,34 +73,6 @@ _CHUNK_ROWS = 262_144  # n(t) rows built and labelled at a time (~60 MiB at 28 c
 _PCA_MAX_ROWS = 200_000  # rows the regime PCA sees at most (a seeded subsample beyond)
 _STATE_FIT_MAX = 10_000  # transition states the state DP-GMM is fitted on at most
 _TIME_FIT_MAX = 5_000  # transition times each time DP-GMM is fitted on at most
-
-
-def _as_demo(x: object, i: int, d: int | None) -> np.ndarray:
-    try:
-        a = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"demo {i} is not a numeric array: {exc}") from exc
-    if a.ndim == 1:
-        a = a[:, None]
-    if a.ndim != 2:
-        raise ValueError(f"demo {i} must be a (T, d) array, got shape {a.shape}")
-    if d is not None and a.shape[1] != d:
-        raise ValueError(f"demo {i} has dimension {a.shape[1]}, demo 0 has dimension {d}")
-    if not np.isfinite(a).all():
-        bad = int((~np.isfinite(a)).any(axis=1).sum())
-        raise ValueError(f"demo {i} contains NaN or infinite values ({bad} frames)")
-    return a
-
-
-def _as_times(t: object, i: int, n: int) -> np.ndarray:
-    a = np.asarray(t, dtype=np.float64)
-    if a.shape != (n,):
-        raise ValueError(f"times[{i}] must have shape ({n},) like demo {i}, got {a.shape}")
-    if not np.isfinite(a).all():
-        raise ValueError(f"times[{i}] contains NaN or infinite values")
-    if a.size > 1 and np.any(np.diff(a) < 0):
-        raise ValueError(f"times[{i}] is not non-decreasing")
-    return a
 
 
 class _Seeds(NamedTuple):
@@ -301,33 +274,6 @@ class TransitionStateClustering(BaseEstimator):
             raise ValueError("regime_changepoint_weights weigh the n(t) columns; they cannot be "
                              "combined with regime_pca_dims (the search would see PCA axes)")
 
-    def _check_demos(
-        self, demos: Sequence[np.ndarray], times: Sequence[np.ndarray] | None
-    ) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        if isinstance(demos, np.ndarray) and demos.ndim == 2:
-            raise ValueError("demos must be a list of (T_i, d) arrays, got a single 2-D array")
-        demos = list(demos)
-        if not demos:
-            raise ValueError("no demos: fit needs at least one (T, d) array")
-        xs: list[np.ndarray] = []
-        for i, x in enumerate(demos):
-            a = _as_demo(x, i, xs[0].shape[1] if xs else None)
-            if a.shape[0] < self.window + 1:
-                raise ValueError(
-                    f"demo {i} has {a.shape[0]} frames, shorter than window + 1 = {self.window + 1}"
-                )
-            xs.append(a)
-        if times is None:
-            taus = [np.arange(a.shape[0], dtype=np.float64) for a in xs]
-        else:
-            times = list(times)
-            if len(times) != len(xs):
-                raise ValueError(f"times has {len(times)} arrays for {len(xs)} demos")
-            taus = [
-                _as_times(t, i, a.shape[0]) for i, (t, a) in enumerate(zip(times, xs, strict=True))
-            ]
-        return xs, taus
-
     # ---------------------------------------------------------------- regimes
     def _fit_scaler(self, xs: list[np.ndarray]) -> None:
         """Mean and scale of every n(t) column over all demos; beyond one chunk of rows
@@ -528,7 +474,8 @@ class TransitionStateClustering(BaseEstimator):
     ) -> tuple[list[np.ndarray], list[np.ndarray], _Seeds]:
         """The checked parameters and demos, and the seed of every random step."""
         self._check_params()
-        xs, taus = self._check_demos(demos, times)
+        xs, taus = check_demos(demos, times, min_frames=self.window + 1,
+                               min_frames_rule="window + 1")
         if self.regime_changepoint_weights is not None:
             check_weights(self.regime_changepoint_weights, xs[0].shape[1])
         rs = check_random_state(self.random_state)
@@ -812,15 +759,12 @@ class TransitionStateClustering(BaseEstimator):
         ``pruned``.
         """
         self._check_fitted()
-        x = _as_demo(demo, 0, self.n_features_in_)
-        if x.shape[0] < self.window + 1:
-            raise ValueError(
-                f"demo has {x.shape[0]} frames, shorter than window + 1 = {self.window + 1}"
-            )
+        x = check_demo(demo, n_features=self.n_features_in_, reference="the fitted model",
+                       min_frames=self.window + 1, min_frames_rule="window + 1")
         tau = (
             np.arange(x.shape[0], dtype=np.float64)
             if times is None
-            else _as_times(times, 0, x.shape[0])
+            else check_times(times, 0, x.shape[0])
         )
         lab = self._to_regime_ids(self._raw_regimes([x]))[0]
         states, keep = self._demo_transitions(0, x, tau, lab)
