@@ -18,9 +18,6 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("schemas", "tsc", "ingest", "warehouse", "flows", "reports")
 MAX_FUNCTION_LINES = 60
-#: Issue 11 item 3 ("fit reads as Algorithm 1") restructures these; until then their long
-#: functions are known and listed here rather than checked.
-FUNCTION_LENGTH_PENDING = ("tsc/estimator.py", "tsc/regimes.py", "tsc/dpgmm.py")
 
 
 def _modules() -> dict[str, Path]:
@@ -166,7 +163,5 @@ def _long_functions(path: Path) -> list[str]:
 
 
 def test_no_function_longer_than_a_screen():
-    long = [f for path in MODULES.values()
-            if path.relative_to(ROOT).as_posix() not in FUNCTION_LENGTH_PENDING
-            for f in _long_functions(path)]
+    long = [f for path in MODULES.values() for f in _long_functions(path)]
     assert not long, f"functions over {MAX_FUNCTION_LINES} lines:\n" + "\n".join(long)
