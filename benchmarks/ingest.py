@@ -98,9 +98,9 @@ def iter_messages_path(path: Path) -> int:
 
 
 def ours(path: Path) -> dict[str, dict[str, np.ndarray]]:
-    rec = read_recording(path)
-    assert rec.status == "ok", rec.salvage_note
-    return {t: {"log_time_ns": ta.log_time_ns, **ta.values} for t, ta in rec.topics.items()}
+    recording = read_recording(path)
+    assert recording.status == "ok", recording.salvage_note
+    return {t: {"log_time_ns": ta.log_time_ns, **ta.values} for t, ta in recording.topics.items()}
 
 
 def ours_aligned(path: Path) -> dict[str, dict[str, np.ndarray]]:
@@ -108,10 +108,10 @@ def ours_aligned(path: Path) -> dict[str, dict[str, np.ndarray]]:
     the result counted is the reader's arrays, the peak includes the aligned table."""
     from ingest.align import align_recording
 
-    rec = read_recording(path)
-    aligned = align_recording(rec)
+    recording = read_recording(path)
+    aligned = align_recording(recording)
     assert aligned.n_frames > 0
-    return {t: {"log_time_ns": ta.log_time_ns, **ta.values} for t, ta in rec.topics.items()}
+    return {t: {"log_time_ns": ta.log_time_ns, **ta.values} for t, ta in recording.topics.items()}
 
 
 def _count(result) -> int:

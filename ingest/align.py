@@ -209,7 +209,7 @@ def _frame_clock(start: int, end: int, rate_hz: float) -> np.ndarray:
     return frames[frames <= end]
 
 
-def _screen_values(rec: RecordingData, cleaned: list[_Clean], limits: Limits,
+def _screen_values(recording: RecordingData, cleaned: list[_Clean], limits: Limits,
                    notes: list[str]) -> None:
     """A note per stream that lost samples to the physical limits; ``implausible_values``
     when one lost more than ``max_dropped_fraction`` of its finite samples so."""
@@ -219,7 +219,7 @@ def _screen_values(rec: RecordingData, cleaned: list[_Clean], limits: Limits,
         topic = c.spec.topic(c.arm)
         if c.n_implausible > limits.max_dropped_fraction * c.n_finite:
             raise RecordingRejected(
-                rec.source_uri, "implausible_values",
+                recording.source_uri, "implausible_values",
                 f"{topic}: {c.n_implausible} of {c.n_finite} samples outside the physical "
                 f"limits ({limits.describe(c.spec)}); more than "
                 f"{limits.max_dropped_fraction:.0%} of a stream is not trusted",
@@ -228,7 +228,7 @@ def _screen_values(rec: RecordingData, cleaned: list[_Clean], limits: Limits,
                      f"({limits.describe(c.spec)}) dropped")
 
 
-def _drop_time_outliers(rec: RecordingData, cleaned: list[_Clean], limits: Limits,
+def _drop_time_outliers(recording: RecordingData, cleaned: list[_Clean], limits: Limits,
                         notes: list[str]) -> int:
     """Drop (in place, by slicing: no copy) the samples more than ``time_outlier_s`` from
     the median message time; ``implausible_timestamps`` when a kinematic stream loses more
@@ -249,7 +249,7 @@ def _drop_time_outliers(rec: RecordingData, cleaned: list[_Clean], limits: Limit
         topic = c.spec.topic(c.arm)
         if c.spec is not GESTURE and k > limits.max_dropped_fraction * c.t.size:
             raise RecordingRejected(
-                rec.source_uri, "implausible_timestamps",
+                recording.source_uri, "implausible_timestamps",
                 f"{topic}: {k} of {c.t.size} messages more than {limits.time_outlier_s:g} s "
                 f"from the recording's median message time (ns {med})",
             )
@@ -261,7 +261,7 @@ def _drop_time_outliers(rec: RecordingData, cleaned: list[_Clean], limits: Limit
     return dropped
 
 
-def _check_frames(rec: RecordingData, nonempty: list[_Clean], clock_start: int, end_ns: int,
+def _check_frames(recording: RecordingData, nonempty: list[_Clean], clock_start: int, end_ns: int,
                   rate_hz: float, limits: Limits) -> None:
     """Refuse a clock that would allocate more frames than the data kept justify."""
     n_kept = sum(c.t.size for c in nonempty)
@@ -269,7 +269,7 @@ def _check_frames(rec: RecordingData, nonempty: list[_Clean], clock_start: int, 
     cap = frame_cap(n_kept, rate_hz, limits)
     if n_frames > cap:
         raise RecordingRejected(
-            rec.source_uri, "implausible_timestamps",
+            recording.source_uri, "implausible_timestamps",
             f"{n_kept} messages kept span {(end_ns - clock_start) / 1e9:.0f} s: {n_frames} "
             f"frames at {rate_hz:g} Hz, over the cap of {cap} (max({limits.frames_per_message:g}"
             f" per message kept, {limits.min_cap_s:g} s)); the timestamps are implausible or "
@@ -326,7 +326,7 @@ def _kinematics_table(columns: dict[str, pa.Array], n_frames: int) -> pa.Table:
     return pa.Table.from_arrays(arrays, schema=KINEMATICS_SCHEMA)
 
 
-def align_recording(rec: RecordingData, rate_hz: float = DEFAULT_RATE_HZ,
+def align_recording(recording: RecordingData, rate_hz: float = DEFAULT_RATE_HZ,
                     limits: Limits = CLOCK_ONLY) -> AlignedProcedure:
     """Resample a recording's contract topics onto one ``rate_hz`` clock.
 
@@ -339,22 +339,22 @@ def align_recording(rec: RecordingData, rate_hz: float = DEFAULT_RATE_HZ,
     if not (rate_hz > 0 and np.isfinite(rate_hz)):
         raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
     counters = {"nonfinite": 0, "duplicates": 0, "out_of_order": 0, "implausible": 0}
-    cleaned = [_clean_topic(ta, *parsed, counters, limits) for name, ta in rec.topics.items()
+    cleaned = [_clean_topic(ta, *parsed, counters, limits) for name, ta in recording.topics.items()
                if (parsed := parse_topic(name)) is not None]
     notes: list[str] = []
-    _screen_values(rec, cleaned, limits, notes)
-    n_time_outliers = _drop_time_outliers(rec, cleaned, limits, notes)
+    _screen_values(recording, cleaned, limits, notes)
+    n_time_outliers = _drop_time_outliers(recording, cleaned, limits, notes)
 
     poses = [c for c in cleaned if c.spec is MEASURED_CP and c.t.size]
     if not poses:
         raise RecordingRejected(
-            rec.source_uri, "no_pose_topics",
+            recording.source_uri, "no_pose_topics",
             "no usable measured_cp sample (no pose topic, or every pose sample non-finite)",
         )
     nonempty = [c for c in cleaned if c.t.size]
     end_ns = int(max(c.t[-1] for c in nonempty))
     clock_start = int(min(c.t[0] for c in poses))
-    _check_frames(rec, nonempty, clock_start, end_ns, rate_hz, limits)
+    _check_frames(recording, nonempty, clock_start, end_ns, rate_hz, limits)
     frames_ns = _frame_clock(clock_start, end_ns, rate_hz)
     t_s = (frames_ns - clock_start) / 1e9
     columns: dict[str, pa.Array] = {

@@ -213,28 +213,28 @@ def _deflate(comp: str, records: bytes) -> bytes:
     return lz4.frame.compress(records) if comp == "lz4" else records
 
 
-def _damage_records(rng: np.random.Generator, rec: bytearray) -> str:
+def _damage_records(rng: np.random.Generator, records: bytearray) -> str:
     """One kind of damage to a chunk's decompressed records."""
     kind = int(rng.integers(0, 6))
-    msgs = [off for op, off, _ in _walk(bytes(rec)) if op == Opcode.MESSAGE]
+    msgs = [off for op, off, _ in _walk(bytes(records)) if op == Opcode.MESSAGE]
     if kind == 0 or not msgs:
-        return "inside: " + _byte_flip(rng, rec)
+        return "inside: " + _byte_flip(rng, records)
     if kind == 1:
-        return "inside: " + _zero_span(rng, rec)
+        return "inside: " + _zero_span(rng, records)
     at = msgs[int(rng.integers(0, len(msgs)))]
     if kind == 2:
         v = _pick(rng, [0, 5, 21, 2**32, 2**64 - 1])
-        struct.pack_into("<Q", rec, at + 1, v)
+        struct.pack_into("<Q", records, at + 1, v)
         return f"inside: a message record's length set to {v}"
     if kind == 3:
         v = _pick(rng, [2**64 - 1, 2**63, 0, 1])
-        struct.pack_into("<Q", rec, at + 15, v)  # log_time: 9 header + 2 channel + 4 sequence
+        struct.pack_into("<Q", records, at + 15, v)  # log_time: 9 header + 2 channel + 4 sequence
         return f"inside: a message's log_time set to {v}"
     if kind == 4:
         v = int(rng.integers(0, 2**16))
-        struct.pack_into("<H", rec, at + 9, v)
+        struct.pack_into("<H", records, at + 9, v)
         return f"inside: a message's channel id set to {v}"
-    del rec[int(rng.integers(0, len(rec))):]
+    del records[int(rng.integers(0, len(records))):]
     return "inside: records cut short"
 
 
@@ -438,13 +438,13 @@ def reader_path(path: Path, keep: list[RecordingData]) -> str:
     return keep[-1].status
 
 
-def ingest_path(path: Path, data_root: Path, rec: RecordingData | None) -> str:
+def ingest_path(path: Path, data_root: Path, recording: RecordingData | None) -> str:
     """align (must end in data or a RecordingRejected: ``ingest_file`` would turn any other
     error into a rejection) -> ingest_file (the same, and the lake file must lie under the
     data root and hold only plausible values)."""
-    if rec is not None:
+    if recording is not None:
         try:
-            align_recording(rec, limits=DEFAULT_LIMITS)
+            align_recording(recording, limits=DEFAULT_LIMITS)
         except RecordingRejected as e:
             if (r := _rejection(e, path)).startswith("violation"):
                 return r
@@ -487,8 +487,9 @@ def run_case(path: Path, work: Path, *, timeout_s: float = 30.0, memory_limit: i
     try:
         out = {"reader": _measured(lambda: reader_path(path, read), timeout_s, memory_limit,
                                    trace=trace_reader)}
-        rec = read[0] if read else None
-        out["ingest"] = _measured(lambda: ingest_path(path, root, rec), timeout_s, memory_limit)
+        recording = read[0] if read else None
+        out["ingest"] = _measured(lambda: ingest_path(path, root, recording), timeout_s,
+                                  memory_limit)
         return out
     finally:
         shutil.rmtree(root, ignore_errors=True)

@@ -124,8 +124,8 @@ def ingest_file(
     if sha in known_sha256s:
         return IngestOutcome("skipped", uri, sha, message="same sha256 already ingested")
     try:
-        rec, aligned = _read_aligned(path, uri, sha, task_override, rate_hz, limits)
-        md = {k: v for k, v in (rec.metadata or {}).items()}
+        recording, aligned = _read_aligned(path, uri, sha, task_override, rate_hz, limits)
+        md = {k: v for k, v in (recording.metadata or {}).items()}
         notes: list[str] = []
         procedure_id, task = _identity(path, uri, sha, md, task_override, notes)
         kin_path, on_disk = _check_unclaimed(path, uri, sha, data_root, task, procedure_id,
@@ -136,10 +136,10 @@ def ingest_file(
                                 kin_path, on_disk)
     except _Decided as decided:
         return decided.outcome
-    status = rec.status if rec.status in ("ok", "salvaged") else "ok"
+    status = recording.status if recording.status in ("ok", "salvaged") else "ok"
     proc = _procedure_row(procedure_id, task, _clean_str(md.get("operator")), skill, uri, sha,
                           aligned, status)
-    details = _details_row(procedure_id, md, rec, aligned, notes)
+    details = _details_row(procedure_id, md, recording, aligned, notes)
     return IngestOutcome(status, uri, sha, task=task, procedure_id=procedure_id,
                          procedure_row=proc, details_row=details, lake_path=lake_path,
                          notes=notes)
@@ -150,8 +150,8 @@ def _read_aligned(
 ) -> tuple[RecordingData, AlignedProcedure]:
     """The recording, read and aligned; a file that cannot be is rejected (_Decided)."""
     try:
-        rec = _read(path, require_task=task_override is None)
-        return rec, align_recording(rec, rate_hz=rate_hz, limits=limits)
+        recording = _read(path, require_task=task_override is None)
+        return recording, align_recording(recording, rate_hz=rate_hz, limits=limits)
     except RecordingRejected as exc:
         if isinstance(exc.__cause__, OSError):
             # The reader wraps I/O failures; an I/O error is transient: the flow retries.
@@ -259,26 +259,26 @@ def _procedure_row(
 
 
 def _details_row(
-    procedure_id: str, md: dict[str, str], rec: RecordingData, aligned: AlignedProcedure,
+    procedure_id: str, md: dict[str, str], recording: RecordingData, aligned: AlignedProcedure,
     notes: list[str],
 ) -> dict[str, Any]:
     gestures = aligned.table.column(GESTURE_COLUMN)
     # The details table has one free-text column: salvage reason first, then other remarks.
-    text = "; ".join([s for s in [rec.salvage_note or ""] if s] + notes) or None
+    text = "; ".join([s for s in [recording.salvage_note or ""] if s] + notes) or None
     values = {
         "procedure_id": procedure_id,
         "site": _clean_str(md.get("site")),
         "robot": _clean_str(md.get("robot")),
         "started_at": _clean_str(md.get("started_at")),
         "duration_s": aligned.duration_s,
-        "n_messages": int(rec.n_messages),
+        "n_messages": int(recording.n_messages),
         "n_dropped_nonfinite": aligned.n_dropped_nonfinite,
         "n_duplicate_timestamps": aligned.n_duplicate_timestamps,
         "n_out_of_order": aligned.n_out_of_order,
         "n_dropped_implausible": aligned.n_dropped_implausible,
         "n_dropped_time_outliers": aligned.n_dropped_time_outliers,
         "salvage_note": text,
-        "topics": sorted(rec.topics),
+        "topics": sorted(recording.topics),
         "has_annotations": gestures.null_count < len(gestures),
     }
     return {c: values.get(c) for c in PROCEDURE_DETAILS.column_names}

@@ -197,23 +197,23 @@ def pose_frame_ids(src: str | os.PathLike[str], arms: Sequence[str]) -> dict[str
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     factory = DecoderFactory()
-    for rec in _records(Path(src), []):
-        if isinstance(rec, Schema):
-            schemas[rec.id] = rec
-        elif isinstance(rec, Channel):
-            channels[rec.id] = rec
-        elif isinstance(rec, Message):
-            ch = channels.get(rec.channel_id)
+    for record in _records(Path(src), []):
+        if isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            channels[record.id] = record
+        elif isinstance(record, Message):
+            ch = channels.get(record.channel_id)
             if ch is None or ch.topic not in wanted or wanted[ch.topic] in found:
                 continue
             try:
                 if ch.message_encoding == JSON_ENCODING:
-                    frame_id = json.loads(rec.data)["header"]["frame_id"]
+                    frame_id = json.loads(record.data)["header"]["frame_id"]
                 else:
                     decode = factory.decoder_for(ch.message_encoding, schemas.get(ch.schema_id))
                     if decode is None:
                         continue
-                    frame_id = decode(rec.data).header.frame_id
+                    frame_id = decode(record.data).header.frame_id
             except Exception:  # noqa: BLE001 - an undecodable pose just means "no frame"
                 continue
             if isinstance(frame_id, str) and frame_id:
@@ -271,8 +271,8 @@ def _copy_with_added(
     note: list[str],
 ) -> None:
     copier = _Copier(src, out, added, summary)
-    for rec in _records(src, note):
-        copier.copy(rec)
+    for record in _records(src, note):
+        copier.copy(record)
     if copier.writer is None:
         raise ExportError(f"{src}: not a readable MCAP file ({'; '.join(note) or 'no header'})")
     copier.emit_added_until(copier.writer, None)
@@ -316,54 +316,55 @@ class _Copier:
             else:
                 self.summary.n_transition_updates += 1
 
-    def copy(self, rec: Any) -> None:
+    def copy(self, record: Any) -> None:
         """One record of the original."""
-        if isinstance(rec, Header):
+        if isinstance(record, Header):
             if self.writer is None:
-                self.writer = self._start(rec.profile, rec.library)
+                self.writer = self._start(record.profile, record.library)
             return
         if self.writer is None:  # no header record: cannot happen for a file StreamReader accepts
             self.writer = self._start()
         writer, summary = self.writer, self.summary
-        if isinstance(rec, Schema):
-            if rec.id not in self.schema_map:  # summary sections repeat schemas
-                self.schema_map[rec.id] = writer.register_schema(rec.name, rec.encoding,
-                                                                 rec.data)
+        if isinstance(record, Schema):
+            if record.id not in self.schema_map:  # summary sections repeat schemas
+                self.schema_map[record.id] = writer.register_schema(record.name, record.encoding,
+                                                                 record.data)
                 summary.n_schemas_copied += 1
-        elif isinstance(rec, Channel):
-            self._channel(writer, rec)
-        elif isinstance(rec, Message):
-            self._message(writer, rec)
-        elif isinstance(rec, Metadata):
-            writer.add_metadata(rec.name, dict(rec.metadata))
+        elif isinstance(record, Channel):
+            self._channel(writer, record)
+        elif isinstance(record, Message):
+            self._message(writer, record)
+        elif isinstance(record, Metadata):
+            writer.add_metadata(record.name, dict(record.metadata))
             summary.n_metadata_copied += 1
-        elif isinstance(rec, Attachment):
+        elif isinstance(record, Attachment):
             writer.add_attachment(
-                create_time=rec.create_time, log_time=rec.log_time, name=rec.name,
-                media_type=rec.media_type, data=rec.data,
+                create_time=record.create_time, log_time=record.log_time, name=record.name,
+                media_type=record.media_type, data=record.data,
             )
             summary.n_attachments_copied += 1
         # Chunk/index/statistics/summary records are rebuilt by the writer.
 
-    def _channel(self, writer: Writer, rec: Channel) -> None:
-        if rec.id in self.channel_map:
+    def _channel(self, writer: Writer, record: Channel) -> None:
+        if record.id in self.channel_map:
             return
-        if rec.schema_id not in self.schema_map:
+        if record.schema_id not in self.schema_map:
             raise ExportError(
-                f"{self.src}: channel {rec.topic!r} refers to unknown schema {rec.schema_id}"
+                f"{self.src}: channel {record.topic!r} refers to unknown schema {record.schema_id}"
             )
-        self.channel_map[rec.id] = writer.register_channel(
-            rec.topic, rec.message_encoding, self.schema_map[rec.schema_id], dict(rec.metadata)
+        self.channel_map[record.id] = writer.register_channel(
+            record.topic, record.message_encoding, self.schema_map[record.schema_id],
+            dict(record.metadata),
         )
         self.summary.n_channels_copied += 1
 
-    def _message(self, writer: Writer, rec: Message) -> None:
-        if rec.channel_id not in self.channel_map:
-            raise ExportError(f"{self.src}: message on unknown channel {rec.channel_id}")
-        self.emit_added_until(writer, rec.log_time)
+    def _message(self, writer: Writer, record: Message) -> None:
+        if record.channel_id not in self.channel_map:
+            raise ExportError(f"{self.src}: message on unknown channel {record.channel_id}")
+        self.emit_added_until(writer, record.log_time)
         writer.add_message(
-            self.channel_map[rec.channel_id], log_time=rec.log_time, data=rec.data,
-            publish_time=rec.publish_time, sequence=rec.sequence,
+            self.channel_map[record.channel_id], log_time=record.log_time, data=record.data,
+            publish_time=record.publish_time, sequence=record.sequence,
         )
         self.summary.n_messages_copied += 1
 

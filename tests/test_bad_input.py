@@ -37,12 +37,12 @@ def _read_bounded(path: Path) -> RecordingData:
     """read_recording, asserting that its peak Python memory stays under 64 MiB."""
     tracemalloc.start()
     try:
-        rec = read_recording(path)
+        recording = read_recording(path)
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
     assert peak < 64 * 2**20, f"peak {peak / 2**20:.0f} MiB reading {path.name}"
-    return rec
+    return recording
 
 
 @pytest.fixture(scope="module")
@@ -67,9 +67,9 @@ def chunk_layout(path):
     for ci in idx:
         with open(path, "rb") as f:
             f.seek(ci.chunk_start_offset)
-            rec = next(iter(StreamReader(f, skip_magic=True, emit_chunks=True).records))
-        assert isinstance(rec, Chunk)
-        n = sum(isinstance(r, Message) for r in breakup_chunk(rec))
+            record = next(iter(StreamReader(f, skip_magic=True, emit_chunks=True).records))
+        assert isinstance(record, Chunk)
+        n = sum(isinstance(r, Message) for r in breakup_chunk(record))
         out.append((ci.chunk_start_offset, ci.chunk_length, n))
     assert out and len(data) > out[-1][0]
     return out
@@ -79,15 +79,15 @@ def reference_prefix_count(path):
     """Messages mcap's linear StreamReader yields before the file ends (the oracle)."""
     n = 0
     try:
-        for rec in StreamReader(str(path)).records:
-            n += isinstance(rec, Message)
+        for record in StreamReader(str(path)).records:
+            n += isinstance(record, Message)
     except (EndOfFile, struct.error):  # the library's two ways of hitting the cut
         pass
     return n
 
 
-def assert_prefix(rec, full):
-    for topic, ta in rec.topics.items():
+def assert_prefix(recording, full):
+    for topic, ta in recording.topics.items():
         ref = full.topics[topic]
         k = len(ta.log_time_ns)
         np.testing.assert_array_equal(ta.log_time_ns, ref.log_time_ns[:k])
@@ -95,10 +95,10 @@ def assert_prefix(rec, full):
             np.testing.assert_array_equal(v, ref.values[key][:k])
 
 
-def assert_same(rec, full):
-    assert rec.n_messages == full.n_messages
-    assert set(rec.topics) == set(full.topics)
-    assert_prefix(rec, full)
+def assert_same(recording, full):
+    assert recording.n_messages == full.n_messages
+    assert set(recording.topics) == set(full.topics)
+    assert_prefix(recording, full)
 
 
 def rejected(path, reason, **kw):
@@ -119,14 +119,14 @@ def test_truncated_file_keeps_everything_before_the_cut(tmp_path, chunked, frac)
     data = p.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * frac)])
-    rec = read_recording(cut)
-    assert rec.status == "salvaged"
-    assert "truncated" in rec.salvage_note
-    assert 0 < rec.n_messages <= full.n_messages
+    recording = read_recording(cut)
+    assert recording.status == "salvaged"
+    assert "truncated" in recording.salvage_note
+    assert 0 < recording.n_messages <= full.n_messages
     scan = scan_recording(cut)
     assert scan.n_read == reference_prefix_count(cut)
-    assert_prefix(rec, full)
-    assert rec.metadata == META
+    assert_prefix(recording, full)
+    assert recording.metadata == META
 
 
 def test_cut_after_the_data_section_keeps_every_message(tmp_path, chunked):
@@ -136,9 +136,9 @@ def test_cut_after_the_data_section_keeps_every_message(tmp_path, chunked):
     summary_start = struct.unpack_from("<Q", data, len(data) - 8 - 20)[0]
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[:summary_start])
-    rec = read_recording(cut)
-    assert rec.status == "salvaged" and "truncated" in rec.salvage_note
-    assert rec.n_messages == full.n_messages
+    recording = read_recording(cut)
+    assert recording.status == "salvaged" and "truncated" in recording.salvage_note
+    assert recording.n_messages == full.n_messages
 
 
 def test_cut_before_any_message_is_rejected(tmp_path, chunked):
@@ -173,11 +173,11 @@ def test_damaged_chunk_is_skipped_and_counted(tmp_path, streams, compression):
         data[off + d] ^= 0x5A
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
-    rec = read_recording(bad)
-    assert rec.status == "salvaged"
-    assert f"chunk #{k + 1} at byte {off}" in rec.salvage_note
-    assert f"{n_lost} messages lost" in rec.salvage_note
-    assert rec.n_messages == full.n_messages - n_lost
+    recording = read_recording(bad)
+    assert recording.status == "salvaged"
+    assert f"chunk #{k + 1} at byte {off}" in recording.salvage_note
+    assert f"{n_lost} messages lost" in recording.salvage_note
+    assert recording.n_messages == full.n_messages - n_lost
     # everything outside that chunk is intact
     scan = scan_recording(bad)
     assert scan.damaged_chunks == 1 and scan.n_read == sum(n for *_x, n in layout) - n_lost
@@ -219,11 +219,11 @@ def test_damaged_chunk_opcode_is_repaired_from_the_chunk_index(tmp_path, chunked
     data[off] = 0x7F  # the chunk now looks like an unknown record, which readers skip
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
-    rec = read_recording(bad)
-    assert rec.status == "salvaged"
-    assert f"record at byte {off} (length" in rec.salvage_note
-    assert "header repaired" in rec.salvage_note
-    assert_same(rec, full)
+    recording = read_recording(bad)
+    assert recording.status == "salvaged"
+    assert f"record at byte {off} (length" in recording.salvage_note
+    assert "header repaired" in recording.salvage_note
+    assert_same(recording, full)
 
 
 def test_damaged_opcode_without_index_is_caught_by_the_statistics(tmp_path, stats_only):
@@ -234,10 +234,10 @@ def test_damaged_opcode_without_index_is_caught_by_the_statistics(tmp_path, stat
     data[chunks[2][0]] = 0x7F
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
-    rec = read_recording(bad)
-    assert rec.status == "salvaged"
-    assert "statistics count" in rec.salvage_note
-    assert 0 < rec.n_messages < full.n_messages
+    recording = read_recording(bad)
+    assert recording.status == "salvaged"
+    assert "statistics count" in recording.salvage_note
+    assert 0 < recording.n_messages < full.n_messages
 
 
 def test_every_chunk_damaged_is_corrupt(tmp_path, streams):
@@ -259,34 +259,35 @@ def _gigantic(tmp_path, data: bytes, off: int):
     data[off + 1:off + 9] = struct.pack("<Q", 2**62)
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
-    rec = _read_bounded(bad)
-    return rec
+    recording = _read_bounded(bad)
+    return recording
 
 
 def test_gigantic_record_length_is_not_believed(tmp_path, chunked):
     p, full = chunked
     layout = chunk_layout(p)
     # a chunk's length: the chunk index has the true one
-    rec = _gigantic(tmp_path, p.read_bytes(), layout[2][0])
-    assert rec.status == "salvaged" and "header repaired" in rec.salvage_note
-    assert_same(rec, full)
+    recording = _gigantic(tmp_path, p.read_bytes(), layout[2][0])
+    assert recording.status == "salvaged" and "header repaired" in recording.salvage_note
+    assert_same(recording, full)
     # a message index's length: resume at the next chunk, nothing lost
     data = p.read_bytes()
     mx = next(off for op, off, _ln in top_records(data) if op == 0x07 and off > layout[4][0])
-    rec = _gigantic(tmp_path, data, mx)
-    assert rec.status == "salvaged" and "resumed at the chunk at byte" in rec.salvage_note
-    assert_same(rec, full)
+    recording = _gigantic(tmp_path, data, mx)
+    assert recording.status == "salvaged"
+    assert "resumed at the chunk at byte" in recording.salvage_note
+    assert_same(recording, full)
 
 
 def test_gigantic_record_length_without_index(tmp_path, stats_only):
     p, full = stats_only
     data = p.read_bytes()
     chunks = [off for op, off, _ln in top_records(data) if op == 0x06]
-    rec = _gigantic(tmp_path, data, chunks[2])
-    assert rec.status == "salvaged" and f"claims {2**62} bytes" in rec.salvage_note
-    assert "not a truncation" in rec.salvage_note
-    assert 0 < rec.n_messages < full.n_messages
-    assert_prefix(rec, full)
+    recording = _gigantic(tmp_path, data, chunks[2])
+    assert recording.status == "salvaged" and f"claims {2**62} bytes" in recording.salvage_note
+    assert "not a truncation" in recording.salvage_note
+    assert 0 < recording.n_messages < full.n_messages
+    assert_prefix(recording, full)
 
 
 def test_records_over_the_limits_are_too_large(tmp_path, chunked):
@@ -315,10 +316,10 @@ def test_compression_bomb_is_never_inflated(tmp_path, chunked):
     rec_bytes = _chunk_record(b"", 4096, "zstd", bomb)
     bad = tmp_path / "bomb.mcap"
     bad.write_bytes(data[:first] + rec_bytes + data[first:])
-    rec = _read_bounded(bad)
-    assert rec.status == "salvaged"
-    assert "decompressed to 4097 bytes, header says 4096" in rec.salvage_note
-    assert rec.n_messages == full.n_messages
+    recording = _read_bounded(bad)
+    assert recording.status == "salvaged"
+    assert "decompressed to 4097 bytes, header says 4096" in recording.salvage_note
+    assert recording.n_messages == full.n_messages
 
 
 # ------------------------------------------------------------------ not recordings
@@ -368,8 +369,8 @@ def test_missing_task(tmp_path, streams):
     p = write_recording(tmp_path / "t.mcap", {"procedure_id": "p9"}, s)
     e = rejected(p, "missing_task")
     assert "'procedure' metadata record has no 'task'" in e.message
-    rec = read_recording(p, require_task=False)
-    assert rec.status == "ok" and rec.metadata == {"procedure_id": "p9"}
+    recording = read_recording(p, require_task=False)
+    assert recording.status == "ok" and recording.metadata == {"procedure_id": "p9"}
     q = tmp_path / "nometa.mcap"
     with open(q, "wb") as f:
         w = Writer(f)
@@ -420,16 +421,16 @@ def test_flipped_bytes_never_crash_or_pass_as_ok(tmp_path, small, data):
     p = tmp_path / "f.mcap"
     p.write_bytes(bytes(buf[:cut]))
     try:
-        rec = read_recording(p)
+        recording = read_recording(p)
     except RecordingRejected as e:
         assert e.reason in REJECTION_REASONS
         return
-    assert rec.status in ("ok", "salvaged")
-    if rec.status == "ok":
+    assert recording.status in ("ok", "salvaged")
+    if recording.status == "ok":
         # unnoticed damage may only touch what no one reads (indexes, header strings);
         # the samples are exactly the original ones
-        assert set(rec.topics) <= set(full.topics)
-        for topic, ta in rec.topics.items():
+        assert set(recording.topics) <= set(full.topics)
+        for topic, ta in recording.topics.items():
             np.testing.assert_array_equal(ta.log_time_ns, full.topics[topic].log_time_ns)
             for k, v in ta.values.items():
                 np.testing.assert_array_equal(v, full.topics[topic].values[k])
@@ -452,7 +453,7 @@ def test_big_attachment_is_skipped_not_too_large(tmp_path, streams):
         for i, t in enumerate(s.log_time_ns.tolist()):
             w.add_message(cid, t, b.payload(i), t)
         w.finish()
-    rec = read_recording(p, max_record_bytes=2**20)
-    assert rec.status == "ok"
-    assert rec.n_messages == len(s.log_time_ns)
-    assert rec.sha256 == hashlib.sha256(p.read_bytes()).hexdigest()
+    recording = read_recording(p, max_record_bytes=2**20)
+    assert recording.status == "ok"
+    assert recording.n_messages == len(s.log_time_ns)
+    assert recording.sha256 == hashlib.sha256(p.read_bytes()).hexdigest()

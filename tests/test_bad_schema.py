@@ -86,11 +86,11 @@ def test_unusable_jaw_schema_drops_its_messages_and_names_the_schema(tmp_path, h
         (CP1, MEASURED_CP.ros_type, ROS2MSG_DEFINITIONS[MEASURED_CP.ros_type], pose_le),
         (JAW1, JAW.ros_type, spoiled(JAW.ros_type, how), two_joints),
     ])
-    rec = read_recording(p)
-    assert rec.status == "salvaged"
-    assert len(rec.topics[CP1].log_time_ns) == 20  # the good channel is whole
-    assert JAW1 not in rec.topics
-    note = rec.salvage_note
+    recording = read_recording(p)
+    assert recording.status == "salvaged"
+    assert len(recording.topics[CP1].log_time_ns) == 20  # the good channel is whole
+    assert JAW1 not in recording.topics
+    note = recording.salvage_note
     assert "20 contract messages undecodable" in note
     # a bad name fails when the decoder is built; wstring and a type containing itself
     # parse, then fail on every message: either way the note names the schema
@@ -120,7 +120,7 @@ def test_bulk_decodable_poses_survive_a_spoiled_schema(tmp_path):
         (CP1, MEASURED_CP.ros_type, spoiled(MEASURED_CP.ros_type, "message name not a ROS name"),
          lambda i: pose_le(i) if i % 2 else pose_be(i)),
     ])
-    rec = read_recording(p)
-    assert rec.status == "salvaged"
-    assert len(rec.topics[CP1].log_time_ns) == 10
-    assert "schema 'geometry_msgs/msg/PoseStamped' unusable" in rec.salvage_note
+    recording = read_recording(p)
+    assert recording.status == "salvaged"
+    assert len(recording.topics[CP1].log_time_ns) == 10
+    assert "schema 'geometry_msgs/msg/PoseStamped' unusable" in recording.salvage_note

@@ -29,13 +29,13 @@ def _listing(mcap: Path) -> list[dict]:
 
 def _read_or_reject(path: Path) -> str:
     try:
-        rec = read_recording(path)
+        recording = read_recording(path)
     except RecordingRejected as e:
         assert e.reason in REJECTION_REASONS, e
         assert e.message
         return e.reason
-    assert rec.status in ("ok", "salvaged")
-    return rec.status
+    assert recording.status in ("ok", "salvaged")
+    return recording.status
 
 
 @needs_fixtures

@@ -338,7 +338,7 @@ def test_cluster_windows_on_the_recorded_and_the_shifted_clock() -> None:
     late = 0
     for c in live:
         mem = [s for s in m.transition_states_ if s.cluster == c.cluster_id]
-        rec = np.array([s.time for s in mem])
+        recorded = np.array([s.time for s in mem])
         sh = np.array([s.shifted_time for s in mem])
         for s in mem:
             assert s.time == times[s.demo][s.frame]
@@ -346,13 +346,14 @@ def test_cluster_windows_on_the_recorded_and_the_shifted_clock() -> None:
         # (the rule, with windows never starting before the demos' first time stamp, 0 s)
         assert c.time_lo == pytest.approx(max(sh.mean() - 2 * sh.std(), 0.0))
         assert c.time_hi == pytest.approx(sh.mean() + 2 * sh.std())
-        assert c.time_lo_recorded == pytest.approx(max(rec.mean() - 2 * rec.std(), 0.0))
-        assert c.time_hi_recorded == pytest.approx(rec.mean() + 2 * rec.std())
+        assert c.time_lo_recorded == pytest.approx(max(recorded.mean() - 2 * recorded.std(), 0.0))
+        assert c.time_hi_recorded == pytest.approx(recorded.mean() + 2 * recorded.std())
         # the recorded window holds the members' recorded times
-        assert np.all((c.time_lo_recorded <= rec) & (rec <= c.time_hi_recorded)), (c, rec)
-        if np.any(rec - sh > 4.0):  # a cluster after the loops: the clocks disagree
+        inside = (c.time_lo_recorded <= recorded) & (recorded <= c.time_hi_recorded)
+        assert np.all(inside), (c, recorded)
+        if np.any(recorded - sh > 4.0):  # a cluster after the loops: the clocks disagree
             late += 1
-            assert not np.all((c.time_lo <= rec) & (rec <= c.time_hi))
+            assert not np.all((c.time_lo <= recorded) & (recorded <= c.time_hi))
     assert late >= 2
     # segment() still matches on the shifted clock: a looped demo segments like the others
     seg = m.segment(demos[0], times=times[0])
@@ -624,8 +625,8 @@ def test_cluster_windows_never_start_before_the_recording() -> None:
         demos, times=times
     )
     first_cluster = m.clusters_[0]
-    rec = np.array([s.time for s in m.transition_states_ if s.cluster == 0])
-    assert rec.mean() - 2 * rec.std() < 0.0
+    recorded = np.array([s.time for s in m.transition_states_ if s.cluster == 0])
+    assert recorded.mean() - 2 * recorded.std() < 0.0
     assert first_cluster.time_lo_recorded == 0.0 and first_cluster.time_lo == 0.0
     for c in m.clusters_:
         assert c.time_lo >= 0.0 and c.time_lo_recorded >= 0.0

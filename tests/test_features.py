@@ -47,8 +47,8 @@ def kin(n=60, arms=("PSM1", "PSM2"), vision=True, theta0=0.3, seed=0):
                 GRASP.topic(arm), t, {"grasp": np.arange(n) % 2 == 0})
             topics[PENETRATION.topic(arm)] = TopicArrays(
                 PENETRATION.topic(arm), t, {"penetration": np.zeros(n)})
-    rec = RecordingData("mem://k", "0" * 64, {}, topics)
-    return align_recording(rec, rate_hz=30.0).table
+    recording = RecordingData("mem://k", "0" * 64, {}, topics)
+    return align_recording(recording, rate_hz=30.0).table
 
 
 ORIENTED = ["psm1_x", "psm1_y", "psm1_z", "psm1_rx", "psm1_ry", "psm1_rz", "psm1_jaw",
@@ -193,8 +193,8 @@ def _kin_one_arm_static(seed: int, n: int = 300, hold_spread: float = 0.0003) ->
         topics[JAW.topic(arm)] = TopicArrays(JAW.topic(arm), t, {"jaw": jaw})
         topics[PENETRATION.topic(arm)] = TopicArrays(
             PENETRATION.topic(arm), t, {"penetration": np.zeros(n)})
-    rec = RecordingData("mem://s", "0" * 64, {}, topics)
-    return align_recording(rec, rate_hz=30.0).table
+    recording = RecordingData("mem://s", "0" * 64, {}, topics)
+    return align_recording(recording, rate_hz=30.0).table
 
 
 def test_static_arm_pose_is_excluded_and_recorded():

@@ -42,13 +42,13 @@ def _write_demos(folder: Path, task_as: str, sim_task: str, n: int, seed: int) -
 def test_hostile_task_names_write_nothing_outside_the_data_root(prefect_harness, tmp_path):
     from flows import cli
 
-    rec = tmp_path / "rec"
+    recordings = tmp_path / "rec"
     for k, task in enumerate(HOSTILE_TASKS):
-        _write_demos(rec, task, ("suturing", "circle_cutting")[k], 3, seed=20 + 10 * k)
+        _write_demos(recordings, task, ("suturing", "circle_cutting")[k], 3, seed=20 + 10 * k)
     data = tmp_path / "a" / "b" / "c" / "d" / "data"
     data.parent.mkdir(parents=True)
     before = tree(tmp_path)
-    code = cli.main(["run", str(rec), "--data", str(data), "--rate-hz", str(TEST_RATE_HZ)])
+    code = cli.main(["run", str(recordings), "--data", str(data), "--rate-hz", str(TEST_RATE_HZ)])
     assert code == cli.EXIT_OK
     assert tree(tmp_path, skip=(data,)) == before  # nothing new outside --data
     assert sorted(r[0] for r in sql_rows(data, "SELECT DISTINCT task FROM procedures")) == \
@@ -99,16 +99,16 @@ def test_an_unusable_procedure_is_excluded_and_its_task_still_retrained(prefect_
                                                                         tmp_path):
     from flows.summary import format_summary
 
-    rec = tmp_path / "rec"
-    _write_demos(rec, "circle_cutting", "circle_cutting", 3, seed=40)
+    recordings = tmp_path / "rec"
+    _write_demos(recordings, "circle_cutting", "circle_cutting", 3, seed=40)
     data = tmp_path / "data"
-    assert run_flows([rec], data, ingest_only=True).ok
+    assert run_flows([recordings], data, ingest_only=True).ok
     good = [r[0] for r in sql_rows(data, "SELECT procedure_id FROM procedures ORDER BY 1")]
     bad = {"old_absurd": "absurd", "old_nan": "nan", "old_short": "three_rows"}
     for pid, kind in bad.items():
         _poisoned_copy(data, "circle_cutting", good[0], pid, kind)
 
-    s = run_flows([rec], data)
+    s = run_flows([recordings], data)
     assert s.ok, (s.failed, s.failed_tasks)
     assert s.tasks_retrained == ["circle_cutting"]
     assert sorted(s.excluded) == sorted(bad)
@@ -124,7 +124,7 @@ def test_an_unusable_procedure_is_excluded_and_its_task_still_retrained(prefect_
         data, "SELECT procedure_id FROM model_procedures WHERE model_id = ? AND role = "
         "'excluded'", [model_id])) == sorted(bad)
 
-    again = run_flows([rec], data)  # the excluded ones are not "new" every night
+    again = run_flows([recordings], data)  # the excluded ones are not "new" every night
     assert again.ok and not again.trained and not again.excluded
     assert dict(sql_rows(data, "SELECT procedure_id, salvage_note FROM procedure_details "
                          "WHERE procedure_id LIKE 'old_%'")) == notes
@@ -137,19 +137,19 @@ def test_an_unusable_procedure_is_excluded_and_its_task_still_retrained(prefect_
 def test_files_rejected_before_are_skipped_on_a_rerun(prefect_harness, tmp_path):
     from flows import cli
 
-    rec = tmp_path / "rec"
-    rec.mkdir()
-    (rec / "empty.mcap").write_bytes(b"")
-    (rec / "notes.mcap").write_text("operator notes, saved with the wrong extension\n")
+    recordings = tmp_path / "rec"
+    recordings.mkdir()
+    (recordings / "empty.mcap").write_bytes(b"")
+    (recordings / "notes.mcap").write_text("operator notes, saved with the wrong extension\n")
     data = tmp_path / "data"
-    first = run_flows([rec], data, ingest_only=True)
+    first = run_flows([recordings], data, ingest_only=True)
     assert sorted(r.reason for r in first.rejected) == ["empty", "not_mcap"]
-    again = run_flows([rec], data, ingest_only=True)
+    again = run_flows([recordings], data, ingest_only=True)
     assert again.ok and again.rejected == [] and len(again.skipped_rejected) == 2
     assert sql_rows(data, "SELECT count(*) FROM rejected_recordings") == [(2,)]
-    retry = run_flows([rec], data, ingest_only=True, retry_rejected=True)
+    retry = run_flows([recordings], data, ingest_only=True, retry_rejected=True)
     assert len(retry.rejected) == 2 and retry.skipped_rejected == []
-    assert cli.main(["run", str(rec), "--data", str(data), "--ingest-only"]) == cli.EXIT_OK
+    assert cli.main(["run", str(recordings), "--data", str(data), "--ingest-only"]) == cli.EXIT_OK
 
 
 def test_a_busy_data_root_is_refused_before_prefect_is_started(prefect_harness, cli_env,
@@ -161,11 +161,11 @@ def test_a_busy_data_root_is_refused_before_prefect_is_started(prefect_harness, 
     import warehouse
     from flows.nightly import nightly_flow
 
-    rec = tmp_path / "rec"
-    rec.mkdir()
+    recordings = tmp_path / "rec"
+    recordings.mkdir()
     data = tmp_path / "data"
     probe = ("import json, sys\nfrom flows import cli\n"
-             f"rc = cli.main(['run', {str(rec)!r}, '--data', {str(data)!r}])\n"
+             f"rc = cli.main(['run', {str(recordings)!r}, '--data', {str(data)!r}])\n"
              "print(json.dumps({'prefect_imported': 'prefect' in sys.modules}))\n"
              "sys.exit(rc)\n")
     with warehouse.run_lock(data):
@@ -230,7 +230,7 @@ def _absurd(demo, kind: str):
     return demo
 
 
-def _acceptance_folder(rec: Path, seconds: float = 30.0) -> None:
+def _acceptance_folder(recordings: Path, seconds: float = 30.0) -> None:
     """10 good recordings (2 tasks), 40 mutants (36 damaged bytes of small recordings, each
     with its own procedure id, and 4 with impossible values), an empty file, a text file and
     a file with hostile metadata."""
@@ -245,22 +245,24 @@ def _acceptance_folder(rec: Path, seconds: float = 30.0) -> None:
     for k, task in enumerate(("suturing", "circle_cutting")):
         for i, demo in enumerate(demos(task, 5, 60 + k)):
             demo.procedure_id = f"{task}_{i}"
-            write_demo(rec / "good" / f"{demo.procedure_id}.mcap", demo, seed=i)
+            write_demo(recordings / "good" / f"{demo.procedure_id}.mcap", demo, seed=i)
     rng = np.random.default_rng(10)
-    (rec / "mutants").mkdir()
+    (recordings / "mutants").mkdir()
     for n in range(36):
         base = write_recording(
-            rec / "bases" / f"{n}.mcap", {"procedure_id": f"fuzz_{n:02d}", "task": "fuzzed"},
+            recordings / "bases" / f"{n}.mcap", {"procedure_id": f"fuzz_{n:02d}", "task": "fuzzed"},
             example_streams(6.0, seed=n), compression=("zstd", "lz4", "none")[n % 3],
             chunk_size=16 * 1024)
-        (rec / "mutants" / f"m{n:02d}.mcap").write_bytes(_mutant(base.read_bytes(), rng, n % 3))
+        mutant = _mutant(base.read_bytes(), rng, n % 3)
+        (recordings / "mutants" / f"m{n:02d}.mcap").write_bytes(mutant)
         base.unlink()
-    (rec / "bases").rmdir()
+    (recordings / "bases").rmdir()
     for k, kind in enumerate(ABSURD):
         (demo,) = demos(("suturing", "circle_cutting")[k % 2], 1, 90 + k)
         demo.procedure_id = f"absurd_{kind}"
-        write_demo(rec / "mutants" / f"{demo.procedure_id}.mcap", _absurd(demo, kind), seed=k)
-    junk = rec / "junk"
+        write_demo(recordings / "mutants" / f"{demo.procedure_id}.mcap", _absurd(demo, kind),
+                   seed=k)
+    junk = recordings / "junk"
     junk.mkdir()
     (junk / "empty.mcap").write_bytes(b"")
     (junk / "notes.mcap").write_text("operator notes, saved with the wrong extension\n")
@@ -276,14 +278,14 @@ def test_good_recordings_mutants_junk_and_hostile_metadata_end_with_exit_0(
     from flows import cli
     from ingest.pipeline import file_sha256
 
-    rec = tmp_path / "rec"
-    _acceptance_folder(rec)
-    files = sorted(rec.rglob("*.mcap"))
+    recordings = tmp_path / "rec"
+    _acceptance_folder(recordings)
+    files = sorted(recordings.rglob("*.mcap"))
     assert len(files) == 10 + 40 + 3
     data = tmp_path / "a" / "b" / "c" / "d" / "data"
     data.parent.mkdir(parents=True)
     before = tree(tmp_path)
-    argv = ["run", str(rec), "--data", str(data), "--rate-hz", str(TEST_RATE_HZ)]
+    argv = ["run", str(recordings), "--data", str(data), "--rate-hz", str(TEST_RATE_HZ)]
     code = cli.main(argv)
     out = capsys.readouterr().out
     assert code == cli.EXIT_OK, out
@@ -298,7 +300,7 @@ def test_good_recordings_mutants_junk_and_hostile_metadata_end_with_exit_0(
     assert set(current) == tasks  # every task with usable recordings is retrained
     trained = {r[0] for r in sql_rows(data, "SELECT procedure_id FROM model_procedures "
                                       "WHERE role = 'trained'")}
-    assert {f.stem for f in (rec / "good").iterdir()} <= trained
+    assert {f.stem for f in (recordings / "good").iterdir()} <= trained
     excluded = {r[0] for r in sql_rows(data, "SELECT procedure_id FROM model_procedures "
                                        "WHERE role = 'excluded'")}
     # The impossible values never reach a fit: the ingest drops such samples (rejecting a

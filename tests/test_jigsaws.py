@@ -71,15 +71,15 @@ def test_round_trip_positions_gestures_skill(tmp_path, demos):
         + [f"needle_passing/{trials[demos[2].procedure_id]}.mcap"])
     for d in demos:
         trial = trials[d.procedure_id]
-        rec = read_recording(tmp_path / "mcap" / d.task / f"{trial}.mcap")
-        md = rec.metadata
+        recording = read_recording(tmp_path / "mcap" / d.task / f"{trial}.mcap")
+        md = recording.metadata
         assert md["procedure_id"] == trial and md["task"] == d.task
         assert md["skill"] == d.skill
         assert md["operator"] == trial.split("_")[-1][0]
         # 30 Hz poses equal the demo's positions at k/30 s (interpolated)
         t30 = np.arange(int(np.floor(d.t_s[-1] * 30 + 1e-9)) + 1) / 30
         for arm in ("PSM1", "PSM2"):
-            cp = rec.topics[MEASURED_CP.topic(arm)]
+            cp = recording.topics[MEASURED_CP.topic(arm)]
             assert len(cp.log_time_ns) == len(t30)
             np.testing.assert_allclose(np.diff(cp.log_time_ns) / 1e9, 1 / 30, atol=1e-9)
             want = np.interp(t30, d.t_s, d.arms[arm]["position"][:, 0])
@@ -89,16 +89,16 @@ def test_round_trip_positions_gestures_skill(tmp_path, demos):
                            for j in range(4)], 1)
             qd /= np.linalg.norm(qd, axis=1, keepdims=True)
             np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", q, qd)), 1, atol=1e-7)
-            jaw = rec.topics[JAW.topic(arm)].values["jaw"]
+            jaw = recording.topics[JAW.topic(arm)].values["jaw"]
             np.testing.assert_allclose(jaw, np.interp(t30, d.t_s, d.arms[arm]["jaw"]),
                                        rtol=1e-8, atol=1e-12)
-            assert MEASURED_CV.topic(arm) in rec.topics
+            assert MEASURED_CV.topic(arm) in recording.topics
         # masters are there too (copies of their patient arm)
-        mtmr = rec.topics[MEASURED_CP.topic("MTMR")].values["x"]
-        np.testing.assert_array_equal(mtmr, rec.topics[MEASURED_CP.topic("PSM1")].values["x"])
+        mtmr = recording.topics[MEASURED_CP.topic("MTMR")].values["x"]
+        np.testing.assert_array_equal(mtmr, recording.topics[MEASURED_CP.topic("PSM1")].values["x"])
         # gestures: aligned at 30 Hz, each frame carries the demo's label at that time
-        assert GESTURE.topic() in rec.topics
-        al = align_recording(rec, rate_hz=30.0)
+        assert GESTURE.topic() in recording.topics
+        al = align_recording(recording, rate_hz=30.0)
         got = ["" if g is None else g for g in al.table.column(GESTURE_COLUMN).to_pylist()]
         hold = np.clip(np.searchsorted(d.t_s, t30 + 1e-9, side="right") - 1, 0, None)
         assert got == [str(g) for g in d.gesture[hold]]
@@ -175,13 +175,13 @@ def test_hand_made_trial_gaps_and_unknown_skill(tmp_path):
     (root / "meta_file_Knot_Tying.txt").write_text("Knot_Tying_B001\t\tE\t20\n")
     res = import_jigsaws(tmp_path / "jig", tmp_path / "out")
     assert res.skipped == []
-    rec = read_recording(res.written[0])
-    assert rec.metadata["task"] == "knot_tying" and rec.metadata["operator"] == "C"
-    assert "skill" not in rec.metadata
-    np.testing.assert_allclose(rec.topics[MEASURED_CP.topic("PSM1")].values["x"],
+    recording = read_recording(res.written[0])
+    assert recording.metadata["task"] == "knot_tying" and recording.metadata["operator"] == "C"
+    assert "skill" not in recording.metadata
+    np.testing.assert_allclose(recording.topics[MEASURED_CP.topic("PSM1")].values["x"],
                                np.arange(10) * 0.01)
-    np.testing.assert_array_equal(rec.topics[MEASURED_CP.topic("PSM2")].values["x"], -1.0)
-    al = align_recording(rec, rate_hz=30.0)
+    np.testing.assert_array_equal(recording.topics[MEASURED_CP.topic("PSM2")].values["x"], -1.0)
+    al = align_recording(recording, rate_hz=30.0)
     assert al.table.column(GESTURE_COLUMN).to_pylist() == [
         None, "G1", "G1", "G1", "", "", "G3", "G3", "G3", "G3"]
 

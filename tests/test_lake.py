@@ -22,8 +22,8 @@ def small_table(n: int = 5) -> pa.Table:
     vals["qw"] = np.ones(n)
     vals["x"] = np.arange(n, dtype=float)
     topic = MEASURED_CP.topic("PSM1")
-    rec = RecordingData("mem://x", "a" * 64, {}, {topic: TopicArrays(topic, t, vals)})
-    return align_recording(rec, rate_hz=100.0).table
+    recording = RecordingData("mem://x", "a" * 64, {}, {topic: TopicArrays(topic, t, vals)})
+    return align_recording(recording, rate_hz=100.0).table
 
 
 @pytest.mark.parametrize(

@@ -97,8 +97,8 @@ def test_quaternion_norm_within_the_tolerance_is_kept_and_normalised():
     q = np.array([[0, 0, 0, 1 + 5e-4], [0, 0, 0, 1 - 5e-4], [0, 0, 0, 1 + 2e-3], [0, 0, 0, 1]])
     vals = {"x": np.zeros(4), "y": np.zeros(4), "z": np.zeros(4)}
     vals.update({k: q[:, i] for i, k in enumerate(("qx", "qy", "qz", "qw"))})
-    rec = RecordingData("mem://q", "0" * 64, {}, {CP1: TopicArrays(CP1, t, vals)})
-    al = align_recording(rec, rate_hz=100.0, limits=DEFAULT_LIMITS)
+    recording = RecordingData("mem://q", "0" * 64, {}, {CP1: TopicArrays(CP1, t, vals)})
+    al = align_recording(recording, rate_hz=100.0, limits=DEFAULT_LIMITS)
     assert al.n_dropped_implausible == 1  # only the 1 + 2e-3 one
     np.testing.assert_allclose(al.table.column("psm1_qw").to_numpy(), 1.0)
 
@@ -205,9 +205,9 @@ def test_sparse_messages_over_a_long_span_are_rejected_before_allocating():
     t = 1_700_000_000 * 10**9 + np.arange(n) * 30 * 10**9
     vals = {k: np.zeros(n) for k in ("x", "y", "z", "qx", "qy", "qz")}
     vals["qw"] = np.ones(n)
-    rec = RecordingData("mem://sparse", "0" * 64, {}, {CP1: TopicArrays(CP1, t, vals)})
+    recording = RecordingData("mem://sparse", "0" * 64, {}, {CP1: TopicArrays(CP1, t, vals)})
     with pytest.raises(RecordingRejected) as ei:
-        align_recording(rec, rate_hz=30.0)
+        align_recording(recording, rate_hz=30.0)
     assert ei.value.reason == "implausible_timestamps"
     assert "over the cap of 1800" in ei.value.message
     # ten times as many poses, at 10 Hz, over 100 s: 2,998 frames, under 4 per message
@@ -215,8 +215,8 @@ def test_sparse_messages_over_a_long_span_are_rejected_before_allocating():
     t = 1_700_000_000 * 10**9 + np.arange(n) * 10**8
     vals = {k: np.zeros(n) for k in ("x", "y", "z", "qx", "qy", "qz")}
     vals["qw"] = np.ones(n)
-    rec.topics[CP1] = TopicArrays(CP1, t, vals)
-    assert align_recording(rec, rate_hz=30.0).n_frames == 2998
+    recording.topics[CP1] = TopicArrays(CP1, t, vals)
+    assert align_recording(recording, rate_hz=30.0).n_frames == 2998
 
 
 def test_median_time_of_several_sorted_arrays_is_the_median_of_their_union():

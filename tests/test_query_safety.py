@@ -27,8 +27,8 @@ def _kinematics(n: int = 20):
     vals = {s: np.zeros(n) for s in ("x", "y", "z", "qx", "qy", "qz")}
     vals["qw"], vals["x"] = np.ones(n), np.arange(n, dtype=float) / 100
     topic = MEASURED_CP.topic("PSM1")
-    rec = RecordingData("mem://x", "a" * 64, {}, {topic: TopicArrays(topic, t, vals)})
-    return align_recording(rec, rate_hz=100.0).table
+    recording = RecordingData("mem://x", "a" * 64, {}, {topic: TopicArrays(topic, t, vals)})
+    return align_recording(recording, rate_hz=100.0).table
 
 
 @pytest.fixture

@@ -64,15 +64,15 @@ def raw_file(path, channels, metadata=META, chunked=True, compression="zstd"):
 def test_values_times_and_sha256(tmp_path):
     streams = example_streams(4.0, masters=("MTML",), seed=3)
     p = write_recording(tmp_path / "r.mcap", META, streams)
-    rec = read_recording(p)
-    assert rec.status == "ok" and rec.salvage_note == ""
-    assert rec.sha256 == hashlib.sha256(p.read_bytes()).hexdigest()
-    assert rec.metadata == META
-    assert rec.source_uri == str(p)
-    assert rec.n_messages == sum(len(s.log_time_ns) for s in streams.values())
-    assert_same_topics(rec.topics, streams)
-    assert rec.topics[GRASP.topic("PSM1")].values["grasp"].dtype == bool
-    assert rec.topics[GESTURE.topic()].values["gesture"].dtype == object
+    recording = read_recording(p)
+    assert recording.status == "ok" and recording.salvage_note == ""
+    assert recording.sha256 == hashlib.sha256(p.read_bytes()).hexdigest()
+    assert recording.metadata == META
+    assert recording.source_uri == str(p)
+    assert recording.n_messages == sum(len(s.log_time_ns) for s in streams.values())
+    assert_same_topics(recording.topics, streams)
+    assert recording.topics[GRASP.topic("PSM1")].values["grasp"].dtype == bool
+    assert recording.topics[GESTURE.topic()].values["gesture"].dtype == object
 
 
 @pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
@@ -168,10 +168,10 @@ def test_bad_samples_and_times_are_kept_as_read(tmp_path):
         (PENETRATION.topic("PSM2"), PENETRATION.ros_type, "cdr", pen),
         (MEASURED_CP.topic("PSM2"), MEASURED_CP.ros_type, "cdr", cp),
     ])
-    rec = read_recording(p)
-    assert rec.status == "ok"
+    recording = read_recording(p)
+    assert recording.status == "ok"
     for topic in (PENETRATION.topic("PSM2"), MEASURED_CP.topic("PSM2")):
-        ta = rec.topics[topic]
+        ta = recording.topics[topic]
         np.testing.assert_array_equal(ta.log_time_ns, t)
         key = "penetration" if topic.endswith("depth") else "x"
         np.testing.assert_array_equal(ta.values[key], vals)
@@ -196,9 +196,9 @@ def test_messages_outside_chunks(tmp_path):
         chans.append((topic, spec.ros_type, "cdr",
                       list(zip(s.log_time_ns.tolist(), batch.payloads(), strict=True))))
     p = raw_file(tmp_path / "u.mcap", chans, chunked=False)
-    rec = read_recording(p)
-    assert rec.status == "ok"
-    assert_same_topics(rec.topics, {t: streams[t] for t in enc})
+    recording = read_recording(p)
+    assert recording.status == "ok"
+    assert_same_topics(recording.topics, {t: streams[t] for t in enc})
 
 
 def test_ignored_topics_and_counts(tmp_path):
@@ -214,15 +214,15 @@ def test_ignored_topics_and_counts(tmp_path):
     chans.append((CP1, MEASURED_CP.ros_type, "cdr",
                   list(zip(s.log_time_ns.tolist(), b.payloads(), strict=True))))
     p = raw_file(tmp_path / "i.mcap", chans)
-    rec = read_recording(p)
-    assert "/camera/left/image_raw" in rec.ignored_topics
-    assert set(rec.topics) == {CP1}
+    recording = read_recording(p)
+    assert "/camera/left/image_raw" in recording.ignored_topics
+    assert set(recording.topics) == {CP1}
     scan = scan_recording(p)
     assert scan.topic_counts["/camera/left/image_raw"] == 7
     assert scan.topic_counts[CP1] == len(s.log_time_ns)
     # a contract topic with the wrong type is ignored, never misread as a pose
-    assert "/PSM3/measured_cp" in rec.ignored_topics
-    assert rec.status == "ok"
+    assert "/PSM3/measured_cp" in recording.ignored_topics
+    assert recording.status == "ok"
     assert any("the contract says" in n for n in scan.notes)
 
 
@@ -234,8 +234,8 @@ def test_fresh_decoder_per_file(tmp_path):
     b = write_recording(tmp_path / "b.mcap", META, {pen: s[pen], CP1: s[CP1]})
     for _ in range(2):
         for p in (a, b):
-            rec = read_recording(p, decoder="general")
-            assert_same_topics(rec.topics, {CP1: s[CP1], pen: s[pen]})
+            recording = read_recording(p, decoder="general")
+            assert_same_topics(recording.topics, {CP1: s[CP1], pen: s[pen]})
 
 
 def test_decoder_argument_checked(tmp_path):
@@ -248,9 +248,9 @@ def test_empty_streams_are_absent_not_empty(tmp_path):
     s = example_streams(0.5, arms=("PSM1",), with_gestures=False)
     s[GRASP.topic("PSM1")] = TopicArrays(GRASP.topic("PSM1"), np.empty(0, np.int64),
                                          {"grasp": np.empty(0, bool)})
-    rec = read_recording(write_recording(tmp_path / "a.mcap", META, s))
-    assert GRASP.topic("PSM1") not in rec.topics
-    assert CP1 in rec.topics
+    recording = read_recording(write_recording(tmp_path / "a.mcap", META, s))
+    assert GRASP.topic("PSM1") not in recording.topics
+    assert CP1 in recording.topics
 
 
 def test_json_nulls_and_missing_fields(tmp_path):
@@ -271,12 +271,13 @@ def test_json_nulls_and_missing_fields(tmp_path):
             (t0 + 6, b"\xff\xfe{}")]
     assert b"NaN" in msgs[5][1]  # Python's json writes a non-standard NaN literal
     p = raw_file(tmp_path / "j.mcap", [(CP1, MEASURED_CP.ros_type, "json", msgs)])
-    rec = read_recording(p)
+    recording = read_recording(p)
     # null and NaN are NaN samples (kept, the aligner drops them); a message without the
     # field, not JSON or not UTF-8 cannot be read: dropped and reported
-    np.testing.assert_array_equal(rec.topics[CP1].values["x"], [1.0, np.nan, 3.0, np.nan])
-    np.testing.assert_array_equal(rec.topics[CP1].log_time_ns, [t0, t0 + 1, t0 + 4, t0 + 5])
-    assert rec.status == "salvaged" and "3 contract messages undecodable" in rec.salvage_note
+    np.testing.assert_array_equal(recording.topics[CP1].values["x"], [1.0, np.nan, 3.0, np.nan])
+    np.testing.assert_array_equal(recording.topics[CP1].log_time_ns, [t0, t0 + 1, t0 + 4, t0 + 5])
+    assert recording.status == "salvaged"
+    assert "3 contract messages undecodable" in recording.salvage_note
 
 
 def test_padded_payloads_take_the_fast_path(tmp_path):

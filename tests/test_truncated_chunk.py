@@ -100,11 +100,11 @@ def check_cut(tmp_path: Path, recording, k: int, cut: int) -> int:
         assert ei.value.reason == ("no_messages" if not want else "no_pose_topics")
         assert "truncated" in ei.value.message
         return 0
-    rec = read_recording(p)
-    assert rec.status == "salvaged" and "truncated" in rec.salvage_note
-    assert rec.n_messages == sum(want.values())
-    assert {t: len(ta.log_time_ns) for t, ta in rec.topics.items()} == dict(per_topic)
-    for topic, ta in rec.topics.items():  # the very samples of the uncut file, in order
+    salvaged = read_recording(p)
+    assert salvaged.status == "salvaged" and "truncated" in salvaged.salvage_note
+    assert salvaged.n_messages == sum(want.values())
+    assert {t: len(ta.log_time_ns) for t, ta in salvaged.topics.items()} == dict(per_topic)
+    for topic, ta in salvaged.topics.items():  # the very samples of the uncut file, in order
         n = len(ta.log_time_ns)
         np.testing.assert_array_equal(ta.log_time_ns, full.topics[topic].log_time_ns[:n])
         for key, v in ta.values.items():
@@ -113,7 +113,7 @@ def check_cut(tmp_path: Path, recording, k: int, cut: int) -> int:
     # whole records are counted as any MCAP reader would; the cut chunk's apart
     assert scan.n_read == sum(len(c["messages"]) for c in chunks[:k])
     assert sum(scan.partial_counts.values()) == sum(want.values()) - scan.n_read
-    return rec.n_messages
+    return salvaged.n_messages
 
 
 def test_cut_inside_the_first_chunk_keeps_the_messages_of_its_decompressed_prefix(

@@ -524,7 +524,7 @@ class TransitionStateClustering(BaseEstimator):
         self, xs: list[np.ndarray], taus: list[np.ndarray], labels: list[np.ndarray]
     ) -> tuple[list[TransitionState], list[int], list[int]]:
         """Steps 3-5 on every demo: all candidate transitions, the indices of the kept ones,
-        and where each demo's start (demo i's are ``states[first[i] : first[i + 1]]``)."""
+        and where each demo's begin (demo i's are ``states[first[i] : first[i + 1]]``)."""
         states: list[TransitionState] = []
         survivors: list[int] = []
         first = [0]
@@ -766,20 +766,27 @@ class TransitionStateClustering(BaseEstimator):
             if times is None
             else check_times(times, 0, x.shape[0])
         )
-        lab = self._to_regime_ids(self._raw_regimes([x]))[0]
-        states, keep = self._demo_transitions(0, x, tau, lab)
+        labels = self._to_regime_ids(self._raw_regimes([x]))[0]
+        states, kept = self._demo_transitions(0, x, tau, labels)
+        self._join_clusters([states[j] for j in kept], x, self._frame_period([tau]))
+        transitions, segments = self._segments(states, x.shape[0])
+        return Segmentation(transition_states=states, transitions=transitions, segments=segments)
+
+    def _join_clusters(self, states: list[TransitionState], x: np.ndarray,
+                       period: float) -> None:
+        """Each of ``states`` (transitions of the demo ``x``) takes the kept cluster of
+        smallest Mahalanobis distance among those that contain it (see ``segment``), else
+        the pruned status."""
         live = [c for c in self.clusters_ if not c.pruned]
         limit = float(chi2.ppf(self.segment_chi2_quantile, df=self.n_features_in_))
-        period = self._frame_period([tau])
-        prec = [np.linalg.inv(c.state_cov) for c in live]
+        precisions = [np.linalg.inv(c.state_cov) for c in live]
         # A transition is located only to within the blip guard, so the states of the frames
         # within +-jitter of it are all candidates for the ellipsoid test.
         jitter = max(1, int(self.min_segment_frames) // 2)
-        for j in keep:
-            st = states[j]
+        for st in states:
             near = x[max(0, st.frame - jitter) : st.frame + jitter + 1]
             best, best_d2 = None, np.inf
-            for c, p in zip(live, prec, strict=True):
+            for c, p in zip(live, precisions, strict=True):
                 diff = near - c.state_mean
                 d2 = float(np.einsum("nd,de,ne->n", diff, p, diff).min())
                 half = 0.5 * (c.time_hi - c.time_lo)
@@ -791,5 +798,3 @@ class TransitionStateClustering(BaseEstimator):
                 st.status = PRUNED
             else:
                 st.cluster = best
-        transitions, segments = self._segments(states, x.shape[0])
-        return Segmentation(transition_states=states, transitions=transitions, segments=segments)

@@ -408,10 +408,10 @@ def _suturing_like_plan(task: str, rng: np.random.Generator, sk: _Skill) -> list
     """Plan for suturing (needle arcs through a tissue phantom) or needle passing (rings)."""
     steps = task_steps(task)
     idx = {name: i for i, (name, _) in enumerate(steps)}
-    jit = sk.path_noise_m
+    path_noise = sk.path_noise_m
 
     def p(*xyz: float) -> np.ndarray:
-        return np.asarray(xyz, dtype=float) + rng.normal(0.0, jit, 3)
+        return np.asarray(xyz, dtype=float) + rng.normal(0.0, path_noise, 3)
 
     plan: list[_Step] = []
     needle = p(0.035, -0.01, _SURFACE_Z + 0.004)
@@ -459,12 +459,12 @@ def _suturing_like_plan(task: str, rng: np.random.Generator, sk: _Skill) -> list
 def _circle_cutting_plan(rng: np.random.Generator, sk: _Skill) -> list[_Step]:
     """Plan for circle cutting: the right arm cuts a 5 cm circle, the left holds the gauze."""
     idx = {name: i for i, (name, _) in enumerate(task_steps("circle_cutting"))}
-    jit = sk.path_noise_m
+    path_noise = sk.path_noise_m
     r = 0.025
     c = np.array([0.0, 0.0, _SURFACE_Z])
 
     def on_circle(theta: float, depth: float = 0.0) -> np.ndarray:
-        return c + [r * np.cos(theta), r * np.sin(theta), -depth] + rng.normal(0.0, jit, 3)
+        return c + [r * np.cos(theta), r * np.sin(theta), -depth] + rng.normal(0.0, path_noise, 3)
 
     def arc(t0: float, t1: float, depth: float, n: int = 4) -> list[np.ndarray]:
         # Control points slightly outside the circle so the Bezier hugs the arc.
@@ -472,7 +472,7 @@ def _circle_cutting_plan(rng: np.random.Generator, sk: _Skill) -> list[_Step]:
         return [on_circle(t, depth) for t in ts]
 
     down = np.array([np.pi, 0.0, 0.0])
-    hold = c + np.array([-0.035, 0.02, 0.002]) + rng.normal(0.0, jit, 3)
+    hold = c + np.array([-0.035, 0.02, 0.002]) + rng.normal(0.0, path_noise, 3)
     notch = -np.pi / 2
     d = 0.002
     plan = [
