@@ -41,12 +41,12 @@ from sklearn.decomposition import PCA
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 
-from tsc.changepoints import changepoint_regimes, check_weights
+from tsc.changepoints import check_weights, regime_breaks, segment_majority
 from tsc.compaction import compact_loops
 from tsc.demos import check_demo, check_demos, check_times
 from tsc.dpgmm import DPGMM
 from tsc.labels import label_changes, runs
-from tsc.params import Constraint, Interval, check_params
+from tsc.params import Constraint, Interval, Options, check_params
 from tsc.regimes import (
     DynamicsMerge,
     absorb_pruned,
@@ -154,6 +154,13 @@ class TransitionStateClustering(BaseEstimator):
         in the change-point cost (both its copies in n(t) are scaled by it before the search);
         ``None``: every feature counts the same. The pipeline weights the grippers
         (``ingest.features.changepoint_weights``). Not with ``regime_pca_dims``.
+    regime_pruning : what becomes of the frames of a pruned regime. ``"absorb"`` (the paper's
+        Algorithm 1, line 5): they join the preceding kept regime, so a demo that lives in
+        regimes of its own (another operator or set-up) loses its transitions with them.
+        ``"relabel"``: the pruned regimes leave the regime model, and every frame is labelled
+        again by the kept ones (each frame's most likely kept component; the same change
+        points), so such a demo is described by the shared regimes; regimes that then fall
+        under ``rho`` are absorbed. ``segment`` uses the model so reduced. Beyond the paper.
     regime_pca_dims : if set, PCA of the standardised n(t) to this many dims before the regime
         DP-GMM (faster at high dimension).
     weight_concentration_prior : DP concentration of every DP-GMM (None: 1 / truncation).
@@ -205,6 +212,7 @@ class TransitionStateClustering(BaseEstimator):
         regime_merge_tol: float | None = 0.5,
         regime_changepoint_penalty: float | None = None,
         regime_changepoint_weights: Sequence[float] | None = None,
+        regime_pruning: str = "absorb",
         regime_pca_dims: int | None = None,
         weight_concentration_prior: float | None = None,
         max_fit_samples: int | None = 8000,
@@ -231,6 +239,7 @@ class TransitionStateClustering(BaseEstimator):
         self.regime_merge_tol = regime_merge_tol
         self.regime_changepoint_penalty = regime_changepoint_penalty
         self.regime_changepoint_weights = regime_changepoint_weights
+        self.regime_pruning = regime_pruning
         self.regime_pca_dims = regime_pca_dims
         self.weight_concentration_prior = weight_concentration_prior
         self.max_fit_samples = max_fit_samples
@@ -259,6 +268,7 @@ class TransitionStateClustering(BaseEstimator):
         "min_segment_frames": [Interval("count", 1, None)],
         "regime_changepoint_penalty": [Interval("real", 0, None, closed="neither"), None],
         "regime_merge_tol": [Interval("real", 0, None), None],
+        "regime_pruning": [Options(("absorb", "relabel"))],
         "regime_pca_dims": [Interval("count", 1, None), None],
         "segment_chi2_quantile": [Interval("real", 0, 1, closed="neither")],
         "cluster_covariance_prior": [Interval("real", 0, None, closed="neither")],
@@ -325,6 +335,7 @@ class TransitionStateClustering(BaseEstimator):
                 idx = np.sort(rng.choice(n_rows, size=_PCA_MAX_ROWS, replace=False))
             pca = PCA(n_components=int(self.regime_pca_dims), random_state=seed_pca)
             self.pca_ = pca.fit(self._rows(xs, idx))
+        self.regime_components_ = None  # all compete, until regimes are pruned ("relabel")
         self.regime_model_ = DPGMM(
             n_components=int(self.n_regimes_max),
             weight_concentration_prior=self.weight_concentration_prior,
@@ -344,35 +355,46 @@ class TransitionStateClustering(BaseEstimator):
         extra = max(float(self.pca_.noise_variance_), 1e-6) * np.eye(comp.shape[1])
         return means @ comp + self.pca_.mean_, comp.T @ covs @ comp + extra
 
-    def _smoothed(self, comp: list[np.ndarray], z: list[np.ndarray]) -> list[np.ndarray]:
-        """Per demo: constant between the change points of the demo's rows ``z``
-        (``regime_changepoint_penalty``), else run-length smoothed."""
-        min_run = int(self.min_segment_frames)
-        if self.regime_changepoint_penalty is None:
-            return [smooth_labels(c, min_run) for c in comp]
-        penalty = float(self.regime_changepoint_penalty)
+    def _breaks(self, z: np.ndarray) -> np.ndarray:
+        """The change points of one demo's rows ``z`` (``regime_changepoint_penalty``)."""
         weights = None
         if self.regime_changepoint_weights is not None:  # checked once, in fit
             per_feature = np.asarray(self.regime_changepoint_weights, dtype=np.float64)
             weights = np.tile(per_feature, int(self.window) + 1)  # n(t) = x(t+w) .. x(t)
-        return [changepoint_regimes(zd, c, min_run, penalty, weights)
-                for zd, c in zip(z, comp, strict=True)]
+        return regime_breaks(z, int(self.min_segment_frames),
+                             float(self.regime_changepoint_penalty), weights)
 
-    def _raw_regimes(self, xs: list[np.ndarray],
-                     merge: DynamicsMerge | None = None) -> list[np.ndarray]:
+    def _smoothed(self, comp: list[np.ndarray],
+                  breaks: list[np.ndarray] | None) -> list[np.ndarray]:
+        """Per demo: constant between its change points ``breaks`` (with
+        ``regime_changepoint_penalty``), else run-length smoothed."""
+        if breaks is None:
+            return [smooth_labels(c, int(self.min_segment_frames)) for c in comp]
+        return [segment_majority(c, e) for c, e in zip(comp, breaks, strict=True)]
+
+    def _raw_regimes(self, xs: list[np.ndarray], merge: DynamicsMerge | None = None,
+                     breaks: list[np.ndarray] | None = None) -> list[np.ndarray]:
         """Regime-model component of every n(t) row, smoothed, per demo (length T_i - w),
         labelled a chunk of demos at a time (the fit's memory then does not grow with the
         number of procedures beyond the per-frame labels, in the smallest integer type);
-        ``merge`` is fed each chunk's boundaries."""
+        ``merge`` is fed each chunk's boundaries. ``breaks``: per demo change points, reused
+        when it holds them all (labelling the same rows again), else filled."""
         dtype = label_dtype(self.regime_model_.means_.shape[0])
         lengths = [x.shape[0] - self.window for x in xs]
+        reuse = breaks is not None and len(breaks) == len(xs)
         out: list[np.ndarray] = []
         for a, b in demo_chunks(lengths, _CHUNK_ROWS):
             zn = self._rows(xs[a:b])
             z = self._model_space(zn)
             cut = np.cumsum(lengths[a:b])[:-1]
-            comp = np.split(self.regime_model_.predict(z).astype(dtype), cut)
-            comps = self._smoothed(comp, np.split(z, cut))
+            comp = np.split(self.regime_model_.predict(z, self.regime_components_)
+                            .astype(dtype), cut)
+            known = None
+            if self.regime_changepoint_penalty is not None:
+                known = breaks[a:b] if reuse else [self._breaks(zd) for zd in np.split(z, cut)]
+                if breaks is not None and not reuse:
+                    breaks.extend(known)
+            comps = self._smoothed(comp, known)
             if merge is not None:
                 merge.add(np.split(zn, cut), comps)
             out.extend(comps)
@@ -455,6 +477,8 @@ class TransitionStateClustering(BaseEstimator):
         # Which regimes step 4 prunes follows from the labels alone; steps 3-5 then run per
         # demo, as segment() runs them on a new one.
         self._prune_regimes(labels)
+        labels = self._relabel_pruned(xs, labels)
+        self._breaks_found = []
         states, survivors, first = self._fit_transitions(xs, taus, labels)  # steps 3-5
         self.clusters_ = self._cluster_transitions(  # steps 6-8
             states, survivors, taus, seeds.state, seeds.time
@@ -495,15 +519,41 @@ class TransitionStateClustering(BaseEstimator):
         if self.regime_merge_tol is not None:
             means, covs = self._regime_gaussians_in_n_space()
             merge = DynamicsMerge(means, covs, self.n_features_in_, int(self.min_segment_frames))
-        components = self._raw_regimes(xs, merge)
+        self._breaks_found: list[np.ndarray] = []  # reused if pruned regimes are relabelled
+        components = self._raw_regimes(xs, merge, self._breaks_found)
         merged = np.arange(k)
         if merge is not None:
             representative = merge.result(float(self.regime_merge_tol))
             merged[list(representative)] = list(representative.values())
-            as_merged = merged.astype(label_dtype(k))
+        self._merged = merged
+        return self._regime_labels(components)
+
+    def _regime_labels(self, components: list[np.ndarray]) -> list[np.ndarray]:
+        """Per demo regime ids of the smoothed ``components``, the components with one
+        dynamics one regime (``_merged``: component -> its representative); numbers them."""
+        merged = self._merged
+        if np.any(merged != np.arange(merged.size)):
+            as_merged = merged.astype(label_dtype(merged.size))
             components = [as_merged[c] for c in components]
         self._number_regimes(components, merged)
         return self._to_regime_ids(components)
+
+    def _relabel_pruned(self, xs: list[np.ndarray],
+                        labels: list[np.ndarray]) -> list[np.ndarray]:
+        """``regime_pruning="relabel"``: the pruned regimes leave the regime model, every row
+        takes its most likely kept component (between the same change points), and step 4
+        runs again on those labels. Returns the labels (unchanged when nothing was pruned)."""
+        pruned = self.pruned_regimes_
+        if not (self.regime_pruning == "relabel" and self.prune_regimes
+                and np.any(pruned < self.n_regimes_)):
+            return labels
+        active = ~np.isin(self.regime_map_, pruned)
+        if not active.any():  # every regime pruned: nothing to describe the frames with
+            return labels
+        self.regime_components_ = active
+        labels = self._regime_labels(self._raw_regimes(xs, None, self._breaks_found))
+        self._prune_regimes(labels)
+        return labels
 
     def _prune_regimes(self, labels: list[np.ndarray]) -> None:
         """Step 4 (section 4.3): the regimes whose frames come from fewer than a fraction
