@@ -310,6 +310,14 @@ def test_relabelled_pruning_describes_an_unusual_demo_by_the_shared_regimes(seed
     assert seg.transitions.size >= 2 and all(near(truth[3], int(f), 10) for f in seg.transitions)
 
 
+def test_a_model_fitted_before_relabelled_pruning_existed_still_segments() -> None:
+    demos, _ = reach_demos(n_demos=8, seed=2)
+    m = TransitionStateClustering(random_state=0).fit(demos)
+    expected = m.segment(demos[1]).transitions
+    del m.regime_components_  # as a model file written by the code before has it
+    np.testing.assert_array_equal(m.segment(demos[1]).transitions, expected)
+
+
 def test_loop_compaction_in_fit_with_time_shift() -> None:
     rng = np.random.default_rng(5)
     demos = []

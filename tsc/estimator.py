@@ -387,8 +387,9 @@ class TransitionStateClustering(BaseEstimator):
             zn = self._rows(xs[a:b])
             z = self._model_space(zn)
             cut = np.cumsum(lengths[a:b])[:-1]
-            comp = np.split(self.regime_model_.predict(z, self.regime_components_)
-                            .astype(dtype), cut)
+            # (a model file written before regime_pruning existed has no regime_components_)
+            allowed = getattr(self, "regime_components_", None)
+            comp = np.split(self.regime_model_.predict(z, allowed).astype(dtype), cut)
             known = None
             if self.regime_changepoint_penalty is not None:
                 known = breaks[a:b] if reuse else [self._breaks(zd) for zd in np.split(z, cut)]
