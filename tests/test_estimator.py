@@ -310,6 +310,14 @@ def test_relabelled_pruning_describes_an_unusual_demo_by_the_shared_regimes(seed
     assert seg.transitions.size >= 2 and all(near(truth[3], int(f), 10) for f in seg.transitions)
 
 
+def test_a_model_fitted_before_relabelled_pruning_existed_still_segments() -> None:
+    demos, _ = reach_demos(n_demos=8, seed=2)
+    m = TransitionStateClustering(random_state=0).fit(demos)
+    expected = m.segment(demos[1]).transitions
+    del m.regime_components_  # as a model file written by the code before has it
+    np.testing.assert_array_equal(m.segment(demos[1]).transitions, expected)
+
+
 def test_loop_compaction_in_fit_with_time_shift() -> None:
     rng = np.random.default_rng(5)
     demos = []
@@ -363,7 +371,7 @@ def test_cluster_windows_on_the_recorded_and_the_shifted_clock() -> None:
     late = 0
     for c in live:
         mem = [s for s in m.transition_states_ if s.cluster == c.cluster_id]
-        rec = np.array([s.time for s in mem])
+        recorded = np.array([s.time for s in mem])
         sh = np.array([s.shifted_time for s in mem])
         for s in mem:
             assert s.time == times[s.demo][s.frame]
@@ -371,13 +379,14 @@ def test_cluster_windows_on_the_recorded_and_the_shifted_clock() -> None:
         # (the rule, with windows never starting before the demos' first time stamp, 0 s)
         assert c.time_lo == pytest.approx(max(sh.mean() - 2 * sh.std(), 0.0))
         assert c.time_hi == pytest.approx(sh.mean() + 2 * sh.std())
-        assert c.time_lo_recorded == pytest.approx(max(rec.mean() - 2 * rec.std(), 0.0))
-        assert c.time_hi_recorded == pytest.approx(rec.mean() + 2 * rec.std())
+        assert c.time_lo_recorded == pytest.approx(max(recorded.mean() - 2 * recorded.std(), 0.0))
+        assert c.time_hi_recorded == pytest.approx(recorded.mean() + 2 * recorded.std())
         # the recorded window holds the members' recorded times
-        assert np.all((c.time_lo_recorded <= rec) & (rec <= c.time_hi_recorded)), (c, rec)
-        if np.any(rec - sh > 4.0):  # a cluster after the loops: the clocks disagree
+        inside = (c.time_lo_recorded <= recorded) & (recorded <= c.time_hi_recorded)
+        assert np.all(inside), (c, recorded)
+        if np.any(recorded - sh > 4.0):  # a cluster after the loops: the clocks disagree
             late += 1
-            assert not np.all((c.time_lo <= rec) & (rec <= c.time_hi))
+            assert not np.all((c.time_lo <= recorded) & (recorded <= c.time_hi))
     assert late >= 2
     # segment() still matches on the shifted clock: a looped demo segments like the others
     seg = m.segment(demos[0], times=times[0])
@@ -503,7 +512,7 @@ def test_window_parameter() -> None:
         ([np.zeros((5, 2))], {"delta": -1.0}, "delta must be >= 0"),
         ([np.zeros((5, 2))], {"window": 0}, "window must be"),
         ([np.zeros((5, 2))], {"regime_merge_tol": -1.0}, "regime_merge_tol must be >= 0"),
-        ([np.zeros((5, 2))], {"regime_pruning": "drop"}, "regime_pruning must be one of absorb"),
+        ([np.zeros((5, 2))], {"regime_pruning": "drop"}, "regime_pruning must be 'absorb' or"),
         ([np.zeros((5, 2, 2))], {}, "must be a \\(T, d\\) array"),
     ],
 )
@@ -650,8 +659,8 @@ def test_cluster_windows_never_start_before_the_recording() -> None:
         demos, times=times
     )
     first_cluster = m.clusters_[0]
-    rec = np.array([s.time for s in m.transition_states_ if s.cluster == 0])
-    assert rec.mean() - 2 * rec.std() < 0.0
+    recorded = np.array([s.time for s in m.transition_states_ if s.cluster == 0])
+    assert recorded.mean() - 2 * recorded.std() < 0.0
     assert first_cluster.time_lo_recorded == 0.0 and first_cluster.time_lo == 0.0
     for c in m.clusters_:
         assert c.time_lo >= 0.0 and c.time_lo_recorded >= 0.0
@@ -671,10 +680,9 @@ def _time_subclusters(
         for i, ts in enumerate(times_per_demo) for t in ts
     ]
     model = TransitionStateClustering(random_state=0, **params)
-    clusters = model._cluster_transitions(
-        states, list(range(len(states))), len(times_per_demo), 0, 1, time_floor=0.0,
-        spans=[(0.0, d) for d in durations],
-    )
+    # each demo's clock runs from 0 to its duration (no compacted loop)
+    taus = [np.array([0.0, d]) for d in durations]
+    clusters = model._cluster_transitions(states, list(range(len(states))), taus, 0, 1)
     return sorted(c.n_transitions for c in clusters)
 
 
