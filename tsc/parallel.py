@@ -9,6 +9,12 @@ OpenBLAS's two threads cost more in hand-off than they save (on 2 cores the labe
 run. A row's label does not depend on which thread computes it nor on how many BLAS threads
 there are (the products of one row are the same kernel either way), so the results are those
 of the sequential loop.
+
+The limit is the process's (BLAS has one setting): BLAS work of *other* threads in the
+meantime also runs on one BLAS thread. The pipeline fits its tasks one after the other, so
+nothing else runs then; a caller fitting two models at once in one process should set
+``TSC_WORKERS=1``, as a DP-GMM fit rounds differently with another BLAS thread count (the
+fit's result already depends on the machine's core count through it).
 """
 
 from __future__ import annotations
