@@ -65,13 +65,19 @@ def test_a_dp_gmm_fitted_on_gathered_subsample_rows_is_the_dp_gmm_fitted_on_all_
     np.testing.assert_array_equal(sampled.predict(x), full.predict(x))
 
 
-def test_the_dynamics_merge_fed_in_chunks_decides_as_when_fed_every_demo_at_once():
-    rng = np.random.default_rng(4)
+def _merge_inputs(seed: int, n_demos: int) -> tuple:
+    """Three Gaussians over 4-d n(t) and n_demos demos of 60 rows labelled by them."""
+    rng = np.random.default_rng(seed)
     means = rng.normal(size=(3, 4))
     covs = np.stack([np.cov(rng.normal(size=(50, 4)), rowvar=False) + np.eye(4)
                      for _ in range(3)])
-    rows = [rng.normal(size=(60, 4)) for _ in range(8)]
-    labels = [np.repeat(rng.permutation(3), 20) for _ in range(8)]
+    rows = [rng.normal(size=(60, 4)) for _ in range(n_demos)]
+    labels = [np.repeat(rng.permutation(3), 20) for _ in range(n_demos)]
+    return means, covs, rows, labels
+
+
+def test_the_dynamics_merge_fed_in_chunks_decides_as_when_fed_every_demo_at_once():
+    means, covs, rows, labels = _merge_inputs(4, 8)
     whole = merge_same_dynamics(rows, labels, means, covs, 2, 1.0, 6)
     merge = DynamicsMerge(means, covs, 2, 6)
     for a, b in demo_chunks([len(r) for r in rows], 130):
@@ -99,12 +105,7 @@ def test_a_fit_labelled_in_many_chunks_keeps_the_per_frame_labels_compact(monkey
 
 
 def test_the_dynamics_merge_scored_in_any_order_and_recorded_in_order_decides_as_added():
-    rng = np.random.default_rng(5)
-    means = rng.normal(size=(3, 4))
-    covs = np.stack([np.cov(rng.normal(size=(50, 4)), rowvar=False) + np.eye(4)
-                     for _ in range(3)])
-    rows = [rng.normal(size=(60, 4)) for _ in range(9)]
-    labels = [np.repeat(rng.permutation(3), 20) for _ in range(9)]
+    means, covs, rows, labels = _merge_inputs(5, 9)
     added = DynamicsMerge(means, covs, 2, 6)
     for a, b in demo_chunks([len(r) for r in rows], 130):
         added.add(rows[a:b], labels[a:b])
