@@ -117,3 +117,18 @@ def test_the_dynamics_merge_scored_in_any_order_and_recorded_in_order_decides_as
         scored.record(results[ab])
     for tol in (0.0, 1.0, 10.0, 1e9):
         assert scored.result(tol) == added.result(tol)
+
+
+def test_relabelled_pruning_labelled_in_many_chunks_reuses_each_demos_change_points(monkeypatch):
+    demos = _demos(12, seed=5)
+    x = demos[3].copy()
+    x[x.shape[0] // 2 :, 0] += 5.0  # half of one procedure somewhere nobody else goes
+    demos[3] = x
+    params = dict(random_state=0, rho=0.5, regime_changepoint_penalty=1.0,
+                  regime_pruning="relabel")
+    one = TransitionStateClustering(**params).fit(demos)
+    assert one.regime_components_ is not None  # something was pruned, so relabelled
+    monkeypatch.setattr(est, "_CHUNK_ROWS", 150)  # chunks of two or three procedures
+    many = TransitionStateClustering(**params).fit(demos)
+    np.testing.assert_array_equal(many.regime_components_, one.regime_components_)
+    assert [t.tolist() for t in many.transitions_] == [t.tolist() for t in one.transitions_]

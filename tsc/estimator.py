@@ -76,6 +76,13 @@ _STATE_FIT_MAX = 10_000  # transition states the state DP-GMM is fitted on at mo
 _TIME_FIT_MAX = 5_000  # transition times each time DP-GMM is fitted on at most
 
 
+class _RegimeLabelling(NamedTuple):
+    """What labelling the demos with regimes found that relabelling them again reuses."""
+
+    merged: np.ndarray  # component -> the representative of its dynamics (regime_merge_tol)
+    breaks: list[np.ndarray]  # per demo change points (empty without change-point regimes)
+
+
 class _Seeds(NamedTuple):
     """The seed of every random step of one fit, drawn from ``random_state`` in this order."""
 
@@ -482,12 +489,11 @@ class TransitionStateClustering(BaseEstimator):
 
         Algorithm 1, one method a step (the module docstring says what each step does)."""
         xs, taus, seeds = self._start_fit(demos, times)
-        labels = self._fit_regimes(xs, seeds)  # steps 1-2
+        labels, labelling = self._fit_regimes(xs, seeds)  # steps 1-2
         # Which regimes step 4 prunes follows from the labels alone; steps 3-5 then run per
         # demo, as segment() runs them on a new one.
         self._prune_regimes(labels)
-        labels = self._relabel_pruned(xs, labels)
-        self._breaks_found = []
+        labels = self._relabel_pruned(xs, labels, labelling)
         states, survivors, first = self._fit_transitions(xs, taus, labels)  # steps 3-5
         self.clusters_ = self._cluster_transitions(  # steps 6-8
             states, survivors, taus, seeds.state, seeds.time
@@ -517,10 +523,12 @@ class TransitionStateClustering(BaseEstimator):
         self.n_demos_ = len(xs)
         return xs, taus, seeds
 
-    def _fit_regimes(self, xs: list[np.ndarray], seeds: _Seeds) -> list[np.ndarray]:
+    def _fit_regimes(self, xs: list[np.ndarray],
+                     seeds: _Seeds) -> tuple[list[np.ndarray], _RegimeLabelling]:
         """Steps 1-2: n(t) standardised, the regime DP-GMM, its labels smoothed and its
         components with one linear dynamics merged (``regime_merge_tol``), numbered; per demo
-        the regime of every n(t) row (n(t) built a chunk at a time)."""
+        the regime of every n(t) row (n(t) built a chunk at a time), and what a relabelling
+        reuses."""
         self._fit_scaler(xs)
         self._fit_regime_model(xs, seeds.regime, seeds.pca)
         k = self.regime_model_.means_.shape[0]
@@ -528,27 +536,26 @@ class TransitionStateClustering(BaseEstimator):
         if self.regime_merge_tol is not None:
             means, covs = self._regime_gaussians_in_n_space()
             merge = DynamicsMerge(means, covs, self.n_features_in_, int(self.min_segment_frames))
-        self._breaks_found: list[np.ndarray] = []  # reused if pruned regimes are relabelled
-        components = self._raw_regimes(xs, merge, self._breaks_found)
+        breaks: list[np.ndarray] = []
+        components = self._raw_regimes(xs, merge, breaks)
         merged = np.arange(k)
         if merge is not None:
             representative = merge.result(float(self.regime_merge_tol))
             merged[list(representative)] = list(representative.values())
-        self._merged = merged
-        return self._regime_labels(components)
+        return self._regime_labels(components, merged), _RegimeLabelling(merged, breaks)
 
-    def _regime_labels(self, components: list[np.ndarray]) -> list[np.ndarray]:
+    def _regime_labels(self, components: list[np.ndarray],
+                       merged: np.ndarray) -> list[np.ndarray]:
         """Per demo regime ids of the smoothed ``components``, the components with one
-        dynamics one regime (``_merged``: component -> its representative); numbers them."""
-        merged = self._merged
+        dynamics one regime (``merged``: component -> its representative); numbers them."""
         if np.any(merged != np.arange(merged.size)):
             as_merged = merged.astype(label_dtype(merged.size))
             components = [as_merged[c] for c in components]
         self._number_regimes(components, merged)
         return self._to_regime_ids(components)
 
-    def _relabel_pruned(self, xs: list[np.ndarray],
-                        labels: list[np.ndarray]) -> list[np.ndarray]:
+    def _relabel_pruned(self, xs: list[np.ndarray], labels: list[np.ndarray],
+                        labelling: _RegimeLabelling) -> list[np.ndarray]:
         """``regime_pruning="relabel"``: the pruned regimes leave the regime model, every row
         takes its most likely kept component (between the same change points), and step 4
         runs again on those labels. Returns the labels (unchanged when nothing was pruned)."""
@@ -560,7 +567,8 @@ class TransitionStateClustering(BaseEstimator):
         if not active.any():  # every regime pruned: nothing to describe the frames with
             return labels
         self.regime_components_ = active
-        labels = self._regime_labels(self._raw_regimes(xs, None, self._breaks_found))
+        components = self._raw_regimes(xs, None, labelling.breaks)
+        labels = self._regime_labels(components, labelling.merged)
         self._prune_regimes(labels)
         return labels
 
