@@ -104,7 +104,7 @@ def test_a_repetition_is_the_next_transition_with_the_same_pair() -> None:
 
 @pytest.mark.parametrize("seed", range(6))
 def test_the_compared_rows_are_every_segment_s_valid_part_resampled_concatenated(seed) -> None:
-    from tsc.compaction import _compared_rows, _valid_part
+    from tsc.compaction import _compared_rows
     from tsc.dtw import resample_index
 
     rng = np.random.default_rng(seed)
@@ -119,3 +119,12 @@ def test_the_compared_rows_are_every_segment_s_valid_part_resampled_concatenated
             ref = [p[resample_index(len(p), max_len)] for p in ref]
             assert lens.tolist() == [len(p) for p in ref]
             np.testing.assert_array_equal(rows, np.concatenate(ref))
+
+
+def _valid_part(x: np.ndarray, a: int, b: int, valid: np.ndarray | None) -> np.ndarray:
+    """Reference: segment ``[a, b)``'s valid frames, or all of them when none is."""
+    seg = x[a:b]
+    if valid is None:
+        return seg
+    keep = valid[a:b]
+    return seg[keep] if keep.any() else seg

@@ -24,14 +24,6 @@ class CompactionResult:
     distances: list[tuple[int, int, float]]
 
 
-def _valid_part(x: np.ndarray, a: int, b: int, valid: np.ndarray | None) -> np.ndarray:
-    seg = x[a:b]
-    if valid is None:
-        return seg
-    keep = valid[a:b]
-    return seg[keep] if keep.any() else seg
-
-
 def compact_loops(
     x: np.ndarray,
     frames: np.ndarray,
@@ -70,7 +62,8 @@ def compact_loops(
     # Transition i is only ever compared with its next repetition: every candidate pair is
     # known before the scan, and their bounds are computed together.
     nxt = _next_repetition(pairs)
-    box = _box_bounds(x, bounds, nxt, valid, max_len, delta)
+    if not np.isinf(delta) and np.any(nxt >= 0):
+        rows, starts, lens, box = _compared_segments(x, bounds, nxt, valid, max_len)
     i = 0
     while i < n:
         b = int(nxt[i])
@@ -80,7 +73,9 @@ def compact_loops(
         if np.isinf(delta):  # compact every repetition: no need to measure
             d, loop = float("nan"), True
         else:
-            d, loop = _distance(x, bounds, i, b, valid, max_len, delta, box[i])
+            seg_a = rows[starts[i] : starts[i] + lens[i]]
+            seg_b = rows[starts[b] : starts[b] + lens[b]]
+            d, loop = _distance(seg_a, seg_b, max_len, delta, box[i])
         distances.append((int(frames[i]), int(frames[b]), d))
         if loop:
             compacted[i:b] = True
@@ -91,25 +86,24 @@ def compact_loops(
     return CompactionResult(compacted=compacted, shift=shift, distances=distances)
 
 
-def _box_bounds(x: np.ndarray, bounds: np.ndarray, nxt: np.ndarray, valid: np.ndarray | None,
-                max_len: int, delta: float) -> np.ndarray:
-    """Per transition, the bounding-box lower bound of its distance to its next repetition
-    (-inf where it has none, or ``delta`` is inf: no bound needed)."""
-    box = np.full(nxt.size, -np.inf)
+def _compared_segments(x: np.ndarray, bounds: np.ndarray, nxt: np.ndarray,
+                       valid: np.ndarray | None, max_len: int) -> tuple[np.ndarray, ...]:
+    """The segments as the distance compares them (:func:`_compared_rows`: rows, starts,
+    lengths) and, per transition, the bounding-box lower bound of its distance to its next
+    repetition (-inf where it has none)."""
+    rows, lens = _compared_rows(x, bounds, valid, max_len)
     cand = np.flatnonzero(nxt >= 0)
-    if not np.isinf(delta) and cand.size:
-        rows, lens = _compared_rows(x, bounds, valid, max_len)
-        box[cand] = box_lower_bounds(rows, lens, cand, nxt[cand])
-    return box
+    box = np.full(nxt.size, -np.inf)
+    box[cand] = box_lower_bounds(rows, lens, cand, nxt[cand])
+    return rows, np.cumsum(lens) - lens, lens, box
 
 
-def _distance(x: np.ndarray, bounds: np.ndarray, i: int, b: int, valid: np.ndarray | None,
-              max_len: int, delta: float, box: float) -> tuple[float, bool]:
-    """``(d, d <= delta)`` for segments ``i`` and ``b``; ``d`` NaN (not a loop) when a lower
-    bound of it (``box``, then the nearest frames') already exceeds ``delta``."""
+def _distance(seg_a: np.ndarray, seg_b: np.ndarray, max_len: int, delta: float,
+              box: float) -> tuple[float, bool]:
+    """``(d, d <= delta)`` for two segments as the distance compares them; ``d`` NaN (not a
+    loop) when a lower bound of it (``box``, then the nearest frames') already exceeds
+    ``delta``."""
     limit = delta * (1 + _BOUND_MARGIN)
-    seg_a = _valid_part(x, bounds[i], bounds[i + 1], valid)
-    seg_b = _valid_part(x, bounds[b], bounds[b + 1], valid)
     if box > limit or aligned_l2_lower_bound(seg_a, seg_b, max_len) > limit:
         return float("nan"), False  # d >= its bound > delta: no need to align
     d = aligned_l2(seg_a, seg_b, max_len=max_len)
@@ -120,7 +114,7 @@ def _compared_rows(x: np.ndarray, bounds: np.ndarray, valid: np.ndarray | None,
                    max_len: int) -> tuple[np.ndarray, np.ndarray]:
     """Every segment ``[bounds[k], bounds[k + 1])`` as the distance compares it (its valid
     frames, or all of them when none is; resampled to ``max_len``), concatenated, and their
-    lengths: the :func:`_valid_part` of each, without a Python step per segment."""
+    lengths, without a Python step per segment."""
     first, sizes = int(bounds[0]), np.diff(bounds)
     seg = np.repeat(np.arange(sizes.size), sizes)
     keep = np.ones(seg.size, dtype=bool) if valid is None else valid[first:].astype(bool)

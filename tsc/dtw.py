@@ -37,14 +37,18 @@ def _as_series(x: np.ndarray) -> np.ndarray:
     return x[:, None] if x.ndim == 1 else x
 
 
-def dtw_path(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Optimal DTW warping path between ``a (n, d)`` and ``b (m, d)`` as an ``(L, 2)`` array."""
-    _require_c()
-    a, b = _as_series(a), _as_series(b)
+def _check_pair(a: np.ndarray, b: np.ndarray) -> None:
     if a.shape[1] != b.shape[1]:
         raise ValueError(f"segments have different dimensions: {a.shape[1]} vs {b.shape[1]}")
     if a.shape[0] == 0 or b.shape[0] == 0:
         raise ValueError("cannot align an empty segment")
+
+
+def dtw_path(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Optimal DTW warping path between ``a (n, d)`` and ``b (m, d)`` as an ``(L, 2)`` array."""
+    _require_c()
+    a, b = _as_series(a), _as_series(b)
+    _check_pair(a, b)
     if a.shape[1] == 1:  # dtaidistance wants 1-D buffers for univariate series
         path = _dtw.warping_path(a[:, 0], b[:, 0], use_c=True)
     else:
@@ -74,10 +78,7 @@ def _checked_pair(a: np.ndarray, b: np.ndarray, max_len: int) -> tuple[np.ndarra
     """``a`` and ``b`` as :func:`aligned_l2` compares them (resampled to ``max_len``)."""
     a = _downsample(_as_series(a), max_len)
     b = _downsample(_as_series(b), max_len)
-    if a.shape[1] != b.shape[1]:
-        raise ValueError(f"segments have different dimensions: {a.shape[1]} vs {b.shape[1]}")
-    if a.shape[0] == 0 or b.shape[0] == 0:
-        raise ValueError("cannot align an empty segment")
+    _check_pair(a, b)
     return a, b
 
 
