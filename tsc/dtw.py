@@ -11,6 +11,8 @@ import numpy as np
 from dtaidistance import dtw as _dtw
 from scipy.spatial.distance import cdist
 
+from tsc.labels import concatenated_ranges
+
 _C_CHECKED = False
 
 
@@ -122,9 +124,8 @@ def box_lower_bounds(rows: np.ndarray, lens: np.ndarray, a_idx: np.ndarray,
     lo, hi = np.minimum.reduceat(rows, starts), np.maximum.reduceat(rows, starts)
     # The rows of every first segment, in pair order, and the pair each belongs to.
     n_a = lens[a_idx]
-    owner = np.repeat(np.arange(a_idx.size), n_a)
-    first = rows[np.repeat(starts[a_idx], n_a) + np.arange(owner.size)
-                 - np.repeat(np.cumsum(n_a) - n_a, n_a)]
+    take, owner = concatenated_ranges(starts[a_idx], starts[a_idx] + n_a)
+    first = rows[take]
     box = b_idx[owner]
     gap = np.maximum(np.maximum(lo[box] - first, first - hi[box]), 0.0)
     return np.bincount(owner, np.einsum("ij,ij->i", gap, gap), a_idx.size) / n_a

@@ -1,5 +1,6 @@
 """Per-frame label sequences: where they change, their runs, and filling the frames a mask
-leaves out. One home for what the metrics, the baselines, the regimes and the reports all need.
+leaves out; the indices of concatenated ranges (runs' frames, segments' rows). One home for
+what the metrics, the baselines, the regimes and the reports all need.
 """
 
 from __future__ import annotations
@@ -32,3 +33,11 @@ def fill_forward(values: np.ndarray, keep: np.ndarray) -> np.ndarray:
     np.maximum.accumulate(idx, out=idx)  # index of the last kept frame so far
     idx[idx < 0] = int(np.flatnonzero(keep)[0])
     return np.asarray(values)[idx]
+
+
+def concatenated_ranges(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The integers of every half-open range [lo_i, hi_i), concatenated, and each one's i."""
+    n = hi - lo
+    owner = np.repeat(np.arange(n.size), n)
+    first = np.cumsum(n) - n
+    return np.repeat(lo, n) + np.arange(int(n.sum())) - np.repeat(first, n), owner

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from tsc.labels import fill_forward, runs
+from tsc.labels import concatenated_ranges, fill_forward, runs
 
 
 def window_vectors(x: np.ndarray, window: int) -> np.ndarray:
@@ -174,14 +174,6 @@ class _Conditional:
         return -0.5 * np.einsum("ij,ij->i", u, u) - self.log_det_half
 
 
-def _ranges(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The integers of every half-open range [lo_i, hi_i), concatenated, and each one's i."""
-    n = hi - lo
-    owner = np.repeat(np.arange(n.size), n)
-    first = np.cumsum(n) - n
-    return np.repeat(lo, n) + np.arange(int(n.sum())) - np.repeat(first, n), owner
-
-
 def boundary_context(labels: np.ndarray, context: int) -> dict[str, np.ndarray]:
     """The boundaries of one label sequence and the rows either side that
     :func:`merge_same_dynamics` compares: per boundary the labels ``a`` (before) and ``b``
@@ -189,8 +181,8 @@ def boundary_context(labels: np.ndarray, context: int) -> dict[str, np.ndarray]:
     (0: the ``context`` rows of ``a``'s run before the boundary, 1: those of ``b``'s after)."""
     vals, starts, lens = runs(np.asarray(labels))
     f = starts[1:]
-    before, own_b = _ranges(np.maximum(f - context, starts[:-1]), f)
-    after, own_a = _ranges(f, np.minimum(f + context, f + lens[1:]))
+    before, own_b = concatenated_ranges(np.maximum(f - context, starts[:-1]), f)
+    after, own_a = concatenated_ranges(f, np.minimum(f + context, f + lens[1:]))
     return {"a": vals[:-1].astype(np.int64), "b": vals[1:].astype(np.int64),
             "row": np.r_[before, after], "owner": np.r_[own_b, own_a],
             "side": np.r_[np.zeros(before.size, np.int8), np.ones(after.size, np.int8)]}
