@@ -31,6 +31,12 @@ DEFAULT_DELTA = 0.05
 #: :data:`MODEL_RATE_HZ`, 10 Hz), taken from the lake by the features step.
 PIPELINE_RATE_HZ = DEFAULT_RATE_HZ
 MODEL_RATE_HZ = DEFAULT_MODEL_RATE_HZ
+#: TSC's shortest regime segment, in seconds (``min_segment_frames`` at the model rate): the
+#: change-point search puts no two regime changes closer. Chosen on JIGSAWS suturing and knot
+#: tying (needle passing held out): over random states 0-4, boundary F1 at +-1 s 0.62 / 0.58
+#: with 0.6 s (the estimator's 6 frames at 10 Hz), 0.64 / 0.60 with 1.5 s; 1.2 s and 2.0 s
+#: gave 0.63 / 0.59 and 0.64 / 0.59 over three (README, "Choices worth knowing").
+MIN_SEGMENT_S = 1.5
 #: ``evaluate --tolerance-s``: a found boundary within this many seconds of an annotated one
 #: counts as a hit.
 DEFAULT_TOLERANCE_S = 1.0

@@ -44,7 +44,7 @@ from flows.artifacts import (
     model_to_rows,
     save_model_atomic,
 )
-from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO
+from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO, MIN_SEGMENT_S, MODEL_RATE_HZ
 from flows.summary import TaskTraining, progress
 from ingest import features as F
 from ingest.paths import safe_component
@@ -60,7 +60,8 @@ TEST_SLEEP_ENV = "TSC_TEST_SLEEP_IN_TRAINING"
 #: rate is fixed at ingest, so it is recorded but not compared). ``code_version``: an upgrade
 #: of the TSC or feature code refits, under a new model id (the old model stays in history).
 REFIT_PARAM_KEYS: tuple[str, ...] = (
-    "rho", "delta", "random_state", "model_rate_hz", "code_version"
+    "rho", "delta", "random_state", "model_rate_hz", "min_segment_frames",
+    "regime_changepoint_penalty", "regime_merge_tol", "regime_pruning", "code_version",
 )
 #: The code a model depends on (digested into ``code_version``).
 MODEL_CODE: tuple[str, ...] = ("tsc", "ingest.features", "ingest.usability", "flows.artifacts")
@@ -77,7 +78,8 @@ MODEL_CODE: tuple[str, ...] = ("tsc", "ingest.features", "ingest.usability", "fl
 #: component of the simulated circle cutting into one regime. Pruned regimes are relabelled
 #: (``regime_pruning``), not absorbed: a procedure whose operator or set-up has regimes of its
 #: own is described by the shared ones instead of losing its transitions (README, "Choices
-#: worth knowing").
+#: worth knowing"). The shortest regime segment is a duration (``MIN_SEGMENT_S``), turned
+#: into ``min_segment_frames`` at the model rate by :func:`model_params`.
 PRODUCT_TSC_PARAMS: dict[str, Any] = {
     "regime_changepoint_penalty": 1.5,
     "regime_merge_tol": None,
@@ -90,7 +92,9 @@ def model_params(rho: float = DEFAULT_RHO, delta: float = DEFAULT_DELTA,
     """The TSC parameters recorded with a model (keying its id and cache), with the version
     of the code that fits it: the same data, parameters and code give the same model id, so
     a model file and its warehouse rows always come from the same code."""
+    model_rate = float(extra.get("model_rate_hz") or MODEL_RATE_HZ)
     return {"rho": float(rho), "delta": float(delta), "random_state": int(random_state),
+            "min_segment_frames": max(1, round(MIN_SEGMENT_S * model_rate)),
             **PRODUCT_TSC_PARAMS, "code_version": code_version(*MODEL_CODE), **extra}
 
 

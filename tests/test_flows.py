@@ -402,6 +402,27 @@ def test_fit_task_is_cached_by_content(prefect_harness, sim_recordings, tmp_path
     assert s1.result().model_id == s2.result().model_id != s3.result().model_id
 
 
+def test_the_shortest_regime_segment_is_a_duration_at_any_model_rate():
+    from flows.defaults import MIN_SEGMENT_S, MODEL_RATE_HZ
+    from flows.training_flow import model_params
+
+    assert model_params()["min_segment_frames"] == round(MIN_SEGMENT_S * MODEL_RATE_HZ)
+    assert model_params(model_rate_hz=30.0)["min_segment_frames"] == round(MIN_SEGMENT_S * 30)
+    assert model_params(model_rate_hz=0.1)["min_segment_frames"] == 1
+
+
+def test_every_parameter_the_fit_uses_makes_a_task_refit():
+    """A model fitted with another value of any estimator parameter the pipeline sets (a new
+    default after an upgrade included) is refitted by the next night, not kept."""
+    from flows.training_flow import REFIT_PARAM_KEYS, _estimator, model_params
+
+    params = model_params(rate_hz=30.0, model_rate_hz=10.0)
+    fitted = _estimator(params, ["x"]).get_params()
+    chosen = {k for k in params if k in fitted}
+    assert chosen and chosen <= set(REFIT_PARAM_KEYS)
+    assert set(REFIT_PARAM_KEYS) == chosen | {"model_rate_hz", "code_version"}
+
+
 def test_code_version_follows_the_source(tmp_path, monkeypatch):
     from flows.artifacts import code_version
 
