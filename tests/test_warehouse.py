@@ -471,6 +471,57 @@ def test_lake_views_empty_then_filled(tmp_path):
         assert _count(con, "kinematics", "procedure_id = '001'") == 5
 
 
+def test_the_lake_signature_follows_every_file_added_replaced_or_removed(tmp_path):
+    import os
+    import shutil
+
+    from warehouse.views import lake_signature
+
+    root = tmp_path / "data"
+    empty = lake_signature(root)
+    _write_kinematics(root, "suturing", "001", 5)
+    one = lake_signature(root)
+    assert one != empty and lake_signature(root) == one
+    proc = root / L.LAKE_DIR / L.KINEMATICS_DIR / "task=suturing" / "procedure_id=001"
+    before = os.stat(proc).st_mtime_ns
+    (proc / "new.tmp").write_bytes(b"x")
+    os.replace(proc / "new.tmp", proc / L.KINEMATICS_FILE)  # as ingest.lake replaces a file
+    os.utime(proc, ns=(before + 1, before + 1))  # a coarse clock still moves by one tick
+    replaced = lake_signature(root)
+    assert replaced != one
+    shutil.rmtree(proc)
+    assert lake_signature(root) not in (one, replaced)
+    moved = tmp_path / "moved"
+    shutil.copytree(root, moved)
+    assert lake_signature(moved) != lake_signature(root)
+
+
+def test_an_unchanged_lake_is_not_read_again_when_the_warehouse_opens(tmp_path, monkeypatch):
+    from warehouse import views
+
+    root = tmp_path / "data"
+    _write_kinematics(root, "suturing", "001", 5)
+    made = []
+    real = views._view_sql
+    monkeypatch.setattr(views, "_view_sql", lambda name, *a, **k: made.append(name)
+                        or real(name, *a, **k))
+    with wh.writer(root):
+        pass
+    assert made == ["kinematics", "features"]
+    with wh.writer(root) as con:
+        assert _count(con, "kinematics") == 5
+    with wh.reader(root) as ro:  # the persistent views are current: no temporary ones
+        assert _count(ro, "kinematics") == 5
+    assert made == ["kinematics", "features"]
+    _write_kinematics(root, "suturing", "002", 3)
+    with wh.reader(root) as ro:
+        assert _count(ro, "kinematics") == 8
+    assert made == ["kinematics", "features"] * 2
+    with wh.writer(root) as con:
+        assert _count(con, "kinematics") == 8
+    assert made == ["kinematics", "features"] * 3
+
+
 # --- reads (the reports' lookups) and same-process modes ----------------------------------------
 
 

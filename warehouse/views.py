@@ -4,13 +4,19 @@ Each view reads ``<root>/lake/<kind>/*/*/*.parquet`` with hive partitioning, so 
 columns ``task`` and ``procedure_id`` (always VARCHAR: ids like ``001`` must not become
 integers) come first. Paths are absolute. A view's glob is re-read at query time, so files
 added later show up; but when the lake has no file yet the view is an empty SELECT with the
-right columns, and must be refreshed once files exist (``warehouse.writer`` and
-``warehouse.reader`` do it on every open).
+right columns, and must be refreshed once files exist or change schema: ``warehouse.writer``
+and ``warehouse.reader`` check on every open. Re-creating the ``features`` view reads every
+file's footer (``union_by_name``: 0.9 s at 3,000 procedures), so the persistent views carry
+the :func:`lake_signature` they were made for (as their comment) and are re-created only when
+the lake differs.
 """
 
 from __future__ import annotations
 
+import contextlib
 import glob as globmod
+import hashlib
+import os
 from pathlib import Path
 
 import duckdb
@@ -44,7 +50,7 @@ def _view_sql(
 ) -> str:
     kind = "TEMP VIEW" if temporary else "VIEW"
     head = f"CREATE OR REPLACE {kind} {quote(name)} AS "
-    if not globmod.glob(glob):
+    if next(globmod.iglob(glob), None) is None:
         return head + _empty_select(schema)
     parts = ", ".join(quote(c) for c in L.PARTITION_COLUMNS)
     types = ", ".join(f"{sql_literal(c)}: VARCHAR" for c in L.PARTITION_COLUMNS)
@@ -62,13 +68,52 @@ def lake_glob(data_root: str | Path, kind: str) -> str:
     return str(root / "*" / "*" / file)
 
 
+def lake_signature(data_root: str | Path) -> str:
+    """Digest of the lake's folders down to the procedure folders: their names and mtimes, and
+    the lake's absolute path (the views name it). Lake files are renamed into their procedure
+    folder (``ingest.lake``), so adding, replacing or removing one changes the digest; it
+    lists folders only, never opens a file (3,000 procedures: ~10 ms). A filesystem with
+    coarse mtimes can miss a file replaced within the same tick as the last refresh."""
+    base = Path(data_root).expanduser().resolve() / L.LAKE_DIR
+    h = hashlib.sha256(str(base).encode())
+
+    def folders(path: str | os.PathLike[str]) -> list[os.DirEntry[str]]:
+        try:
+            with os.scandir(path) as it:
+                return sorted((e for e in it if e.is_dir()), key=lambda e: e.name)
+        except OSError:  # absent (an empty lake) or removed meanwhile
+            return []
+
+    for kind in (L.KINEMATICS_DIR, L.FEATURES_DIR):
+        for task in folders(base / kind):
+            for proc in [task, *folders(task.path)]:
+                with contextlib.suppress(OSError):
+                    h.update(f"{proc.path}:{proc.stat().st_mtime_ns}\n".encode())
+    return h.hexdigest()[:32]
+
+
+_VIEWS = (KINEMATICS_VIEW, FEATURES_VIEW)
+
+
+def _views_signed(con: duckdb.DuckDBPyConnection, signature: str) -> bool:
+    """Whether both persistent lake views were made for the lake as ``signature`` says."""
+    rows = con.execute(
+        "SELECT count(*) FROM duckdb_views() WHERE NOT temporary AND view_name IN (?, ?) "
+        "AND comment = ?", [*_VIEWS, signature]).fetchall()
+    return rows[0][0] == len(_VIEWS)
+
+
 def refresh_lake_views(
     con: duckdb.DuckDBPyConnection, data_root: str | Path, *, temporary: bool = False
 ) -> None:
-    """(Re)create the views ``kinematics`` and ``features`` over ``<data_root>/lake``.
+    """(Re)create the views ``kinematics`` and ``features`` over ``<data_root>/lake``, unless
+    the persistent ones already describe the lake as it is (:func:`lake_signature`).
 
     ``temporary=True`` makes connection-local views (possible on a read-only connection).
     """
+    signature = lake_signature(data_root)
+    if _views_signed(con, signature):
+        return
     con.execute(
         _view_sql(KINEMATICS_VIEW, lake_glob(data_root, L.KINEMATICS_DIR),
                   L.KINEMATICS_SCHEMA, temporary, union_by_name=False)
@@ -80,3 +125,6 @@ def refresh_lake_views(
         _view_sql(FEATURES_VIEW, lake_glob(data_root, L.FEATURES_DIR),
                   getattr(L, "FEATURES_SCHEMA", None), temporary, union_by_name=True)
     )
+    if not temporary:
+        for view in _VIEWS:
+            con.execute(f"COMMENT ON VIEW {quote(view)} IS {sql_literal(signature)}")
