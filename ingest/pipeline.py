@@ -15,7 +15,6 @@ Error policy:
 
 from __future__ import annotations
 
-import hashlib
 import os
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -25,13 +24,13 @@ from typing import Any
 from ingest import lake
 from ingest.align import AlignedProcedure, align_recording
 from ingest.plausibility import DEFAULT_LIMITS, Limits
+from ingest.reader import file_sha256
 from ingest.types import RecordingData, RecordingRejected
 from schemas.lake import DEFAULT_RATE_HZ, GESTURE_COLUMN
 from schemas.topics import SKILL_LEVELS
 from schemas.warehouse import PROCEDURE_DETAILS, PROCEDURES, REJECTED_RECORDINGS
 
 STATUSES = ("ok", "salvaged", "skipped", "rejected")
-_HASH_CHUNK = 1 << 20
 
 
 @dataclass
@@ -55,15 +54,6 @@ class IngestOutcome:
     def ingested(self) -> bool:
         """True when a lake file was written (ok or salvaged)."""
         return self.status in ("ok", "salvaged")
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    """Lowercase hex sha256 of a file, read in 1 MiB chunks (never the whole file at once)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while chunk := fh.read(_HASH_CHUNK):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _now() -> datetime:
