@@ -8,11 +8,37 @@ module (matplotlib, numpy, the estimator) only when it runs.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from flows.commands import EXIT_OK, CliError, Command, register
 from flows.commands import add_data_option as _add_data
 from flows.commands import data_root as _data
 from flows.defaults import DEFAULT_TOLERANCE_S
+
+#: The data root's own files start so (the warehouse and its write-ahead log, the run lock,
+#: the root's id).
+_PIPELINE_FILE_PREFIXES = ("warehouse.duckdb", ".")
+
+
+def refuse_pipeline_path(out: str, data_root: Path, option: str = "--out") -> None:
+    """Refuse an output path inside the data root's lake or models folder, or one of the data
+    root's own files (the warehouse and its write-ahead log, the run lock, the root's id);
+    anywhere else (beside them included) is the user's: an output landing there would
+    overwrite the pipeline's data, or sit among it looking like it."""
+    from flows.artifacts import MODELS_DIR
+    from schemas.lake import LAKE_DIR
+
+    target = Path(out).expanduser().resolve()
+    root = Path(data_root).expanduser().resolve()
+    for name in (LAKE_DIR, MODELS_DIR):
+        folder = root / name
+        if target == folder or folder in target.parents:
+            raise CliError(f"{option} {out}: inside the data root's {name}/ folder ({folder}), "
+                           "which the pipeline manages; write it somewhere else")
+    if target.parent == root and target.name.startswith(_PIPELINE_FILE_PREFIXES):
+        raise CliError(f"{option} {out}: one of the data root's own files ({target}); write "
+                       "it somewhere else")
+
 
 # --- report --------------------------------------------------------------------------------
 
@@ -27,6 +53,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     """Write the HTML report of a task's current model."""
     from reports.report import ReportError, build_report
 
+    refuse_pipeline_path(args.out, _data(args))
     try:
         page = build_report(_data(args), args.task, args.out)
     except ReportError as exc:
@@ -110,6 +137,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
     if args.lifetime_s < 0:
         raise CliError(f"--lifetime-s must be >= 0, got {args.lifetime_s}")
+    refuse_pipeline_path(args.out, _data(args))
     try:
         s = export_procedure(args.procedure_id, args.out, _data(args),
                              lifetime_s=args.lifetime_s)

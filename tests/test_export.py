@@ -223,3 +223,26 @@ def test_export_procedure_from_the_warehouse_and_the_cli(tmp_path: Path, capsys)
     assert "foxglove.Log" in capsys.readouterr().out and out2.is_file()
     assert main(["export", "nope", "--out", str(out2), "--data", str(s.data_root)]) == 2
     assert "procedure 'nope' is not in the warehouse" in capsys.readouterr().err
+
+
+def test_an_output_inside_the_pipelines_own_folders_is_refused(tmp_path: Path, capsys):
+    from flows.cli import main
+    from reports.sample import sample_root_copy
+
+    s = sample_root_copy(tmp_path / "data")
+    root = Path(s.data_root)
+    lake_file = next((root / "lake").rglob("*.parquet"))
+    before = lake_file.read_bytes()
+    for out in (lake_file, root / "models" / "x.mcap", root / "warehouse.duckdb",
+                root / ".run.lock"):
+        assert main(["export", "p", "--out", str(out), "--data", str(root)]) == 2
+        err = capsys.readouterr().err
+        assert str(out) in err and "write it somewhere else" in err
+    assert main(["report", "--task", s.task, "--data", str(root), "--out",
+                 str(root / "lake" / "report")]) == 2
+    assert "inside the data root's lake/ folder" in capsys.readouterr().err
+    assert lake_file.read_bytes() == before and not (root / "lake" / "report").exists()
+    beside = root / "reports" / "page"  # a folder of the user's inside the data root is fine
+    assert main(["report", "--task", s.task, "--data", str(root), "--out", str(beside)]) == 0
+    assert (beside / "index.html").is_file()
+
