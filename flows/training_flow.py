@@ -56,13 +56,6 @@ DEFAULT_RANDOM_STATE = 0
 TEST_SLEEP_ENV = "TSC_TEST_SLEEP_IN_TRAINING"
 
 
-#: Parameters whose change makes a run refit a task even without new procedures (the lake
-#: rate is fixed at ingest, so it is recorded but not compared). ``code_version``: an upgrade
-#: of the TSC or feature code refits, under a new model id (the old model stays in history).
-REFIT_PARAM_KEYS: tuple[str, ...] = (
-    "rho", "delta", "random_state", "model_rate_hz", "min_segment_frames",
-    "regime_changepoint_penalty", "regime_merge_tol", "regime_pruning", "code_version",
-)
 #: The code a model depends on (digested into ``code_version``).
 MODEL_CODE: tuple[str, ...] = ("tsc", "ingest.features", "ingest.usability", "flows.artifacts")
 
@@ -85,6 +78,16 @@ PRODUCT_TSC_PARAMS: dict[str, Any] = {
     "regime_merge_tol": None,
     "regime_pruning": "relabel",
 }
+
+
+#: Parameters whose change makes a run refit a task even without new procedures: every one the
+#: pipeline passes to TSC (the lake rate is fixed at ingest, so it is recorded but not
+#: compared). ``code_version``: an upgrade of the TSC or feature code refits, under a new model
+#: id (the old model stays in history).
+REFIT_PARAM_KEYS: tuple[str, ...] = (
+    "rho", "delta", "random_state", "model_rate_hz", "min_segment_frames",
+    *PRODUCT_TSC_PARAMS, "code_version",
+)
 
 
 def model_params(rho: float = DEFAULT_RHO, delta: float = DEFAULT_DELTA,

@@ -32,7 +32,7 @@ def refuse_pipeline_path(out: str, data_root: Path, option: str = "--out") -> No
     root = Path(data_root).expanduser().resolve()
     for name in (LAKE_DIR, MODELS_DIR):
         folder = root / name
-        if target == folder or folder in target.parents:
+        if target.is_relative_to(folder):
             raise CliError(f"{option} {out}: inside the data root's {name}/ folder ({folder}), "
                            "which the pipeline manages; write it somewhere else")
     if target.parent == root and target.name.startswith(_PIPELINE_FILE_PREFIXES):
@@ -53,9 +53,10 @@ def cmd_report(args: argparse.Namespace) -> int:
     """Write the HTML report of a task's current model."""
     from reports.report import ReportError, build_report
 
-    refuse_pipeline_path(args.out, _data(args))
+    data = _data(args)
+    refuse_pipeline_path(args.out, data)
     try:
-        page = build_report(_data(args), args.task, args.out)
+        page = build_report(data, args.task, args.out)
     except ReportError as exc:
         raise CliError(str(exc)) from exc
     print(f"report of {args.task}: {page}")
@@ -137,9 +138,10 @@ def cmd_export(args: argparse.Namespace) -> int:
 
     if args.lifetime_s < 0:
         raise CliError(f"--lifetime-s must be >= 0, got {args.lifetime_s}")
-    refuse_pipeline_path(args.out, _data(args))
+    data = _data(args)
+    refuse_pipeline_path(args.out, data)
     try:
-        s = export_procedure(args.procedure_id, args.out, _data(args),
+        s = export_procedure(args.procedure_id, args.out, data,
                              lifetime_s=args.lifetime_s)
     except ExportError as exc:
         raise CliError(str(exc)) from exc

@@ -72,7 +72,7 @@ def lake_signature(data_root: str | Path) -> str:
     """Digest of the lake's folders down to the procedure folders: their names and mtimes, and
     the lake's absolute path (the views name it). Lake files are renamed into their procedure
     folder (``ingest.lake``), so adding, replacing or removing one changes the digest; it
-    lists folders only, never opens a file (3,000 procedures: ~10 ms). A filesystem with
+    lists folders only, never opens a file (3,000 procedures: ~80 ms). A filesystem with
     coarse mtimes can miss a file replaced within the same tick as the last refresh."""
     base = Path(data_root).expanduser().resolve() / L.LAKE_DIR
     h = hashlib.sha256(str(base).encode())
