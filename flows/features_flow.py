@@ -28,7 +28,6 @@ from ingest import features as F
 from ingest import lake
 from ingest.atomic import atomic_write_bytes
 from ingest.usability import unusable_reason
-from schemas.lake import FRAME, T_NS, T_S
 
 
 @dataclass
@@ -74,8 +73,6 @@ def build_task_features(data_root: str, task_name: str, procedure_ids: list[str]
     table is held beyond its own procedure's), and write them to the lake."""
     if not procedure_ids:
         raise ValueError(f"task {task_name!r}: no procedures to build features for")
-    if not F.STREAMABLE:
-        return _build_from_tables(data_root, task_name, procedure_ids, model_rate_hz)
     parts: dict[str, F.ProcedurePart] = {}
     excluded: dict[str, str] = {}
     code = _part_code()
@@ -92,24 +89,6 @@ def build_task_features(data_root: str, task_name: str, procedure_ids: list[str]
         F.write_features(data_root, task_name, pid, F.part_matrix(part, scaler), scaler.columns,
                          part.t_ns, part.t_s, frame=part.frame)
     return TaskFeatures(task_name, list(parts), scaler, excluded)
-
-
-def _build_from_tables(data_root: str, task_name: str, procedure_ids: list[str],
-                       model_rate_hz: float) -> TaskFeatures:
-    """Every kinematics table of the task at once (features that depend on the whole task)."""
-    tables = {pid: F.model_rows(lake.read_kinematics(data_root, task_name, pid), model_rate_hz)
-              for pid in procedure_ids}
-    excluded = {pid: why for pid, t in tables.items() if (why := unusable_reason(t))}
-    tables = {pid: t for pid, t in tables.items() if pid not in excluded}
-    if not tables:
-        return TaskFeatures(task_name, [], None, excluded)
-    matrices, scaler = F.build_task_features(tables)
-    for pid in tables:
-        kin = tables[pid]
-        F.write_features(data_root, task_name, pid, matrices[pid], scaler.columns,
-                         kin.column(T_NS).to_numpy(), kin.column(T_S).to_numpy(),
-                         frame=kin.column(FRAME).to_numpy())
-    return TaskFeatures(task_name, list(tables), scaler, excluded)
 
 
 @dataclass
