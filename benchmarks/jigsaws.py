@@ -101,7 +101,25 @@ def _task_block(data: Path, task: str, run: pipeline.PipelineRun,
     ]
     block.notes += [f"model `{k}`: {v}" for k, v in tsc.extra.items()]
     block.notes.append(_seed_spread(procs, rows))
+    block.notes.append(_unseen(procs, rows))
     return block
+
+
+def _unseen(procs: list[core.BenchProcedure], rows: list[core.Row]) -> str:
+    """A row of TSC on procedures its model never saw (:func:`core.tsc_unseen_prediction`),
+    inserted after the seeds' row, and a note of its Table 1 fractions."""
+    unseen, t, mb = core.timed(lambda: core.tsc_unseen_prediction(procs))
+    ev = core.evaluations(unseen.procedures, unseen.cluster_windows,
+                          n_clusters=round(float(np.mean(unseen.n_clusters))), name="unseen")
+    folds = len(unseen.n_clusters)
+    rows.insert(2, core.score(f"TSC on unseen procedures ({folds}-fold, `segment`)",
+                              unseen.procedures, evaluated=ev, time_s=t, peak_mb=mb))
+    one = ev[core.TOLERANCES_S[0]]
+    return (f"Unseen procedures (what `tsc-pipeline segment` gives a new recording): each of "
+            f"{folds} folds segmented by the model fitted on the other folds (random_state 0; "
+            f"kept clusters {min(unseen.n_clusters)}–{max(unseen.n_clusters)}): boundary F1 "
+            f"±1 s {one.boundary_f1:.2f}, TSC-Surgeme {100 * one.tsc_surgeme:.0f} %, "
+            f"Surgeme-TSC {100 * one.surgeme_tsc:.0f} %.")
 
 
 def _seed_spread(procs: list[core.BenchProcedure], rows: list[core.Row]) -> str:

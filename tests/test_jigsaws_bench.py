@@ -156,6 +156,26 @@ def test_the_figure_is_written_as_a_png(procs, tmp_path: Path) -> None:
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_unseen_procedures_are_each_segmented_by_a_model_fitted_without_them(procs) -> None:
+    from flows.training_flow import _estimator, model_params
+
+    unseen = core.tsc_unseen_prediction(procs, folds=5)  # 3 procedures: 3 folds of one
+    assert [p.procedure_id for p in unseen.procedures] == [p.procedure_id for p in procs]
+    assert len(unseen.n_clusters) == 3
+    assert all(len(p.kept_times_s) for p in unseen.procedures)  # something to compare
+    for k, (proc, got) in enumerate(zip(procs, unseen.procedures, strict=True)):
+        others = [p for p in procs if p is not proc]  # the reference: a fit without it
+        est = _estimator(model_params(random_state=0), proc.columns)
+        est.fit([p.X for p in others], times=[p.times_s[p.rows] for p in others])
+        seg = est.segment(proc.X, times=proc.times_s[proc.rows])
+        np.testing.assert_allclose(got.kept_times_s, proc.times_s[proc.rows[seg.transitions]])
+        # each fold's cluster ids are its own: offset so pooled measures keep them apart
+        assert all(1000 * k <= c < 1000 * (k + 1) for c in got.kept_clusters)
+        assert {c for c in got.kept_clusters} <= set(unseen.cluster_windows)
+    with pytest.raises(ValueError, match="2 folds"):
+        core.tsc_unseen_prediction(procs[:1])
+
+
 def test_layout_counts_report_missing_and_empty_files(layout: Path, tmp_path: Path) -> None:
     sub = pipeline.subset_layout(layout, tmp_path / "sub")
     (sub / "Suturing" / "transcriptions" / "Suturing_B002.txt").unlink()
@@ -202,6 +222,7 @@ def test_the_script_runs_end_to_end_on_a_generated_layout(
     assert "| suturing | 3 | 0 | 3 | 3 | 0 | 0 | yes |" in text  # the layout's counts
     assert "3 recordings written, 0 trials skipped" in text
     assert "| TSC (product defaults) |" in text and "| suturing | paper |" in text
+    assert "| TSC on unseen procedures (3-fold, `segment`) |" in text
     assert "held-out task" in text and "](jigsaws.png)" in text
     assert "an existing Prefect server" in text
     assert (out / "jigsaws.png").read_bytes()[:4] == b"\x89PNG"

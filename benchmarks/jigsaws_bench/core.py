@@ -51,6 +51,13 @@ CHANGE_POINT_MIN_SIZE = 5
 #: Random states of the "TSC over seeds" row: the product fits with 0; how far do the figures
 #: move with the fit's random state (the DP-GMMs' subsamples and seeding)?
 TSC_SEEDS: tuple[int, ...] = (0, 1, 2, 3, 4)
+#: Folds of the "TSC on unseen procedures" row: procedure ``i`` (in id order, so every fold
+#: mixes operators) is in fold ``i % UNSEEN_FOLDS``.
+UNSEEN_FOLDS = 5
+#: Cluster ids of fold ``k``'s model are offset by ``k * _FOLD_ID_STRIDE``: each fold fits
+#: its own clusters, so a pooled measure (frame NMI, edit score) must not read fold 0's
+#: cluster 3 and fold 1's cluster 3 as one label.
+_FOLD_ID_STRIDE = 1000
 
 
 @dataclass
@@ -181,13 +188,59 @@ def tsc_prediction(procs: Sequence[BenchProcedure],
 
     est = _estimator(model_params(random_state=seed), procs[0].columns)
     est.fit([p.X for p in procs], times=[p.times_s[p.rows] for p in procs])
-    out = []
-    for p, segments, kept in zip(procs, est.segments_, est.transitions_, strict=True):
-        labels = np.full(p.rows.size, -1, dtype=np.int64)
-        for seg in segments:
-            labels[seg.start:seg.end] = -1 if seg.start_cluster is None else seg.start_cluster
-        out.append(procedure_labels(p, labels, kept))
+    out = [procedure_labels(p, _labels_of(p, segments), kept)
+           for p, segments, kept in zip(procs, est.segments_, est.transitions_, strict=True)]
     return out, sum(not c.pruned for c in est.clusters_)
+
+
+def _labels_of(p: BenchProcedure, segments: Sequence[Any], offset: int = 0) -> np.ndarray:
+    """The cluster that opens each model row's segment (-1 before the first transition)."""
+    labels = np.full(p.rows.size, -1, dtype=np.int64)
+    for seg in segments:
+        if seg.start_cluster is not None:
+            labels[seg.start:seg.end] = offset + seg.start_cluster
+    return labels
+
+
+@dataclass
+class UnseenPrediction:
+    """:func:`tsc_unseen_prediction`'s result."""
+
+    procedures: list[ProcedureLabels]  # in the order of the procedures given
+    cluster_windows: dict[int, tuple[float, float]]  # every fold model's kept clusters
+    n_clusters: list[int]  # kept clusters of each fold's model
+
+
+def tsc_unseen_prediction(procs: Sequence[BenchProcedure], folds: int = UNSEEN_FOLDS,
+                          seed: int = 0) -> UnseenPrediction:
+    """What ``tsc-pipeline segment`` gives a procedure its model never saw: for each fold,
+    the pipeline's TSC fitted on the other folds' procedures, then each procedure of the fold
+    segmented by that model's ``segment`` (no refit). The features are the pipeline's, whose
+    task standardiser saw every procedure (a per-column centring and scaling, after each
+    procedure's own standardisation)."""
+    from flows.training_flow import _estimator, model_params
+
+    if len(procs) < 2 or folds < 2:
+        raise ValueError(f"unseen procedures need >= 2 folds of >= 1 procedure, got "
+                         f"{len(procs)} procedures in {folds} folds")
+    fold_of = np.arange(len(procs)) % min(folds, len(procs))
+    out: list[ProcedureLabels | None] = [None] * len(procs)
+    windows: dict[int, tuple[float, float]] = {}
+    n_clusters = []
+    for k in np.unique(fold_of).tolist():
+        train = [p for p, f in zip(procs, fold_of, strict=True) if f != k]
+        est = _estimator(model_params(random_state=seed), procs[0].columns)
+        est.fit([p.X for p in train], times=[p.times_s[p.rows] for p in train])
+        offset = k * _FOLD_ID_STRIDE
+        live = [c for c in est.clusters_ if not c.pruned]
+        windows.update({offset + c.cluster_id: (c.time_lo_recorded, c.time_hi_recorded)
+                        for c in live})
+        n_clusters.append(len(live))
+        for i in np.flatnonzero(fold_of == k).tolist():
+            p = procs[i]
+            seg = est.segment(p.X, times=p.times_s[p.rows])
+            out[i] = procedure_labels(p, _labels_of(p, seg.segments, offset), seg.transitions)
+    return UnseenPrediction([p for p in out if p is not None], windows, n_clusters)
 
 
 def tsc_seed_rows(
