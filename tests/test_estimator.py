@@ -465,6 +465,38 @@ def test_segment_a_new_demo_without_refitting() -> None:
         TransitionStateClustering().segment(demos[0])
 
 
+def test_segment_joins_the_most_likely_cluster_not_the_nearest_by_mahalanobis() -> None:
+    demos, _ = reach_demos(n_demos=4, seed=1)
+    m = TransitionStateClustering(random_state=0).fit(demos)
+    d = demos[0].shape[1]
+    tight = TransitionCluster(cluster_id=0, state_mean=np.zeros(d), state_cov=0.01 * np.eye(d),
+                              time_lo=0.0, time_hi=100.0, n_transitions=9, n_demos=4,
+                              pruned=False)
+    broad = TransitionCluster(cluster_id=1, state_mean=np.full(d, 0.2),
+                              state_cov=4.0 * np.eye(d), time_lo=0.0, time_hi=100.0,
+                              n_transitions=9, n_demos=4, pruned=False)
+    m.clusters_ = [tight, broad]
+    # inside both ellipsoids (every frame the ellipsoid test looks at), nearer the broad
+    # one's centre in Mahalanobis terms
+    x = np.full((3, d), 0.1)
+    d2 = [float((x[1] - c.state_mean) @ np.linalg.inv(c.state_cov) @ (x[1] - c.state_mean))
+          for c in m.clusters_]
+    assert d2[1] < d2[0]
+    state = TransitionState(demo=0, frame=1, time=50.0, regime_from=0, regime_to=1,
+                            status="kept", cluster=None, state=x[1])
+    m._join_clusters([state], x, period=1.0)
+    assert state.status == "kept" and state.cluster == 0
+    # same shape and size: the time decides (each cluster's interval centre and width)
+    early = TransitionCluster(cluster_id=2, state_mean=np.zeros(d), state_cov=0.01 * np.eye(d),
+                              time_lo=40.0, time_hi=56.0, n_transitions=9, n_demos=4,
+                              pruned=False)
+    m.clusters_ = [tight, early]
+    state = TransitionState(demo=0, frame=1, time=50.0, regime_from=0, regime_to=1,
+                            status="kept", cluster=None, state=x[1])
+    m._join_clusters([state], x, period=1.0)
+    assert state.cluster == 2
+
+
 def test_far_away_demo_gets_no_kept_transitions() -> None:
     demos, _ = reach_demos(n_demos=8, seed=6)
     m = TransitionStateClustering(random_state=0).fit(demos)

@@ -194,9 +194,9 @@ class TransitionStateClustering(BaseEstimator):
         ``time_lo_recorded``/``time_hi_recorded`` on the recorded times
         (``TransitionState.time``, the recordings' clock, for reports and SQL users).
     segment_chi2_quantile, segment_time_margin : rule of ``segment``: a new transition joins the
-        kept cluster of smallest Mahalanobis distance among those with d^2 under the chi2
-        quantile (d dof) and a time inside the interval widened by ``segment_time_margin``
-        times its half-width (plus one frame / sample period); otherwise it is pruned.
+        most likely of the kept clusters with d^2 (Mahalanobis) under the chi2 quantile (d
+        dof) and a time inside the interval widened by ``segment_time_margin`` times its
+        half-width (plus one frame / sample period); otherwise it is pruned.
     prune_regimes, compact, prune_clusters : switch the individual steps off (ablations).
     random_state : seed; a fixed value gives the same model.
 
@@ -819,11 +819,11 @@ class TransitionStateClustering(BaseEstimator):
 
         Regimes come from the fitted regime DP-GMM, then the same smoothing, regime pruning (the
         fitted pruned regimes) and compaction as in ``fit``. Each surviving transition joins
-        the kept cluster of smallest Mahalanobis distance whose ellipsoid (d^2 below the
-        ``segment_chi2_quantile`` of chi2 with d dof, for the state at the transition or at
-        most ``min_segment_frames // 2`` frames from it, the precision of its location) and
-        widened time interval contain it; a transition that fits no kept cluster is
-        ``pruned``.
+        the most likely (:meth:`_join_clusters`) of the kept clusters whose ellipsoid (d^2
+        below the ``segment_chi2_quantile`` of chi2 with d dof, for the state at the
+        transition or at most ``min_segment_frames // 2`` frames from it, the precision of its
+        location) and widened time interval contain it; a transition that fits no kept
+        cluster is ``pruned``.
         """
         self._check_fitted()
         x = check_demo(demo, n_features=self.n_features_in_, reference="the fitted model",
@@ -841,26 +841,39 @@ class TransitionStateClustering(BaseEstimator):
 
     def _join_clusters(self, states: list[TransitionState], x: np.ndarray,
                        period: float) -> None:
-        """Each of ``states`` (transitions of the demo ``x``) takes the kept cluster of
-        smallest Mahalanobis distance among those that contain it (see ``segment``), else
-        the pruned status."""
+        """Each of ``states`` (transitions of the demo ``x``) takes the most likely of the kept
+        clusters that contain it (see ``segment``), else the pruned status.
+
+        Most likely: the largest Gaussian density of the state (the cluster's mean and
+        covariance) times that of the time (the interval's centre, sd its half-width over
+        ``time_sd_factor``), equal weights. Not the smallest Mahalanobis distance: that
+        ignores a cluster's volume, so a broad cluster (transitions of several kinds) takes
+        the transitions of the tight ones inside it (on JIGSAWS suturing, procedures the model
+        never saw kept 43 % of TSC-Surgeme that way, 60 % so; README, "Choices worth
+        knowing")."""
         live = [c for c in self.clusters_ if not c.pruned]
         limit = float(chi2.ppf(self.segment_chi2_quantile, df=self.n_features_in_))
         precisions = [np.linalg.inv(c.state_cov) for c in live]
+        log_dets = [float(np.linalg.slogdet(c.state_cov)[1]) for c in live]
         # A transition is located only to within the blip guard, so the states of the frames
         # within +-jitter of it are all candidates for the ellipsoid test.
         jitter = max(1, int(self.min_segment_frames) // 2)
         for st in states:
             near = x[max(0, st.frame - jitter) : st.frame + jitter + 1]
-            best, best_d2 = None, np.inf
-            for c, p in zip(live, precisions, strict=True):
+            best, best_cost = None, np.inf
+            for c, p, log_det in zip(live, precisions, log_dets, strict=True):
                 diff = near - c.state_mean
                 d2 = float(np.einsum("nd,de,ne->n", diff, p, diff).min())
                 half = 0.5 * (c.time_hi - c.time_lo)
                 margin = float(self.segment_time_margin) * half + period
-                inside = c.time_lo - margin <= st.shifted_time <= c.time_hi + margin
-                if d2 <= limit and inside and d2 < best_d2:
-                    best, best_d2 = c.cluster_id, d2
+                if not (d2 <= limit and c.time_lo - margin <= st.shifted_time
+                        <= c.time_hi + margin):
+                    continue
+                time_sd = max(half / float(self.time_sd_factor), period)
+                z = (st.shifted_time - 0.5 * (c.time_lo + c.time_hi)) / time_sd
+                cost = d2 + log_det + z * z + 2.0 * np.log(time_sd)  # -2 log density + const
+                if cost < best_cost:
+                    best, best_cost = c.cluster_id, cost
             if best is None:
                 st.status = PRUNED
             else:
