@@ -23,6 +23,7 @@ timed from scratch. ``--tasks``: task folders or names (``Suturing``, ``needle_p
 from __future__ import annotations
 
 import argparse
+import math
 import shlex
 import subprocess
 import sys
@@ -112,8 +113,12 @@ def _unseen(procs: list[core.BenchProcedure], rows: list[core.Row]) -> str:
     ev = core.evaluations(unseen.procedures, unseen.cluster_windows,
                           n_clusters=round(float(np.mean(unseen.n_clusters))), name="unseen")
     folds = len(unseen.n_clusters)
-    rows.insert(2, core.score(f"TSC on unseen procedures ({folds}-fold, `segment`)",
-                              unseen.procedures, evaluated=ev, time_s=t, peak_mb=mb))
+    row = core.score(f"TSC on unseen procedures ({folds}-fold, `segment`)",
+                     unseen.procedures, evaluated=ev, time_s=t, peak_mb=mb)
+    # The edit score matches labels to gestures one-to-one over all procedures: with each
+    # fold's own clusters, only one fold's cluster could be matched to each gesture.
+    row.edit_score = math.nan
+    rows.insert(2, row)
     one = ev[core.TOLERANCES_S[0]]
     return (f"Unseen procedures (what `tsc-pipeline segment` gives a new recording): each of "
             f"{folds} folds segmented by the model fitted on the other folds (random_state 0; "

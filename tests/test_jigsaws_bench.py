@@ -222,7 +222,9 @@ def test_the_script_runs_end_to_end_on_a_generated_layout(
     assert "| suturing | 3 | 0 | 3 | 3 | 0 | 0 | yes |" in text  # the layout's counts
     assert "3 recordings written, 0 trials skipped" in text
     assert "| TSC (product defaults) |" in text and "| suturing | paper |" in text
-    assert "| TSC on unseen procedures (3-fold, `segment`) |" in text
+    unseen = next(r for r in text.splitlines() if r.startswith("| TSC on unseen procedures"))
+    assert unseen.startswith("| TSC on unseen procedures (3-fold, `segment`) |")
+    assert unseen.split("|")[10].strip() == "n/a"  # the edit score: no cross-fold matching
     assert "held-out task" in text and "](jigsaws.png)" in text
     assert "an existing Prefect server" in text
     assert (out / "jigsaws.png").read_bytes()[:4] == b"\x89PNG"

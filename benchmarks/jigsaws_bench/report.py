@@ -27,7 +27,13 @@ from reports.colors import cluster_hex  # noqa: E402
 from reports.evaluate import Evaluation, ProcedureLabels, filled_gestures  # noqa: E402
 from tsc.labels import label_changes  # noqa: E402
 
-from .core import CHANGE_POINT_MIN_SIZE, CHANGE_POINT_PENALTY, Row, boundary_frames  # noqa: E402
+from .core import (  # noqa: E402
+    CHANGE_POINT_MIN_SIZE,
+    CHANGE_POINT_PENALTY,
+    UNSEEN_FOLDS,
+    Row,
+    boundary_frames,
+)
 
 #: The paper's Table 1 (../shared/paper/transition-state-clustering.md, section 5.6):
 #: surgeme segments mean, sd; segments + C/P mean, sd; TSC clusters; TSC-Surgeme %;
@@ -309,6 +315,13 @@ def _definitions() -> list[str]:
         "the paper's compaction/pruning of surgemes (+C/P), kept TSC clusters, TSC-Surgeme and "
         "Surgeme-TSC (each cluster's extent = its kept transitions in a procedure ± 1 s), as "
         "`tsc-pipeline evaluate` prints them.",
+        "- **TSC on unseen procedures**: what `tsc-pipeline segment` gives a recording its "
+        "model never saw. The procedures (in id order) are dealt into "
+        f"{UNSEEN_FOLDS} folds; each fold is segmented by the model fitted on the others "
+        "(`segment`, no refit; the features' task standardiser saw every procedure). Each "
+        "fold has its own clusters: frame NMI pools them as distinct labels, and the edit "
+        "score, which matches labels to gestures one-to-one over all procedures, is n/a. "
+        "Time: the five fits and segmentations.",
         "- **Baselines**, fitted on all of the task's procedures (as TSC) on the standardised "
         "features the pipeline wrote to `lake/features/task=<task>/` (model rate), labels held "
         "to the next model row on the 30 Hz clock. k = the task's number of distinct "
