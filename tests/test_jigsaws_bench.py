@@ -176,6 +176,16 @@ def test_unseen_procedures_are_each_segmented_by_a_model_fitted_without_them(pro
         core.tsc_unseen_prediction(procs[:1])
 
 
+def test_the_figure_sets_tsc_beside_the_best_baseline_not_beside_another_tsc_row(procs) -> None:
+    rows = core.task_rows(procs, chance_seeds=(0,), only=["PELT"])
+    tsc = core.score("TSC (product defaults)", _perfect(procs))
+    unseen = core.score("TSC on unseen procedures (3-fold, `segment`)", _perfect(procs))
+    best = max(rows, key=lambda r: r.f1_1s)
+    assert unseen.f1_1s > best.f1_1s  # a TSC row would win if it were a candidate
+    assert report.best_baseline([tsc, unseen, *rows]) is best
+    assert report.best_baseline([tsc, unseen]) is None
+
+
 def test_layout_counts_report_missing_and_empty_files(layout: Path, tmp_path: Path) -> None:
     sub = pipeline.subset_layout(layout, tmp_path / "sub")
     (sub / "Suturing" / "transcriptions" / "Suturing_B002.txt").unlink()

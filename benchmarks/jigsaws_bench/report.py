@@ -202,6 +202,13 @@ def _bars(ax: Any, b: TaskBlock) -> None:
     ax.tick_params(axis="x", labelsize=7)
 
 
+def best_baseline(rows: Sequence[Row]) -> Row | None:
+    """The row of highest boundary F1 (±1 s) that is not TSC's (TSC's rows, its seeds and
+    unseen procedures included, are named "TSC..."); None when there is none."""
+    others = [r for r in rows if not r.method.startswith("TSC") and r.f1_1s == r.f1_1s]
+    return max(others, key=lambda r: r.f1_1s, default=None)
+
+
 def plot_results(blocks: Sequence[TaskBlock], out: str | os.PathLike[str],
                  per_task: int = 2) -> Path:
     """The results figure: bars on top, then ``per_task`` procedures' timelines per task."""
@@ -212,8 +219,7 @@ def plot_results(blocks: Sequence[TaskBlock], out: str | os.PathLike[str],
     for j, b in enumerate(blocks):
         _bars(fig.add_subplot(grid[0, j]), b)
         tsc = b.rows[0]
-        best = max(b.rows[1:], key=lambda r: -1.0 if r.f1_1s != r.f1_1s else r.f1_1s,
-                   default=None)
+        best = best_baseline(b.rows)
         scored = [i for i, p in enumerate(tsc.predictions)
                   if filled_gestures(p.gestures) is not None]
         picks = [scored[i * len(scored) // per_task] for i in range(min(per_task, len(scored)))]
@@ -222,7 +228,7 @@ def plot_results(blocks: Sequence[TaskBlock], out: str | os.PathLike[str],
             other = _same_procedure(best, p.procedure_id)
             strips = [("annotated", p), ("TSC", p)]
             if best is not None:
-                strips.append((f"best: {short_name(best.method)}", other))
+                strips.append((f"best baseline: {short_name(best.method)}", other))
             ax = fig.add_subplot(grid[1 + k, j])
             _timeline(ax, strips, b.gestures, f"{p.procedure_id}")
             if k == len(picks) - 1:
