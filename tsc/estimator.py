@@ -34,7 +34,6 @@ from collections.abc import Sequence
 from typing import ClassVar, NamedTuple
 
 import numpy as np
-from scipy.stats import chi2
 from sklearn.base import BaseEstimator
 from sklearn.covariance import ledoit_wolf
 from sklearn.decomposition import PCA
@@ -46,6 +45,7 @@ from tsc.compaction import compact_loops
 from tsc.demos import check_demo, check_demos, check_times
 from tsc.dpgmm import DPGMM
 from tsc.labels import label_changes, runs
+from tsc.membership import join_clusters
 from tsc.parallel import ordered_map
 from tsc.params import Constraint, Interval, Options, check_params
 from tsc.regimes import (
@@ -819,11 +819,11 @@ class TransitionStateClustering(BaseEstimator):
 
         Regimes come from the fitted regime DP-GMM, then the same smoothing, regime pruning (the
         fitted pruned regimes) and compaction as in ``fit``. Each surviving transition joins
-        the most likely (:meth:`_join_clusters`) of the kept clusters whose ellipsoid (d^2
-        below the ``segment_chi2_quantile`` of chi2 with d dof, for the state at the
-        transition or at most ``min_segment_frames // 2`` frames from it, the precision of its
-        location) and widened time interval contain it; a transition that fits no kept
-        cluster is ``pruned``.
+        the most likely (:func:`tsc.membership.join_clusters`) of the kept clusters whose
+        ellipsoid (d^2 below the ``segment_chi2_quantile`` of chi2 with d dof, for the state
+        at the transition or at most ``min_segment_frames // 2`` frames from it, the
+        precision of its location) and widened time interval contain it; a transition that
+        fits no kept cluster is ``pruned``.
         """
         self._check_fitted()
         x = check_demo(demo, n_features=self.n_features_in_, reference="the fitted model",
@@ -842,39 +842,14 @@ class TransitionStateClustering(BaseEstimator):
     def _join_clusters(self, states: list[TransitionState], x: np.ndarray,
                        period: float) -> None:
         """Each of ``states`` (transitions of the demo ``x``) takes the most likely of the kept
-        clusters that contain it (see ``segment``), else the pruned status.
-
-        Most likely: the largest Gaussian density of the state (the cluster's mean and
-        covariance) times that of the time (the interval's centre, sd its half-width over
-        ``time_sd_factor``), equal weights. Not the smallest Mahalanobis distance: that
-        ignores a cluster's volume, so a broad cluster (transitions of several kinds) takes
-        the transitions of the tight ones inside it (on JIGSAWS suturing, procedures the model
-        never saw kept 43 % of TSC-Surgeme that way, 60 % so; README, "Choices worth
-        knowing")."""
-        live = [c for c in self.clusters_ if not c.pruned]
-        limit = float(chi2.ppf(self.segment_chi2_quantile, df=self.n_features_in_))
-        precisions = [np.linalg.inv(c.state_cov) for c in live]
-        log_dets = [float(np.linalg.slogdet(c.state_cov)[1]) for c in live]
-        # A transition is located only to within the blip guard, so the states of the frames
-        # within +-jitter of it are all candidates for the ellipsoid test.
-        jitter = max(1, int(self.min_segment_frames) // 2)
-        for st in states:
-            near = x[max(0, st.frame - jitter) : st.frame + jitter + 1]
-            best, best_cost = None, np.inf
-            for c, p, log_det in zip(live, precisions, log_dets, strict=True):
-                diff = near - c.state_mean
-                d2 = float(np.einsum("nd,de,ne->n", diff, p, diff).min())
-                half = 0.5 * (c.time_hi - c.time_lo)
-                margin = float(self.segment_time_margin) * half + period
-                if not (d2 <= limit and c.time_lo - margin <= st.shifted_time
-                        <= c.time_hi + margin):
-                    continue
-                time_sd = max(half / float(self.time_sd_factor), period)
-                z = (st.shifted_time - 0.5 * (c.time_lo + c.time_hi)) / time_sd
-                cost = d2 + log_det + z * z + 2.0 * np.log(time_sd)  # -2 log density + const
-                if cost < best_cost:
-                    best, best_cost = c.cluster_id, cost
-            if best is None:
-                st.status = PRUNED
-            else:
-                st.cluster = best
+        clusters that contain it (:func:`tsc.membership.join_clusters`), else the pruned
+        status."""
+        join_clusters(
+            states, x, [c for c in self.clusters_ if not c.pruned],
+            chi2_quantile=float(self.segment_chi2_quantile),
+            time_margin=float(self.segment_time_margin),
+            time_sd_factor=float(self.time_sd_factor),
+            # A transition is located only to within the blip guard.
+            jitter=max(1, int(self.min_segment_frames) // 2),
+            period=period,
+        )

@@ -1,0 +1,54 @@
+"""Which kept cluster a transition of a new demonstration joins
+(``TransitionStateClustering.segment``): the most likely of those that contain it."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.stats import chi2
+
+from tsc.types import PRUNED, TransitionCluster, TransitionState
+
+
+def join_clusters(states: Sequence[TransitionState], x: np.ndarray,
+                  clusters: Sequence[TransitionCluster], *, chi2_quantile: float,
+                  time_margin: float, time_sd_factor: float, jitter: int,
+                  period: float) -> None:
+    """Set each of ``states`` (transitions of the demo ``x``, rows = frames) to the most
+    likely of ``clusters`` (the kept ones) that contain it, else to the pruned status.
+
+    Contain: d^2 (Mahalanobis, the cluster's mean and covariance) under the ``chi2_quantile``
+    of chi2 with d dof for the state of some frame within ``jitter`` frames of the transition
+    (it is located only that precisely), and a ``shifted_time`` inside the cluster's interval
+    widened by ``time_margin`` times its half-width plus ``period``.
+
+    Most likely: the largest Gaussian density of the state times that of the time (the
+    interval's centre, sd its half-width over ``time_sd_factor``), equal weights. Not the
+    smallest Mahalanobis distance: that ignores a cluster's volume, so a broad cluster
+    (transitions of several kinds) takes the transitions of the tight ones inside it (on
+    JIGSAWS suturing, procedures the model never saw kept 43 % of TSC-Surgeme that way, 60 %
+    so; README, "Choices worth knowing")."""
+    d = x.shape[1]
+    limit = float(chi2.ppf(chi2_quantile, df=d))
+    precisions = [np.linalg.inv(c.state_cov) for c in clusters]
+    log_dets = [float(np.linalg.slogdet(c.state_cov)[1]) for c in clusters]
+    for st in states:
+        near = x[max(0, st.frame - jitter) : st.frame + jitter + 1]
+        best, best_cost = None, np.inf
+        for c, p, log_det in zip(clusters, precisions, log_dets, strict=True):
+            diff = near - c.state_mean
+            d2 = float(np.einsum("nd,de,ne->n", diff, p, diff).min())
+            half = 0.5 * (c.time_hi - c.time_lo)
+            margin = time_margin * half + period
+            if not (d2 <= limit and c.time_lo - margin <= st.shifted_time <= c.time_hi + margin):
+                continue
+            time_sd = max(half / time_sd_factor, period)
+            z = (st.shifted_time - 0.5 * (c.time_lo + c.time_hi)) / time_sd
+            cost = d2 + log_det + z * z + 2.0 * np.log(time_sd)  # -2 log density + const
+            if cost < best_cost:
+                best, best_cost = c.cluster_id, cost
+        if best is None:
+            st.status = PRUNED
+        else:
+            st.cluster = best
