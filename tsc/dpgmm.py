@@ -31,6 +31,8 @@ from sklearn.utils.validation import check_is_fitted
 from tsc.params import Constraint, Interval, Options, check_params
 
 _CHUNK_ROWS = 8192
+#: Seeds drawn from a random state lie in [0, SEED_MAX) (what numpy's legacy seeding accepts).
+SEED_MAX = int(np.iinfo(np.int32).max)
 
 
 def _check_X(X: np.ndarray, n_features: int | None = None, what: str = "X") -> np.ndarray:
@@ -302,7 +304,7 @@ class DPGMM(BaseEstimator):
             return np.ones((n, 1), dtype=np.float64)
         uniq = np.unique(Xc, axis=0) if n <= 50000 else Xc
         k_eff = min(k, uniq.shape[0])
-        seed = rng.randint(np.iinfo(np.int32).max)
+        seed = rng.randint(SEED_MAX)
         if k_eff < 2:
             labels = np.zeros(n, dtype=np.int64)
         else:

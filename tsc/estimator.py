@@ -35,15 +35,15 @@ from typing import ClassVar, NamedTuple
 
 import numpy as np
 from sklearn.base import BaseEstimator
-from sklearn.covariance import ledoit_wolf
 from sklearn.decomposition import PCA
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 
 from tsc.changepoints import check_weights, regime_breaks, segment_majority
+from tsc.clustering import TransitionClusterer
 from tsc.compaction import compact_loops
 from tsc.demos import check_demo, check_demos, check_times
-from tsc.dpgmm import DPGMM
+from tsc.dpgmm import DPGMM, SEED_MAX
 from tsc.labels import label_changes, runs
 from tsc.membership import join_clusters
 from tsc.parallel import ordered_map
@@ -68,12 +68,8 @@ from tsc.types import (
     TransitionState,
 )
 
-_SEED_MAX = np.iinfo(np.int32).max
-_TIME_DOF = 20.0  # Wishart dof of the time DP-GMM when its scale is the expected jitter
 _CHUNK_ROWS = 262_144  # n(t) rows built and labelled at a time (~60 MiB at 28 columns)
 _PCA_MAX_ROWS = 200_000  # rows the regime PCA sees at most (a seeded subsample beyond)
-_STATE_FIT_MAX = 10_000  # transition states the state DP-GMM is fitted on at most
-_TIME_FIT_MAX = 5_000  # transition times each time DP-GMM is fitted on at most
 
 
 class _RegimeLabelling(NamedTuple):
@@ -90,42 +86,6 @@ class _Seeds(NamedTuple):
     state: int
     time: int
     pca: int
-
-
-class _Survivors(NamedTuple):
-    """The transitions that survived regime pruning and compaction, one row each: what steps
-    6-8 cluster."""
-
-    points: np.ndarray  # the state x at each transition, (n, d)
-    shifted_time: np.ndarray  # the algorithm's clock (after loop compaction)
-    recorded_time: np.ndarray  # the recordings' clock
-    demo: np.ndarray  # the demo each comes from
-
-    @classmethod
-    def of(cls, states: list[TransitionState]) -> _Survivors:
-        return cls(
-            points=np.vstack([s.state for s in states]),
-            shifted_time=np.array([s.shifted_time for s in states]),
-            recorded_time=np.array([s.time for s in states]),
-            demo=np.array([s.demo for s in states]),
-        )
-
-
-def _scale(points: np.ndarray) -> np.ndarray:
-    """Per column standard deviation, 1 for a constant column (it stays constant)."""
-    sd = points.std(axis=0)
-    return np.where(sd > 0, sd, 1.0)
-
-
-def _robust_cov(points: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """Ledoit-Wolf covariance (well conditioned with few points); ``fallback`` for n < 2."""
-    if points.shape[0] < 2:
-        return fallback.copy()
-    cov, _ = ledoit_wolf(points)
-    d = cov.shape[0]
-    # A cluster of identical states has zero spread: keep a tiny ellipsoid, never singular.
-    floor = 1e-9 * max(float(np.trace(fallback)) / d, 1e-12)
-    return cov + floor * np.eye(d)
 
 
 class TransitionStateClustering(BaseEstimator):
@@ -152,7 +112,7 @@ class TransitionStateClustering(BaseEstimator):
         x(t+1) | x(t) loses at most this many nats per frame (``min_segment_frames`` frames
         each side; ``tsc.regimes.merge_same_dynamics``; beyond the paper). ``None``: no
         merging.
-    regime_changepoint_penalty : if set (the product's pipeline uses 1.0), each demo's regime
+    regime_changepoint_penalty : if set (the product's pipeline uses 1.5), each demo's regime
         labels are held constant between the change points of its standardised n(t) rows
         (PELT, l2 cost, penalty this factor times d log T, segments of at least
         ``min_segment_frames``), each segment taking its most frequent DP-GMM component
@@ -183,7 +143,7 @@ class TransitionStateClustering(BaseEstimator):
         visits at least twice is sub-clustered on each transition's time as a fraction of
         its demo's (compaction-shifted) duration (demos of different speed make the same
         repetition at the same fraction), with a Wishart prior of a sub-cluster sd of this
-        fraction (``_TIME_DOF`` degrees of freedom) and no merge moves: visits at well
+        fraction (``tsc.clustering.TIME_DOF`` degrees of freedom) and no merge moves: visits at well
         separated times split into one sub-cluster per visit. A cluster visited once per
         demo keeps the rule on seconds with ``time_covariance_prior`` (jitter is not
         split). ``None``: that rule for every cluster.
@@ -518,7 +478,7 @@ class TransitionStateClustering(BaseEstimator):
         if self.regime_changepoint_weights is not None:
             check_weights(self.regime_changepoint_weights, xs[0].shape[1])
         rs = check_random_state(self.random_state)
-        seeds = _Seeds(*(int(s) for s in rs.randint(_SEED_MAX, size=4)))
+        seeds = _Seeds(*(int(s) for s in rs.randint(SEED_MAX, size=4)))
         self.n_features_in_ = xs[0].shape[1]
         self.n_demos_ = len(xs)
         return xs, taus, seeds
@@ -627,173 +587,25 @@ class TransitionStateClustering(BaseEstimator):
                 f"{rho:.2f}; rho <= {best:.2f} keeps at least that cluster")
 
     @staticmethod
-    def _shifted_spans(states: list[TransitionState],
-                       taus: list[np.ndarray]) -> list[tuple[float, float]]:
-        """(start, duration) of every demo on the compaction-shifted clock: the recorded
-        duration minus the time its compacted loops removed."""
-        removed = [0.0] * len(taus)
-        for st in states:
-            removed[st.demo] = max(removed[st.demo], st.time - st.shifted_time)
-        return [
-            (float(t[0]), max(float(t[-1] - t[0]) - r, 1e-12))
-            for t, r in zip(taus, removed, strict=True)
-        ]
-
-    @staticmethod
     def _frame_period(taus: list[np.ndarray]) -> float:
         d = np.concatenate([np.diff(t) for t in taus if t.size > 1] or [np.ones(1)])
         d = d[d > 0]
         return float(np.median(d)) if d.size else 1.0
-
-    def _sub_dpgmm(
-        self, n_components: int, seed: int, covariance_prior: float, dof: float | None = None,
-        merge: bool = True, max_fit_samples: int = _STATE_FIT_MAX,
-    ) -> DPGMM:
-        # Few points: run the variational EM to a tight tolerance (cheap), so that redundant
-        # components are emptied by the DP prior instead of splitting true clusters. At fleet
-        # scale, on a seeded subsample of bounded size, then every point is assigned (as the
-        # regime DP-GMM does): the cost stays linear, and the number of clusters the DP prior
-        # supports does not grow with the number of procedures.
-        return DPGMM(
-            n_components=n_components,
-            weight_concentration_prior=self.weight_concentration_prior,
-            max_iter=2000,
-            tol=1e-7,
-            max_fit_samples=max_fit_samples,
-            covariance_prior=covariance_prior,
-            degrees_of_freedom_prior=dof,
-            dtype="float64",
-            merge=merge,
-            random_state=seed,
-        )
 
     # -------------------------------------------------------------- clusters
     def _cluster_transitions(
         self, states: list[TransitionState], survivors: list[int], taus: list[np.ndarray],
         seed_state: int, seed_time: int,
     ) -> list[TransitionCluster]:
-        """Steps 6-8 on the transitions ``states[j]``, ``j`` in ``survivors``: state clusters,
-        their time sub-clusters, each sub-cluster a ``TransitionCluster``, pruned by ``rho``
-        (the states take the cluster, or the pruned status, of theirs)."""
-        if not survivors:
-            return []
-        found = _Survivors.of([states[j] for j in survivors])
-        state_labels = self._state_clusters(found.points, seed_state)  # step 6
-        groups = self._time_sub_clusters(  # step 7
-            state_labels, found, self._shifted_spans(states, taus), seed_time
-        )
-        time_floor = min(float(t[0]) for t in taus)  # a window never starts before it
-        clusters, groups = self._prune_clusters(groups, found, len(taus), time_floor)  # 8
-        for c, g in zip(clusters, groups, strict=True):
-            for j in g.tolist():
-                st = states[survivors[j]]
-                if c.pruned:
-                    st.status = PRUNED
-                else:
-                    st.cluster = c.cluster_id
-        return clusters
-
-    def _state_clusters(self, points: np.ndarray, seed: int) -> np.ndarray:
-        """Step 6 (section 4.5): the DP-GMM over the transition states, in standardised space
-        (scale-free; the ellipsoids are reported in x units)."""
-        if points.shape[0] < 2:
-            return np.zeros(1, dtype=np.int64)
-        model = self._sub_dpgmm(
-            int(self.n_clusters_max), seed, float(self.cluster_covariance_prior)
-        )
-        return model.fit_predict((points - points.mean(axis=0)) / _scale(points))
-
-    def _time_sub_clusters(self, state_labels: np.ndarray, found: _Survivors,
-                           spans: list[tuple[float, float]], seed: int) -> list[np.ndarray]:
-        """Step 7 (section 4.6): each state cluster split by a DP-GMM over its transitions'
-        times; the members (indices into ``found``) of every sub-cluster.
-
-        Time sub-clusters separate distinct visits of one state region (circle cutting
-        passes a point twice, suturing repeats a throw), not the timing jitter of one
-        transition (see ``time_jitter_fraction`` and :meth:`_time_axis`)."""
-        rs = check_random_state(seed)
-        span_start, span_len = np.asarray(spans, dtype=np.float64).reshape(-1, 2).T
-        groups: list[np.ndarray] = []
-        for c in np.unique(state_labels):
-            members = np.flatnonzero(state_labels == c)
-            t, prior, dof = self._time_axis(
-                found.shifted_time[members], found.demo[members], span_start, span_len
-            )
-            time_labels = self._split_times(t, prior, dof, rs)
-            for tc in np.unique(time_labels):
-                groups.append(members[time_labels == tc])
-        return groups
-
-    def _time_axis(self, shifted_time: np.ndarray, demo: np.ndarray, span_start: np.ndarray,
-                   span_len: np.ndarray) -> tuple[np.ndarray, float, float | None]:
-        """The times of one state cluster's transitions that step 7 splits, and the Wishart
-        scale and dof of its DP-GMM. A region the demos visit once: the seconds, and a prior
-        of the full spread of its times (no split). A region the (median) demo visits several
-        times: time as a fraction of the demo's (shifted) duration, where a demo twice as slow
-        makes the same repetition at the same fraction, and a prior sd of the expected
-        jitter."""
-        visits = np.unique(demo, return_counts=True)[1]
-        prior, dof = float(self.time_covariance_prior), None
-        t = shifted_time
-        if self.time_jitter_fraction is not None and np.median(visits) >= 2:
-            t = (shifted_time - span_start[demo]) / span_len[demo]
-            if t.std() > 0:
-                jitter_prior = (float(self.time_jitter_fraction) / float(t.std())) ** 2
-                if jitter_prior < prior:
-                    dof = _TIME_DOF
-                    prior = dof * jitter_prior
-        return t, prior, dof
-
-    def _split_times(self, t: np.ndarray, prior: float, dof: float | None,
-                     rs: np.random.RandomState) -> np.ndarray:
-        """The time sub-cluster of each of ``t`` (one state cluster); a seed is drawn from
-        ``rs`` only for a cluster that can split."""
-        if not (t.size >= 2 and t.std() > 0 and int(self.n_time_clusters_max) > 1):
-            return np.zeros(t.size, dtype=np.int64)
-        # With the jitter prior (dof set), which already says how wide one visit is, no merge
-        # moves: their DP partition bonus (~14 nats for two visits of 10 transitions)
-        # outweighs the evidence of visits 5 prior sds apart and merged distinct suturing
-        # throws.
-        model = self._sub_dpgmm(
-            int(self.n_time_clusters_max), int(rs.randint(_SEED_MAX)), prior, dof,
-            merge=dof is None, max_fit_samples=_TIME_FIT_MAX,
-        )
-        return model.fit_predict(((t - t.mean()) / t.std())[:, None])
-
-    def _prune_clusters(
-        self, groups: list[np.ndarray], found: _Survivors, n_demos: int, time_floor: float
-    ) -> tuple[list[TransitionCluster], list[np.ndarray]]:
-        """Step 8 (section 5.3): a ``TransitionCluster`` of every group, numbered by its time
-        (as the paper's figures), pruned when its transitions come from fewer than a fraction
-        ``rho`` of the demos; the groups in that order."""
-        groups = sorted(groups, key=lambda g: (float(found.shifted_time[g].mean()), int(g.min())))
-        points = found.points
-        global_cov = _robust_cov(points, np.diag(_scale(points) ** 2))
-        clusters: list[TransitionCluster] = []
-        for cid, g in enumerate(groups):
-            n_d = int(np.unique(found.demo[g]).size)
-            lo, hi = self._time_window(found.shifted_time[g], time_floor)
-            lo_recorded, hi_recorded = self._time_window(found.recorded_time[g], time_floor)
-            clusters.append(
-                TransitionCluster(
-                    cluster_id=cid,
-                    state_mean=points[g].mean(axis=0),
-                    state_cov=_robust_cov(points[g], global_cov),
-                    time_lo=lo,
-                    time_hi=hi,
-                    n_transitions=int(g.size),
-                    n_demos=n_d,
-                    pruned=bool(self.prune_clusters and n_d / n_demos < float(self.rho) - 1e-12),
-                    time_lo_recorded=lo_recorded,
-                    time_hi_recorded=hi_recorded,
-                )
-            )
-        return clusters, groups
-
-    def _time_window(self, t: np.ndarray, time_floor: float) -> tuple[float, float]:
-        """Mean -+ ``time_sd_factor`` sd of ``t``, never starting before ``time_floor``."""
-        half = float(self.time_sd_factor) * float(t.std())
-        return max(float(t.mean()) - half, time_floor), float(t.mean()) + half
+        """Steps 6-8 (``tsc.clustering``) with this estimator's parameters."""
+        return TransitionClusterer(
+            rho=self.rho, prune_clusters=self.prune_clusters,
+            n_clusters_max=self.n_clusters_max, n_time_clusters_max=self.n_time_clusters_max,
+            cluster_covariance_prior=self.cluster_covariance_prior,
+            time_covariance_prior=self.time_covariance_prior,
+            time_jitter_fraction=self.time_jitter_fraction, time_sd_factor=self.time_sd_factor,
+            weight_concentration_prior=self.weight_concentration_prior,
+        ).cluster(states, survivors, taus, seed_state, seed_time)
 
     @staticmethod
     def _segments(states: list[TransitionState],
