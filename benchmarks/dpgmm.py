@@ -24,6 +24,7 @@ import sys
 import time
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -88,7 +89,27 @@ def score(labels: np.ndarray, ys: list[np.ndarray], lengths: list[int], hz: floa
     }
 
 
-def main(argv: list[str] | None = None) -> int:
+class Row(NamedTuple):
+    """One model's line of the results table."""
+
+    name: str
+    seconds: float
+    scores: dict
+    converged: bool
+    n_iter: int
+
+
+class Data(NamedTuple):
+    """The standardised demos and the n(t) vectors both mixtures fit."""
+
+    xs: list[np.ndarray]  # per demo, standardised features (what TSC fits)
+    ys: list[np.ndarray]  # per demo, the true regime of each frame
+    hz: float
+    z: np.ndarray  # all demos' standardised n(t) vectors
+    lengths: list[int]  # n(t) vectors per demo
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="10 demos instead of 40")
     ap.add_argument("--demos", type=int, default=None)
@@ -98,99 +119,141 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--our-seeds", type=int, default=3,
                     help="also fit ours with this many other seeds (accuracy spread)")
     ap.add_argument("--out", type=Path, default=None, help=f"write markdown (e.g. {RESULTS})")
-    args = ap.parse_args(argv)
-    n_demos = args.demos or (10 if args.quick else 40)
+    return ap.parse_args(argv)
 
-    xs, ys, hz = build(n_demos, args.frames, args.seed)
+
+def prepare(n_demos: int, frames: int, seed: int) -> Data:
+    """Simulate and standardise the demos, then stack their standardised n(t) vectors."""
+    xs, ys, hz = build(n_demos, frames, seed)
     ns = [window_vectors(x, 1) for x in xs]
     z = np.vstack(ns)
     z = (z - z.mean(axis=0)) / z.std(axis=0)
     lengths = [n.shape[0] for n in ns]
-    print(f"data: {n_demos} suturing demos, {z.shape[0]} n(t) vectors x {z.shape[1]} dims, "
-          f"{hz:.1f} Hz, {args.components} components")
+    return Data(xs, ys, hz, z, lengths)
 
-    rows = []
+
+def fit_ours(data: Data, components: int, seed: int) -> Row:
+    """Time and score tsc.dpgmm.DPGMM with its defaults."""
     t0 = time.perf_counter()
-    ours = DPGMM(n_components=args.components, random_state=args.seed).fit(z)
-    lab = ours.predict(z)
+    ours = DPGMM(n_components=components, random_state=seed).fit(data.z)
+    lab = ours.predict(data.z)
     t_ours = time.perf_counter() - t0
-    s = score(lab, ys, lengths, hz)
-    rows.append(("tsc.dpgmm.DPGMM (defaults)", t_ours, s, ours.converged_, ours.n_iter_))
+    s = score(lab, data.ys, data.lengths, data.hz)
     print(f"ours:    {t_ours:7.2f} s  iters={ours.n_iter_} merges={ours.n_merges_} "
           f"k={s['k']} NMI={s['nmi']:.3f} ARI={s['ari']:.3f} boundaryF1={s['bf1']:.3f}")
+    return Row("tsc.dpgmm.DPGMM (defaults)", t_ours, s, ours.converged_, ours.n_iter_)
 
-    spread = [s]
-    for extra in range(1, args.our_seeds + 1):
-        other = DPGMM(n_components=args.components, random_state=args.seed + extra).fit(z)
-        spread.append(score(other.predict(z), ys, lengths, hz))
-    nmis = [sc["nmi"] for sc in spread]
-    aris = [sc["ari"] for sc in spread]
+
+def nmis_aris(spread: list[dict]) -> tuple[list[float], list[float]]:
+    """The NMIs and ARIs of the seeds' scores."""
+    return [sc["nmi"] for sc in spread], [sc["ari"] for sc in spread]
+
+
+def seed_spread(data: Data, components: int, seed: int, our_seeds: int,
+                first: dict) -> list[dict]:
+    """Scores of ours with ``seed`` (``first``) and ``our_seeds`` other seeds."""
+    spread = [first]
+    for extra in range(1, our_seeds + 1):
+        other = DPGMM(n_components=components, random_state=seed + extra).fit(data.z)
+        spread.append(score(other.predict(data.z), data.ys, data.lengths, data.hz))
+    nmis, aris = nmis_aris(spread)
     print(f"ours over {len(spread)} seeds: NMI {min(nmis):.3f}..{max(nmis):.3f}, "
           f"ARI {min(aris):.3f}..{max(aris):.3f}")
+    return spread
 
+
+def fit_sklearn(data: Data, components: int, seed: int) -> Row:
+    """Time and score scikit-learn's BayesianGaussianMixture with a DP prior."""
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ConvergenceWarning)
         sk = BayesianGaussianMixture(
-            n_components=args.components,
+            n_components=components,
             weight_concentration_prior_type="dirichlet_process",
-            random_state=args.seed,
-        ).fit(z)
-        lab_sk = sk.predict(z)
+            random_state=seed,
+        ).fit(data.z)
+        lab_sk = sk.predict(data.z)
     t_sk = time.perf_counter() - t0
-    s_sk = score(lab_sk, ys, lengths, hz)
+    s_sk = score(lab_sk, data.ys, data.lengths, data.hz)
     conv = not any(issubclass(w.category, ConvergenceWarning) for w in caught)
-    rows.append(("sklearn BayesianGaussianMixture (DP, defaults)", t_sk, s_sk, conv, sk.n_iter_))
     print(f"sklearn: {t_sk:7.2f} s  iters={sk.n_iter_} converged={conv} k={s_sk['k']} "
           f"NMI={s_sk['nmi']:.3f} ARI={s_sk['ari']:.3f} boundaryF1={s_sk['bf1']:.3f}")
-    ratio = t_sk / t_ours
-    print(f"speed-up: {ratio:.1f}x")
+    return Row("sklearn BayesianGaussianMixture (DP, defaults)", t_sk, s_sk, conv, sk.n_iter_)
 
+
+def fit_tsc(data: Data, seed: int) -> float:
+    """Time and summarise TSC's fit; returns its wall time."""
     # The whole TSC fit (all of Algorithm 1) on the same demos, for the "well under a minute"
     # budget of the issue.
     t0 = time.perf_counter()
-    tsc_model = TransitionStateClustering(random_state=args.seed).fit(xs)
+    tsc_model = TransitionStateClustering(random_state=seed).fit(data.xs)
     t_tsc = time.perf_counter() - t0
     n_kept = sum(len(t) for t in tsc_model.transitions_)
     print(f"TSC fit (all steps): {t_tsc:.2f} s, {tsc_model.n_regimes_} regimes, "
           f"{len(tsc_model.clusters_)} clusters, {n_kept} kept transitions")
+    return t_tsc
+
+
+def write_markdown(args: argparse.Namespace, n_demos: int, data: Data, rows: list[Row],
+                   spread: list[dict], ratio: float, t_tsc: float) -> None:
+    """Write the results table and the summary lines to ``args.out``."""
+    nmis, aris = nmis_aris(spread)
+    z = data.z
+    cmd = "benchmarks/dpgmm.py" + (" --quick" if args.quick else "")
+    lines = [
+        "# Regime DP-GMM: tsc.dpgmm.DPGMM vs scikit-learn BayesianGaussianMixture",
+        "",
+        f"Command: `.venv/bin/python {cmd} --out benchmarks/RESULTS-dpgmm.md`",
+        f"Machine: {platform.machine()}, {platform.python_version()}, "
+        f"{len(__import__('os').sched_getaffinity(0))} cores",
+        "",
+        f"Data: {n_demos} simulated suturing demos (`tsc.synthetic.simulate_task`, seed "
+        f"{args.seed}), {z.shape[0]} n(t) vectors x {z.shape[1]} dims, {data.hz:.1f} Hz; "
+        f"{args.components} components; accuracy against the true sub-task regimes.",
+        "",
+        "| model | wall s | converged | EM iters | clusters used | NMI | ARI | "
+        "boundary F1 (+-1 s) |",
+        "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for name, t, sc, c, it in rows:
+        lines.append(f"| {name} | {t:.2f} | {c} | {it} | {sc['k']} | {sc['nmi']:.3f} | "
+                     f"{sc['ari']:.3f} | {sc['bf1']:.3f} |")
+    lines += [
+        "",
+        f"**Speed-up: {ratio:.1f}x** (same process, same data).",
+        "",
+        f"Ours with {len(spread)} seeds ({args.seed}..{args.seed + args.our_seeds}): NMI "
+        f"{min(nmis):.3f}..{max(nmis):.3f}, ARI {min(aris):.3f}..{max(aris):.3f} (the "
+        "scikit-learn run takes minutes, so it is run with one seed).",
+        "",
+        f"Whole `TransitionStateClustering().fit` (every step of Algorithm 1) on the same "
+        f"{n_demos} demos x 14 dims: {t_tsc:.2f} s wall.",
+        "",
+        "Wall times depend on the machine's load (other jobs share its 2 cores); the ratio "
+        "is measured in one process on the same data.",
+        "",
+    ]
+    args.out.write_text("\n".join(lines))
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    n_demos = args.demos or (10 if args.quick else 40)
+
+    data = prepare(n_demos, args.frames, args.seed)
+    print(f"data: {n_demos} suturing demos, {data.z.shape[0]} n(t) vectors x "
+          f"{data.z.shape[1]} dims, {data.hz:.1f} Hz, {args.components} components")
+
+    # Keep this order: the fits run in one process and share its state.
+    ours = fit_ours(data, args.components, args.seed)
+    spread = seed_spread(data, args.components, args.seed, args.our_seeds, first=ours.scores)
+    sk = fit_sklearn(data, args.components, args.seed)
+    ratio = sk.seconds / ours.seconds
+    print(f"speed-up: {ratio:.1f}x")
+    t_tsc = fit_tsc(data, args.seed)
 
     if args.out:
-        cmd = "benchmarks/dpgmm.py" + (" --quick" if args.quick else "")
-        lines = [
-            "# Regime DP-GMM: tsc.dpgmm.DPGMM vs scikit-learn BayesianGaussianMixture",
-            "",
-            f"Command: `.venv/bin/python {cmd} --out benchmarks/RESULTS-dpgmm.md`",
-            f"Machine: {platform.machine()}, {platform.python_version()}, "
-            f"{len(__import__('os').sched_getaffinity(0))} cores",
-            "",
-            f"Data: {n_demos} simulated suturing demos (`tsc.synthetic.simulate_task`, seed "
-            f"{args.seed}), {z.shape[0]} n(t) vectors x {z.shape[1]} dims, {hz:.1f} Hz; "
-            f"{args.components} components; accuracy against the true sub-task regimes.",
-            "",
-            "| model | wall s | converged | EM iters | clusters used | NMI | ARI | "
-            "boundary F1 (+-1 s) |",
-            "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |",
-        ]
-        for name, t, sc, c, it in rows:
-            lines.append(f"| {name} | {t:.2f} | {c} | {it} | {sc['k']} | {sc['nmi']:.3f} | "
-                         f"{sc['ari']:.3f} | {sc['bf1']:.3f} |")
-        lines += [
-            "",
-            f"**Speed-up: {ratio:.1f}x** (same process, same data).",
-            "",
-            f"Ours with {len(spread)} seeds ({args.seed}..{args.seed + args.our_seeds}): NMI "
-            f"{min(nmis):.3f}..{max(nmis):.3f}, ARI {min(aris):.3f}..{max(aris):.3f} (the "
-            "scikit-learn run takes minutes, so it is run with one seed).",
-            "",
-            f"Whole `TransitionStateClustering().fit` (every step of Algorithm 1) on the same "
-            f"{n_demos} demos x 14 dims: {t_tsc:.2f} s wall.",
-            "",
-            "Wall times depend on the machine's load (other jobs share its 2 cores); the ratio "
-            "is measured in one process on the same data.",
-            "",
-        ]
-        args.out.write_text("\n".join(lines))
+        write_markdown(args, n_demos, data, [ours, sk], spread, ratio, t_tsc)
         print(f"wrote {args.out}")
     return 0
 

@@ -164,7 +164,18 @@ def _measure(which: str, path: Path) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def main(argv: list[str] | None = None) -> int:
+class _Report:
+    """Prints each line as it is measured and keeps it for the results file."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+
+    def say(self, s: str = "") -> None:
+        print(s, flush=True)
+        self.lines.append(s)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="short files, no results file")
     ap.add_argument("--repeat", type=int, default=3)
@@ -173,96 +184,123 @@ def main(argv: list[str] | None = None) -> int:
                     help="length of the file the mcap_ros2 path's memory is measured on "
                     "(default 10 min: on the hour it takes several minutes)")
     ap.add_argument("--child", nargs=2, metavar=("READER", "FILE"), help=argparse.SUPPRESS)
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
+
+
+def speed_files(tmp: Path, session_s: float) -> dict[str, Path]:
+    """Write the files the speed is measured on: {table label: path}."""
+    files = {}
+    p = tmp / "session.mcap"
+    write_recording(p, META, example_streams(session_s, masters=MASTERS, seed=1))
+    files[f"{session_s:.0f} s, 12 topics + gestures, zstd"] = p
+    try:
+        from tsc.synthetic import simulate_task
+
+        demo = simulate_task("suturing", 1, seed=3)[0]
+        p = tmp / "demo.mcap"
+        write_demo(p, demo, seed=3)
+        files[f"simulated suturing demo ({demo.t_s[-1]:.0f} s, write_demo)"] = p
+    except ImportError:
+        pass
+    return files
+
+
+def speed_table(files: dict[str, Path], repeat: int, report: _Report) -> None:
+    """Best-of-``repeat`` rates of the three readers on each file, as a table."""
+    say = report.say
+    say(f"## Speed (best of {repeat}, one process, same files)")
+    say()
+    say("| file | messages | MB | mcap_ros2 msg/s | iter_messages msg/s (undecoded) "
+        "| read_recording msg/s | ratio vs mcap_ros2 |")
+    say("| --- | --- | --- | --- | --- | --- | --- |")
+    ratios = []
+    for name, path in files.items():
+        t_theirs, theirs = _best(mcap_ros2_path, path, repeat)
+        t_raw, n_raw = _best(iter_messages_path, path, repeat)
+        t_ours, mine = _best(ours, path, repeat)
+        _same(mine, theirs)  # the speed is not bought with different numbers
+        n = _count(mine)
+        ratio = t_theirs / t_ours
+        ratios.append(ratio)
+        say(f"| {name} | {n} | {path.stat().st_size / 1e6:.1f} | {n / t_theirs:,.0f} | "
+            f"{n_raw / t_raw:,.0f} | {n / t_ours:,.0f} | **{ratio:.1f}x** |")
+    say()
+    say(f"read_recording is {min(ratios):.1f}x to {max(ratios):.1f}x faster than the "
+        "mcap_ros2 decoding path (outputs checked equal).")
+    say()
+
+
+def memory_plan(hour_s: float, competitor_s: float) -> list[tuple[float, tuple[str, ...]]]:
+    """Which readers' memory is measured on a file of which length (s)."""
+    mem_files = [(hour_s, ("baseline", "ours", "ours+align"))]
+    mem_files.append((competitor_s, ("ours", "mcap_ros2")))
+    if competitor_s == hour_s:
+        mem_files = [(hour_s, ("baseline", "ours", "ours+align", "mcap_ros2"))]
+    return mem_files
+
+
+def memory_table(tmp: Path, mem_files: list[tuple[float, tuple[str, ...]]],
+                 report: _Report) -> None:
+    """Peak RSS of a fresh process per reader and file, as a table."""
+    say = report.say
+    say("## Memory: peak RSS of a fresh process reading one file, 12 topics (+ gestures)")
+    say()
+    say("RSS includes the interpreter and imported libraries: `baseline` is a process that "
+        "imports everything and reads nothing.")
+    say()
+    say("| file | reader | messages | time | peak RSS | over baseline | result arrays |")
+    say("| --- | --- | --- | --- | --- | --- | --- |")
+    base = None
+    for dur, readers in mem_files:
+        p = tmp / f"mem_{dur:.0f}.mcap"
+        t0 = time.perf_counter()
+        write_recording(p, META, example_streams(dur, masters=MASTERS, seed=2))
+        t_write = time.perf_counter() - t0
+        mb = p.stat().st_size / 1e6
+        label = f"{dur / 60:.0f} min, {mb:.0f} MB (written in {t_write:.0f} s)"
+        for which in readers:
+            m = _measure(which, p)
+            if which == "baseline":
+                base = m["peak_rss"]
+            over = f"{(m['peak_rss'] - base) / 2**20:,.0f} MiB" if base else "-"
+            name = {"ours": "read_recording", "ours+align": "read_recording + align_recording",
+                    "mcap_ros2": "mcap_ros2 path"}.get(which, which)
+            say(f"| {label} | {name} | {m['messages']} | {m['seconds']:.1f} s | "
+                f"{m['peak_rss'] / 2**20:,.0f} MiB | {over} | "
+                f"{m['result_bytes'] / 2**20:,.0f} MiB |")
+    say()
+
+
+def write_results(lines: list[str], argv: list[str] | None) -> None:
+    """Write RESULTS-ingest.md next to this script."""
+    out = Path(__file__).with_name("RESULTS-ingest.md")
+    cmd = " ".join(["benchmarks/ingest.py", *(argv if argv is not None else sys.argv[1:])])
+    out.write_text(
+        f"# Ingest benchmark\n\nMeasured by `.venv/bin/python {cmd}` (writes this file). "
+        "2-core machine shared with other jobs: absolute rates vary by 2-4x between runs, "
+        "the ratio is measured within one run on the same files.\n\n"
+        + "\n".join(lines) + "\n"
+    )
+    print(f"wrote {out}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
     if args.child:
         _child(args.child[0], Path(args.child[1]))
         return 0
     session_s = 60.0 if args.quick else 300.0
     hour_s = args.hour_s or (600.0 if args.quick else 3600.0)
     args.competitor_s = args.competitor_s or (120.0 if args.quick else 600.0)
-    lines: list[str] = []
-
-    def say(s: str = "") -> None:
-        print(s, flush=True)
-        lines.append(s)
+    report = _Report()
 
     with tempfile.TemporaryDirectory() as tmp:
-        files = {}
-        p = Path(tmp) / "session.mcap"
-        write_recording(p, META, example_streams(session_s, masters=MASTERS, seed=1))
-        files[f"{session_s:.0f} s, 12 topics + gestures, zstd"] = p
-        try:
-            from tsc.synthetic import simulate_task
-
-            demo = simulate_task("suturing", 1, seed=3)[0]
-            p = Path(tmp) / "demo.mcap"
-            write_demo(p, demo, seed=3)
-            files[f"simulated suturing demo ({demo.t_s[-1]:.0f} s, write_demo)"] = p
-        except ImportError:
-            pass
-
-        say(f"## Speed (best of {args.repeat}, one process, same files)")
-        say()
-        say("| file | messages | MB | mcap_ros2 msg/s | iter_messages msg/s (undecoded) "
-            "| read_recording msg/s | ratio vs mcap_ros2 |")
-        say("| --- | --- | --- | --- | --- | --- | --- |")
-        ratios = []
-        for name, path in files.items():
-            t_theirs, theirs = _best(mcap_ros2_path, path, args.repeat)
-            t_raw, n_raw = _best(iter_messages_path, path, args.repeat)
-            t_ours, mine = _best(ours, path, args.repeat)
-            _same(mine, theirs)  # the speed is not bought with different numbers
-            n = _count(mine)
-            ratio = t_theirs / t_ours
-            ratios.append(ratio)
-            say(f"| {name} | {n} | {path.stat().st_size / 1e6:.1f} | {n / t_theirs:,.0f} | "
-                f"{n_raw / t_raw:,.0f} | {n / t_ours:,.0f} | **{ratio:.1f}x** |")
-        say()
-        say(f"read_recording is {min(ratios):.1f}x to {max(ratios):.1f}x faster than the "
-            "mcap_ros2 decoding path (outputs checked equal).")
-        say()
-
-        say("## Memory: peak RSS of a fresh process reading one file, 12 topics (+ gestures)")
-        say()
-        say("RSS includes the interpreter and imported libraries: `baseline` is a process that "
-            "imports everything and reads nothing.")
-        say()
-        say("| file | reader | messages | time | peak RSS | over baseline | result arrays |")
-        say("| --- | --- | --- | --- | --- | --- | --- |")
-        mem_files = [(hour_s, ("baseline", "ours", "ours+align"))]
-        mem_files.append((args.competitor_s, ("ours", "mcap_ros2")))
-        if args.competitor_s == hour_s:
-            mem_files = [(hour_s, ("baseline", "ours", "ours+align", "mcap_ros2"))]
-        base = None
-        for dur, readers in mem_files:
-            p = Path(tmp) / f"mem_{dur:.0f}.mcap"
-            t0 = time.perf_counter()
-            write_recording(p, META, example_streams(dur, masters=MASTERS, seed=2))
-            t_write = time.perf_counter() - t0
-            mb = p.stat().st_size / 1e6
-            label = f"{dur / 60:.0f} min, {mb:.0f} MB (written in {t_write:.0f} s)"
-            for which in readers:
-                m = _measure(which, p)
-                if which == "baseline":
-                    base = m["peak_rss"]
-                over = f"{(m['peak_rss'] - base) / 2**20:,.0f} MiB" if base else "-"
-                name = {"ours": "read_recording", "ours+align": "read_recording + align_recording",
-                        "mcap_ros2": "mcap_ros2 path"}.get(which, which)
-                say(f"| {label} | {name} | {m['messages']} | {m['seconds']:.1f} s | "
-                    f"{m['peak_rss'] / 2**20:,.0f} MiB | {over} | "
-                    f"{m['result_bytes'] / 2**20:,.0f} MiB |")
-        say()
+        files = speed_files(Path(tmp), session_s)
+        speed_table(files, args.repeat, report)
+        memory_table(Path(tmp), memory_plan(hour_s, args.competitor_s), report)
 
     if not args.quick:
-        out = Path(__file__).with_name("RESULTS-ingest.md")
-        cmd = " ".join(["benchmarks/ingest.py", *(argv if argv is not None else sys.argv[1:])])
-        out.write_text(
-            f"# Ingest benchmark\n\nMeasured by `.venv/bin/python {cmd}` (writes this file). "
-            "2-core machine shared with other jobs: absolute rates vary by 2-4x between runs, "
-            "the ratio is measured within one run on the same files.\n\n"
-            + "\n".join(lines) + "\n"
-        )
-        print(f"wrote {out}")
+        write_results(report.lines, argv)
     return 0
 
 

@@ -134,77 +134,112 @@ def _fmt(a: np.ndarray) -> str:
     return f"{a.mean():.3f} ± {a.std():.3f}" if a.size > 1 else f"{a.mean():.3f}"
 
 
-def check_claims(res: dict[str, tuple[list[float], dict[str, np.ndarray]]]) -> list[str]:
+Results = dict[str, tuple[list[float], dict[str, np.ndarray]]]  # study: (values, F1 per method)
+
+
+def _mean(res: Results, study: str, method: str,
+          sel: Callable[[float], bool] = lambda v: True) -> float:
+    """Mean F1 of ``method`` in ``study`` over the values ``sel`` selects (nan if none)."""
+    values, f1 = res[study]
+    rows = [i for i, v in enumerate(values) if sel(v)]
+    return float(f1[method][rows].mean()) if rows else float("nan")
+
+
+def _k3_methods() -> list[str]:
+    return [m for m in METHODS if m.endswith("k=3")]
+
+
+def _other_methods() -> list[str]:
+    """The methods that are not TSC (the baselines and k=1)."""
+    return [m for m in METHODS if not m.startswith("TSC")]
+
+
+def _noise_claims(res: Results) -> list[str]:
+    """Low noise: TSC ~ GMM with the right k; high noise: pruning helps."""
+    out = []
+    low = lambda v: v <= 0.1  # noqa: E731
+    t, g = _mean(res, "noise", "TSC", low), _mean(res, "noise", "GMM+T k=2", low)
+    best3 = max(_mean(res, "noise", m, low) for m in _k3_methods())
+    ok = t >= g - 0.05 and t > best3
+    out.append(f"- **Low noise (<= 0.1): TSC ~ GMM with the right k (not worse by more "
+               f"than 0.05), better than k = 3.** "
+               f"TSC {t:.3f}, GMM+T k=2 {g:.3f}, GMM+HMM k=2 "
+               f"{_mean(res, 'noise', 'GMM+HMM k=2', low):.3f}, best k=3 {best3:.3f}: "
+               f"{'holds' if ok else 'does NOT hold'}.")
+    high = lambda v: v >= 0.3  # noqa: E731
+    tp, tn = _mean(res, "noise", "TSC", high), _mean(res, "noise", "TSC (no pruning)", high)
+    out.append(f"- **Pruning helps at high noise (>= 0.3).** TSC {tp:.3f} vs without "
+               f"pruning {tn:.3f}: {'holds' if tp > tn + 0.005 else 'does NOT hold'}"
+               f"{' (no difference)' if abs(tp - tn) <= 0.005 else ''}.")
+    return out
+
+
+def _demos_claim(res: Results) -> str:
+    few = lambda v: v <= 4  # noqa: E731
+    vals = {m: _mean(res, "demos", m, few) for m in ("TSC", "GMM+T k=2", "GMM+HMM k=2")}
+    order = sorted(vals, key=vals.get, reverse=True)
+    ok = order == ["GMM+T k=2", "TSC", "GMM+HMM k=2"]
+    return ("- **With few demos (<= 4) GMM+T converges fastest, TSC next, GMM+HMM "
+            "needs the most data.** " + ", ".join(f"{m} {vals[m]:.3f}" for m in vals)
+            + f": {'holds' if ok else 'does NOT hold'} (order: {' > '.join(order)}).")
+
+
+def _spurious_claim(res: Results) -> str:
+    sp = lambda v: v > 0  # noqa: E731
+    t = _mean(res, "spurious", "TSC", sp)
+    best = max(_other_methods(), key=lambda m: _mean(res, "spurious", m, sp))
+    b = _mean(res, "spurious", best, sp)
+    return (f"- **Under spurious regimes TSC is the most accurate.** TSC {t:.3f}, best "
+            f"other {best} {b:.3f}: {'holds' if t > b else 'does NOT hold'}.")
+
+
+def _loops_claim(res: Results) -> str:
+    values, _ = res["loops"]
+    lo, hi = min(values), max(values)
+    drop = {m: _mean(res, "loops", m, lambda v: v == lo) - _mean(res, "loops", m, lambda v: v == hi)
+            for m in ("TSC", "GMM+T k=2", "GMM+HMM k=2")}
+    # "Robust where GMM+T is not": GMM+T must actually be hurt (>= 0.03) and lose
+    # clearly more (0.02) than TSC.
+    ok = drop["GMM+T k=2"] >= 0.03 and drop["TSC"] + 0.02 < drop["GMM+T k=2"]
+    return (f"- **TSC is robust to loops where GMM+T is not.** F1 drop from loop rate "
+            f"{lo} to {hi}: " + ", ".join(f"{m} {d:+.3f}" for m, d in drop.items())
+            + f": {'holds' if ok else 'does NOT hold'}"
+            + (" (GMM+T is not hurt by these loops either)"
+               if not ok and drop["GMM+T k=2"] < 0.03 else "") + ".")
+
+
+def _acceptance_claim(res: Results) -> str:
+    """The issue's acceptance test: noise at 0.1 (or the middle value) and spurious regimes."""
+    values, f1 = res["noise"]
+    i = values.index(0.1) if 0.1 in values else len(values) // 2
+    t, g = f1["TSC"][i].mean(), f1["GMM+T k=2"][i].mean()
+    best3 = max(f1[m][i].mean() for m in _k3_methods())
+    sv, sf = res["spurious"]
+    sp_rows = [r for r, v in enumerate(sv) if v > 0]
+    ts = sf["TSC"][sp_rows].mean()
+    bs = max(sf[m][sp_rows].mean() for m in _other_methods())
+    # "Within 0.05" read as "not worse by more than 0.05": TSC may also be better.
+    ok1 = t >= g - 0.05 and t > best3
+    return (f"- **Issue acceptance** (10 demos, noise {values[i]}): TSC {t:.3f} not "
+            f"below GMM+T k=2 {g:.3f} by more than 0.05 (difference {t - g:+.3f}) and "
+            f"above every k=3 (best {best3:.3f}): "
+            f"{'yes' if ok1 else 'NO'}; under spurious regimes TSC best "
+            f"({ts:.3f} vs {bs:.3f}): {'yes' if ts > bs else 'NO'}.")
+
+
+def check_claims(res: Results) -> list[str]:
     """The paper's claims, each with the numbers that decide it and a verdict."""
     out = []
-
-    def mean(study: str, method: str, sel: Callable[[float], bool] = lambda v: True) -> float:
-        values, f1 = res[study]
-        rows = [i for i, v in enumerate(values) if sel(v)]
-        return float(f1[method][rows].mean()) if rows else float("nan")
-
-    k3 = [m for m in METHODS if m.endswith("k=3")]
-    others = [m for m in METHODS if not m.startswith("TSC")]
-
     if "noise" in res:
-        low = lambda v: v <= 0.1  # noqa: E731
-        t, g = mean("noise", "TSC", low), mean("noise", "GMM+T k=2", low)
-        best3 = max(mean("noise", m, low) for m in k3)
-        ok = t >= g - 0.05 and t > best3
-        out.append(f"- **Low noise (<= 0.1): TSC ~ GMM with the right k (not worse by more "
-                   f"than 0.05), better than k = 3.** "
-                   f"TSC {t:.3f}, GMM+T k=2 {g:.3f}, GMM+HMM k=2 "
-                   f"{mean('noise', 'GMM+HMM k=2', low):.3f}, best k=3 {best3:.3f}: "
-                   f"{'holds' if ok else 'does NOT hold'}.")
-        high = lambda v: v >= 0.3  # noqa: E731
-        tp, tn = mean("noise", "TSC", high), mean("noise", "TSC (no pruning)", high)
-        out.append(f"- **Pruning helps at high noise (>= 0.3).** TSC {tp:.3f} vs without "
-                   f"pruning {tn:.3f}: {'holds' if tp > tn + 0.005 else 'does NOT hold'}"
-                   f"{' (no difference)' if abs(tp - tn) <= 0.005 else ''}.")
+        out += _noise_claims(res)
     if "demos" in res:
-        few = lambda v: v <= 4  # noqa: E731
-        vals = {m: mean("demos", m, few) for m in ("TSC", "GMM+T k=2", "GMM+HMM k=2")}
-        order = sorted(vals, key=vals.get, reverse=True)
-        ok = order == ["GMM+T k=2", "TSC", "GMM+HMM k=2"]
-        out.append("- **With few demos (<= 4) GMM+T converges fastest, TSC next, GMM+HMM "
-                   "needs the most data.** " + ", ".join(f"{m} {vals[m]:.3f}" for m in vals)
-                   + f": {'holds' if ok else 'does NOT hold'} (order: {' > '.join(order)}).")
+        out.append(_demos_claim(res))
     if "spurious" in res:
-        sp = lambda v: v > 0  # noqa: E731
-        t = mean("spurious", "TSC", sp)
-        best = max(others, key=lambda m: mean("spurious", m, sp))
-        b = mean("spurious", best, sp)
-        out.append(f"- **Under spurious regimes TSC is the most accurate.** TSC {t:.3f}, best "
-                   f"other {best} {b:.3f}: {'holds' if t > b else 'does NOT hold'}.")
+        out.append(_spurious_claim(res))
     if "loops" in res:
-        values, _ = res["loops"]
-        lo, hi = min(values), max(values)
-        drop = {m: mean("loops", m, lambda v: v == lo) - mean("loops", m, lambda v: v == hi)
-                for m in ("TSC", "GMM+T k=2", "GMM+HMM k=2")}
-        # "Robust where GMM+T is not": GMM+T must actually be hurt (>= 0.03) and lose
-        # clearly more (0.02) than TSC.
-        ok = drop["GMM+T k=2"] >= 0.03 and drop["TSC"] + 0.02 < drop["GMM+T k=2"]
-        out.append(f"- **TSC is robust to loops where GMM+T is not.** F1 drop from loop rate "
-                   f"{lo} to {hi}: " + ", ".join(f"{m} {d:+.3f}" for m, d in drop.items())
-                   + f": {'holds' if ok else 'does NOT hold'}"
-                   + (" (GMM+T is not hurt by these loops either)"
-                      if not ok and drop["GMM+T k=2"] < 0.03 else "") + ".")
+        out.append(_loops_claim(res))
     if "noise" in res and "spurious" in res:
-        values, f1 = res["noise"]
-        i = values.index(0.1) if 0.1 in values else len(values) // 2
-        t, g = f1["TSC"][i].mean(), f1["GMM+T k=2"][i].mean()
-        best3 = max(f1[m][i].mean() for m in k3)
-        sv, sf = res["spurious"]
-        sp_rows = [r for r, v in enumerate(sv) if v > 0]
-        ts = sf["TSC"][sp_rows].mean()
-        bs = max(sf[m][sp_rows].mean() for m in others)
-        # "Within 0.05" read as "not worse by more than 0.05": TSC may also be better.
-        ok1 = t >= g - 0.05 and t > best3
-        out.append(f"- **Issue acceptance** (10 demos, noise {values[i]}): TSC {t:.3f} not "
-                   f"below GMM+T k=2 {g:.3f} by more than 0.05 (difference {t - g:+.3f}) and "
-                   f"above every k=3 (best {best3:.3f}): "
-                   f"{'yes' if ok1 else 'NO'}; under spurious regimes TSC best "
-                   f"({ts:.3f} vs {bs:.3f}): {'yes' if ts > bs else 'NO'}.")
+        out.append(_acceptance_claim(res))
     return out
 
 
