@@ -6,8 +6,9 @@ Parameters (CLI ``--rho`` / ``--delta``):
 - ``rho`` (default 0.5; the paper's 80 % is the estimator's own default): regimes and
   transition clusters must hold transitions of at least this fraction of the task's
   procedures, else their transitions are pruned. Real recordings are less consistent than the
-  paper's: on JIGSAWS suturing and knot tying, 0.8 kept 7 and 3 clusters and boundary F1
-  0.37 / 0.48 at +-1 s, 0.5 keeps 16 and 7 and 0.56 / 0.61 (README, "Choices worth knowing").
+  paper's: on JIGSAWS suturing and knot tying, when rho was chosen, 0.8 kept 7 and 3 clusters
+  and boundary F1 0.37 / 0.48 at +-1 s, 0.5 kept 16 and 7 and 0.56 / 0.61 (README, "Choices
+  worth knowing").
 - ``delta``: loop compaction. Two repetitions of the same regime transition are compacted into
   one when the DTW-aligned mean squared L2 distance between the segments that follow them is
   <= delta. Features are standardised per task (each column has unit variance over the task),
