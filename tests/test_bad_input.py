@@ -453,7 +453,14 @@ def test_big_attachment_is_skipped_not_too_large(tmp_path, streams):
         for i, t in enumerate(s.log_time_ns.tolist()):
             w.add_message(cid, t, b.payload(i), t)
         w.finish()
-    recording = read_recording(p, max_record_bytes=2**20)
+    tracemalloc.start()
+    try:
+        recording = read_recording(p, max_record_bytes=2**20)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    # Held whole, the attachment alone would take 3 MiB.
+    assert peak < 3 * 2**20, f"peak {peak / 2**20:.2f} MiB: the attachment was held"
     assert recording.status == "ok"
     assert recording.n_messages == len(s.log_time_ns)
     assert recording.sha256 == hashlib.sha256(p.read_bytes()).hexdigest()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -156,25 +158,27 @@ def test_tsc_is_best_under_spurious_regimes() -> None:
 
 
 @pytest.mark.parametrize(
-    ("demos", "times"),
+    ("demos", "times", "message"),
     [
-        ([], None),
-        (np.zeros((10, 2)), None),
-        ([np.zeros((10, 2)), np.zeros((10, 3))], None),
-        ([np.full((10, 2), np.inf)], None),
-        ([np.zeros((10, 2, 2))], None),
-        ([np.zeros((10, 2))], [np.arange(9)]),
-        ([np.zeros((10, 2))], [np.arange(10)[::-1]]),
+        ([], None, "no demos: fit needs at least one (T, d) array"),
+        (np.zeros((10, 2)), None, "got a single 2-D array: wrap it in a list"),
+        ([np.zeros((10, 2)), np.zeros((10, 3))], None,
+         "demo 1 has dimension 3, demo 0 has dimension 2"),
+        ([np.full((10, 2), np.inf)], None, "demo 0 contains NaN or infinite values"),
+        ([np.zeros((10, 2, 2))], None, "demo 0 must be a (T, d) array, got shape (10, 2, 2)"),
+        ([np.zeros((10, 2))], [np.arange(9)],
+         "times[0] must have shape (10,) like demo 0, got (9,)"),
+        ([np.zeros((10, 2))], [np.arange(10)[::-1]], "times[0] is not non-decreasing"),
     ],
 )
-def test_baselines_and_tsc_reject_bad_demos_with_one_message(demos, times) -> None:
-    """One check of the demos (tsc.demos): the same input, the same message (only the fewest
-    frames differ: TSC needs window + 1)."""
+def test_baselines_and_tsc_reject_bad_demos_with_one_message(demos, times, message) -> None:
+    """One check of the demos (tsc.demos): the same input, the same message, saying what is
+    wrong (only the fewest frames differ: TSC needs window + 1)."""
     from tsc import TransitionStateClustering
 
     messages = set()
     for est in (*(cls() for cls in ALL), TransitionStateClustering()):
-        with pytest.raises(ValueError) as err:
+        with pytest.raises(ValueError, match=re.escape(message)) as err:
             est.fit(demos, times)
         messages.add(str(err.value))
     assert len(messages) == 1, messages

@@ -103,8 +103,10 @@ def test_query_formats_and_bad_sql(tmp_path, capsys):
     assert capsys.readouterr().out.split() == ["n", "0"]
     assert cli.main(["query", "SELECT * FROM no_such_table", "--data", str(tmp_path)]) == 2
     assert "no_such_table" in capsys.readouterr().err
-    # read-only: writes are refused
+    # read-only: writes are refused, saying so
     assert cli.main(["query", "DELETE FROM procedures", "--data", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "DELETE statements are not allowed" in err and "read-only" in err
 
 
 def test_default_data_root_from_env(monkeypatch):
@@ -137,6 +139,7 @@ def test_serve_registers_a_cron_deployment_and_runs_it(cli_env, sim_recordings, 
     import time
 
     from prefect.client.orchestration import get_client
+    from prefect.exceptions import ObjectNotFound
 
     import warehouse
     from flows.cli import DEPLOYMENT_NAME
@@ -157,7 +160,7 @@ def test_serve_registers_a_cron_deployment_and_runs_it(cli_env, sim_recordings, 
                 assert time.monotonic() < deadline, "deployment never appeared"
                 try:
                     dep = client.read_deployment_by_name(f"tsc-nightly/{DEPLOYMENT_NAME}")
-                except Exception:  # not there yet (ObjectNotFound)
+                except ObjectNotFound:  # not there yet; any other error is the test's
                     time.sleep(1)
             crons = [s.schedule.cron for s in dep.schedules]
         assert crons == ["15 3 * * *"]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +20,6 @@ from schemas.warehouse import (
 )
 
 T0 = 1_700_000_000_000_000_000
-HAVE_IO = all(importlib.util.find_spec(m) for m in ("ingest.reader", "ingest.writer"))
 
 
 def fake_recording(path: Path, metadata: dict[str, str], n: int = 50) -> RecordingData:
@@ -206,7 +204,6 @@ def test_same_folder_twice_changes_nothing(tmp_path, fake_reader):
     assert {p: p.stat().st_mtime_ns for p in data.rglob("*") if p.is_file()} == snapshot
 
 
-@pytest.mark.skipif(not HAVE_IO, reason="ingest.reader / ingest.writer not available yet")
 def test_real_recordings_end_to_end(tmp_path):
     from ingest.writer import write_demo
     from tsc.synthetic import simulate_task
@@ -232,7 +229,6 @@ def test_real_recordings_end_to_end(tmp_path):
 CONFORMANCE = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "mcap-conformance"
 
 
-@pytest.mark.skipif(not HAVE_IO, reason="ingest.reader not available yet")
 @pytest.mark.skipif(not CONFORMANCE.is_dir(), reason=f"conformance fixtures absent: {CONFORMANCE}")
 def test_conformance_files_never_escape_the_loop(tmp_path):
     files = sorted(CONFORMANCE.rglob("*.mcap"))
@@ -258,7 +254,6 @@ def _demo_streams(seed: int = 5):
     return d, demo_metadata(d), demo_streams(d)
 
 
-@pytest.mark.skipif(not HAVE_IO, reason="ingest.reader / ingest.writer not available yet")
 def test_nan_and_duplicate_samples_are_ok_and_counted(tmp_path):
     from ingest.writer import write_recording
 
@@ -279,7 +274,6 @@ def test_nan_and_duplicate_samples_are_ok_and_counted(tmp_path):
     assert np.isfinite(tab.column("psm1_x").to_numpy()).all()
 
 
-@pytest.mark.skipif(not HAVE_IO, reason="ingest.reader / ingest.writer not available yet")
 def test_truncated_is_salvaged_and_garbage_rejected(tmp_path):
     from ingest.writer import write_recording
 

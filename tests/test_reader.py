@@ -92,7 +92,7 @@ def test_fast_decoder_equals_general_decoder(tmp_path, compression):
 
 
 def test_fast_equals_general_on_simulated_demo(tmp_path):
-    synthetic = pytest.importorskip("tsc.synthetic")
+    from tsc import synthetic
     demo = synthetic.simulate_task("needle_passing", 1, seed=2)[0]
     p = write_demo(tmp_path / "d.mcap", demo, json_topics={PENETRATION.topic("PSM1")})
     fast = read_recording(p)

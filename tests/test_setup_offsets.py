@@ -68,6 +68,13 @@ def test_another_set_up_per_procedure_keeps_clusters_and_boundary_f1(recorded):
     shift = np.linalg.norm(moved[0].arms["PSM1"]["position"] - demos[0].arms["PSM1"]["position"],
                            axis=1)
     assert 0.03 <= shift.min() <= shift.max() <= 0.08  # really cm apart
+    from scipy.spatial.transform import Rotation
+
+    for d, m in zip(demos, moved, strict=True):  # and each tool really turned by 20-40 degrees
+        for arm in d.arms:
+            turn = (Rotation.from_quat(d.arms[arm]["orientation"]).inv()
+                    * Rotation.from_quat(m.arms[arm]["orientation"])).magnitude()
+            assert np.all((np.deg2rad(20) - 1e-9 <= turn) & (turn <= np.deg2rad(40) + 1e-9))
     _, f1_base = _fit(recorded["one_site"])
     other, f1_moved = _fit(recorded["many_sites"])
     print(f"\nboundary F1 one set-up {f1_base.f1:.3f}, per-procedure set-ups {f1_moved.f1:.3f}")

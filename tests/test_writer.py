@@ -225,7 +225,7 @@ def test_stamp_out_of_range_is_refused():
 
 @pytest.fixture(scope="module")
 def demo():
-    synthetic = pytest.importorskip("tsc.synthetic")
+    from tsc import synthetic
     return synthetic.simulate_task("suturing", 1, seed=4)[0]
 
 
