@@ -148,8 +148,16 @@ def test_measured_cv_used_when_present():
     np.testing.assert_array_equal(col(al.table, "psm1", "vx"), 7.0)
 
 
-def test_angular_velocity_single_frame_is_zero():
-    assert angular_velocity(np.array([[0, 0, 0, 1.0]]), np.array([0.0])).shape == (1, 3)
+def test_angular_velocity_is_zero_for_one_frame_and_where_the_time_step_is_zero():
+    # A quarter turn about z: any non-zero time step would give a non-zero velocity.
+    quarter_turn = [0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)]
+    one = angular_velocity(np.array([quarter_turn]), np.array([0.0]))
+    np.testing.assert_array_equal(one, np.zeros((1, 3)))
+    two = np.array([[0.0, 0.0, 0.0, 1.0], quarter_turn])
+    np.testing.assert_array_equal(angular_velocity(two, np.array([5.0, 5.0])), np.zeros((2, 3)))
+    # ... while the same two frames a second apart turn at pi/2 rad/s about z.
+    np.testing.assert_allclose(angular_velocity(two, np.array([5.0, 6.0])),
+                               [[0.0, 0.0, np.pi / 2]] * 2, atol=1e-12)
 
 
 def test_gesture_holds_until_next_and_null_before_first():
@@ -181,8 +189,9 @@ def test_no_usable_pose_is_rejected():
         align_recording(rec_of(bad))
     assert ei.value.reason == "no_pose_topics"
     jaw_only = TopicArrays(JAW.topic("PSM1"), t, {"jaw": np.ones(3)})
-    with pytest.raises(RecordingRejected):
+    with pytest.raises(RecordingRejected) as ei:
         align_recording(rec_of(jaw_only))
+    assert ei.value.reason == "no_pose_topics"
 
 
 def test_malformed_arrays_name_the_topic():

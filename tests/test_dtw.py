@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from dtaidistance import dtw
 
+import tsc.dtw as tsc_dtw
 from tsc.dtw import (
     aligned_l2,
     aligned_l2_lower_bound,
@@ -15,9 +16,34 @@ from tsc.dtw import (
 )
 
 
-def test_c_extension_is_used() -> None:
+def test_every_alignment_asks_dtaidistance_for_its_c_implementation(monkeypatch) -> None:
     # The issue demands the C implementation, not dtaidistance's pure-Python fallback.
     assert dtw.try_import_c(verbose=False)
+    calls = []
+    original = tsc_dtw._dtw.warping_path
+
+    def recording_warping_path(s1, s2, *args, **kwargs):
+        calls.append((np.ndim(s1), kwargs))
+        return original(s1, s2, *args, **kwargs)
+
+    monkeypatch.setattr(tsc_dtw._dtw, "warping_path", recording_warping_path)
+    rng = np.random.default_rng(3)
+    one_d, n_d = rng.normal(size=(2, 12)), rng.normal(size=(2, 12, 3))
+    for a, b in (one_d, n_d):
+        dtw_path(a, b)
+        aligned_l2(a, b)
+    assert [ndim for ndim, _ in calls] == [1, 1, 2, 2]
+    assert all(kwargs.get("use_c") is True for _, kwargs in calls), calls
+    assert all(kwargs.get("use_ndim") is True for ndim, kwargs in calls if ndim == 2), calls
+
+
+def test_a_missing_c_extension_is_an_error_not_a_python_fallback(monkeypatch) -> None:
+    monkeypatch.setattr(tsc_dtw, "_C_CHECKED", False)
+    monkeypatch.setattr(tsc_dtw._dtw, "try_import_c", lambda verbose=False: False)
+    with pytest.raises(RuntimeError, match="dtaidistance's C extension is not available"):
+        dtw_path(np.zeros(3), np.zeros(4))
+    with pytest.raises(RuntimeError, match="dtaidistance's C extension is not available"):
+        aligned_l2(np.zeros((3, 2)), np.zeros((4, 2)))
 
 
 def test_identical_and_time_warped_copies_are_at_distance_zero() -> None:

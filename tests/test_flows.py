@@ -3,7 +3,11 @@ and, marked slow, the real Prefect flows end to end on simulator recordings of t
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -213,11 +217,59 @@ def test_format_summary_lists_counts_reasons_and_models():
     assert not s.ok and "FAILED" in format_summary(s)
 
 
-def test_env_defaults_set_before_prefect():
+_REPO = Path(__file__).resolve().parents[1]
+
+#: Run in a fresh interpreter: import ``flows``, note whether that imported Prefect, then
+#: report the environment and the settings Prefect reads from it.
+_IMPORT_FLOWS_CHILD = """
+import json, os, sys
+import flows
+prefect_imported_by_flows = "prefect" in sys.modules
+from prefect.settings import get_current_settings
+settings = get_current_settings()
+print(json.dumps({
+    "env": {key: os.environ.get(key) for key in flows.PREFECT_ENV_DEFAULTS},
+    "prefect_imported_by_flows": prefect_imported_by_flows,
+    "startup_timeout": settings.server.ephemeral.startup_timeout_seconds,
+    "analytics_enabled": settings.server.analytics_enabled,
+}))
+"""
+
+
+def _import_flows_in_a_child(**preset: str) -> dict:
+    """What a new interpreter sees after ``import flows`` when none of
+    :data:`flows.PREFECT_ENV_DEFAULTS` is in its environment except ``preset``."""
     import flows
 
-    for key in flows.PREFECT_ENV_DEFAULTS:
-        assert key in os.environ
+    env = {k: v for k, v in os.environ.items() if k not in flows.PREFECT_ENV_DEFAULTS}
+    env.update(preset)
+    env["PYTHONPATH"] = str(_REPO)
+    out = subprocess.run([sys.executable, "-c", _IMPORT_FLOWS_CHILD], cwd=_REPO, env=env,
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_importing_flows_sets_every_prefect_default_before_prefect_reads_its_settings():
+    import flows
+
+    seen = _import_flows_in_a_child()
+    assert seen["env"] == flows.PREFECT_ENV_DEFAULTS
+    # flows sets them without importing Prefect, so Prefect's settings are read afterwards
+    # and see them.
+    assert seen["prefect_imported_by_flows"] is False
+    timeout = flows.PREFECT_ENV_DEFAULTS["PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS"]
+    assert seen["startup_timeout"] == int(timeout)
+    assert seen["analytics_enabled"] is False
+
+
+def test_importing_flows_keeps_a_prefect_setting_the_caller_already_made():
+    import flows
+
+    key = "PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS"
+    assert flows.PREFECT_ENV_DEFAULTS[key] != "45"
+    seen = _import_flows_in_a_child(**{key: "45"})
+    assert seen["env"] == {**flows.PREFECT_ENV_DEFAULTS, key: "45"}
+    assert seen["startup_timeout"] == 45
 
 
 # --- the real flows under Prefect, end to end ------------------------------------------------

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_info
 
+from tsc import parallel
 from tsc.parallel import WORKERS_ENV, default_workers, ordered_map
 
 
@@ -88,4 +89,17 @@ def test_the_default_number_of_workers_is_the_environment_s_or_the_cores_up_to_f
     with pytest.raises(ValueError, match=WORKERS_ENV):
         default_workers()
     monkeypatch.delenv(WORKERS_ENV)
-    assert 1 <= default_workers() <= 4
+    for cores, expected in [(1, 1), (3, 3), (16, 4)]:
+        # tsc.parallel looks the cores up as os.sched_getaffinity at call time.
+        monkeypatch.setattr(parallel.os, "sched_getaffinity",
+                            lambda pid, cores=cores: set(range(cores)), raising=False)
+        assert default_workers() == expected
+
+
+@pytest.mark.parametrize(("cpu_count", "expected"), [(None, 1), (2, 2), (3, 3), (16, 4)])
+def test_without_sched_getaffinity_the_default_number_of_workers_is_the_cpu_count_up_to_four(
+        monkeypatch, cpu_count, expected):
+    monkeypatch.delenv(WORKERS_ENV, raising=False)
+    monkeypatch.delattr(parallel.os, "sched_getaffinity", raising=False)  # as off Linux
+    monkeypatch.setattr(parallel.os, "cpu_count", lambda: cpu_count)
+    assert default_workers() == expected
