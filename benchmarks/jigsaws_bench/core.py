@@ -184,13 +184,19 @@ def tsc_prediction(procs: Sequence[BenchProcedure],
     """The pipeline's TSC (``flows.training_flow``'s estimator and parameters) fitted in this
     process on the same features with ``random_state=seed``; per procedure, the cluster that
     opens each segment, and the number of kept clusters."""
-    from flows.training_flow import _estimator, model_params
-
-    est = _estimator(model_params(random_state=seed), procs[0].columns)
-    est.fit([p.X for p in procs], times=[p.times_s[p.rows] for p in procs])
+    est = _fit_tsc(procs, seed)
     out = [procedure_labels(p, _labels_of(p, segments), kept)
            for p, segments, kept in zip(procs, est.segments_, est.transitions_, strict=True)]
     return out, sum(not c.pruned for c in est.clusters_)
+
+
+def _fit_tsc(procs: Sequence[BenchProcedure], seed: int) -> Any:
+    """The pipeline's TSC (``flows.training_flow``'s estimator and parameters) fitted on
+    ``procs`` with ``random_state=seed``."""
+    from flows.training_flow import _estimator, model_params
+
+    est = _estimator(model_params(random_state=seed), procs[0].columns)
+    return est.fit([p.X for p in procs], times=[p.times_s[p.rows] for p in procs])
 
 
 def _labels_of(p: BenchProcedure, segments: Sequence[Any], offset: int = 0) -> np.ndarray:
@@ -218,8 +224,6 @@ def tsc_unseen_prediction(procs: Sequence[BenchProcedure], folds: int = UNSEEN_F
     segmented by that model's ``segment`` (no refit). The features are the pipeline's, whose
     task standardiser saw every procedure (a per-column centring and scaling, after each
     procedure's own standardisation)."""
-    from flows.training_flow import _estimator, model_params
-
     if len(procs) < 2 or folds < 2:
         raise ValueError(f"unseen procedures need >= 2 folds of >= 1 procedure, got "
                          f"{len(procs)} procedures in {folds} folds")
@@ -228,9 +232,7 @@ def tsc_unseen_prediction(procs: Sequence[BenchProcedure], folds: int = UNSEEN_F
     windows: dict[int, tuple[float, float]] = {}
     n_clusters = []
     for k in np.unique(fold_of).tolist():
-        train = [p for p, f in zip(procs, fold_of, strict=True) if f != k]
-        est = _estimator(model_params(random_state=seed), procs[0].columns)
-        est.fit([p.X for p in train], times=[p.times_s[p.rows] for p in train])
+        est = _fit_tsc([p for p, f in zip(procs, fold_of, strict=True) if f != k], seed)
         offset = k * _FOLD_ID_STRIDE
         live = [c for c in est.clusters_ if not c.pruned]
         windows.update({offset + c.cluster_id: (c.time_lo_recorded, c.time_hi_recorded)
