@@ -49,6 +49,15 @@ print("closed", flush=True)
 sys.stdin.readline()
 """
 
+HOLD_RUN_LOCK_UNTIL_TOLD = """
+import sys
+import warehouse as wh
+with wh.run_lock(sys.argv[1]):
+    print("ready", flush=True)
+    sys.stdin.readline()
+print("released", flush=True)
+"""
+
 HOLD_READER = """
 import sys, time
 import warehouse as wh
@@ -273,11 +282,34 @@ def test_second_run_is_refused_naming_the_pid_and_dead_owner_releases(
     assert lock.read_text() == ""
 
 
-def test_second_run_waits_a_bounded_time_for_the_first(root, procs):
-    p = _start(HOLD_RUN_LOCK, root, 1.0)
+def test_second_run_waits_for_the_first_and_starts_once_it_releases(
+        root, procs, monkeypatch):
+    p = _start(HOLD_RUN_LOCK_UNTIL_TOLD, root, stdin=subprocess.PIPE)
     procs.append(p)
+    events: list[str] = []
+    wall_sleep = wh_locks.time.sleep  # the real one, taken before the fake clock goes in
+
+    def on_sleep(seconds: float) -> None:
+        if "released" not in events:  # the second run's first wait: now the first one ends
+            p.stdin.write("release\n")
+            p.stdin.flush()
+            events.append(p.stdout.readline().strip())
+        else:  # the first run said it let go but the lock was still refused: retry for real
+            wall_sleep(seconds)
+
+    clock = FakeClock(on_sleep)
+    monkeypatch.setattr(wh_locks, "time", clock)
+    _record_lock_attempts(monkeypatch, events)
     with wh.run_lock(root, wait_s=20):
-        assert p.wait(timeout=20) == 0
+        lock = root / wh.RUN_LOCK_FILE
+        assert json.loads(lock.read_text())["pid"] == os.getpid()
+    # Refused while the first run held the lock, then it waited, and it took the lock only
+    # after the first run released it (not by giving up: it was still within its wait).
+    assert events[0] == "refused" and events[-1] == "locked", events
+    assert events.index("released") < events.index("locked"), events
+    assert events.count("locked") == 1, events
+    assert clock.sleeps and sum(clock.sleeps) < 20, clock.sleeps
+    assert p.wait(timeout=20) == 0
 
 
 def test_run_lock_in_the_same_process_is_exclusive(tmp_path):
