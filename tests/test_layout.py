@@ -165,3 +165,17 @@ def _long_functions(path: Path) -> list[str]:
 def test_no_function_longer_than_a_screen():
     long = [f for path in MODULES.values() for f in _long_functions(path)]
     assert not long, f"functions over {MAX_FUNCTION_LINES} lines:\n" + "\n".join(long)
+
+
+def test_every_product_package_is_shipped_by_pyproject():
+    # setuptools ships only the packages listed, not their sub-packages: a new sub-package
+    # missing here works in the editable checkout and is absent from a built install.
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+                 ["packages"])
+    found = {".".join(p.parent.relative_to(ROOT).parts)
+             for package in PACKAGES for p in (ROOT / package).rglob("__init__.py")}
+    assert found - listed == set(), f"packages not in pyproject.toml: {sorted(found - listed)}"
+    absent = [name for name in listed if not (ROOT / name.replace(".", "/")).is_dir()]
+    assert absent == [], f"pyproject.toml lists absent packages: {absent}"
