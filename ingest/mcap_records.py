@@ -3,7 +3,8 @@ and the fixed part of a Chunk record, and strict little-endian reads over one re
 
 Every record is ``opcode (u8) | length (u64) | body``; a reader needs nothing else to step over
 a record it does not know. This module knows no policy (what to keep, what is damage): that
-is :mod:`ingest.mcap_scan`'s.
+is the record walk's (:mod:`ingest.mcap_walk`, with the exceptions that count as damage in
+:mod:`ingest.mcap_damage`).
 """
 
 from __future__ import annotations

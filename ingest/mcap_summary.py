@@ -1,7 +1,7 @@
 """The summary section at the end of an MCAP file: used when sound, never required.
 
 :func:`read_summary` checks the footer, the trailing magic and the summary CRC, then keeps the
-two things the record walk (:mod:`ingest.mcap_scan`) uses: the chunk index (where every chunk
+two things the record walk (:mod:`ingest.mcap_walk`) uses: the chunk index (where every chunk
 starts and how long it is: repairs a damaged chunk header, says where to resume after a
 damaged record) and the statistics' message counts per channel (size the output arrays up
 front). A file without a summary, or with a damaged one, just has neither.

@@ -5,8 +5,11 @@ Built along MCAP's own seams, as the ``mcap`` library is:
 * :mod:`ingest.mcap_records`: the framing (magic, :class:`~ingest.mcap_records.Opcode`,
   record and chunk headers, strict reads over a record body);
 * :mod:`ingest.mcap_summary`: the summary section (chunk index, statistics), used when sound;
-* :mod:`ingest.mcap_scan`: :func:`scan_recording`, the one pass over the file, and the
-  salvage policy: what is kept, what is damage, and which exceptions count as damage;
+* :mod:`ingest.mcap_scan`: :func:`scan_recording`, the one pass over the file, made of the
+  record walk and its salvage policy (:mod:`ingest.mcap_walk`: what is kept, what is damage),
+  a chunk's bytes (:mod:`ingest.mcap_chunk`), the channels' decoding
+  (:mod:`ingest.mcap_channels`) and the exceptions that count as damage, stated as data
+  (:mod:`ingest.mcap_damage`);
 * :mod:`ingest.message_decoding` (and :mod:`ingest.cdr`, the bulk CDR decoder): payloads to
   per-topic arrays, one decoder per message encoding;
 * here: :func:`read_recording`, the judgement of a scan: read (``ok`` or ``salvaged``) or
