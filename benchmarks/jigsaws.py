@@ -101,9 +101,28 @@ def _task_block(data: Path, task: str, run: pipeline.PipelineRun,
         "(all procedures, annotated or not).",
     ]
     block.notes += [f"model `{k}`: {v}" for k, v in tsc.extra.items()]
+    block.notes.append(_procedure_spread(rows, block.table1))
     block.notes.append(_seed_spread(procs, rows))
     block.notes.append(_unseen(procs, rows))
     return block
+
+
+def _procedure_spread(rows: list[core.Row], ev: core.Evaluation) -> str:
+    """A note of how much the product row's figures depend on which procedures were scored,
+    and whether its lead over the best baseline holds whichever are (paired)."""
+    text = (f"Over the scored procedures (95 % bootstrap intervals, the model fixed): boundary "
+            f"F1 ±1 s {ev.boundary_f1:.2f} ({ev.boundary_f1_ci_lo:.2f}–"
+            f"{ev.boundary_f1_ci_hi:.2f}), TSC-Surgeme {100 * ev.tsc_surgeme:.0f} % "
+            f"({100 * ev.tsc_surgeme_ci_lo:.0f}–{100 * ev.tsc_surgeme_ci_hi:.0f}), Surgeme-TSC "
+            f"{100 * ev.surgeme_tsc:.0f} % ({100 * ev.surgeme_tsc_ci_lo:.0f}–"
+            f"{100 * ev.surgeme_tsc_ci_hi:.0f}).")
+    best = report.best_baseline(rows)
+    if best is None:
+        return text
+    lo, hi = core.f1_lead_interval(rows[0], best)
+    return (text + f" TSC's lead in boundary F1 ±1 s over the best baseline "
+            f"({report.short_name(best.method)}): {rows[0].f1_1s - best.f1_1s:+.2f} "
+            f"({lo:+.2f} to {hi:+.2f}, the same procedures drawn for both).")
 
 
 def _unseen(procs: list[core.BenchProcedure], rows: list[core.Row]) -> str:

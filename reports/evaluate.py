@@ -15,7 +15,11 @@ model is fitted: they never feed the model. Measured, as in the paper's Table 1 
   reported beside it;
 - boundary precision/recall/F1 of the kept transitions against the annotated gesture switches
   with a ± tolerance (seconds), NMI (geometric) and segmental edit score of the per-frame
-  labels (TSC label of a frame = the cluster of the transition that opened its segment).
+  labels (TSC label of a frame = the cluster of the transition that opened its segment);
+- for boundary F1, TSC-Surgeme and Surgeme-TSC, a 95 % interval over the scored procedures
+  (:mod:`tsc.intervals`: percentile bootstrap, the model held fixed): with a few dozen
+  procedures a figure moves by several points with the procedures drawn, and a difference to
+  a published figure means something only beside that spread.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from flows.defaults import DEFAULT_TOLERANCE_S
 from ingest import lake
 from schemas.lake import GESTURE_COLUMN, T_NS
 from schemas.warehouse import EVALUATIONS
-from tsc import metrics
+from tsc import intervals, metrics
 from tsc.labels import fill_forward
 from tsc.labels import runs as label_runs
 from tsc.types import KEPT
@@ -85,6 +89,14 @@ class Evaluation:
     # recorded time: seconds from each procedure's start).
     window_tsc_surgeme: float = float("nan")
     window_surgeme_tsc: float = float("nan")
+    # 95 % intervals over the scored procedures (percentile bootstrap, the model held fixed;
+    # tsc.intervals): a difference smaller than this spread is not shown by these procedures.
+    boundary_f1_ci_lo: float = float("nan")
+    boundary_f1_ci_hi: float = float("nan")
+    tsc_surgeme_ci_lo: float = float("nan")
+    tsc_surgeme_ci_hi: float = float("nan")
+    surgeme_tsc_ci_lo: float = float("nan")
+    surgeme_tsc_ci_hi: float = float("nan")
 
     def row(self) -> dict[str, Any]:
         """The ``evaluations`` row (``evaluated_at`` left to the warehouse)."""
@@ -179,18 +191,55 @@ def _mean_sd(values: Sequence[float]) -> tuple[float, float]:
     return float(a.mean()), float(a.std(ddof=1)) if a.size > 1 else 0.0
 
 
+def local_surgeme_scores(
+    kept: Sequence[tuple[np.ndarray, Sequence[int]]],
+    gesture_switches: Sequence[np.ndarray],
+    tolerance_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per procedure, TSC-Surgeme and Surgeme-TSC with each cluster's extent taken *in that
+    procedure*: the times of its kept transitions there, ± ``tolerance_s``; NaN where
+    undefined (TSC-Surgeme: no kept cluster; Surgeme-TSC: no switch; a procedure with
+    switches but no kept cluster has Surgeme-TSC 0).
+
+    ``kept[i]`` = (kept transition times, their cluster ids) of procedure ``i``.
+    TSC-Surgeme = fraction of its clusters whose extent holds exactly one gesture switch,
+    Surgeme-TSC = fraction of its switches inside exactly one cluster's extent.
+    """
+    if len(kept) != len(gesture_switches):
+        raise EvaluationError(f"{len(kept)} procedures of transitions but "
+                              f"{len(gesture_switches)} of gesture switches")
+    ts = np.full(len(kept), np.nan)
+    st = np.full(len(kept), np.nan)
+    for i, ((times, clusters), sw) in enumerate(zip(kept, gesture_switches, strict=True)):
+        times = np.asarray(times, dtype=float)
+        sw = np.asarray(sw, dtype=float)
+        ids = sorted(set(int(c) for c in clusters))
+        if not ids:
+            if sw.size:
+                st[i] = 0.0
+            continue
+        cl = np.asarray(clusters, dtype=int)
+        near = np.abs(times[:, None] - sw[None, :]) <= tolerance_s  # (transitions, switches)
+        inside = np.array([near[cl == c].any(axis=0) for c in ids]).reshape(len(ids), sw.size)
+        ts[i] = float(np.mean(inside.sum(axis=1) == 1))
+        if sw.size:
+            st[i] = float(np.mean(inside.sum(axis=0) == 1))
+    return ts, st
+
+
+def _defined_mean(v: np.ndarray) -> float:
+    """Mean over the defined (non-NaN) values; 0 when none is defined."""
+    d = v[~np.isnan(v)]
+    return float(np.mean(d)) if d.size else 0.0
+
+
 def local_surgeme_agreement(
     kept: Sequence[tuple[np.ndarray, Sequence[int]]],
     gesture_switches: Sequence[np.ndarray],
     tolerance_s: float,
 ) -> metrics.SurgemeAgreement:
-    """TSC-Surgeme / Surgeme-TSC with each cluster's extent taken *in each procedure*: the
-    times of its kept transitions there, ± ``tolerance_s``.
-
-    ``kept[i]`` = (kept transition times, their cluster ids) of procedure ``i``. Per procedure,
-    TSC-Surgeme = fraction of its clusters whose extent holds exactly one gesture switch,
-    Surgeme-TSC = fraction of its switches inside exactly one cluster's extent; both averaged
-    over the procedures where they are defined (as ``tsc.metrics.surgeme_agreement``).
+    """TSC-Surgeme / Surgeme-TSC of :func:`local_surgeme_scores`, each averaged over the
+    procedures where it is defined (as ``tsc.metrics.surgeme_agreement``).
 
     Why not (only) the clusters' ``time_lo_s``/``time_hi_s``: those are on the recording's
     clock (mean ± 2 sd of the members' recorded times, so they line up with ``t_s`` and the
@@ -199,27 +248,19 @@ def local_surgeme_agreement(
     transition type) spans most of the procedure and holds several switches. The global-window
     variant is still reported (``window_tsc_surgeme``/``window_surgeme_tsc``).
     """
-    if len(kept) != len(gesture_switches):
-        raise EvaluationError(f"{len(kept)} procedures of transitions but "
-                              f"{len(gesture_switches)} of gesture switches")
-    ts_scores: list[float] = []
-    st_scores: list[float] = []
-    for (times, clusters), sw in zip(kept, gesture_switches, strict=True):
-        times = np.asarray(times, dtype=float)
-        sw = np.asarray(sw, dtype=float)
-        ids = sorted(set(int(c) for c in clusters))
-        if not ids:
-            if sw.size:
-                st_scores.append(0.0)
-            continue
-        cl = np.asarray(clusters, dtype=int)
-        near = np.abs(times[:, None] - sw[None, :]) <= tolerance_s  # (transitions, switches)
-        inside = np.array([near[cl == c].any(axis=0) for c in ids]).reshape(len(ids), sw.size)
-        ts_scores.append(float(np.mean(inside.sum(axis=1) == 1)))
-        if sw.size:
-            st_scores.append(float(np.mean(inside.sum(axis=0) == 1)))
-    return metrics.SurgemeAgreement(float(np.mean(ts_scores)) if ts_scores else 0.0,
-                                    float(np.mean(st_scores)) if st_scores else 0.0)
+    ts, st = local_surgeme_scores(kept, gesture_switches, tolerance_s)
+    return metrics.SurgemeAgreement(_defined_mean(ts), _defined_mean(st))
+
+
+def _intervals(counts: np.ndarray, ts: np.ndarray, st: np.ndarray) -> dict[str, float]:
+    """The ``*_ci_lo`` / ``*_ci_hi`` fields: 95 % bootstrap intervals over the procedures,
+    from per-procedure boundary counts and TSC-Surgeme / Surgeme-TSC scores."""
+    out: dict[str, float] = {}
+    for name, (lo, hi) in (("boundary_f1", intervals.f1_interval(counts)),
+                           ("tsc_surgeme", intervals.mean_interval(ts)),
+                           ("surgeme_tsc", intervals.mean_interval(st))):
+        out[f"{name}_ci_lo"], out[f"{name}_ci_hi"] = lo, hi
+    return out
 
 
 def evaluate_labels(
@@ -251,13 +292,15 @@ def evaluate_labels(
                                                                           strict=True)]
     cp_switch_s = [metrics.switch_times(c, p.times_s) for c, p in zip(compacted, used,
                                                                         strict=True)]
-    agreement = local_surgeme_agreement(
+    ts, st = local_surgeme_scores(
         [(p.kept_times_s, p.kept_clusters) for p in used], cp_switch_s, tolerance_s
     )
     windowed = metrics.surgeme_agreement(
         cluster_windows, cp_switch_s, [sorted(set(p.kept_clusters)) for p in used]
     )
-    bounds = metrics.boundary_scores(true_switch_s, [p.kept_times_s for p in used], tolerance_s)
+    counts = metrics.boundary_matches(true_switch_s, [p.kept_times_s for p in used],
+                                      tolerance_s)
+    bounds = metrics.scores_from_counts(counts)
     vocab = {g: i for i, g in enumerate(sorted({g for f in filled for g in set(f.tolist())}))}
     true_ids = [np.array([vocab[g] for g in f], dtype=np.int64) for f in filled]
     pred_ids = [p.pred.astype(np.int64) for p in used]
@@ -268,7 +311,7 @@ def evaluate_labels(
     tsc_mean, _ = _mean_sd([len(p.kept_times_s) + 1 for p in used])
     return Evaluation(
         model_id=model_id, task=task, n_procedures=len(used),
-        tsc_surgeme=agreement.tsc_surgeme, surgeme_tsc=agreement.surgeme_tsc,
+        tsc_surgeme=_defined_mean(ts), surgeme_tsc=_defined_mean(st),
         boundary_precision=bounds.precision, boundary_recall=bounds.recall,
         boundary_f1=bounds.f1, boundary_tolerance_s=float(tolerance_s),
         nmi=nmi, edit_score=edit,
@@ -276,6 +319,7 @@ def evaluate_labels(
         compacted_segments_mean=cp_mean, compacted_segments_sd=cp_sd,
         n_tsc_clusters=int(n_tsc_clusters), tsc_segments_mean=tsc_mean,
         window_tsc_surgeme=windowed.tsc_surgeme, window_surgeme_tsc=windowed.surgeme_tsc,
+        **_intervals(counts, ts, st),
     )
 
 
@@ -355,6 +399,10 @@ def _pct(v: float) -> str:
     return "n/a" if v != v else f"{100 * v:.0f}"
 
 
+def _pct_range(lo: float, hi: float) -> str:
+    return f"{_pct(lo)}–{_pct(hi)}"
+
+
 def _frac(v: float) -> str:
     """A fraction to two places; "n/a" where undefined (e.g. the precision of a model that
     predicted no boundary), never a made-up 1.00."""
@@ -376,9 +424,13 @@ def format_evaluation(ev: Evaluation) -> str:
     windows = (f"TSC-Surgeme / Surgeme-TSC above: each cluster's extent = its transitions in "
                f"each procedure ±{ev.boundary_tolerance_s:g} s; with the clusters' global time "
                f"windows instead: {_pct(ev.window_tsc_surgeme)} / {_pct(ev.window_surgeme_tsc)} %")
+    spread = (f"95 % intervals over these procedures (bootstrap, model fixed): "
+              f"TSC-Surgeme {_pct_range(ev.tsc_surgeme_ci_lo, ev.tsc_surgeme_ci_hi)} %, "
+              f"Surgeme-TSC {_pct_range(ev.surgeme_tsc_ci_lo, ev.surgeme_tsc_ci_hi)} %, "
+              f"boundary F1 {_frac(ev.boundary_f1_ci_lo)}–{_frac(ev.boundary_f1_ci_hi)}")
     return "\n".join([
         f"model {ev.model_id}: {ev.n_procedures} annotated procedures",
-        head, row, tail, windows,
+        head, row, tail, windows, spread,
         "paper (JIGSAWS): needle passing 19.3 ± 3.2 | 14.4 ± 2.57 | 11 | 83 | 74; "
         "suturing 20.3 ± 3.5 | 15.9 ± 3.11 | 13 | 73 | 66",
     ])

@@ -273,6 +273,9 @@ def _evaluation_html(e: ev_mod.Evaluation) -> str:
     def pct(v: float) -> str:
         return "n/a" if v != v else f"{100 * v:.0f}"
 
+    def frac(v: float) -> str:
+        return "n/a" if v != v else f"{v:.2f}"
+
     return (
         "<table><tr><th class=l></th><th>No. of surgeme segments</th>"
         "<th>No. of segments + C/P</th><th>No. of TSC clusters</th><th>TSC-Surgeme (%)</th>"
@@ -291,8 +294,11 @@ def _evaluation_html(e: ev_mod.Evaluation) -> str:
         f"TSC segments per procedure {e.tsc_segments_mean:.1f}. A cluster's extent in a "
         f"procedure is its kept transitions there ±{e.boundary_tolerance_s:g} s; with the "
         f"clusters' global time windows instead, TSC-Surgeme {pct(e.window_tsc_surgeme)} % and "
-        f"Surgeme-TSC {pct(e.window_surgeme_tsc)} %. Annotations are used only here, never by "
-        "the model.</p>"
+        f"Surgeme-TSC {pct(e.window_surgeme_tsc)} %. 95 % intervals over these procedures "
+        f"(bootstrap, the model fixed): TSC-Surgeme {pct(e.tsc_surgeme_ci_lo)}–"
+        f"{pct(e.tsc_surgeme_ci_hi)} %, Surgeme-TSC {pct(e.surgeme_tsc_ci_lo)}–"
+        f"{pct(e.surgeme_tsc_ci_hi)} %, boundary F1 {frac(e.boundary_f1_ci_lo)}–"
+        f"{frac(e.boundary_f1_ci_hi)}. Annotations are used only here, never by the model.</p>"
     )
 
 

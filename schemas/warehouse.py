@@ -179,6 +179,14 @@ EVALUATIONS = Table(
         ("tsc_segments_mean", "DOUBLE"),
         ("window_tsc_surgeme", "DOUBLE"),
         ("window_surgeme_tsc", "DOUBLE"),
+        # 95 % percentile-bootstrap intervals over the scored procedures (the model held
+        # fixed; tsc.intervals): how much each figure depends on which procedures were scored.
+        ("boundary_f1_ci_lo", "DOUBLE"),
+        ("boundary_f1_ci_hi", "DOUBLE"),
+        ("tsc_surgeme_ci_lo", "DOUBLE"),
+        ("tsc_surgeme_ci_hi", "DOUBLE"),
+        ("surgeme_tsc_ci_lo", "DOUBLE"),
+        ("surgeme_tsc_ci_hi", "DOUBLE"),
     ),
 )
 

@@ -159,3 +159,37 @@ def test_a_model_that_predicted_nothing_has_undefined_precision_never_one():
     assert ev.row()["boundary_precision"] is None  # NULL in `evaluations`
     text = format_evaluation(ev)
     assert "precision n/a" in text and "1.00" not in text.split("boundaries")[1].split(";")[0]
+
+
+def test_intervals_span_the_procedures_and_are_stored_and_printed(tmp_path: Path):
+    # Half the procedures are found exactly, half missed entirely: each figure is 1 or 0
+    # per procedure, so its interval over procedures must be wide and hold the mean.
+    good = [_proc(f"g{i}", THREE, [(10.0, 0), (20.0, 1)]) for i in range(6)]
+    bad = [_proc(f"b{i}", THREE, [(4.0, 0), (15.0, 1)]) for i in range(6)]
+    ev = _evaluate(good + bad)
+    assert ev.tsc_surgeme == 0.5 and ev.surgeme_tsc == 0.5
+    for name in ("tsc_surgeme", "surgeme_tsc", "boundary_f1"):
+        lo, hi = getattr(ev, f"{name}_ci_lo"), getattr(ev, f"{name}_ci_hi")
+        assert lo < getattr(ev, name) < hi, name
+        assert 0.2 < lo and hi < 0.8, (name, lo, hi)
+    same = _evaluate(good)  # every procedure alike: no spread at all
+    assert (same.tsc_surgeme_ci_lo, same.tsc_surgeme_ci_hi) == (1.0, 1.0)
+    assert (same.boundary_f1_ci_lo, same.boundary_f1_ci_hi) == (1.0, 1.0)
+    row = ev.row()
+    assert row["tsc_surgeme_ci_lo"] == ev.tsc_surgeme_ci_lo
+    assert row["boundary_f1_ci_hi"] == ev.boundary_f1_ci_hi
+    text = format_evaluation(ev)
+    assert (f"TSC-Surgeme {100 * ev.tsc_surgeme_ci_lo:.0f}–{100 * ev.tsc_surgeme_ci_hi:.0f} %"
+            in text)
+    assert f"boundary F1 {ev.boundary_f1_ci_lo:.2f}–{ev.boundary_f1_ci_hi:.2f}" in text
+
+
+def test_the_intervals_land_in_the_warehouse(tmp_path: Path):
+    s = sample_root_copy(tmp_path / "data")
+    ev = evaluate_task(s.data_root, s.task)
+    with warehouse.reader(s.data_root) as con:
+        row = reads.latest_evaluation(con, s.model_id)
+    for name in ("tsc_surgeme", "surgeme_tsc", "boundary_f1"):
+        lo, hi = row[f"{name}_ci_lo"], row[f"{name}_ci_hi"]
+        assert lo == pytest.approx(getattr(ev, f"{name}_ci_lo"))
+        assert lo <= row[name] <= hi, name

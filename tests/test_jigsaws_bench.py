@@ -146,6 +146,27 @@ def test_table1_puts_the_paper_rows_beside_this_run(procs) -> None:
     assert "| knot_tying | this run | no model |" in text
     assert "| knot_tying | paper | — |" in text
     assert f"{ev.annotated_segments_mean:.2f} ± {ev.annotated_segments_sd:.2f}" in text
+    # this run's fractions carry their interval over procedures
+    def pct(v: float) -> str:
+        return f"{100 * v:.0f}"
+
+    assert (f"| {pct(ev.tsc_surgeme)} ({pct(ev.tsc_surgeme_ci_lo)}–{pct(ev.tsc_surgeme_ci_hi)}) "
+            f"| {pct(ev.surgeme_tsc)} ({pct(ev.surgeme_tsc_ci_lo)}–"
+            f"{pct(ev.surgeme_tsc_ci_hi)}) |") in text
+    assert ev.tsc_surgeme_ci_lo <= ev.tsc_surgeme <= ev.tsc_surgeme_ci_hi
+
+
+def test_the_lead_over_a_baseline_is_resampled_on_the_same_procedures(procs) -> None:
+    perfect = core.score("perfect", _perfect(procs))
+    chance = core.chance_row(procs, len(core.gesture_vocabulary(procs)), seeds=(0,))
+    assert core.f1_lead_interval(perfect, perfect) == (0.0, 0.0)
+    lo, hi = core.f1_lead_interval(perfect, chance)
+    assert 0 < lo <= perfect.f1_1s - chance.f1_1s <= hi
+    lo_r, hi_r = core.f1_lead_interval(chance, perfect)
+    assert (lo_r, hi_r) == pytest.approx((-hi, -lo))
+    counts = core.boundary_counts(perfect.predictions)
+    assert sorted(counts) == sorted(p.procedure_id for p in procs)
+    assert all(c[0] == c[1] == c[2] for c in counts.values())  # every switch found, no more
 
 
 def test_the_figure_is_written_as_a_png(procs, tmp_path: Path) -> None:

@@ -81,6 +81,7 @@ def test_report_writes_a_page_with_every_cluster_and_valid_pngs(tmp_path: Path):
     assert s.model_id in text
     assert "(e) Evaluation against the gesture annotations" in text  # the sample is annotated
     assert "TSC-Surgeme" in text and "Notes" not in text  # ellipsoids came from the model
+    assert "95 % intervals over these procedures" in text and "n/a" not in text
     assert len(procs) == len(s.recordings)
 
 

@@ -119,6 +119,31 @@ def _match_one(true_b: np.ndarray, pred_b: np.ndarray, tolerance: float) -> int:
     return int(ok[rows, cols].sum())
 
 
+def boundary_matches(true_boundaries: LabelsLike, pred_boundaries: LabelsLike,
+                     tolerance: float) -> np.ndarray:
+    """Per demo, ``[matches, true boundaries, predicted boundaries]`` (int64, shape
+    ``(n_demos, 3)``): what :func:`boundary_scores` sums, kept per demo so that the demos can
+    be resampled (:mod:`tsc.intervals`). Matching as in :func:`boundary_scores`."""
+    if tolerance < 0:
+        raise ValueError(f"tolerance must be >= 0, got {tolerance}")
+    t = [np.asarray(v, dtype=float) for v in _as_list(true_boundaries, "true_boundaries")]
+    p = [np.asarray(v, dtype=float) for v in _as_list(pred_boundaries, "pred_boundaries")]
+    if len(t) != len(p):
+        raise ValueError(f"true_boundaries has {len(t)} demos but pred_boundaries has {len(p)}")
+    return np.array([[_match_one(a, b, tolerance), a.size, b.size]
+                     for a, b in zip(t, p, strict=True)], dtype=np.int64).reshape(len(t), 3)
+
+
+def f1_from_counts(counts: np.ndarray) -> np.ndarray:
+    """Boundary F1 from summed ``[matches, true, predicted]`` (last axis), as
+    :func:`boundary_scores` defines it: ``2 m / (true + predicted)``, the harmonic mean of
+    precision and recall; 0 when only one side is empty; 1 when both are."""
+    c = np.asarray(counts, dtype=float)
+    total = c[..., 1] + c[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(total == 0, 1.0, 2.0 * c[..., 0] / np.where(total == 0, 1.0, total))
+
+
 def boundary_scores(true_boundaries: LabelsLike, pred_boundaries: LabelsLike,
                     tolerance: float) -> PRF:
     """Boundary precision/recall/F1 with a tolerance and optimal one-to-one matching.
@@ -132,20 +157,16 @@ def boundary_scores(true_boundaries: LabelsLike, pred_boundaries: LabelsLike,
     model that predicted nothing is not precise) and F1 is 0; with no true boundaries recall
     is NaN and F1 0; both empty: NaN, NaN and F1 1 (nothing claimed, nothing there).
     """
-    if tolerance < 0:
-        raise ValueError(f"tolerance must be >= 0, got {tolerance}")
-    t = [np.asarray(v, dtype=float) for v in _as_list(true_boundaries, "true_boundaries")]
-    p = [np.asarray(v, dtype=float) for v in _as_list(pred_boundaries, "pred_boundaries")]
-    if len(t) != len(p):
-        raise ValueError(f"true_boundaries has {len(t)} demos but pred_boundaries has {len(p)}")
-    matches = sum(_match_one(a, b, tolerance) for a, b in zip(t, p, strict=True))
-    n_true, n_pred = sum(a.size for a in t), sum(b.size for b in p)
+    return scores_from_counts(boundary_matches(true_boundaries, pred_boundaries, tolerance))
+
+
+def scores_from_counts(counts: np.ndarray) -> PRF:
+    """:func:`boundary_scores` from per-demo :func:`boundary_matches` counts."""
+    total = np.asarray(counts, dtype=np.int64).reshape(-1, 3).sum(axis=0)
+    matches, n_true, n_pred = (int(v) for v in total)
     precision = math.nan if n_pred == 0 else matches / n_pred
     recall = math.nan if n_true == 0 else matches / n_true
-    if n_pred == 0 and n_true == 0:
-        return PRF(precision, recall, 1.0)  # no boundary claimed and none there: agreement
-    return PRF(float(precision), float(recall),
-               0.0 if n_pred == 0 or n_true == 0 else _f1(precision, recall))
+    return PRF(float(precision), float(recall), float(f1_from_counts(total)))
 
 
 #: Frames where the label changes (the first frame of each new segment).

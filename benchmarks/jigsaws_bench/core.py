@@ -31,7 +31,7 @@ from ingest import features as F
 from ingest import lake
 from reports.evaluate import Evaluation, ProcedureLabels, evaluate_labels, filled_gestures
 from schemas.lake import GESTURE_COLUMN, T_S
-from tsc import metrics
+from tsc import intervals, metrics
 from tsc.baselines import (
     ChangePointSegmenter,
     GMMHMMSegmenter,
@@ -177,6 +177,32 @@ def score(method: str, procs: Sequence[ProcedureLabels], *,
         boundaries_mean=float(np.mean([b.size for b in pred_b])),
         n_no_boundary=sum(b.size == 0 for b in pred_b), time_s=time_s, peak_mb=peak_mb,
         predictions=list(procs))
+
+
+def boundary_counts(procs: Sequence[ProcedureLabels],
+                    tolerance_s: float = TOLERANCES_S[0]) -> dict[str, np.ndarray]:
+    """Per annotated procedure id, ``[matches, switches, boundaries]`` at ``tolerance_s``:
+    what the boundary F1 of :func:`evaluations` sums (``tsc.metrics.boundary_matches``)."""
+    out: dict[str, np.ndarray] = {}
+    for p in procs:
+        f = filled_gestures(p.gestures)
+        if f is not None:
+            out[p.procedure_id] = metrics.boundary_matches(
+                [metrics.switch_times(f, p.times_s)], [p.kept_times_s], tolerance_s)[0]
+    return out
+
+
+def f1_lead_interval(a: Row, b: Row, tolerance_s: float = TOLERANCES_S[0]
+                     ) -> tuple[float, float]:
+    """95 % interval of F1(a) - F1(b) at ``tolerance_s`` over the procedures both scored,
+    the same procedures drawn for both (``tsc.intervals.f1_difference_interval``)."""
+    ca, cb = boundary_counts(a.predictions, tolerance_s), boundary_counts(b.predictions,
+                                                                          tolerance_s)
+    ids = sorted(ca.keys() & cb.keys())
+    if not ids:
+        return math.nan, math.nan
+    return intervals.f1_difference_interval(np.array([ca[i] for i in ids]),
+                                            np.array([cb[i] for i in ids]))
 
 
 def tsc_prediction(procs: Sequence[BenchProcedure],

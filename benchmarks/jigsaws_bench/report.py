@@ -97,6 +97,11 @@ def _pct(v: float) -> str:
     return "n/a" if v != v else f"{100 * v:.0f}"
 
 
+def _pct_spread(v: float, lo: float, hi: float) -> str:
+    """A percentage with its interval over procedures: ``69 (65–75)``."""
+    return _pct(v) if lo != lo else f"{_pct(v)} ({_pct(lo)}–{_pct(hi)})"
+
+
 def table1(blocks: Sequence[TaskBlock]) -> str:
     """The paper's Table 1 columns, this run's row beside the paper's for each task."""
     body: list[list[str]] = []
@@ -108,7 +113,9 @@ def table1(blocks: Sequence[TaskBlock]) -> str:
             body.append([b.task, "this run",
                          f"{e.annotated_segments_mean:.2f} ± {e.annotated_segments_sd:.2f}",
                          f"{e.compacted_segments_mean:.2f} ± {e.compacted_segments_sd:.2f}",
-                         str(e.n_tsc_clusters), _pct(e.tsc_surgeme), _pct(e.surgeme_tsc)])
+                         str(e.n_tsc_clusters),
+                         _pct_spread(e.tsc_surgeme, e.tsc_surgeme_ci_lo, e.tsc_surgeme_ci_hi),
+                         _pct_spread(e.surgeme_tsc, e.surgeme_tsc_ci_lo, e.surgeme_tsc_ci_hi)])
         p = PAPER_TABLE1.get(b.task)
         if p is not None:
             body.append([b.task, "paper", f"{p[0]} ± {p[1]}", f"{p[2]} ± {p[3]}", str(p[4]),
@@ -321,6 +328,11 @@ def _definitions() -> list[str]:
         "the paper's compaction/pruning of surgemes (+C/P), kept TSC clusters, TSC-Surgeme and "
         "Surgeme-TSC (each cluster's extent = its kept transitions in a procedure ± 1 s), as "
         "`tsc-pipeline evaluate` prints them.",
+        "- **Intervals** (in brackets, 95 %): percentile bootstrap over the scored procedures "
+        "(2,000 resamples, seed 0; `tsc.intervals`), the fitted model held fixed: how much a "
+        "figure depends on which procedures were scored (the random_state row shows the "
+        "fit's own randomness). TSC's lead over the best baseline is resampled paired, the "
+        "same procedures drawn for both.",
         "- **TSC on unseen procedures**: what `tsc-pipeline segment` gives a recording its "
         "model never saw. The procedures (in id order) are dealt into "
         f"{UNSEEN_FOLDS} folds; each fold is segmented by the model fitted on the others "
