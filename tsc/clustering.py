@@ -74,6 +74,14 @@ def shifted_spans(states: list[TransitionState],
     ]
 
 
+def duration_fraction(shifted_time: np.ndarray, demo: np.ndarray,
+                      spans: list[tuple[float, float]]) -> np.ndarray:
+    """Each time as a fraction of its demo's duration on the shifted clock (:func:`shifted_spans`):
+    where a demo twice as slow makes the same transition at the same fraction."""
+    start, length = np.asarray(spans, dtype=np.float64).reshape(-1, 2).T
+    return (np.asarray(shifted_time, dtype=np.float64) - start[demo]) / length[demo]
+
+
 @dataclass(frozen=True)
 class TransitionClusterer:
     """Steps 6-8 with the estimator's parameters of the same names."""
@@ -98,12 +106,12 @@ class TransitionClusterer:
         if not survivors:
             return []
         found = _Survivors.of([states[j] for j in survivors])
+        fraction = duration_fraction(found.shifted_time, found.demo, shifted_spans(states, taus))
         state_labels = self._state_clusters(found.points, seed_state)  # step 6
-        groups = self._time_sub_clusters(  # step 7
-            state_labels, found, shifted_spans(states, taus), seed_time
-        )
+        groups = self._time_sub_clusters(state_labels, found, fraction, seed_time)  # step 7
         time_floor = min(float(t[0]) for t in taus)  # a window never starts before it
-        clusters, groups = self._prune_clusters(groups, found, len(taus), time_floor)  # 8
+        clusters, groups = self._prune_clusters(groups, found, fraction, len(taus),  # step 8
+                                                time_floor)
         for c, g in zip(clusters, groups, strict=True):
             for j in g.tolist():
                 st = states[survivors[j]]
@@ -146,7 +154,7 @@ class TransitionClusterer:
         return model.fit_predict((points - points.mean(axis=0)) / _scale(points))
 
     def _time_sub_clusters(self, state_labels: np.ndarray, found: _Survivors,
-                           spans: list[tuple[float, float]], seed: int) -> list[np.ndarray]:
+                           fraction: np.ndarray, seed: int) -> list[np.ndarray]:
         """Step 7 (section 4.6): each state cluster split by a DP-GMM over its transitions'
         times; the members (indices into ``found``) of every sub-cluster.
 
@@ -154,20 +162,19 @@ class TransitionClusterer:
         passes a point twice, suturing repeats a throw), not the timing jitter of one
         transition (see ``time_jitter_fraction`` and :meth:`_time_axis`)."""
         rs = check_random_state(seed)
-        span_start, span_len = np.asarray(spans, dtype=np.float64).reshape(-1, 2).T
         groups: list[np.ndarray] = []
         for c in np.unique(state_labels):
             members = np.flatnonzero(state_labels == c)
             t, prior, dof = self._time_axis(
-                found.shifted_time[members], found.demo[members], span_start, span_len
+                found.shifted_time[members], fraction[members], found.demo[members]
             )
             time_labels = self._split_times(t, prior, dof, rs)
             for tc in np.unique(time_labels):
                 groups.append(members[time_labels == tc])
         return groups
 
-    def _time_axis(self, shifted_time: np.ndarray, demo: np.ndarray, span_start: np.ndarray,
-                   span_len: np.ndarray) -> tuple[np.ndarray, float, float | None]:
+    def _time_axis(self, shifted_time: np.ndarray, fraction: np.ndarray,
+                   demo: np.ndarray) -> tuple[np.ndarray, float, float | None]:
         """The times of one state cluster's transitions that step 7 splits, and the Wishart
         scale and dof of its DP-GMM. A region the demos visit once: the seconds, and a prior
         of the full spread of its times (no split). A region the (median) demo visits several
@@ -178,7 +185,7 @@ class TransitionClusterer:
         prior, dof = float(self.time_covariance_prior), None
         t = shifted_time
         if self.time_jitter_fraction is not None and np.median(visits) >= 2:
-            t = (shifted_time - span_start[demo]) / span_len[demo]
+            t = fraction
             if t.std() > 0:
                 jitter_prior = (float(self.time_jitter_fraction) / float(t.std())) ** 2
                 if jitter_prior < prior:
@@ -203,7 +210,8 @@ class TransitionClusterer:
         return model.fit_predict(((t - t.mean()) / t.std())[:, None])
 
     def _prune_clusters(
-        self, groups: list[np.ndarray], found: _Survivors, n_demos: int, time_floor: float
+        self, groups: list[np.ndarray], found: _Survivors, fraction: np.ndarray, n_demos: int,
+        time_floor: float,
     ) -> tuple[list[TransitionCluster], list[np.ndarray]]:
         """Step 8 (section 5.3): a ``TransitionCluster`` of every group, numbered by its time
         (as the paper's figures), pruned when its transitions come from fewer than a fraction
@@ -216,6 +224,7 @@ class TransitionClusterer:
             n_d = int(np.unique(found.demo[g]).size)
             lo, hi = self._time_window(found.shifted_time[g], time_floor)
             lo_recorded, hi_recorded = self._time_window(found.recorded_time[g], time_floor)
+            lo_fraction, hi_fraction = self._time_window(fraction[g], -np.inf)
             clusters.append(
                 TransitionCluster(
                     cluster_id=cid,
@@ -228,6 +237,8 @@ class TransitionClusterer:
                     pruned=bool(self.prune_clusters and n_d / n_demos < float(self.rho) - 1e-12),
                     time_lo_recorded=lo_recorded,
                     time_hi_recorded=hi_recorded,
+                    fraction_lo=lo_fraction,
+                    fraction_hi=hi_fraction,
                 )
             )
         return clusters, groups

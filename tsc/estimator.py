@@ -40,7 +40,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 
 from tsc.changepoints import check_weights, regime_breaks, segment_majority
-from tsc.clustering import TransitionClusterer
+from tsc.clustering import TransitionClusterer, shifted_spans
 from tsc.compaction import compact_loops
 from tsc.demos import check_demo, check_demos, check_times
 from tsc.dpgmm import DPGMM, SEED_MAX
@@ -647,12 +647,13 @@ class TransitionStateClustering(BaseEstimator):
         )
         labels = self._to_regime_ids(self._raw_regimes([x]))[0]
         states, kept = self._demo_transitions(0, x, tau, labels)
-        self._join_clusters([states[j] for j in kept], x, self._frame_period([tau]))
+        self._join_clusters([states[j] for j in kept], x, self._frame_period([tau]),
+                            span=shifted_spans(states, [tau])[0])
         transitions, segments = self._segments(states, x.shape[0])
         return Segmentation(transition_states=states, transitions=transitions, segments=segments)
 
     def _join_clusters(self, states: list[TransitionState], x: np.ndarray,
-                       period: float) -> None:
+                       period: float, span: tuple[float, float] | None = None) -> None:
         """Each of ``states`` (transitions of the demo ``x``) takes the most likely of the kept
         clusters that contain it (:func:`tsc.membership.join_clusters`), else the pruned
         status."""
@@ -664,4 +665,5 @@ class TransitionStateClustering(BaseEstimator):
             # A transition is located only to within the blip guard.
             jitter=max(1, int(self.min_segment_frames) // 2),
             period=period,
+            span=span,
         )

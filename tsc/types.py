@@ -59,7 +59,11 @@ class TransitionCluster:
     from each procedure's start when those were the ``times``), which is what a reader
     comparing the window with transition times should use. The two pairs are equal when no
     member comes after a compacted loop. ``None`` when constructed without them (then set to
-    ``time_lo``/``time_hi``).
+    ``time_lo``/``time_hi``). ``fraction_lo``, ``fraction_hi``: the same rule on the members'
+    time as a fraction of their demo's (shifted) duration, the axis on which operators of
+    different speeds make a transition at the same place; ``segment`` tests a new
+    transition's time there. ``None`` in models fitted before they existed (``segment`` then
+    tests the seconds).
     """
 
     cluster_id: int
@@ -72,6 +76,8 @@ class TransitionCluster:
     pruned: bool
     time_lo_recorded: float | None = None
     time_hi_recorded: float | None = None
+    fraction_lo: float | None = None
+    fraction_hi: float | None = None
 
     def __post_init__(self) -> None:
         if self.time_lo_recorded is None:
