@@ -634,8 +634,10 @@ class TransitionStateClustering(BaseEstimator):
         the most likely (:func:`tsc.membership.join_clusters`) of the kept clusters whose
         ellipsoid (d^2 below the ``segment_chi2_quantile`` of chi2 with d dof, for the state
         at the transition or at most ``min_segment_frames // 2`` frames from it, the
-        precision of its location) and widened time interval contain it; a transition that
-        fits no kept cluster is ``pruned``.
+        precision of its location) and widened time interval contain it, the time taken as a
+        fraction of the demo's duration (``fraction_lo``/``fraction_hi``; in seconds for a
+        model fitted before clusters had them); a transition that fits no kept cluster is
+        ``pruned``.
         """
         self._check_fitted()
         x = check_demo(demo, n_features=self.n_features_in_, reference="the fitted model",
