@@ -395,15 +395,16 @@ def evaluate_task(
     return ev
 
 
-def _pct(v: float) -> str:
+def percent_text(v: float) -> str:
+    """A fraction as a whole percentage; "n/a" where undefined."""
     return "n/a" if v != v else f"{100 * v:.0f}"
 
 
 def _pct_range(lo: float, hi: float) -> str:
-    return f"{_pct(lo)}–{_pct(hi)}"
+    return f"{percent_text(lo)}–{percent_text(hi)}"
 
 
-def _frac(v: float) -> str:
+def fraction_text(v: float) -> str:
     """A fraction to two places; "n/a" where undefined (e.g. the precision of a model that
     predicted no boundary), never a made-up 1.00."""
     return "n/a" if v != v else f"{v:.2f}"
@@ -411,23 +412,24 @@ def _frac(v: float) -> str:
 
 def format_evaluation(ev: Evaluation) -> str:
     """The evaluation as the paper's Table 1 plus the boundary/NMI/edit line."""
+    pct, frac = percent_text, fraction_text
     head = (f"{'task':<16} {'surgeme segments':>17} {'segments + C/P':>15} {'TSC clusters':>13} "
             f"{'TSC-Surgeme %':>14} {'Surgeme-TSC %':>14}")
     row = (f"{ev.task:<16} {ev.annotated_segments_mean:>9.1f} ± {ev.annotated_segments_sd:<5.1f} "
            f"{ev.compacted_segments_mean:>7.1f} ± {ev.compacted_segments_sd:<5.2f} "
-           f"{ev.n_tsc_clusters:>13d} {_pct(ev.tsc_surgeme):>14} {_pct(ev.surgeme_tsc):>14}")
+           f"{ev.n_tsc_clusters:>13d} {pct(ev.tsc_surgeme):>14} {pct(ev.surgeme_tsc):>14}")
     tail = (f"boundaries ±{ev.boundary_tolerance_s:g} s: precision "
-            f"{_frac(ev.boundary_precision)}, recall {_frac(ev.boundary_recall)}, F1 "
-            f"{_frac(ev.boundary_f1)}; NMI {ev.nmi:.2f}; "
+            f"{frac(ev.boundary_precision)}, recall {frac(ev.boundary_recall)}, F1 "
+            f"{frac(ev.boundary_f1)}; NMI {ev.nmi:.2f}; "
             f"edit score {ev.edit_score:.2f}; TSC segments per procedure "
             f"{ev.tsc_segments_mean:.1f}")
     windows = (f"TSC-Surgeme / Surgeme-TSC above: each cluster's extent = its transitions in "
                f"each procedure ±{ev.boundary_tolerance_s:g} s; with the clusters' global time "
-               f"windows instead: {_pct(ev.window_tsc_surgeme)} / {_pct(ev.window_surgeme_tsc)} %")
+               f"windows instead: {pct(ev.window_tsc_surgeme)} / {pct(ev.window_surgeme_tsc)} %")
     spread = (f"95 % intervals over these procedures (bootstrap, model fixed): "
               f"TSC-Surgeme {_pct_range(ev.tsc_surgeme_ci_lo, ev.tsc_surgeme_ci_hi)} %, "
               f"Surgeme-TSC {_pct_range(ev.surgeme_tsc_ci_lo, ev.surgeme_tsc_ci_hi)} %, "
-              f"boundary F1 {_frac(ev.boundary_f1_ci_lo)}–{_frac(ev.boundary_f1_ci_hi)}")
+              f"boundary F1 {frac(ev.boundary_f1_ci_lo)}–{frac(ev.boundary_f1_ci_hi)}")
     return "\n".join([
         f"model {ev.model_id}: {ev.n_procedures} annotated procedures",
         head, row, tail, windows, spread,

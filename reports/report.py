@@ -270,12 +270,7 @@ def _cluster_table(data: TaskReportData) -> str:
 
 
 def _evaluation_html(e: ev_mod.Evaluation) -> str:
-    def pct(v: float) -> str:
-        return "n/a" if v != v else f"{100 * v:.0f}"
-
-    def frac(v: float) -> str:
-        return "n/a" if v != v else f"{v:.2f}"
-
+    pct, frac = ev_mod.percent_text, ev_mod.fraction_text
     return (
         "<table><tr><th class=l></th><th>No. of surgeme segments</th>"
         "<th>No. of segments + C/P</th><th>No. of TSC clusters</th><th>TSC-Surgeme (%)</th>"

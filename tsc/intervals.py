@@ -6,7 +6,7 @@ the procedures drawn; a difference to a published figure or to a baseline means 
 only beside that spread. Every score here is a ratio of sums over demonstrations (boundary
 F1 of matched / true / predicted counts, a mean of per-demo fractions over the demos where
 it is defined), so one resample is the column sums of the demos drawn, and the whole
-bootstrap is one integer matrix product.
+bootstrap is one matrix product (draw counts times the table).
 """
 
 from __future__ import annotations

@@ -140,8 +140,7 @@ def f1_from_counts(counts: np.ndarray) -> np.ndarray:
     precision and recall; 0 when only one side is empty; 1 when both are."""
     c = np.asarray(counts, dtype=float)
     total = c[..., 1] + c[..., 2]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(total == 0, 1.0, 2.0 * c[..., 0] / np.where(total == 0, 1.0, total))
+    return np.where(total == 0, 1.0, 2.0 * c[..., 0] / np.where(total == 0, 1.0, total))
 
 
 def boundary_scores(true_boundaries: LabelsLike, pred_boundaries: LabelsLike,

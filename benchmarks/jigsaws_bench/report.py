@@ -24,7 +24,12 @@ import numpy as np  # noqa: E402
 
 from ingest.atomic import atomic_output  # noqa: E402
 from reports.colors import cluster_hex  # noqa: E402
-from reports.evaluate import Evaluation, ProcedureLabels, filled_gestures  # noqa: E402
+from reports.evaluate import (  # noqa: E402
+    Evaluation,
+    ProcedureLabels,
+    filled_gestures,
+)
+from reports.evaluate import percent_text as _pct  # noqa: E402
 from tsc.labels import label_changes  # noqa: E402
 
 from .core import (  # noqa: E402
@@ -91,10 +96,6 @@ def task_table(rows: Sequence[Row]) -> str:
              f"{r.n_no_boundary} of {r.n_scored}", _num(r.time_s, 1), _num(r.peak_mb, 0)]
             for r in rows]
     return markdown_table(TASK_TABLE_COLUMNS, body)
-
-
-def _pct(v: float) -> str:
-    return "n/a" if v != v else f"{100 * v:.0f}"
 
 
 def _pct_spread(v: float, lo: float, hi: float) -> str:
