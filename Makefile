@@ -21,9 +21,11 @@ venv: $(PY)
 demo: $(PY)
 	$(PY) -m flows.cli demo --data $(DATA)
 
-# The whole suite, slow (Prefect end-to-end) tests included.
+# The whole suite, slow (Prefect end-to-end) tests included, on one worker per core (pytest-xdist;
+# at most 4: each worker starts its own Prefect test server and holds its own fixtures).
+# Every test keeps to its own temporary folders, so the order and the split do not matter.
 test: $(PY)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --maxprocesses=4
 
 # Without the slow end-to-end tests.
 test-fast: $(PY)
