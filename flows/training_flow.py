@@ -86,7 +86,7 @@ PRODUCT_TSC_PARAMS: dict[str, Any] = {
 #: compared). ``code_version``: an upgrade of the TSC or feature code refits, under a new model
 #: id (the old model stays in history).
 REFIT_PARAM_KEYS: tuple[str, ...] = (
-    "rho", "delta", "random_state", "model_rate_hz", "min_segment_frames",
+    "rho", "delta", "random_state", "model_rate_hz", "min_segment_frames", "transient_frames",
     *PRODUCT_TSC_PARAMS, "code_version",
 )
 
@@ -97,8 +97,10 @@ def model_params(rho: float = DEFAULT_RHO, delta: float = DEFAULT_DELTA,
     of the code that fits it: the same data, parameters and code give the same model id, so
     a model file and its warehouse rows always come from the same code."""
     model_rate = float(extra.get("model_rate_hz") or MODEL_RATE_HZ)
+    min_segment = max(1, round(MIN_SEGMENT_S * model_rate))
+    # Two kept transitions at the shortest segment apart are one change (tsc.transients).
     return {"rho": float(rho), "delta": float(delta), "random_state": int(random_state),
-            "min_segment_frames": max(1, round(MIN_SEGMENT_S * model_rate)),
+            "min_segment_frames": min_segment, "transient_frames": min_segment,
             **PRODUCT_TSC_PARAMS, "code_version": code_version(*MODEL_CODE), **extra}
 
 

@@ -58,6 +58,7 @@ from tsc.regimes import (
     stacked_window_vectors,
     window_moments,
 )
+from tsc.transients import merge_transients
 from tsc.types import (
     COMPACTED,
     KEPT,
@@ -157,6 +158,12 @@ class TransitionStateClustering(BaseEstimator):
         most likely of the kept clusters with d^2 (Mahalanobis) under the chi2 quantile (d
         dof) and a time inside the interval widened by ``segment_time_margin`` times its
         half-width (plus one frame / sample period); otherwise it is pruned.
+    transient_frames : if set (the product's pipeline uses ``min_segment_frames``), two kept
+        transitions of one demo at most this many frames apart are one change over a
+        transient the change points could not resolve: one kept transition at their middle
+        frame, in the first's cluster, the second pruned (``tsc.transients``; after steps
+        6-8 in ``fit``, after joining the clusters in ``segment``; beyond the paper).
+        ``None``: every kept transition is a boundary, as in the paper.
     prune_regimes, compact, prune_clusters : switch the individual steps off (ablations).
     random_state : seed; a fixed value gives the same model.
 
@@ -192,6 +199,7 @@ class TransitionStateClustering(BaseEstimator):
         time_sd_factor: float = 2.0,
         segment_chi2_quantile: float = 0.99,
         segment_time_margin: float = 0.5,
+        transient_frames: int | None = None,
         prune_regimes: bool = True,
         compact: bool = True,
         prune_clusters: bool = True,
@@ -219,6 +227,7 @@ class TransitionStateClustering(BaseEstimator):
         self.time_sd_factor = time_sd_factor
         self.segment_chi2_quantile = segment_chi2_quantile
         self.segment_time_margin = segment_time_margin
+        self.transient_frames = transient_frames
         self.prune_regimes = prune_regimes
         self.compact = compact
         self.prune_clusters = prune_clusters
@@ -234,6 +243,7 @@ class TransitionStateClustering(BaseEstimator):
         "n_clusters_max": [Interval("count", 1, None)],
         "n_time_clusters_max": [Interval("count", 1, None)],
         "min_segment_frames": [Interval("count", 1, None)],
+        "transient_frames": [Interval("count", 1, None), None],
         "regime_changepoint_penalty": [Interval("real", 0, None, closed="neither"), None],
         "regime_merge_tol": [Interval("real", 0, None), None],
         "regime_pruning": [Options(("absorb", "relabel"))],
@@ -461,6 +471,7 @@ class TransitionStateClustering(BaseEstimator):
         self.transition_states_ = states
         self.transitions_, self.segments_ = [], []
         for i, x in enumerate(xs):
+            self._merge_transients(states[first[i] : first[i + 1]], x, taus[i])
             tr, seg = self._segments(states[first[i] : first[i + 1]], x.shape[0])
             self.transitions_.append(tr)
             self.segments_.append(seg)
@@ -607,6 +618,14 @@ class TransitionStateClustering(BaseEstimator):
             weight_concentration_prior=self.weight_concentration_prior,
         ).cluster(states, survivors, taus, seed_state, seed_time)
 
+    def _merge_transients(self, states: list[TransitionState], x: np.ndarray,
+                          tau: np.ndarray) -> None:
+        """``transient_frames`` (``tsc.transients``) on one demo's transitions."""
+        # (a model file written before transient_frames existed has no such attribute)
+        n = getattr(self, "transient_frames", None)
+        if n is not None:
+            merge_transients(states, x, tau, int(n))
+
     @staticmethod
     def _segments(states: list[TransitionState],
                   n_frames: int) -> tuple[np.ndarray, list[Segment]]:
@@ -651,6 +670,7 @@ class TransitionStateClustering(BaseEstimator):
         states, kept = self._demo_transitions(0, x, tau, labels)
         self._join_clusters([states[j] for j in kept], x, self._frame_period([tau]),
                             span=shifted_spans(states, [tau])[0])
+        self._merge_transients(states, x, tau)
         transitions, segments = self._segments(states, x.shape[0])
         return Segmentation(transition_states=states, transitions=transitions, segments=segments)
 

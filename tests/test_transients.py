@@ -1,0 +1,107 @@
+"""One boundary for a transient: two kept transitions at the shortest segment apart."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tsc import TransitionStateClustering
+from tsc.transients import merge_transients
+from tsc.types import COMPACTED, KEPT, PRUNED, TransitionState
+
+RATE_HZ = 10.0
+
+
+def _demo(n: int = 200) -> tuple[np.ndarray, np.ndarray]:
+    tau = np.arange(n) / RATE_HZ
+    x = np.stack([tau, np.sin(tau)], axis=1)
+    return x, tau
+
+
+def _state(x: np.ndarray, tau: np.ndarray, frame: int, cluster: int | None,
+           status: str = KEPT, shift: float = 0.0) -> TransitionState:
+    return TransitionState(demo=0, frame=frame, time=float(tau[frame]), regime_from=0,
+                           regime_to=1, status=status, cluster=cluster,
+                           state=x[frame].copy(), shifted_time=float(tau[frame] - shift))
+
+
+def test_two_kept_transitions_at_the_shortest_segment_become_one_at_their_middle():
+    x, tau = _demo()
+    states = [_state(x, tau, 40, 3, shift=1.0), _state(x, tau, 55, 5, shift=1.0)]
+    assert merge_transients(states, x, tau, max_frames=15) == 1
+    first, second = states
+    assert (first.status, first.cluster, first.frame) == (KEPT, 3, 47)
+    assert first.time == tau[47] and first.shifted_time == pytest.approx(tau[47] - 1.0)
+    np.testing.assert_array_equal(first.state, x[47])  # state is x(frame), as for any other
+    assert (second.status, second.cluster, second.frame) == (PRUNED, None, 55)
+
+
+def test_transitions_further_apart_than_the_limit_are_left_alone():
+    x, tau = _demo()
+    states = [_state(x, tau, 40, 3), _state(x, tau, 56, 5)]
+    assert merge_transients(states, x, tau, max_frames=15) == 0
+    assert [(s.status, s.cluster, s.frame) for s in states] == [(KEPT, 3, 40), (KEPT, 5, 56)]
+
+
+def test_pairs_are_taken_from_the_earliest_and_a_merged_transition_is_not_merged_again():
+    x, tau = _demo()
+    # Given out of order: the merge follows the frames, not the list.
+    states = [_state(x, tau, f, c) for f, c in ((70, 2), (40, 0), (55, 1), (85, 3))]
+    assert merge_transients(states, x, tau, max_frames=15) == 2
+    by_frame = {s.cluster if s.status == KEPT else ("pruned", s.frame): s.frame for s in states}
+    # 40+55 -> 47 (cluster 0); 70+85 -> 77 (cluster 2): the merged 47 does not take 70.
+    assert by_frame == {0: 47, ("pruned", 55): 55, 2: 77, ("pruned", 85): 85}
+
+
+def test_pruned_transitions_are_ignored_and_a_compacted_loop_between_keeps_both():
+    x, tau = _demo()
+    pruned_between = [_state(x, tau, 40, 0), _state(x, tau, 45, None, PRUNED),
+                      _state(x, tau, 52, 1)]
+    assert merge_transients(pruned_between, x, tau, max_frames=15) == 1
+    assert pruned_between[0].frame == 46 and pruned_between[2].status == PRUNED
+    loop_between = [_state(x, tau, 40, 0), _state(x, tau, 45, None, COMPACTED),
+                    _state(x, tau, 52, 1)]
+    assert merge_transients(loop_between, x, tau, max_frames=15) == 0
+    assert [s.status for s in loop_between] == [KEPT, COMPACTED, KEPT]
+
+
+def _transient_demos(seed: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Demos of three holds, each switch passing through a brief distinct state (1 s, the
+    shortest segment of the fit below), which the change points cut at both ends."""
+    rs = np.random.RandomState(seed)
+    xs, ts = [], []
+    for _ in range(6):
+        plan = ((0.0, 0.0, 40), (0.5, 1.5, 9), (1.0, -1.0, 40), (1.5, 2.5, 9), (2.0, 0.0, 40))
+        x = np.concatenate([np.tile([a, b], (n + (rs.randint(3) if n > 10 else 0), 1))
+                            for a, b, n in plan])
+        xs.append(x + 0.02 * rs.randn(*x.shape))
+        ts.append(np.arange(len(x)) / RATE_HZ)
+    return xs, ts
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_fit_and_segment_give_no_two_boundaries_within_the_limit_and_the_segments_follow(seed):
+    xs, ts = _transient_demos(seed)
+    params = dict(rho=0.5, min_segment_frames=10, regime_changepoint_penalty=1.0,
+                  regime_pruning="relabel", regime_merge_tol=None, random_state=0)
+    plain = TransitionStateClustering(**params).fit(xs, ts)
+    merged = TransitionStateClustering(**params, transient_frames=10).fit(xs, ts)
+    # The plain fit cuts the ramps at both ends: pairs within the limit, which the merge joins.
+    assert any(np.any(np.diff(f) <= 10) for f in plain.transitions_)
+    for frames, segments in zip(merged.transitions_, merged.segments_, strict=True):
+        assert np.all(np.diff(frames) > 10)
+        assert [s.start for s in segments[1:]] == frames.tolist()
+    new = merged.segment(xs[0], ts[0])
+    assert np.all(np.diff(new.transitions) > 10)
+    assert [s.start for s in new.segments[1:]] == new.transitions.tolist()
+    kept = [s for s in merged.transition_states_ if s.status == KEPT]
+    assert all(np.array_equal(s.state, xs[s.demo][s.frame]) for s in kept)
+    # The clusters are those of the plain fit: the merge comes after them.
+    assert [c.cluster_id for c in merged.clusters_] == [c.cluster_id for c in plain.clusters_]
+    assert sum(len(f) for f in merged.transitions_) <= sum(len(f) for f in plain.transitions_)
+
+
+def test_without_the_parameter_every_kept_transition_is_a_boundary_as_in_the_paper():
+    assert TransitionStateClustering().transient_frames is None
+    with pytest.raises(ValueError, match="transient_frames"):
+        TransitionStateClustering(transient_frames=0).fit([np.zeros((20, 2))])
