@@ -16,6 +16,10 @@ Steps, in the paper's order (section 4 and Algorithm 1):
 7. a DP-GMM over transition times inside each state cluster (section 4.6);
 8. clusters seen in fewer than ``rho`` of the demos are pruned (section 5.3 / Fig. 5).
 
+Beyond the paper, after step 8 (and after joining the clusters in ``segment``): two kept
+transitions at most ``transient_frames`` apart become one at their middle frame
+(``tsc.transients``; off by default).
+
 The authors' public code differs from the paper: it prunes state *clusters* instead of
 regimes and compacts loops *last*. We follow the paper: regimes are pruned (step 4) before
 compaction (step 5), and the cluster pruning of the experiments (step 8) comes after both.
@@ -656,7 +660,7 @@ class TransitionStateClustering(BaseEstimator):
         precision of its location) and widened time interval contain it, the time taken as a
         fraction of the demo's duration (``fraction_lo``/``fraction_hi``; in seconds for a
         model fitted before clusters had them); a transition that fits no kept cluster is
-        ``pruned``.
+        ``pruned``. Then ``transient_frames`` applies, as in ``fit``.
         """
         self._check_fitted()
         x = check_demo(demo, n_features=self.n_features_in_, reference="the fitted model",
