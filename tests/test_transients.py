@@ -105,3 +105,14 @@ def test_without_the_parameter_every_kept_transition_is_a_boundary_as_in_the_pap
     assert TransitionStateClustering().transient_frames is None
     with pytest.raises(ValueError, match="transient_frames"):
         TransitionStateClustering(transient_frames=0).fit([np.zeros((20, 2))])
+
+
+def test_a_model_file_from_before_the_parameter_segments_every_kept_transition():
+    xs, ts = _transient_demos(0)
+    params = dict(rho=0.5, min_segment_frames=10, regime_changepoint_penalty=1.0,
+                  regime_pruning="relabel", regime_merge_tol=None, random_state=0)
+    plain = TransitionStateClustering(**params).fit(xs, ts)
+    old = TransitionStateClustering(**params, transient_frames=10).fit(xs, ts)
+    del old.transient_frames  # as unpickled from a file written before it existed
+    np.testing.assert_array_equal(old.segment(xs[0], ts[0]).transitions,
+                                  plain.segment(xs[0], ts[0]).transitions)
