@@ -103,20 +103,26 @@ def nmi(true: LabelsLike, pred: LabelsLike) -> float:
                                               average_method="geometric"))
 
 
-def _match_one(true_b: np.ndarray, pred_b: np.ndarray, tolerance: float) -> int:
-    """Most one-to-one pairs with |t - p| <= tolerance (ties: least total distance)."""
+def matched_boundaries(true_b: np.ndarray, pred_b: np.ndarray, tolerance: float) -> np.ndarray:
+    """Which of ``true_b`` the optimal one-to-one matching pairs with one of ``pred_b``
+    (``|t - p| <= tolerance``; the most pairs, then the least total distance): a boolean mask
+    over ``true_b``, whose sum is :func:`boundary_matches`' count of matches."""
+    true_b = np.asarray(true_b, dtype=float)
+    pred_b = np.asarray(pred_b, dtype=float)
+    found = np.zeros(true_b.size, dtype=bool)
     if true_b.size == 0 or pred_b.size == 0:
-        return 0
-    d = np.abs(true_b[:, None] - pred_b[None, :]).astype(float)
+        return found
+    d = np.abs(true_b[:, None] - pred_b[None, :])
     ok = d <= tolerance
     if not ok.any():
-        return 0
+        return found
     # An infeasible pair costs more than all feasible pairs together, so minimising the
     # total cost first maximises the number of feasible pairs, then minimises distance.
     big = float(d[ok].sum()) + 1.0 + tolerance * min(d.shape)
     cost = np.where(ok, d, big)
     rows, cols = linear_sum_assignment(cost)
-    return int(ok[rows, cols].sum())
+    found[rows[ok[rows, cols]]] = True
+    return found
 
 
 def boundary_matches(true_boundaries: LabelsLike, pred_boundaries: LabelsLike,
@@ -130,7 +136,7 @@ def boundary_matches(true_boundaries: LabelsLike, pred_boundaries: LabelsLike,
     p = [np.asarray(v, dtype=float) for v in _as_list(pred_boundaries, "pred_boundaries")]
     if len(t) != len(p):
         raise ValueError(f"true_boundaries has {len(t)} demos but pred_boundaries has {len(p)}")
-    return np.array([[_match_one(a, b, tolerance), a.size, b.size]
+    return np.array([[int(matched_boundaries(a, b, tolerance).sum()), a.size, b.size]
                      for a, b in zip(t, p, strict=True)], dtype=np.int64).reshape(len(t), 3)
 
 
