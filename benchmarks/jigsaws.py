@@ -40,6 +40,8 @@ sys.path.insert(0, str(ROOT))
 
 from jigsaws_bench import core, pipeline, report  # noqa: E402
 
+from reports.switch_recall import PairRecall, switch_recall_by_pair  # noqa: E402
+
 TASK_ORDER = ("suturing", "needle_passing", "knot_tying")
 QUICK_TRIALS = 5  # per task with --quick
 QUICK_SEEDS = (0, 1)
@@ -104,7 +106,22 @@ def _task_block(data: Path, task: str, run: pipeline.PipelineRun,
     block.notes.append(_procedure_spread(rows, block.table1))
     block.notes.append(_seed_spread(procs, rows))
     block.notes.append(_unseen(procs, rows))
+    block.switches = _switches_found(tsc, rows)
     return block
+
+
+def _switches_found(tsc: pipeline.TSCResult, rows: list[core.Row]
+                    ) -> list[tuple[str, list[PairRecall]]]:
+    """The annotated switches found at ±1 s by gesture pair: by TSC's kept transitions, by
+    every transition it found before pruning, and by the best baseline."""
+    tol = core.TOLERANCES_S[0]
+    out = [("TSC", switch_recall_by_pair(tsc.procedures, tol)),
+           ("TSC's candidates", switch_recall_by_pair(tsc.procedures, tol, tsc.candidates()))]
+    best = report.best_baseline(rows)
+    if best is not None:
+        out.append((report.short_name(best.method),
+                    switch_recall_by_pair(best.predictions, tol)))
+    return out
 
 
 def _procedure_spread(rows: list[core.Row], ev: core.Evaluation) -> str:

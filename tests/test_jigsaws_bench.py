@@ -207,6 +207,22 @@ def test_the_figure_sets_tsc_beside_the_best_baseline_not_beside_another_tsc_row
     assert report.best_baseline([tsc, unseen]) is None
 
 
+def test_the_switch_table_shows_frequent_pairs_and_sums_the_rest() -> None:
+    from reports.switch_recall import PairRecall
+
+    tsc = [PairRecall("G2", "G3", 60, 3), PairRecall("G3", "G6", 36, 30),
+           PairRecall("G1", "G5", 2, 1), PairRecall("G9", "G6", 2, 0)]
+    pelt = [PairRecall("G2", "G3", 60, 6), PairRecall("G3", "G6", 36, 20),
+            PairRecall("G1", "G5", 2, 2)]
+    lines = report.switch_table([("TSC", tsc), ("PELT", pelt)]).splitlines()
+    assert lines[0] == "| switch | switches | share (%) | found by TSC (%) | found by PELT (%) |"
+    assert lines[2] == "| G2 → G3 | 60 | 60 | 3 (5) | 6 (10) |"
+    assert lines[3] == "| G3 → G6 | 36 | 36 | 30 (83) | 20 (56) |"
+    assert lines[4] == "| 2 other pairs | 4 | 4 | 1 (25) | 2 (50) |"  # under 5 % each
+    assert lines[5] == "| all | 100 | 100 | 34 (34) | 28 (28) |"
+    assert report.switch_table([]) == ""
+
+
 def test_layout_counts_report_missing_and_empty_files(layout: Path, tmp_path: Path) -> None:
     sub = pipeline.subset_layout(layout, tmp_path / "sub")
     (sub / "Suturing" / "transcriptions" / "Suturing_B002.txt").unlink()
@@ -258,5 +274,7 @@ def test_the_script_runs_end_to_end_on_a_generated_layout(
     assert unseen.split("|")[10].strip() == "n/a"  # the edit score: no cross-fold matching
     assert "held-out task" in text and "](jigsaws.png)" in text
     assert "an existing Prefect server" in text
+    assert "| switch | switches | share (%) | found by TSC (%) | found by TSC's candidates (%)" \
+        in text and "\n| all | " in text
     assert (out / "jigsaws.png").read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "data" / "warehouse.duckdb").is_file()  # --data is kept

@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 import warehouse
 from ingest.jigsaws import ImportResult, import_jigsaws, task_name
 from reports.evaluate import ProcedureLabels, load_procedure_labels
@@ -173,6 +175,14 @@ class TSCResult:
     cluster_windows: dict[int, tuple[float, float]]  # kept clusters: recorded time window
     n_clusters_all: int  # kept and pruned
     procedures: list[ProcedureLabels]  # every procedure the model segmented
+    # per procedure id, the times (s from its start) of every transition found, before
+    # pruning: what the regime model's change points offered the clustering
+    candidate_times_s: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def candidates(self) -> list[np.ndarray]:
+        """:attr:`candidate_times_s` in the order of :attr:`procedures`."""
+        return [self.candidate_times_s.get(p.procedure_id, np.empty(0))
+                for p in self.procedures]
 
     @property
     def extra(self) -> dict[str, Any]:
@@ -190,6 +200,10 @@ def tsc_result(data_root: str | os.PathLike, task: str) -> TSCResult | None:
         model_id = str(model["model_id"])
         clusters = reads.model_clusters(con, model_id)
         procs = load_procedure_labels(con, data_root, model_id, task)
+        found: dict[str, list[float]] = {}
+        for t in reads.model_transitions(con, model_id):
+            found.setdefault(str(t["procedure_id"]), []).append(float(t["t_s"]))
     windows = {int(c["cluster_id"]): (float(c["time_lo_s"]), float(c["time_hi_s"]))
                for c in clusters if not c["pruned"]}
-    return TSCResult(task, dict(model), windows, len(clusters), procs)
+    candidates = {pid: np.sort(np.array(v)) for pid, v in found.items()}
+    return TSCResult(task, dict(model), windows, len(clusters), procs, candidates)

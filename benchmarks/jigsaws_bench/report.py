@@ -30,6 +30,7 @@ from reports.evaluate import (  # noqa: E402
     filled_gestures,
 )
 from reports.evaluate import percent_text as _pct  # noqa: E402
+from reports.switch_recall import PairRecall  # noqa: E402
 from tsc.labels import label_changes  # noqa: E402
 
 from .core import (  # noqa: E402
@@ -71,6 +72,8 @@ class TaskBlock:
     gestures: list[str]
     table1: Evaluation | None = None  # TSC's evaluation at ±1 s (None: no model)
     notes: list[str] = field(default_factory=list)  # model facts shown under the table
+    # (what found them, the switches found by gesture pair at ±1 s), TSC's first
+    switches: list[tuple[str, list[PairRecall]]] = field(default_factory=list)
 
 
 def _num(v: Any, digits: int = 2) -> str:
@@ -126,6 +129,40 @@ def table1(blocks: Sequence[TaskBlock]) -> str:
     return markdown_table(TABLE1_COLUMNS, body)
 
 
+#: A gesture pair gets its own row of the switch table from this share of the task's switches.
+SWITCH_ROW_SHARE = 0.05
+
+
+def switch_table(columns: Sequence[tuple[str, Sequence[PairRecall]]]) -> str:
+    """Switches found by gesture pair, one column per segmentation (all scored against the
+    same annotation): the pairs with at least :data:`SWITCH_ROW_SHARE` of the switches, most
+    frequent first, the rest summed in one row."""
+    n: dict[tuple[str, str], int] = {}
+    for _, recalls in columns:
+        for r in recalls:
+            n[(r.before, r.after)] = max(n.get((r.before, r.after), 0), r.n_switches)
+    total = sum(n.values())
+    if not total:
+        return ""
+    order = sorted(n, key=lambda k: (-n[k], k))
+    shown = [k for k in order if n[k] >= SWITCH_ROW_SHARE * total]
+    rest = [k for k in order if k not in shown]
+    found = [{(r.before, r.after): r.n_found for r in recalls} for _, recalls in columns]
+
+    def cells(keys: list[tuple[str, str]]) -> list[str]:
+        m = sum(n[k] for k in keys)
+        return [str(m), _pct(m / total)] + [
+            f"{sum(f.get(k, 0) for k in keys)} ({_pct(sum(f.get(k, 0) for k in keys) / m)})"
+            for f in found]
+
+    body = [[f"{a} → {b}", *cells([(a, b)])] for a, b in shown]
+    if rest:
+        body.append([f"{len(rest)} other pairs", *cells(rest)])
+    body.append(["all", *cells(order)])
+    header = ["switch", "switches", "share (%)", *(f"found by {name} (%)" for name, _ in columns)]
+    return markdown_table(header, body)
+
+
 def task_section(b: TaskBlock) -> str:
     """The Markdown section of one task: its facts, then its table."""
     held = " **(held-out task)**" if b.task == HELD_OUT_TASK else ""
@@ -139,7 +176,13 @@ def task_section(b: TaskBlock) -> str:
         head.append(f"- Best published unsupervised boundary F1 on {b.task} kinematics (as "
                     f"issue 9 cites it): {f1:.3f} ({who}); TSC here {_num(b.rows[0].f1_1s)}, "
                     f"{b.rows[0].f1_1s - f1:+.2f} from it.")
-    return "\n".join([*head, "", task_table(b.rows)])
+    parts = [*head, "", task_table(b.rows)]
+    table = switch_table(b.switches)
+    if table:
+        parts += ["", "Which annotated switches are found (±1 s, matched one-to-one as for "
+                  "boundary recall; the candidates are every transition the regime model "
+                  "gave, before pruning):", "", table]
+    return "\n".join(parts)
 
 
 # ----------------------------------------------------------------------------- figure
