@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import copy
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from tsc import TransitionStateClustering
-from tsc.transients import merge_transients
-from tsc.types import COMPACTED, KEPT, PRUNED, TransitionState
+from tsc.transients import merge_transients, thinned_clusters
+from tsc.types import COMPACTED, KEPT, PRUNED, TransitionCluster, TransitionState
 
 RATE_HZ = 10.0
 
@@ -112,7 +115,97 @@ def test_a_model_file_from_before_the_parameter_segments_every_kept_transition()
     params = dict(rho=0.5, min_segment_frames=10, regime_changepoint_penalty=1.0,
                   regime_pruning="relabel", regime_merge_tol=None, random_state=0)
     plain = TransitionStateClustering(**params).fit(xs, ts)
-    old = TransitionStateClustering(**params, transient_frames=10).fit(xs, ts)
+    old = copy.deepcopy(plain)
     del old.transient_frames  # as unpickled from a file written before it existed
     np.testing.assert_array_equal(old.segment(xs[0], ts[0]).transitions,
                                   plain.segment(xs[0], ts[0]).transitions)
+    merged = TransitionStateClustering(**params, transient_frames=10).fit(xs, ts)
+    fewer = merged.segment(xs[0], ts[0]).transitions
+    assert len(fewer) < len(old.segment(xs[0], ts[0]).transitions)
+
+
+def _cluster(cid: int, pruned: bool = False) -> TransitionCluster:
+    return TransitionCluster(cluster_id=cid, state_mean=np.zeros(2), state_cov=np.eye(2),
+                             time_lo=0.0, time_hi=1.0, n_transitions=3, n_demos=3,
+                             pruned=pruned)
+
+
+def test_a_cluster_is_thinned_when_its_kept_transitions_come_from_fewer_than_rho_demos():
+    x, tau = _demo()
+    states = [_state(x, tau, 10, 0), _state(x, tau, 30, 1), _state(x, tau, 50, 2)]
+    for demo, s in enumerate(states):
+        s.demo = demo
+    states += [replace(states[0], demo=1), replace(states[0], demo=2),
+               replace(states[1], demo=1, status=PRUNED, cluster=None)]
+    clusters = [_cluster(0), _cluster(1), _cluster(2, pruned=True), _cluster(3)]
+    # kept support: cluster 0 in 3 of 3 demos, 1 in 1 (its demo-1 transition was merged
+    # away), 3 in none; cluster 2 was pruned before
+    assert thinned_clusters(states, clusters, 3, rho=0.5) == [1, 3]
+    assert thinned_clusters(states, clusters, 3, rho=1 / 3) == [3]
+
+
+def _long_transient_demos(seed: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """As :func:`_transient_demos`, but in two of the six demos the transients last 2.5 s,
+    longer than the merge's limit: only there are both ends kept."""
+    rs = np.random.RandomState(seed)
+    xs, ts = [], []
+    for k in range(6):
+        n = 25 if k < 2 else 9
+        plan = ((0.0, 0.0, 40), (0.5, 1.5, n), (1.0, -1.0, 40), (1.5, 2.5, n), (2.0, 0.0, 40))
+        x = np.concatenate([np.tile([a, b], (m + (rs.randint(3) if m == 40 else 0), 1))
+                            for a, b, m in plan])
+        xs.append(x + 0.02 * rs.randn(*x.shape))
+        ts.append(np.arange(len(x)) / RATE_HZ)
+    return xs, ts
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_clusters_the_merge_leaves_under_rho_are_pruned_and_their_transitions_rejoined(seed):
+    xs, ts = _long_transient_demos(seed)
+    params = dict(rho=0.5, min_segment_frames=10, regime_changepoint_penalty=1.0,
+                  regime_pruning="relabel", regime_merge_tol=None, random_state=0)
+    plain = TransitionStateClustering(**params).fit(xs, ts)
+    merged = TransitionStateClustering(**params, transient_frames=10).fit(xs, ts)
+    assert plain.thinned_clusters_ == []
+    # The clusters of the transients' second ends keep transitions only in the two demos
+    # whose transients were too long to merge: under rho, so pruned.
+    assert merged.thinned_clusters_
+    live = {c.cluster_id for c in merged.clusters_ if not c.pruned}
+    assert live == {c.cluster_id for c in plain.clusters_ if not c.pruned} - set(
+        merged.thinned_clusters_)
+    support: dict[int, set[int]] = {}
+    for s in merged.transition_states_:
+        assert (s.cluster in live) if s.status == KEPT else s.cluster is None
+        if s.status == KEPT:
+            support.setdefault(s.cluster, set()).add(s.demo)
+    assert all(len(support.get(c, ())) >= 0.5 * len(xs) for c in live)
+    # A thinned cluster's transitions are treated as segment() treats a new demo's.
+    orphans = [s for s in plain.transition_states_
+               if s.status == KEPT and s.cluster in merged.thinned_clusters_ and s.demo < 2]
+    assert orphans
+    fitted = {(s.demo, s.frame): (s.status, s.cluster) for s in merged.transition_states_}
+    for s in orphans:
+        new = {t.frame: (t.status, t.cluster)
+               for t in merged.segment(xs[s.demo], ts[s.demo]).transition_states}
+        assert fitted[(s.demo, s.frame)] == new[s.frame]
+
+
+def test_a_thinned_clusters_transition_joins_the_kept_cluster_that_contains_it():
+    xs, ts = _long_transient_demos(0)
+    params = dict(rho=0.5, min_segment_frames=10, regime_changepoint_penalty=1.0,
+                  regime_pruning="relabel", regime_merge_tol=None, random_state=0)
+    m = TransitionStateClustering(**params, transient_frames=10).fit(xs, ts)
+    # One kept transition (of a long transient: not merged, still at its regime change) moved
+    # into a cluster of its own, as if the merge had taken the cluster's other members: that
+    # cluster is thinned, and the transition goes back to the kept cluster whose ellipsoid
+    # and time window it was fitted in.
+    s = next(t for t in m.transition_states_ if t.status == KEPT and t.demo == 0)
+    home = s.cluster
+    m.clusters_.append(replace(next(c for c in m.clusters_ if c.cluster_id == home),
+                               cluster_id=99, n_demos=1))
+    s.cluster = 99
+    first = np.searchsorted([t.demo for t in m.transition_states_], np.arange(len(xs) + 1))
+    m._prune_thinned(m.transition_states_, xs, ts, first.tolist())
+    assert m.thinned_clusters_ == [99]
+    assert next(c for c in m.clusters_ if c.cluster_id == 99).pruned
+    assert (s.status, s.cluster) == (KEPT, home)

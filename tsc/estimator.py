@@ -18,7 +18,10 @@ Steps, in the paper's order (section 4 and Algorithm 1):
 
 Beyond the paper, after step 8 (and after joining the clusters in ``segment``): two kept
 transitions at most ``transient_frames`` apart become one at their middle frame
-(``tsc.transients``; off by default).
+(``tsc.transients``; off by default). In ``fit``, step 8's rule then runs once more on what
+the merge kept: a cluster whose kept transitions now come from fewer than ``rho`` of the
+demos is pruned, and its transitions join the most likely kept cluster that contains them,
+as in ``segment``.
 
 The authors' public code differs from the paper: it prunes state *clusters* instead of
 regimes and compacts loops *last*. We follow the paper: regimes are pruned (step 4) before
@@ -62,7 +65,7 @@ from tsc.regimes import (
     stacked_window_vectors,
     window_moments,
 )
-from tsc.transients import merge_transients
+from tsc.transients import merge_transients, thinned_clusters
 from tsc.types import (
     COMPACTED,
     KEPT,
@@ -166,8 +169,11 @@ class TransitionStateClustering(BaseEstimator):
         transitions of one demo at most this many frames apart are one change over a
         transient the change points could not resolve: one kept transition at their middle
         frame, in the first's cluster, the second pruned (``tsc.transients``; after steps
-        6-8 in ``fit``, after joining the clusters in ``segment``; beyond the paper).
-        ``None``: every kept transition is a boundary, as in the paper.
+        6-8 in ``fit``, after joining the clusters in ``segment``; beyond the paper). In
+        ``fit`` a cluster the merge leaves with kept transitions in fewer than ``rho`` of the
+        demos is then pruned (``thinned_clusters_``), its transitions joining the most likely
+        kept cluster that contains them (else pruned). ``None``: every kept transition is a
+        boundary, as in the paper.
     prune_regimes, compact, prune_clusters : switch the individual steps off (ablations).
     random_state : seed; a fixed value gives the same model.
 
@@ -175,7 +181,8 @@ class TransitionStateClustering(BaseEstimator):
     ``n_regimes_`` (DESIGN.md), plus ``regime_labels_`` (per demo, per frame regime after
     smoothing), ``pruned_regimes_``, ``regime_demo_fraction_``, ``regime_model_``, and
     ``empty_reason_``: None when a cluster was kept, else why none was (the largest regime
-    and cluster supports found and the rho that would keep something).
+    and cluster supports found and the rho that would keep something), and
+    ``thinned_clusters_``: the clusters pruned after the transient merge.
     """
 
     def __init__(
@@ -476,6 +483,8 @@ class TransitionStateClustering(BaseEstimator):
         self.transitions_, self.segments_ = [], []
         for i, x in enumerate(xs):
             self._merge_transients(states[first[i] : first[i + 1]], x, taus[i])
+        self._prune_thinned(states, xs, taus, first)
+        for i, x in enumerate(xs):
             tr, seg = self._segments(states[first[i] : first[i + 1]], x.shape[0])
             self.transitions_.append(tr)
             self.segments_.append(seg)
@@ -596,6 +605,11 @@ class TransitionStateClustering(BaseEstimator):
                     f"best-supported transition's regimes are both in {best:.0%} of the "
                     f"{n_demos} procedures, under rho = {rho:.2f}); rho <= {best:.2f} keeps "
                     f"it")
+        if getattr(self, "thinned_clusters_", None):
+            return (f"no kept cluster: after one boundary per transient (transient_frames = "
+                    f"{self.transient_frames}) the kept transitions of every cluster came from "
+                    f"fewer than rho = {rho:.2f} of the {n_demos} procedures; a smaller rho "
+                    f"or transient_frames=None keeps some")
         best = max(c.n_demos for c in self.clusters_) / n_demos
         return (f"no kept cluster: the largest of {len(self.clusters_)} clusters holds "
                 f"transitions of {best:.0%} of the {n_demos} procedures, under rho = "
@@ -629,6 +643,31 @@ class TransitionStateClustering(BaseEstimator):
         n = getattr(self, "transient_frames", None)
         if n is not None:
             merge_transients(states, x, tau, int(n))
+
+    def _prune_thinned(self, states: list[TransitionState], xs: list[np.ndarray],
+                       taus: list[np.ndarray], first: list[int]) -> None:
+        """Cluster pruning again after the transient merge (``tsc.transients``): a kept cluster
+        whose kept transitions now come from fewer than ``rho`` of the demos is pruned
+        (``thinned_clusters_``), and each of its kept transitions takes the most likely kept
+        cluster that contains it, as a new demo's do in ``segment`` (else it is pruned)."""
+        self.thinned_clusters_: list[int] = []
+        if self.transient_frames is None or not self.prune_clusters:
+            return  # without the merge, every kept cluster already holds rho of the demos
+        thinned = thinned_clusters(states, self.clusters_, len(xs), float(self.rho))
+        if not thinned:
+            return
+        for c in self.clusters_:
+            c.pruned = c.pruned or c.cluster_id in thinned
+        self.thinned_clusters_ = thinned
+        for i, x in enumerate(xs):
+            demo = states[first[i] : first[i + 1]]
+            orphans = [s for s in demo if s.status == KEPT and s.cluster in thinned]
+            if not orphans:
+                continue
+            for s in orphans:
+                s.cluster = None
+            self._join_clusters(orphans, x, self._frame_period([taus[i]]),
+                                span=shifted_spans(demo, taus)[i])
 
     @staticmethod
     def _segments(states: list[TransitionState],

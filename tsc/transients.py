@@ -11,15 +11,20 @@ within half its length of both.
 :func:`merge_transients` makes each such pair one kept transition at its middle frame, in
 the cluster of the first (clusters are fitted, and new transitions joined to them, on the
 states at the regime changes, before this step); the second is pruned.
+
+A cluster can lose the transitions of some demos that way (the second ends of transients
+gather in clusters of their own): :func:`thinned_clusters` finds those whose kept transitions
+then come from fewer than ``rho`` of the demos, which the estimator prunes, as the paper prunes
+a cluster of too few demos (section 5.3).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from tsc.types import COMPACTED, KEPT, PRUNED, TransitionState
+from tsc.types import COMPACTED, KEPT, PRUNED, TransitionCluster, TransitionState
 
 
 def merge_transients(states: Sequence[TransitionState], x: np.ndarray, tau: np.ndarray,
@@ -50,3 +55,15 @@ def merge_transients(states: Sequence[TransitionState], x: np.ndarray, tau: np.n
             continue
         previous = s
     return merged
+
+
+def thinned_clusters(states: Iterable[TransitionState], clusters: Sequence[TransitionCluster],
+                     n_demos: int, rho: float) -> list[int]:
+    """Ids of the kept ``clusters`` whose kept ``states`` come from fewer than a fraction
+    ``rho`` of the ``n_demos`` demos (the cluster-pruning rule, on what the merge left)."""
+    demos: dict[int, set[int]] = {}
+    for s in states:
+        if s.status == KEPT and s.cluster is not None:
+            demos.setdefault(int(s.cluster), set()).add(s.demo)
+    return [c.cluster_id for c in clusters if not c.pruned
+            and len(demos.get(c.cluster_id, ())) / n_demos < float(rho) - 1e-12]
