@@ -68,27 +68,33 @@ def test_pruned_transitions_are_ignored_and_a_compacted_loop_between_keeps_both(
     assert [s.status for s in loop_between] == [KEPT, COMPACTED, KEPT]
 
 
-def _transient_demos(seed: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def _transient_demos(seed: int, long_demos: int = 0) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Demos of three holds, each switch passing through a brief distinct state (1 s, the
-    shortest segment of the fit below), which the change points cut at both ends."""
+    shortest segment of the fit below), which the change points cut at both ends; in the
+    first ``long_demos`` of the six the transients last 2.5 s instead, longer than the
+    merge's limit, so that only there both ends are kept."""
     rs = np.random.RandomState(seed)
     xs, ts = [], []
-    for _ in range(6):
-        plan = ((0.0, 0.0, 40), (0.5, 1.5, 9), (1.0, -1.0, 40), (1.5, 2.5, 9), (2.0, 0.0, 40))
-        x = np.concatenate([np.tile([a, b], (n + (rs.randint(3) if n > 10 else 0), 1))
-                            for a, b, n in plan])
+    for k in range(6):
+        n = 25 if k < long_demos else 9
+        plan = ((0.0, 0.0, 40), (0.5, 1.5, n), (1.0, -1.0, 40), (1.5, 2.5, n), (2.0, 0.0, 40))
+        x = np.concatenate([np.tile([a, b], (m + (rs.randint(3) if m == 40 else 0), 1))
+                            for a, b, m in plan])
         xs.append(x + 0.02 * rs.randn(*x.shape))
         ts.append(np.arange(len(x)) / RATE_HZ)
     return xs, ts
 
 
+#: The pipeline's kind of fit, on the 10-frame transients of :func:`_transient_demos`.
+PARAMS = dict(rho=0.5, min_segment_frames=10, regime_changepoint_penalty=1.0,
+              regime_pruning="relabel", regime_merge_tol=None, random_state=0)
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_fit_and_segment_give_no_two_boundaries_within_the_limit_and_the_segments_follow(seed):
     xs, ts = _transient_demos(seed)
-    params = dict(rho=0.5, min_segment_frames=10, regime_changepoint_penalty=1.0,
-                  regime_pruning="relabel", regime_merge_tol=None, random_state=0)
-    plain = TransitionStateClustering(**params).fit(xs, ts)
-    merged = TransitionStateClustering(**params, transient_frames=10).fit(xs, ts)
+    plain = TransitionStateClustering(**PARAMS).fit(xs, ts)
+    merged = TransitionStateClustering(**PARAMS, transient_frames=10).fit(xs, ts)
     # The plain fit cuts the ramps at both ends: pairs within the limit, which the merge joins.
     assert any(np.any(np.diff(f) <= 10) for f in plain.transitions_)
     for frames, segments in zip(merged.transitions_, merged.segments_, strict=True):
@@ -112,14 +118,12 @@ def test_without_the_parameter_every_kept_transition_is_a_boundary_as_in_the_pap
 
 def test_a_model_file_from_before_the_parameter_segments_every_kept_transition():
     xs, ts = _transient_demos(0)
-    params = dict(rho=0.5, min_segment_frames=10, regime_changepoint_penalty=1.0,
-                  regime_pruning="relabel", regime_merge_tol=None, random_state=0)
-    plain = TransitionStateClustering(**params).fit(xs, ts)
+    plain = TransitionStateClustering(**PARAMS).fit(xs, ts)
     old = copy.deepcopy(plain)
     del old.transient_frames  # as unpickled from a file written before it existed
     np.testing.assert_array_equal(old.segment(xs[0], ts[0]).transitions,
                                   plain.segment(xs[0], ts[0]).transitions)
-    merged = TransitionStateClustering(**params, transient_frames=10).fit(xs, ts)
+    merged = TransitionStateClustering(**PARAMS, transient_frames=10).fit(xs, ts)
     fewer = merged.segment(xs[0], ts[0]).transitions
     assert len(fewer) < len(old.segment(xs[0], ts[0]).transitions)
 
@@ -144,28 +148,11 @@ def test_a_cluster_is_thinned_when_its_kept_transitions_come_from_fewer_than_rho
     assert thinned_clusters(states, clusters, 3, rho=1 / 3) == [3]
 
 
-def _long_transient_demos(seed: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """As :func:`_transient_demos`, but in two of the six demos the transients last 2.5 s,
-    longer than the merge's limit: only there are both ends kept."""
-    rs = np.random.RandomState(seed)
-    xs, ts = [], []
-    for k in range(6):
-        n = 25 if k < 2 else 9
-        plan = ((0.0, 0.0, 40), (0.5, 1.5, n), (1.0, -1.0, 40), (1.5, 2.5, n), (2.0, 0.0, 40))
-        x = np.concatenate([np.tile([a, b], (m + (rs.randint(3) if m == 40 else 0), 1))
-                            for a, b, m in plan])
-        xs.append(x + 0.02 * rs.randn(*x.shape))
-        ts.append(np.arange(len(x)) / RATE_HZ)
-    return xs, ts
-
-
 @pytest.mark.parametrize("seed", [0, 1])
 def test_clusters_the_merge_leaves_under_rho_are_pruned_and_their_transitions_rejoined(seed):
-    xs, ts = _long_transient_demos(seed)
-    params = dict(rho=0.5, min_segment_frames=10, regime_changepoint_penalty=1.0,
-                  regime_pruning="relabel", regime_merge_tol=None, random_state=0)
-    plain = TransitionStateClustering(**params).fit(xs, ts)
-    merged = TransitionStateClustering(**params, transient_frames=10).fit(xs, ts)
+    xs, ts = _transient_demos(seed, long_demos=2)
+    plain = TransitionStateClustering(**PARAMS).fit(xs, ts)
+    merged = TransitionStateClustering(**PARAMS, transient_frames=10).fit(xs, ts)
     assert plain.thinned_clusters_ == []
     # The clusters of the transients' second ends keep transitions only in the two demos
     # whose transients were too long to merge: under rho, so pruned.
@@ -191,10 +178,8 @@ def test_clusters_the_merge_leaves_under_rho_are_pruned_and_their_transitions_re
 
 
 def test_a_thinned_clusters_transition_joins_the_kept_cluster_that_contains_it():
-    xs, ts = _long_transient_demos(0)
-    params = dict(rho=0.5, min_segment_frames=10, regime_changepoint_penalty=1.0,
-                  regime_pruning="relabel", regime_merge_tol=None, random_state=0)
-    m = TransitionStateClustering(**params, transient_frames=10).fit(xs, ts)
+    xs, ts = _transient_demos(0, long_demos=2)
+    m = TransitionStateClustering(**PARAMS, transient_frames=10).fit(xs, ts)
     # One kept transition (of a long transient: not merged, still at its regime change) moved
     # into a cluster of its own, as if the merge had taken the cluster's other members: that
     # cluster is thinned, and the transition goes back to the kept cluster whose ellipsoid
