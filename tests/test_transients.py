@@ -194,3 +194,19 @@ def test_a_thinned_clusters_transition_joins_the_kept_cluster_that_contains_it()
     assert m.thinned_clusters_ == [99]
     assert next(c for c in m.clusters_ if c.cluster_id == 99).pruned
     assert (s.status, s.cluster) == (KEPT, home)
+
+
+def test_a_model_the_merge_thins_to_nothing_says_so():
+    x, tau = _demo()
+    # Each cluster holds the first end of one demo's transient and the second end of the
+    # other's: after the merge each keeps one demo of two, under rho = 1.
+    states = [_state(x, tau, 40, 0), _state(x, tau, 55, None, PRUNED),
+              _state(x, tau, 40, 1), _state(x, tau, 55, None, PRUNED)]
+    states[2].demo = states[3].demo = 1
+    m = TransitionStateClustering(rho=1.0, transient_frames=15)
+    m.clusters_ = [_cluster(0), _cluster(1)]
+    m.transition_states_ = states
+    m._prune_thinned(states, [x, x], [tau, tau], [0, 2, 4])
+    assert m.thinned_clusters_ == [0, 1] and all(c.pruned for c in m.clusters_)
+    assert all(s.status == PRUNED and s.cluster is None for s in states)
+    assert "after one boundary per transient (transient_frames = 15)" in m._empty_reason(2)
