@@ -659,15 +659,15 @@ class TransitionStateClustering(BaseEstimator):
         for c in self.clusters_:
             c.pruned = c.pruned or c.cluster_id in thinned
         self.thinned_clusters_ = thinned
+        spans = shifted_spans(states, taus)  # once: per demo it would be quadratic in demos
         for i, x in enumerate(xs):
-            demo = states[first[i] : first[i + 1]]
-            orphans = [s for s in demo if s.status == KEPT and s.cluster in thinned]
+            orphans = [s for s in states[first[i] : first[i + 1]]
+                       if s.status == KEPT and s.cluster in thinned]
             if not orphans:
                 continue
             for s in orphans:
                 s.cluster = None
-            self._join_clusters(orphans, x, self._frame_period([taus[i]]),
-                                span=shifted_spans(demo, taus)[i])
+            self._join_clusters(orphans, x, self._frame_period([taus[i]]), span=spans[i])
 
     @staticmethod
     def _segments(states: list[TransitionState],
