@@ -22,6 +22,7 @@ import json
 import os
 import pickle
 import uuid
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -32,7 +33,14 @@ import numpy as np
 from flows import model_store
 from ingest.atomic import atomic_output, atomic_write_bytes
 from ingest.paths import path_within, safe_component
-from schemas.warehouse import MODELS, SEGMENTS, TRANSITION_CLUSTERS, TRANSITIONS
+from schemas.warehouse import (
+    MODELS,
+    PRUNED_BY_RHO,
+    PRUNED_BY_TRANSIENT_MERGE,
+    SEGMENTS,
+    TRANSITION_CLUSTERS,
+    TRANSITIONS,
+)
 from tsc.types import KEPT
 
 MODELS_DIR = "models"
@@ -147,8 +155,13 @@ def transition_row(ts: Any, *, model_id: str, clock: ProcedureClock) -> dict[str
     }
 
 
-def cluster_row(c: Any, *, model_id: str, task: str) -> dict[str, Any]:
-    """The ``transition_clusters`` row of one fitted ``tsc.TransitionCluster``."""
+def cluster_row(c: Any, *, model_id: str, task: str,
+                thinned: Collection[int] = ()) -> dict[str, Any]:
+    """The ``transition_clusters`` row of one fitted ``tsc.TransitionCluster``; ``thinned``:
+    the ids the transient merge left under rho (the model's ``thinned_clusters_``)."""
+    pruned_by = None
+    if c.pruned:
+        pruned_by = PRUNED_BY_TRANSIENT_MERGE if c.cluster_id in thinned else PRUNED_BY_RHO
     return {
         "model_id": model_id,
         "cluster_id": int(c.cluster_id),
@@ -162,6 +175,7 @@ def cluster_row(c: Any, *, model_id: str, task: str) -> dict[str, Any]:
         "n_transitions": int(c.n_transitions),
         "n_procedures": int(c.n_demos),
         "pruned": bool(c.pruned),
+        "pruned_by": pruned_by,
     }
 
 
@@ -185,7 +199,9 @@ def model_to_rows(
             f"{len(clocks)} procedure clocks given"
         )
     trained_at = trained_at or datetime.now(UTC).replace(tzinfo=None)
-    clusters = [cluster_row(c, model_id=model_id, task=task) for c in model.clusters_]
+    thinned = set(getattr(model, "thinned_clusters_", ()))  # absent in older model files
+    clusters = [cluster_row(c, model_id=model_id, task=task, thinned=thinned)
+                for c in model.clusters_]
     transitions: list[dict[str, Any]] = []
     kept_by_demo: list[list[tuple[int, int | None]]] = [[] for _ in clocks]
     for ts in model.transition_states_:

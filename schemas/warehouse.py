@@ -80,8 +80,17 @@ TRANSITION_CLUSTERS = Table(
         ("n_transitions", "INTEGER"),
         ("n_procedures", "INTEGER"),
         ("pruned", "BOOLEAN"),
+        # Extension after the contract's columns: which rule pruned the cluster (NULL when
+        # kept), one of PRUNED_BY.
+        ("pruned_by", "VARCHAR"),
     ),
 )
+#: ``transition_clusters.pruned_by``: fitted on transitions of fewer than rho of the
+#: procedures (step 8), or left with kept transitions in fewer than rho of them by one
+#: boundary per transient (``tsc.transients``; ``n_procedures`` is then still the fitted one).
+PRUNED_BY_RHO = "rho"
+PRUNED_BY_TRANSIENT_MERGE = "transient_merge"
+PRUNED_BY = (PRUNED_BY_RHO, PRUNED_BY_TRANSIENT_MERGE)
 TRANSITIONS = Table(
     "transitions",
     (

@@ -24,7 +24,14 @@ from flows.artifacts import (
 from flows.model_store import ModelFormatError
 from flows.runners import make_task_runner
 from flows.summary import Rejection, RunSummary, TaskTraining, format_summary
-from schemas.warehouse import MODELS, SEGMENTS, TRANSITION_CLUSTERS, TRANSITIONS
+from schemas.warehouse import (
+    MODELS,
+    PRUNED_BY_RHO,
+    PRUNED_BY_TRANSIENT_MERGE,
+    SEGMENTS,
+    TRANSITION_CLUSTERS,
+    TRANSITIONS,
+)
 from tsc.types import Segment, TransitionCluster, TransitionState
 
 S = 1_000_000_000
@@ -104,6 +111,19 @@ def test_model_to_rows_transitions_clusters_and_model_row():
     c0 = rows.clusters[0]
     assert c0["state_cov"] == [1.0, 0.1, 0.2, 2.0]  # row-major
     assert c0["n_procedures"] == 2 and c0["time_lo_s"] == 2.5
+
+
+def test_each_pruned_cluster_says_which_rule_pruned_it():
+    clocks = [_clock("p0", 80, 10 * S), _clock("p1", 50, 99 * S)]
+    model = _fake_model()
+    model.clusters_.append(TransitionCluster(3, np.zeros(2), np.eye(2), 7.0, 8.0, 2, 2, True))
+    model.thinned_clusters_ = [3]  # fitted on both procedures, left under rho by the merge
+    rows = model_to_rows(model, model_id="m1", task="suturing", params={}, clocks=clocks)
+    by = {c["cluster_id"]: c["pruned_by"] for c in rows.clusters}
+    assert by == {0: None, 1: None, 2: PRUNED_BY_RHO, 3: PRUNED_BY_TRANSIENT_MERGE}
+    del model.thinned_clusters_  # a model file written before the merge's pruning
+    rows = model_to_rows(model, model_id="m1", task="suturing", params={}, clocks=clocks)
+    assert [c["pruned_by"] for c in rows.clusters] == [None, None, PRUNED_BY_RHO, PRUNED_BY_RHO]
 
 
 def test_cluster_windows_are_published_in_recorded_time():

@@ -477,7 +477,8 @@ def _model_clusters(clusters: Rows, model_id: str, task: str, what: str) -> list
     """A model's ``transition_clusters`` rows, filled and checked: unique ids, a time interval
     that is one, a ``d x d`` covariance for a ``d``-dimensional mean."""
     cl = to_arrow(W.TRANSITION_CLUSTERS, clusters, what="transition_clusters",
-                  required=set(W.TRANSITION_CLUSTERS.column_names) - {"model_id", "task"}
+                  required=set(W.TRANSITION_CLUSTERS.column_names)
+                  - {"model_id", "task", "pruned_by"}
                   ).to_pylist()
     _fill(cl, "model_id", model_id, "transition_clusters")
     _fill(cl, "task", task, "transition_clusters")
