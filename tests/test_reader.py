@@ -336,6 +336,13 @@ def _valid_payload(ros_type, draw):
     return _ser(ros_type, m)
 
 
+# Under pytest-xdist a worker may host a Prefect test server, whose background threads draw
+# from the global ``random`` (``prefect.utilities.math`` jittered intervals, the observation
+# delivery's backoff); hypothesis sees that state move during a draw and warns, though this
+# test's strategies never use ``random``.
+@pytest.mark.filterwarnings(
+    "ignore:Do not use the `random` module inside strategies"
+    ":hypothesis.errors.HypothesisDeprecationWarning")
 def test_bulk_decoders_agree_with_mcap_ros2_on_arbitrary_payloads():
     """Valid, truncated, extended and bit-flipped payloads: the bulk decoder never raises,
     and every row it accepts decodes to exactly what mcap_ros2 gives."""
