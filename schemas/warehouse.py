@@ -81,7 +81,7 @@ TRANSITION_CLUSTERS = Table(
         ("n_procedures", "INTEGER"),
         ("pruned", "BOOLEAN"),
         # Extension after the contract's columns: which rule pruned the cluster (NULL when
-        # kept), one of PRUNED_BY.
+        # kept), PRUNED_BY_RHO or PRUNED_BY_TRANSIENT_MERGE.
         ("pruned_by", "VARCHAR"),
     ),
 )
@@ -90,7 +90,6 @@ TRANSITION_CLUSTERS = Table(
 #: boundary per transient (``tsc.transients``; ``n_procedures`` is then still the fitted one).
 PRUNED_BY_RHO = "rho"
 PRUNED_BY_TRANSIENT_MERGE = "transient_merge"
-PRUNED_BY = (PRUNED_BY_RHO, PRUNED_BY_TRANSIENT_MERGE)
 TRANSITIONS = Table(
     "transitions",
     (

@@ -605,7 +605,7 @@ class TransitionStateClustering(BaseEstimator):
                     f"best-supported transition's regimes are both in {best:.0%} of the "
                     f"{n_demos} procedures, under rho = {rho:.2f}); rho <= {best:.2f} keeps "
                     f"it")
-        if getattr(self, "thinned_clusters_", None):
+        if self.thinned_clusters_:  # set by _prune_thinned, before this in fit
             return (f"no kept cluster: after one boundary per transient (transient_frames = "
                     f"{self.transient_frames}) the kept transitions of every cluster came from "
                     f"fewer than rho = {rho:.2f} of the {n_demos} procedures; a smaller rho "
