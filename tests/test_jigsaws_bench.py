@@ -17,7 +17,7 @@ import pytest
 from flows.features_flow import build_task_features
 from ingest.jigsaws import import_jigsaws, write_jigsaws_layout
 from ingest.pipeline import ingest_file
-from reports.evaluate import filled_gestures
+from reports.evaluate import DEFAULT_SURGEME_RHO, compact_surgemes, filled_gestures
 from tsc import metrics
 from tsc.synthetic import simulate_task
 
@@ -135,6 +135,26 @@ def test_procedures_without_a_prediction_are_counted_and_precision_is_not_invent
     assert row.recall_1s == 0.0 and row.f1_1s == 0.0
     assert "| nothing | n/a | 0.00 | **0.00** | n/a |" in report.task_table([row])
     assert row.changepoint_nmi == 0.0
+    assert np.isnan(row.tsc_surgeme) and np.isnan(row.surgeme_tsc)
+
+
+def test_every_row_gets_table1s_measures_and_one_cluster_per_switch_scores_full_marks(
+        procs) -> None:
+    filled = [filled_gestures(p.gestures) for p in procs]
+    compacted = compact_surgemes(filled, DEFAULT_SURGEME_RHO)
+    one_each = []
+    for p, c in zip(procs, compacted, strict=True):
+        at_rows = c[p.rows]
+        b = metrics.boundaries_from_labels(at_rows)
+        one_each.append(core.procedure_labels(
+            p, metrics.labels_from_boundaries(b, p.rows.size), b))  # a new id per segment
+    row = core.score("one cluster per switch", one_each)
+    assert row.tsc_surgeme == 1.0 and row.surgeme_tsc == 1.0
+    # the gestures themselves as clusters: a gesture entered again holds several switches
+    perfect = core.score("perfect", _perfect(procs))
+    assert perfect.tsc_surgeme < 1.0
+    cells = report.task_table([row, perfect]).splitlines()[2].split("|")
+    assert [c.strip() for c in cells[11:13]] == ["100", "100"]
 
 
 def test_table1_puts_the_paper_rows_beside_this_run(procs) -> None:

@@ -87,6 +87,10 @@ class Row:
     nmi: float  # frame NMI, geometric, pooled over procedures
     changepoint_nmi: float  # TSC-DL's: segment index per frame, per procedure, mean
     edit_score: float
+    # Table 1's measures on every row (a boundary's cluster: TSC's cluster, else the label of
+    # the segment it starts); NaN without any prediction
+    tsc_surgeme: float
+    surgeme_tsc: float
     boundaries_mean: float  # predicted boundaries per scored procedure
     n_no_boundary: int  # scored procedures with no predicted boundary
     time_s: float = float("nan")
@@ -174,6 +178,8 @@ def score(method: str, procs: Sequence[ProcedureLabels], *,
         precision_2s=two.boundary_precision if defined else math.nan,
         recall_2s=two.boundary_recall, f1_2s=two.boundary_f1,
         nmi=one.nmi, changepoint_nmi=cp_nmi, edit_score=one.edit_score,
+        tsc_surgeme=one.tsc_surgeme if defined else math.nan,
+        surgeme_tsc=one.surgeme_tsc if defined else math.nan,
         boundaries_mean=float(np.mean([b.size for b in pred_b])),
         n_no_boundary=sum(b.size == 0 for b in pred_b), time_s=time_s, peak_mb=peak_mb,
         predictions=list(procs))

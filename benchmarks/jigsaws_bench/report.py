@@ -53,8 +53,8 @@ HELD_OUT_TASK = "needle_passing"
 PUBLISHED_F1: dict[str, tuple[float, str]] = {"suturing": (0.754, "Tsai et al., IROS 2019")}
 TASK_TABLE_COLUMNS: tuple[str, ...] = (
     "method", "P ±1 s", "R ±1 s", "F1 ±1 s", "P ±2 s", "R ±2 s", "F1 ±2 s", "frame NMI",
-    "change-point NMI", "edit", "boundaries / proc.", "proc. without boundary", "time (s)",
-    "peak MB",
+    "change-point NMI", "edit", "TSC-Surgeme %", "Surgeme-TSC %", "boundaries / proc.",
+    "proc. without boundary", "time (s)", "peak MB",
 )
 TABLE1_COLUMNS: tuple[str, ...] = (
     "task", "source", "surgeme segments", "segments + C/P", "TSC clusters",
@@ -95,7 +95,8 @@ def task_table(rows: Sequence[Row]) -> str:
     """One task's rows: boundary P/R/F1 at ±1 s and ±2 s, NMIs, edit, counts, cost."""
     body = [[r.method, _num(r.precision_1s), _num(r.recall_1s), f"**{_num(r.f1_1s)}**",
              _num(r.precision_2s), _num(r.recall_2s), _num(r.f1_2s), _num(r.nmi),
-             _num(r.changepoint_nmi), _num(r.edit_score), _num(r.boundaries_mean, 1),
+             _num(r.changepoint_nmi), _num(r.edit_score), _pct(r.tsc_surgeme),
+             _pct(r.surgeme_tsc), _num(r.boundaries_mean, 1),
              f"{r.n_no_boundary} of {r.n_scored}", _num(r.time_s, 1), _num(r.peak_mb, 0)]
             for r in rows]
     return markdown_table(TASK_TABLE_COLUMNS, body)
@@ -371,7 +372,11 @@ def _definitions() -> list[str]:
         "- **Table 1** (paper section 5.6): surgeme segments per procedure (mean ± sd), after "
         "the paper's compaction/pruning of surgemes (+C/P), kept TSC clusters, TSC-Surgeme and "
         "Surgeme-TSC (each cluster's extent = its kept transitions in a procedure ± 1 s), as "
-        "`tsc-pipeline evaluate` prints them.",
+        "`tsc-pipeline evaluate` prints them. The task tables give TSC-Surgeme and "
+        "Surgeme-TSC for every row, chance and the baselines included, a boundary's cluster "
+        "being the label of the segment it starts (TSC: its transition cluster); a label a "
+        "method reuses across a procedure (k labels for the whole task) holds several "
+        "switches there, as a TSC cluster visited at every throw would.",
         "- **Intervals** (in brackets, 95 %): percentile bootstrap over the scored procedures "
         "(2,000 resamples, seed 0; `tsc.intervals`), the fitted model held fixed: how much a "
         "figure depends on which procedures were scored (the random_state row shows the "
