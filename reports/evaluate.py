@@ -16,6 +16,8 @@ model is fitted: they never feed the model. Measured, as in the paper's Table 1 
 - boundary precision/recall/F1 of the kept transitions against the annotated gesture switches
   with a ± tolerance (seconds), NMI (geometric) and segmental edit score of the per-frame
   labels (TSC label of a frame = the cluster of the transition that opened its segment);
+- which annotated switches were found, by the two gestures they join
+  (:mod:`reports.switch_recall`; stored in ``evaluation_switches``);
 - for boundary F1, TSC-Surgeme and Surgeme-TSC, a 95 % interval over the scored procedures
   (:mod:`tsc.intervals`: percentile bootstrap, the model held fixed): with a few dozen
   procedures a figure moves by several points with the procedures drawn, and a difference to
@@ -27,7 +29,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,10 +38,11 @@ import numpy as np
 import warehouse
 from flows.defaults import DEFAULT_TOLERANCE_S
 from ingest import lake
+from reports.switch_recall import PairRecall, frequent_pairs, switch_recall_by_pair
 from schemas.lake import GESTURE_COLUMN, T_NS
 from schemas.warehouse import EVALUATIONS
 from tsc import intervals, metrics
-from tsc.labels import fill_forward
+from tsc.labels import filled_gestures
 from tsc.labels import runs as label_runs
 from tsc.types import KEPT
 from warehouse import reads
@@ -97,6 +100,9 @@ class Evaluation:
     tsc_surgeme_ci_hi: float = float("nan")
     surgeme_tsc_ci_lo: float = float("nan")
     surgeme_tsc_ci_hi: float = float("nan")
+    # Which annotated switches were found, by gesture pair (``evaluation_switches``): the
+    # counts add up to the boundary recall's.
+    switches: list[PairRecall] = field(default_factory=list)
 
     def row(self) -> dict[str, Any]:
         """The ``evaluations`` row (``evaluated_at`` left to the warehouse)."""
@@ -105,16 +111,12 @@ class Evaluation:
         return {c: None if isinstance(d.get(c), float) and math.isnan(d[c]) else d.get(c)
                 for c in EVALUATIONS.column_names}
 
-
-def filled_gestures(gestures: np.ndarray) -> np.ndarray | None:
-    """Gesture per frame with unlabelled frames given the preceding label (leading ones the
-    first label), so that gaps in the annotation are not counted as switches. None when the
-    procedure has no label at all."""
-    g = np.array(["" if v is None else str(v) for v in gestures], dtype=object)
-    labelled = g != ""
-    if not labelled.any():
-        return None
-    return fill_forward(g, labelled)
+    def switch_rows(self) -> list[dict[str, Any]]:
+        """The ``evaluation_switches`` rows (``model_id`` and ``evaluated_at`` added when
+        stored, as the ``evaluations`` row's)."""
+        return [{"before_gesture": r.before, "after_gesture": r.after,
+                 "n_switches": r.n_switches, "n_found": r.n_found,
+                 "boundary_tolerance_s": self.boundary_tolerance_s} for r in self.switches]
 
 
 def _runs(labels: np.ndarray) -> list[tuple[str, int, int]]:
@@ -319,7 +321,7 @@ def evaluate_labels(
         compacted_segments_mean=cp_mean, compacted_segments_sd=cp_sd,
         n_tsc_clusters=int(n_tsc_clusters), tsc_segments_mean=tsc_mean,
         window_tsc_surgeme=windowed.tsc_surgeme, window_surgeme_tsc=windowed.surgeme_tsc,
-        **_intervals(counts, ts, st),
+        **_intervals(counts, ts, st), switches=switch_recall_by_pair(used, tolerance_s),
     )
 
 
@@ -391,7 +393,7 @@ def evaluate_task(
                          n_tsc_clusters=len(clusters), tolerance_s=tolerance_s)
     if store:
         with warehouse.writer(data_root, wait_s=wait_s) as con:
-            warehouse.record_evaluation(con, ev.row())
+            warehouse.record_evaluation(con, ev.row(), ev.switch_rows())
     return ev
 
 
@@ -408,6 +410,23 @@ def fraction_text(v: float) -> str:
     """A fraction to two places; "n/a" where undefined (e.g. the precision of a model that
     predicted no boundary), never a made-up 1.00."""
     return "n/a" if v != v else f"{v:.2f}"
+
+
+def _switch_lines(ev: Evaluation) -> list[str]:
+    """Which switches were found, the frequent gesture pairs one by one, the rest summed."""
+    shown, rest = frequent_pairs(ev.switches)
+    if not shown:
+        return []
+    tol = f"±{ev.boundary_tolerance_s:g} s"
+
+    def found(n: int, k: int) -> str:
+        return f"{k} of {n} ({percent_text(k / n)} %)"
+
+    parts = [f"{r.before} → {r.after} {found(r.n_switches, r.n_found)}" for r in shown]
+    if rest:
+        n, k = sum(r.n_switches for r in rest), sum(r.n_found for r in rest)
+        parts.append(f"{len(rest)} other pairs {found(n, k)}")
+    return [f"annotated switches found ({tol}), by gesture pair: " + "; ".join(parts)]
 
 
 def format_evaluation(ev: Evaluation) -> str:
@@ -432,7 +451,7 @@ def format_evaluation(ev: Evaluation) -> str:
               f"boundary F1 {frac(ev.boundary_f1_ci_lo)}–{frac(ev.boundary_f1_ci_hi)}")
     return "\n".join([
         f"model {ev.model_id}: {ev.n_procedures} annotated procedures",
-        head, row, tail, windows, spread,
+        head, row, tail, windows, spread, *_switch_lines(ev),
         "paper (JIGSAWS): needle passing 19.3 ± 3.2 | 14.4 ± 2.57 | 11 | 83 | 74; "
         "suturing 20.3 ± 3.5 | 15.9 ± 3.11 | 13 | 73 | 66",
     ])

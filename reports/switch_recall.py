@@ -11,11 +11,23 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
-from reports.evaluate import ProcedureLabels, filled_gestures
 from tsc import metrics
+from tsc.labels import filled_gestures
+
+#: A gesture pair is shown on its own from this share of the switches; the rest are summed.
+FREQUENT_PAIR_SHARE = 0.05
+
+
+class AnnotatedPrediction(Protocol):
+    """What is read of a procedure (``reports.evaluate.ProcedureLabels`` has it)."""
+
+    times_s: np.ndarray
+    gestures: np.ndarray
+    kept_times_s: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -33,7 +45,7 @@ class PairRecall:
 
 
 def switch_recall_by_pair(
-    procs: Sequence[ProcedureLabels],
+    procs: Sequence[AnnotatedPrediction],
     tolerance_s: float,
     boundaries_s: Sequence[np.ndarray] | None = None,
 ) -> list[PairRecall]:
@@ -59,3 +71,13 @@ def switch_recall_by_pair(
             c[1] += int(hit)
     out = [PairRecall(a, b, n, k) for (a, b), (n, k) in counts.items()]
     return sorted(out, key=lambda r: (-r.n_switches, r.before, r.after))
+
+
+def frequent_pairs(
+    recalls: Sequence[PairRecall], share: float = FREQUENT_PAIR_SHARE
+) -> tuple[list[PairRecall], list[PairRecall]]:
+    """``recalls`` split into the pairs holding at least ``share`` of all the switches (in
+    their order) and the others, which a summary sums into one line."""
+    total = sum(r.n_switches for r in recalls)
+    shown = [r for r in recalls if total and r.n_switches >= share * total]
+    return shown, [r for r in recalls if r not in shown]

@@ -198,6 +198,22 @@ EVALUATIONS = Table(
     ),
 )
 
+# Which annotated gesture switches an evaluation found, by the two gestures they join
+# (reports.switch_recall): one row per pair, keyed to its ``evaluations`` row by
+# (model_id, evaluated_at); n_found summed over the pairs is the recall's numerator.
+EVALUATION_SWITCHES = Table(
+    "evaluation_switches",
+    (
+        ("model_id", "VARCHAR"),
+        ("evaluated_at", "TIMESTAMP"),
+        ("boundary_tolerance_s", "DOUBLE"),
+        ("before_gesture", "VARCHAR"),
+        ("after_gesture", "VARCHAR"),
+        ("n_switches", "INTEGER"),
+        ("n_found", "INTEGER"),
+    ),
+)
+
 # Which procedures each model was trained on ("trained"), later segmented with ("applied"), or
 # left out of its fit because their features could not be used ("excluded", the reason is in
 # procedure_details): a task needs retraining when it has procedures its current model was
@@ -210,7 +226,7 @@ MODEL_PROCEDURES = Table(
 MODEL_PROCEDURE_ROLES: tuple[str, ...] = ("trained", "applied", "excluded")
 
 EXTENSION_TABLES: tuple[Table, ...] = (
-    SCHEMA_VERSION, PROCEDURE_DETAILS, EVALUATIONS, MODEL_PROCEDURES,
+    SCHEMA_VERSION, PROCEDURE_DETAILS, EVALUATIONS, MODEL_PROCEDURES, EVALUATION_SWITCHES,
 )
 ALL_TABLES: tuple[Table, ...] = CONTRACT_TABLES + EXTENSION_TABLES
 

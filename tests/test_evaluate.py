@@ -15,12 +15,13 @@ from reports.evaluate import (
     compact_surgemes,
     evaluate_labels,
     evaluate_task,
-    filled_gestures,
     format_evaluation,
     frame_labels,
     local_surgeme_agreement,
 )
 from reports.sample import sample_root_copy
+from reports.switch_recall import PairRecall
+from tsc.labels import filled_gestures
 from warehouse import reads
 
 RATE = 10.0  # frames per second in the hand-made cases
@@ -193,3 +194,40 @@ def test_the_intervals_land_in_the_warehouse(tmp_path: Path):
         lo, hi = row[f"{name}_ci_lo"], row[f"{name}_ci_hi"]
         assert lo == pytest.approx(getattr(ev, f"{name}_ci_lo"))
         assert lo <= row[name] <= hi, name
+
+
+def test_the_switches_found_are_counted_by_gesture_pair_and_printed():
+    # every procedure finds its G1 -> G2 switch and misses its G2 -> G3 one
+    procs = [_proc(f"p{i}", THREE, [(10.0, 0)]) for i in range(3)]
+    ev = _evaluate(procs)
+    assert ev.switches == [PairRecall("G1", "G2", 3, 3), PairRecall("G2", "G3", 3, 0)]
+    assert ev.switch_rows()[1] == {"before_gesture": "G2", "after_gesture": "G3",
+                                   "n_switches": 3, "n_found": 0, "boundary_tolerance_s": 1.0}
+    assert ("annotated switches found (±1 s), by gesture pair: G1 → G2 3 of 3 (100 %); "
+            "G2 → G3 0 of 3 (0 %)") in format_evaluation(ev)
+
+
+def test_the_switches_found_land_in_the_warehouse_beside_their_evaluation(tmp_path: Path):
+    s = sample_root_copy(tmp_path / "data")
+    ev = evaluate_task(s.data_root, s.task)
+    with warehouse.reader(s.data_root) as con:
+        evaluation = reads.latest_evaluation(con, s.model_id)
+        rows = reads.latest_evaluation_switches(con, s.model_id)
+    assert evaluation is not None and len(rows) == len(ev.switches) > 1
+    assert {r["evaluated_at"] for r in rows} == {evaluation["evaluated_at"]}
+    found = sum(r["n_found"] for r in rows)
+    assert found / sum(r["n_switches"] for r in rows) == pytest.approx(ev.boundary_recall)
+    assert [(r["before_gesture"], r["after_gesture"], r["n_switches"], r["n_found"])
+            for r in rows] == [(p.before, p.after, p.n_switches, p.n_found) for p in ev.switches]
+
+
+def test_an_evaluation_with_a_bad_switch_row_stores_nothing(tmp_path: Path):
+    s = sample_root_copy(tmp_path / "data")
+    ev = evaluate_task(s.data_root, s.task, store=False)
+    bad = [*ev.switch_rows(), {"before_gesture": "G1", "bogus": 1}]
+    with warehouse.writer(s.data_root) as con:
+        with pytest.raises(ValueError, match="evaluation of model .*bogus"):
+            warehouse.record_evaluation(con, ev.row(), bad)
+    with warehouse.reader(s.data_root) as con:
+        assert reads.latest_evaluation(con, s.model_id) is None
+        assert reads.latest_evaluation_switches(con, s.model_id) == []

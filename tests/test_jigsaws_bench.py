@@ -17,8 +17,9 @@ import pytest
 from flows.features_flow import build_task_features
 from ingest.jigsaws import import_jigsaws, write_jigsaws_layout
 from ingest.pipeline import ingest_file
-from reports.evaluate import DEFAULT_SURGEME_RHO, compact_surgemes, filled_gestures
+from reports.evaluate import DEFAULT_SURGEME_RHO, compact_surgemes
 from tsc import metrics
+from tsc.labels import filled_gestures
 from tsc.synthetic import simulate_task
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -22,6 +22,7 @@ EXPECTED_QUERIES = {
     "loop_time_by_operator",
     "rejections_by_reason",
     "model_history",
+    "switches_found",
 }
 
 
@@ -211,3 +212,29 @@ def test_model_history(tmp_path):
     assert rows[1]["boundary_f1"] == 0.75  # the latest evaluation
     assert (rows[1]["tsc_surgeme"], rows[1]["surgeme_tsc"]) == (0.77, None)
     assert (rows[2]["n_segmented"], rows[2]["boundary_f1"]) == (4, None)
+
+
+def test_switches_found_shows_the_current_models_latest_evaluation_beside_the_previous(
+        tmp_path):
+    def pair(before, after, n, found):
+        return {"before_gesture": before, "after_gesture": after, "n_switches": n,
+                "n_found": found, "boundary_tolerance_s": 1.0}
+
+    at = [f"2026-12-0{d} 03:00:00" for d in (1, 2, 3)]
+    with wh.writer(tmp_path) as con:
+        populate(con)
+        wh.record_evaluation(con, {"model_id": "sut_m1", "evaluated_at": at[0]},
+                             [pair("G2", "G3", 10, 1), pair("G3", "G6", 8, 6)])
+        wh.record_evaluation(con, {"model_id": "sut_m2", "evaluated_at": at[1]},
+                             [pair("G2", "G3", 10, 9)])  # superseded by the next one
+        wh.record_evaluation(con, {"model_id": "sut_m2", "evaluated_at": at[2]},
+                             [pair("G2", "G3", 12, 3), pair("G3", "G6", 8, 8),
+                              pair("G1", "G5", 2, 1)])
+        rows = wh.run_named_query(con, "switches_found").to_pylist()
+    got = [(r["task"], r["model_id"], r["before_gesture"], r["after_gesture"], r["n_switches"],
+            r["n_found"], r["recall"], r["previous_recall"]) for r in rows]
+    assert got == [  # knot_m1, never evaluated, has no row
+        ("suturing", "sut_m2", "G2", "G3", 12, 3, 0.25, 0.1),
+        ("suturing", "sut_m2", "G3", "G6", 8, 8, 1.0, 0.75),
+        ("suturing", "sut_m2", "G1", "G5", 2, 1, 0.5, None),
+    ]

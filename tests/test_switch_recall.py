@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from reports.evaluate import ProcedureLabels
-from reports.switch_recall import PairRecall, switch_recall_by_pair
+from reports.switch_recall import PairRecall, frequent_pairs, switch_recall_by_pair
 from tsc import metrics
 
 RATE = 10.0
@@ -71,3 +71,12 @@ def test_an_unannotated_procedure_is_left_out_and_bad_arguments_are_refused():
         switch_recall_by_pair([labelled], -1.0)
     with pytest.raises(ValueError, match="1 boundary arrays for 2 procedures"):
         switch_recall_by_pair([unlabelled, labelled], 1.0, [np.array([1.0])])
+
+
+def test_frequent_pairs_keep_their_order_and_leave_the_rare_ones_to_be_summed():
+    recalls = [PairRecall("G2", "G3", 60, 3), PairRecall("G3", "G6", 35, 30),
+               PairRecall("G1", "G5", 5, 1), PairRecall("G9", "G6", 4, 0)]
+    shown, rest = frequent_pairs(recalls)  # 5 % of 104 switches: 5.2
+    assert shown == recalls[:2] and rest == recalls[2:]
+    assert frequent_pairs(recalls, share=0.0) == (recalls, [])
+    assert frequent_pairs([]) == ([], [])

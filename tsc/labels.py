@@ -35,6 +35,17 @@ def fill_forward(values: np.ndarray, keep: np.ndarray) -> np.ndarray:
     return np.asarray(values)[idx]
 
 
+def filled_gestures(gestures: np.ndarray) -> np.ndarray | None:
+    """Annotated gesture per frame, unlabelled frames (None or "") given the preceding label
+    (leading ones the first label), so that gaps in the annotation are not counted as
+    switches. None when the procedure has no label at all."""
+    g = np.array(["" if v is None else str(v) for v in gestures], dtype=object)
+    labelled = g != ""
+    if not labelled.any():
+        return None
+    return fill_forward(g, labelled)
+
+
 def concatenated_ranges(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The integers of every half-open range [lo_i, hi_i), concatenated, and each one's i."""
     n = hi - lo

@@ -110,6 +110,19 @@ def latest_evaluation(con: duckdb.DuckDBPyConnection, model_id: str) -> dict[str
     return rows[0] if rows else None
 
 
+def latest_evaluation_switches(con: duckdb.DuckDBPyConnection,
+                               model_id: str) -> list[dict[str, Any]]:
+    """The ``evaluation_switches`` rows of a model's most recent evaluation, most frequent
+    gesture pair first."""
+    return fetch_dicts(
+        con,
+        f"SELECT {_cols(W.EVALUATION_SWITCHES)} FROM evaluation_switches WHERE model_id = ? "
+        "AND evaluated_at = (SELECT max(evaluated_at) FROM evaluations WHERE model_id = ?) "
+        "ORDER BY n_switches DESC, before_gesture, after_gesture",
+        [model_id, model_id],
+    )
+
+
 def known_sources(con: duckdb.DuckDBPyConnection) -> tuple[set[str], dict[str, str]]:
     """(sha256 of every stored procedure, procedure_id -> sha256) for ingest's skip test."""
     rows = con.execute("SELECT procedure_id, source_sha256 FROM procedures").fetchall()

@@ -609,9 +609,11 @@ def add_procedure_segmentation(
         )
 
 
-def record_evaluation(con: duckdb.DuckDBPyConnection, row: Mapping[str, Any]) -> None:
+def record_evaluation(con: duckdb.DuckDBPyConnection, row: Mapping[str, Any],
+                      switches: Sequence[Mapping[str, Any]] = ()) -> None:
     """Insert one ``evaluations`` row (``evaluated_at`` defaults to now; ``task`` to the
-    model's task)."""
+    model's task) and its ``evaluation_switches`` rows, which take its ``model_id`` and
+    ``evaluated_at``; all or nothing."""
     r = dict(row)
     if not r.get("model_id"):
         raise ValueError("evaluation row: model_id is required")
@@ -619,6 +621,11 @@ def record_evaluation(con: duckdb.DuckDBPyConnection, row: Mapping[str, Any]) ->
         r["evaluated_at"] = utcnow()
     if r.get("task") is None:
         r["task"] = model_task(con, r["model_id"])
-    data = to_arrow(W.EVALUATIONS, [r], what=f"evaluation of model {r['model_id']!r}")
+    what = f"evaluation of model {r['model_id']!r}"
+    data = to_arrow(W.EVALUATIONS, [r], what=what)
+    key = {"model_id": r["model_id"], "evaluated_at": r["evaluated_at"]}
+    pairs = to_arrow(W.EVALUATION_SWITCHES, [{**s, **key} for s in switches], what=what)
     with transaction(con):
         _insert(con, W.EVALUATIONS, data)
+        if pairs.num_rows:
+            _insert(con, W.EVALUATION_SWITCHES, pairs)

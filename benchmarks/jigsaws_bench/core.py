@@ -29,7 +29,7 @@ from threadpoolctl import threadpool_limits
 
 from ingest import features as F
 from ingest import lake
-from reports.evaluate import Evaluation, ProcedureLabels, evaluate_labels, filled_gestures
+from reports.evaluate import Evaluation, ProcedureLabels, evaluate_labels
 from schemas.lake import GESTURE_COLUMN, T_S
 from tsc import intervals, metrics
 from tsc.baselines import (
@@ -38,6 +38,7 @@ from tsc.baselines import (
     GMMTimeSegmenter,
     KMeansSegmenter,
 )
+from tsc.labels import filled_gestures
 
 logging.getLogger("hmmlearn").setLevel(logging.ERROR)  # EM runs that stop improving
 

@@ -30,7 +30,7 @@ from reports.evaluate import (  # noqa: E402
     filled_gestures,
 )
 from reports.evaluate import percent_text as _pct  # noqa: E402
-from reports.switch_recall import PairRecall  # noqa: E402
+from reports.switch_recall import PairRecall, frequent_pairs  # noqa: E402
 from tsc.labels import label_changes  # noqa: E402
 
 from .core import (  # noqa: E402
@@ -130,36 +130,29 @@ def table1(blocks: Sequence[TaskBlock]) -> str:
     return markdown_table(TABLE1_COLUMNS, body)
 
 
-#: A gesture pair gets its own row of the switch table from this share of the task's switches.
-SWITCH_ROW_SHARE = 0.05
-
-
 def switch_table(columns: Sequence[tuple[str, Sequence[PairRecall]]]) -> str:
     """Switches found by gesture pair, one column per segmentation (all scored against the
-    same annotation): the pairs with at least :data:`SWITCH_ROW_SHARE` of the switches, most
-    frequent first, the rest summed in one row."""
-    n: dict[tuple[str, str], int] = {}
-    for _, recalls in columns:
-        for r in recalls:
-            n[(r.before, r.after)] = max(n.get((r.before, r.after), 0), r.n_switches)
-    total = sum(n.values())
+    same annotation, so the first column's counts are every column's): the frequent pairs
+    (``reports.switch_recall.frequent_pairs``), most frequent first, the rest summed in one
+    row."""
+    if not columns:
+        return ""
+    shown, rest = frequent_pairs(columns[0][1])
+    total = sum(r.n_switches for r in (*shown, *rest))
     if not total:
         return ""
-    order = sorted(n, key=lambda k: (-n[k], k))
-    shown = [k for k in order if n[k] >= SWITCH_ROW_SHARE * total]
-    rest = [k for k in order if k not in shown]
     found = [{(r.before, r.after): r.n_found for r in recalls} for _, recalls in columns]
 
-    def cells(keys: list[tuple[str, str]]) -> list[str]:
-        m = sum(n[k] for k in keys)
+    def cells(pairs: Sequence[PairRecall]) -> list[str]:
+        m = sum(r.n_switches for r in pairs)
         return [str(m), _pct(m / total)] + [
-            f"{sum(f.get(k, 0) for k in keys)} ({_pct(sum(f.get(k, 0) for k in keys) / m)})"
-            for f in found]
+            f"{sum(f.get((r.before, r.after), 0) for r in pairs)} "
+            f"({_pct(sum(f.get((r.before, r.after), 0) for r in pairs) / m)})" for f in found]
 
-    body = [[f"{a} → {b}", *cells([(a, b)])] for a, b in shown]
+    body = [[f"{r.before} → {r.after}", *cells([r])] for r in shown]
     if rest:
         body.append([f"{len(rest)} other pairs", *cells(rest)])
-    body.append(["all", *cells(order)])
+    body.append(["all", *cells([*shown, *rest])])
     header = ["switch", "switches", "share (%)", *(f"found by {name} (%)" for name, _ in columns)]
     return markdown_table(header, body)
 
