@@ -341,9 +341,12 @@ def frame_labels(
 
 
 def load_procedure_labels(
-    con: Any, data_root: str | os.PathLike[str], model_id: str, task: str
+    con: Any, data_root: str | os.PathLike[str], model_id: str, task: str, *,
+    annotated_only: bool = False,
 ) -> list[ProcedureLabels]:
-    """Every procedure segmented by the model, with its annotation and TSC labels per frame."""
+    """Every procedure segmented by the model, with its annotation and TSC labels per frame;
+    with ``annotated_only``, not those ingested without annotation (their lake files are
+    not read: what scoring needs on a fleet with a few annotated recordings)."""
     segs_by: dict[str, list[dict]] = {}
     for s in reads.model_segments(con, model_id):
         segs_by.setdefault(s["procedure_id"], []).append(s)
@@ -351,7 +354,7 @@ def load_procedure_labels(
     for t in reads.model_transitions(con, model_id):
         trans_by.setdefault(t["procedure_id"], []).append(t)
     out = []
-    for proc in reads.segmented_procedures(con, model_id):
+    for proc in reads.segmented_procedures(con, model_id, annotated_only=annotated_only):
         pid = proc["procedure_id"]
         try:
             kin = lake.read_kinematics(data_root, task, pid)
@@ -386,7 +389,7 @@ def evaluate_task(
             raise EvaluationError(f"task {task!r} has no current model (run `tsc-pipeline run`)")
         model_id = str(model["model_id"])
         clusters = [c for c in reads.model_clusters(con, model_id) if not c["pruned"]]
-        procs = load_procedure_labels(con, data_root, model_id, task)
+        procs = load_procedure_labels(con, data_root, model_id, task, annotated_only=True)
     windows = {int(c["cluster_id"]): (float(c["time_lo_s"]), float(c["time_hi_s"]))
                for c in clusters}
     ev = evaluate_labels(procs, windows, model_id=model_id, task=task,

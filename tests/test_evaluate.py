@@ -231,3 +231,26 @@ def test_an_evaluation_with_a_bad_switch_row_stores_nothing(tmp_path: Path):
     with warehouse.reader(s.data_root) as con:
         assert reads.latest_evaluation(con, s.model_id) is None
         assert reads.latest_evaluation_switches(con, s.model_id) == []
+
+
+def test_evaluate_reads_no_lake_file_of_a_procedure_ingested_without_annotation(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    import reports.evaluate as ev_mod
+
+    s = sample_root_copy(tmp_path / "data")
+    with warehouse.writer(s.data_root) as con:
+        pids = [p["procedure_id"] for p in reads.segmented_procedures(con, s.model_id)]
+        con.execute("UPDATE procedure_details SET has_annotations = false "
+                    "WHERE procedure_id = ?", [pids[0]])
+    read: list[str] = []
+    real = ev_mod.lake.read_kinematics
+
+    def counting(root, task, pid):
+        read.append(pid)
+        return real(root, task, pid)
+
+    monkeypatch.setattr(ev_mod.lake, "read_kinematics", counting)
+    ev = evaluate_task(s.data_root, s.task, store=False)
+    assert sorted(read) == pids[1:] and ev.n_procedures == len(pids) - 1
+    with warehouse.reader(s.data_root) as con:  # the other readers still see it
+        assert [p["procedure_id"] for p in reads.segmented_procedures(con, s.model_id)] == pids

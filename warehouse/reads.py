@@ -88,13 +88,20 @@ def model_segments(
     return _model_rows(con, W.SEGMENTS, model_id, procedure_id, "procedure_id, segment_index")
 
 
-def segmented_procedures(con: duckdb.DuckDBPyConnection, model_id: str) -> list[dict[str, Any]]:
-    """``procedures`` rows of every procedure the model has segments for, by procedure_id."""
+def segmented_procedures(con: duckdb.DuckDBPyConnection, model_id: str, *,
+                         annotated_only: bool = False) -> list[dict[str, Any]]:
+    """``procedures`` rows of every procedure the model has segments for, by procedure_id;
+    with ``annotated_only``, not those whose ingest found no gesture annotation
+    (``procedure_details.has_annotations`` false; unknown counts as annotated), so an
+    evaluation on a fleet with a few annotated recordings reads only their lake files."""
     cols = ", ".join(f"p.{quote(c)}" for c in W.PROCEDURES.column_names)
+    annotated = (" AND coalesce((SELECT d.has_annotations FROM procedure_details d "
+                 "WHERE d.procedure_id = p.procedure_id), true)") if annotated_only else ""
     return fetch_dicts(
         con,
         f"SELECT {cols} FROM procedures p WHERE p.procedure_id IN "
-        "(SELECT DISTINCT procedure_id FROM segments WHERE model_id = ?) ORDER BY p.procedure_id",
+        "(SELECT DISTINCT procedure_id FROM segments WHERE model_id = ?)"
+        f"{annotated} ORDER BY p.procedure_id",
         [model_id],
     )
 
