@@ -38,7 +38,7 @@ import numpy as np
 import warehouse
 from flows.defaults import DEFAULT_TOLERANCE_S
 from ingest import lake
-from reports.switch_recall import PairRecall, frequent_pairs, switch_recall_by_pair
+from reports.switch_recall import PairRecall, group_counts, pair_groups, switch_recall_by_pair
 from schemas.lake import GESTURE_COLUMN, T_NS
 from schemas.warehouse import EVALUATIONS
 from tsc import intervals, metrics
@@ -417,19 +417,14 @@ def fraction_text(v: float) -> str:
 
 def _switch_lines(ev: Evaluation) -> list[str]:
     """Which switches were found, the frequent gesture pairs one by one, the rest summed."""
-    shown, rest = frequent_pairs(ev.switches)
-    if not shown:
+    parts = []
+    for name, pairs in pair_groups(ev.switches):
+        n, k = group_counts(pairs)
+        parts.append(f"{name} {k} of {n} ({percent_text(k / n)} %)")
+    if not parts:
         return []
-    tol = f"±{ev.boundary_tolerance_s:g} s"
-
-    def found(n: int, k: int) -> str:
-        return f"{k} of {n} ({percent_text(k / n)} %)"
-
-    parts = [f"{r.before} → {r.after} {found(r.n_switches, r.n_found)}" for r in shown]
-    if rest:
-        n, k = sum(r.n_switches for r in rest), sum(r.n_found for r in rest)
-        parts.append(f"{len(rest)} other pairs {found(n, k)}")
-    return [f"annotated switches found ({tol}), by gesture pair: " + "; ".join(parts)]
+    return [f"annotated switches found (±{ev.boundary_tolerance_s:g} s), by gesture pair: "
+            + "; ".join(parts)]
 
 
 def format_evaluation(ev: Evaluation) -> str:

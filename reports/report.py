@@ -36,8 +36,10 @@ from reports import evaluate as ev_mod
 from reports import plots
 from reports.colors import cluster_hex
 from reports.export import positions_at_frames
+from reports.switch_recall import group_counts, pair_groups
 from schemas.lake import GESTURE_COLUMN, T_NS
 from schemas.topics import SKILL_LEVELS, arm_column
+from tsc.labels import filled_gestures
 from tsc.types import KEPT
 from warehouse import reads
 
@@ -195,7 +197,7 @@ def gather(data_root: str | os.PathLike[str], task: str, *, wait_s: float = 30.0
                      f"{exc})")
         ellipsoids, source = empirical_ellipsoids(transitions, arms), "empirical"
     evaluation = None
-    if procs_eval and any(ev_mod.filled_gestures(p.gestures) is not None for p in procs_eval):
+    if procs_eval and any(filled_gestures(p.gestures) is not None for p in procs_eval):
         kept = [c for c in clusters if not c["pruned"]]
         windows = {int(c["cluster_id"]): (float(c["time_lo_s"]), float(c["time_hi_s"]))
                    for c in kept}
@@ -285,8 +287,8 @@ def _evaluation_html(e: ev_mod.Evaluation) -> str:
         "<tr class=pruned><td class=l>paper, suturing (JIGSAWS)</td><td>20.3 ± 3.5</td>"
         "<td>15.9 ± 3.11</td><td>13</td><td>73</td><td>66</td></tr></table>"
         f"<p>Boundaries within ±{e.boundary_tolerance_s:g} s of an annotated gesture switch: "
-        f"precision {e.boundary_precision:.2f}, recall {e.boundary_recall:.2f}, "
-        f"F1 {e.boundary_f1:.2f}. NMI (geometric) {e.nmi:.2f}; edit score {e.edit_score:.2f}; "
+        f"precision {frac(e.boundary_precision)}, recall {frac(e.boundary_recall)}, "
+        f"F1 {frac(e.boundary_f1)}. NMI (geometric) {e.nmi:.2f}; edit score {e.edit_score:.2f}; "
         f"TSC segments per procedure {e.tsc_segments_mean:.1f}. A cluster's extent in a "
         f"procedure is its kept transitions there ±{e.boundary_tolerance_s:g} s; with the "
         f"clusters' global time windows instead, TSC-Surgeme {pct(e.window_tsc_surgeme)} % and "
@@ -295,7 +297,23 @@ def _evaluation_html(e: ev_mod.Evaluation) -> str:
         f"{pct(e.tsc_surgeme_ci_hi)} %, Surgeme-TSC {pct(e.surgeme_tsc_ci_lo)}–"
         f"{pct(e.surgeme_tsc_ci_hi)} %, boundary F1 {frac(e.boundary_f1_ci_lo)}–"
         f"{frac(e.boundary_f1_ci_hi)}. Annotations are used only here, never by the model.</p>"
+        + _switches_html(e)
     )
+
+
+def _switches_html(e: ev_mod.Evaluation) -> str:
+    """Which annotated switches were found, by gesture pair, grouped as ``evaluate`` prints
+    them (``reports.switch_recall.pair_groups``)."""
+    rows = []
+    for name, pairs in pair_groups(e.switches):
+        n, k = group_counts(pairs)
+        rows.append(f"<tr><td class=l>{_esc(name)}</td><td>{n}</td><td>{k}</td>"
+                    f"<td>{ev_mod.percent_text(k / n)}</td></tr>")
+    if not rows:
+        return ""
+    return (f"<p>Annotated switches found (±{e.boundary_tolerance_s:g} s), by the gestures "
+            "they join:</p><table><tr><th class=l>switch</th><th>switches</th><th>found</th>"
+            f"<th>found (%)</th></tr>{''.join(rows)}</table>")
 
 
 def _img(path: Path, alt: str) -> str:

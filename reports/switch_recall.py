@@ -73,11 +73,21 @@ def switch_recall_by_pair(
     return sorted(out, key=lambda r: (-r.n_switches, r.before, r.after))
 
 
-def frequent_pairs(
+def pair_groups(
     recalls: Sequence[PairRecall], share: float = FREQUENT_PAIR_SHARE
-) -> tuple[list[PairRecall], list[PairRecall]]:
-    """``recalls`` split into the pairs holding at least ``share`` of all the switches (in
-    their order) and the others, which a summary sums into one line."""
+) -> list[tuple[str, list[PairRecall]]]:
+    """How a summary shows ``recalls``: each pair holding at least ``share`` of all the
+    switches on its own line (``"G2 → G3"``, in their order), then the others on one line
+    (``"18 other pairs"``), each line with the pairs it sums; empty without switches."""
     total = sum(r.n_switches for r in recalls)
-    shown = [r for r in recalls if total and r.n_switches >= share * total]
-    return shown, [r for r in recalls if r not in shown]
+    if not total:
+        return []
+    shown = [r for r in recalls if r.n_switches >= share * total]
+    rest = [r for r in recalls if r not in shown]
+    groups = [(f"{r.before} → {r.after}", [r]) for r in shown]
+    return groups + ([(f"{len(rest)} other pairs", rest)] if rest else [])
+
+
+def group_counts(pairs: Sequence[PairRecall]) -> tuple[int, int]:
+    """(switches, found) summed over ``pairs``."""
+    return sum(r.n_switches for r in pairs), sum(r.n_found for r in pairs)

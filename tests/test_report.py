@@ -82,7 +82,22 @@ def test_report_writes_a_page_with_every_cluster_and_valid_pngs(tmp_path: Path):
     assert "(e) Evaluation against the gesture annotations" in text  # the sample is annotated
     assert "TSC-Surgeme" in text and "Notes" not in text  # ellipsoids came from the model
     assert "95 % intervals over these procedures" in text and "n/a" not in text
+    assert "Annotated switches found (±1 s), by the gestures they join:" in text
     assert len(procs) == len(s.recordings)
+
+
+def test_the_reports_evaluation_shows_an_undefined_precision_as_n_a_and_the_switches():
+    from reports import report
+    from reports.evaluate import ProcedureLabels, evaluate_labels
+
+    t = np.arange(0.0, 30.0, 0.1)
+    g = np.where(t < 10, "G1", np.where(t < 20, "G2", "G3")).astype(object)
+    nothing = ProcedureLabels("p", t, g, np.full(t.size, -1), np.array([]), [])
+    ev = evaluate_labels([nothing], {}, model_id="m", task="suturing", n_tsc_clusters=0)
+    page = report._evaluation_html(ev)
+    assert "precision n/a" in page and "nan" not in page
+    assert ("<tr><td class=l>G1 → G2</td><td>1</td><td>0</td><td>0</td></tr>"
+            "<tr><td class=l>G2 → G3</td><td>1</td><td>0</td><td>0</td></tr>") in page
 
 
 def test_ellipsoids_are_mapped_back_from_the_standardised_space():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from reports.evaluate import ProcedureLabels
-from reports.switch_recall import PairRecall, frequent_pairs, switch_recall_by_pair
+from reports.switch_recall import PairRecall, group_counts, pair_groups, switch_recall_by_pair
 from tsc import metrics
 
 RATE = 10.0
@@ -73,10 +73,12 @@ def test_an_unannotated_procedure_is_left_out_and_bad_arguments_are_refused():
         switch_recall_by_pair([unlabelled, labelled], 1.0, [np.array([1.0])])
 
 
-def test_frequent_pairs_keep_their_order_and_leave_the_rare_ones_to_be_summed():
+def test_pair_groups_show_the_frequent_pairs_in_order_and_sum_the_rest():
     recalls = [PairRecall("G2", "G3", 60, 3), PairRecall("G3", "G6", 35, 30),
                PairRecall("G1", "G5", 5, 1), PairRecall("G9", "G6", 4, 0)]
-    shown, rest = frequent_pairs(recalls)  # 5 % of 104 switches: 5.2
-    assert shown == recalls[:2] and rest == recalls[2:]
-    assert frequent_pairs(recalls, share=0.0) == (recalls, [])
-    assert frequent_pairs([]) == ([], [])
+    groups = pair_groups(recalls)  # 5 % of 104 switches: 5.2
+    assert [name for name, _ in groups] == ["G2 → G3", "G3 → G6", "2 other pairs"]
+    assert groups[2][1] == recalls[2:] and group_counts(groups[2][1]) == (9, 1)
+    assert [name for name, _ in pair_groups(recalls, share=0.0)] == [
+        "G2 → G3", "G3 → G6", "G1 → G5", "G9 → G6"]
+    assert pair_groups([]) == [] and group_counts([]) == (0, 0)

@@ -30,7 +30,7 @@ from reports.evaluate import (  # noqa: E402
     filled_gestures,
 )
 from reports.evaluate import percent_text as _pct  # noqa: E402
-from reports.switch_recall import PairRecall, frequent_pairs  # noqa: E402
+from reports.switch_recall import PairRecall, group_counts, pair_groups  # noqa: E402
 from tsc.labels import label_changes  # noqa: E402
 
 from .core import (  # noqa: E402
@@ -132,27 +132,21 @@ def table1(blocks: Sequence[TaskBlock]) -> str:
 
 def switch_table(columns: Sequence[tuple[str, Sequence[PairRecall]]]) -> str:
     """Switches found by gesture pair, one column per segmentation (all scored against the
-    same annotation, so the first column's counts are every column's): the frequent pairs
-    (``reports.switch_recall.frequent_pairs``), most frequent first, the rest summed in one
-    row."""
-    if not columns:
+    same annotation, so the first column's counts are every column's), grouped as
+    ``tsc-pipeline evaluate`` prints them (``reports.switch_recall.pair_groups``), then all."""
+    groups = pair_groups(columns[0][1]) if columns else []
+    if not groups:
         return ""
-    shown, rest = frequent_pairs(columns[0][1])
-    total = sum(r.n_switches for r in (*shown, *rest))
-    if not total:
-        return ""
+    total = sum(group_counts(pairs)[0] for _, pairs in groups)
     found = [{(r.before, r.after): r.n_found for r in recalls} for _, recalls in columns]
 
     def cells(pairs: Sequence[PairRecall]) -> list[str]:
-        m = sum(r.n_switches for r in pairs)
-        return [str(m), _pct(m / total)] + [
-            f"{sum(f.get((r.before, r.after), 0) for r in pairs)} "
-            f"({_pct(sum(f.get((r.before, r.after), 0) for r in pairs) / m)})" for f in found]
+        m = group_counts(pairs)[0]
+        hits = [sum(f.get((r.before, r.after), 0) for r in pairs) for f in found]
+        return [str(m), _pct(m / total)] + [f"{h} ({_pct(h / m)})" for h in hits]
 
-    body = [[f"{r.before} → {r.after}", *cells([r])] for r in shown]
-    if rest:
-        body.append([f"{len(rest)} other pairs", *cells(rest)])
-    body.append(["all", *cells([*shown, *rest])])
+    body = [[name, *cells(pairs)] for name, pairs in groups]
+    body.append(["all", *cells([r for _, pairs in groups for r in pairs])])
     header = ["switch", "switches", "share (%)", *(f"found by {name} (%)" for name, _ in columns)]
     return markdown_table(header, body)
 
