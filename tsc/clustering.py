@@ -25,6 +25,13 @@ _STATE_FIT_MAX = 10_000  # transition states the state DP-GMM is fitted on at mo
 _TIME_FIT_MAX = 5_000  # transition times each time DP-GMM is fitted on at most
 
 
+def below_rho(fraction: float | np.ndarray, rho: float) -> np.ndarray:
+    """Whether a fraction of the demos is under ``rho``: the pruning rule of regimes (step 4)
+    and clusters (step 8, and again after the transient merge). A fraction exactly at ``rho``
+    (5 of 10 demos at 0.5) is kept whatever the rounding of the division."""
+    return np.asarray(fraction) < float(rho) - 1e-12
+
+
 class _Survivors(NamedTuple):
     """The transitions that survived regime pruning and compaction, one row each: what steps
     6-8 cluster."""
@@ -234,7 +241,7 @@ class TransitionClusterer:
                     time_hi=hi,
                     n_transitions=int(g.size),
                     n_demos=n_d,
-                    pruned=bool(self.prune_clusters and n_d / n_demos < float(self.rho) - 1e-12),
+                    pruned=bool(self.prune_clusters and below_rho(n_d / n_demos, self.rho)),
                     time_lo_recorded=lo_recorded,
                     time_hi_recorded=hi_recorded,
                     fraction_lo=lo_fraction,

@@ -47,7 +47,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 
 from tsc.changepoints import check_weights, regime_breaks, segment_majority
-from tsc.clustering import TransitionClusterer, shifted_spans
+from tsc.clustering import TransitionClusterer, below_rho, shifted_spans
 from tsc.compaction import compact_loops
 from tsc.demos import check_demo, check_demos, check_times
 from tsc.dpgmm import DPGMM, SEED_MAX
@@ -565,7 +565,7 @@ class TransitionStateClustering(BaseEstimator):
             frac[np.unique(runs(lab)[0])] += 1.0 / n_demos
         self.regime_demo_fraction_ = frac[: self.n_regimes_]
         if self.prune_regimes:
-            pruned = np.flatnonzero(frac < float(self.rho) - 1e-12)
+            pruned = np.flatnonzero(below_rho(frac, self.rho))
         else:  # only components no demo uses (they can appear in segment())
             pruned = np.arange(self.n_regimes_, frac.size)
         self.pruned_regimes_ = pruned

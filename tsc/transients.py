@@ -24,6 +24,7 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
+from tsc.clustering import below_rho
 from tsc.types import COMPACTED, KEPT, PRUNED, TransitionCluster, TransitionState
 
 
@@ -66,4 +67,4 @@ def thinned_clusters(states: Iterable[TransitionState], clusters: Sequence[Trans
         if s.status == KEPT and s.cluster is not None:
             demos.setdefault(int(s.cluster), set()).add(s.demo)
     return [c.cluster_id for c in clusters if not c.pruned
-            and len(demos.get(c.cluster_id, ())) / n_demos < float(rho) - 1e-12]
+            and below_rho(len(demos.get(c.cluster_id, ())) / n_demos, rho)]
