@@ -72,11 +72,46 @@ def test_deterministic_given_random_state_and_subsample_labels_every_row() -> No
     np.testing.assert_allclose(p.sum(axis=1), 1.0)
 
 
-def test_float32_and_float64_agree() -> None:
-    x, _ = blobs(n=2000)
-    a = DPGMM(n_components=8, dtype="float32", random_state=0).fit(x)
-    b = DPGMM(n_components=8, dtype="float64", random_state=0).fit(x)
-    assert adjusted_rand_score(a.predict(x), b.predict(x)) > 0.99
+def smooth_lagged(seed: int, n: int = 8000, d: int = 14, k: int = 30) -> np.ndarray:
+    """n(t)-like rows: [x(t+1); x(t)] of a smoothed path through k centres, so the two
+    halves are nearly collinear (the case where float32 rounding moved the EM)."""
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(size=(k, d))
+    visit = np.repeat(rng.integers(k, size=n // 40 + 1), 40)[: n + 1]
+    x = centres[visit] + rng.normal(scale=0.5, size=(n + 1, d))
+    kernel = np.ones(10) / 10
+    x = np.column_stack([np.convolve(x[:, j], kernel, mode="same") for j in range(d)])
+    return np.hstack([x[1:], x[:-1]])
+
+
+def test_dtype_only_sets_how_rows_are_labelled_the_fit_is_the_same() -> None:
+    # The EM runs in float64 whatever dtype says (float32 EM gave a different fit of the
+    # same data on another machine), so both dtypes fit the very same posterior.
+    x = smooth_lagged(0)
+    a = DPGMM(n_components=20, max_iter=500, tol=1e-4, dtype="float32", random_state=0).fit(x)
+    b = DPGMM(n_components=20, max_iter=500, tol=1e-4, dtype="float64", random_state=0).fit(x)
+    for name in ("means_", "covariances_", "weights_", "precisions_cholesky_"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert (a.n_iter_, a.n_merges_, a.n_active_) == (b.n_iter_, b.n_merges_, b.n_active_)
+    # labelling in float32 can only differ from float64 at near-ties
+    assert np.mean(a.predict(x) == b.predict(x)) > 0.999
+
+
+def test_the_fit_does_not_depend_on_the_blas_thread_count() -> None:
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    with threadpoolctl.threadpool_limits(2, user_api="blas"):
+        threads = [i["num_threads"] for i in threadpoolctl.threadpool_info()
+                   if i["user_api"] == "blas"]
+    if not threads or max(threads) < 2:
+        pytest.skip(f"this machine's BLAS runs {threads or 'no'} thread(s): nothing to compare")
+    fits = []
+    for n_threads in (1, 2):
+        with threadpoolctl.threadpool_limits(n_threads, user_api="blas"):
+            fits.append([DPGMM(n_components=20, max_iter=500, tol=1e-4, random_state=seed)
+                         .fit(smooth_lagged(seed)) for seed in (0, 1)])
+    for one, two in zip(*fits, strict=True):
+        np.testing.assert_allclose(one.means_, two.means_, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(one.covariances_, two.covariances_, rtol=0, atol=1e-9)
 
 
 def test_degenerate_inputs() -> None:

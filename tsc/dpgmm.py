@@ -9,9 +9,9 @@ makes it fast on the long, highly autocorrelated n(t) series of TSC:
   thousand independent frames say as much about 30 regimes as 80,000 correlated ones), then
   every row is assigned with the fitted posterior;
 * k-means++ seeding followed by a few Lloyd iterations starts EM near a good optimum;
-* the E-step for all components is one float32 matrix product ``X @ [P_1 .. P_K]`` (``P_k``
-  the precision Cholesky factors) and the M-step one weighted product, instead of per-sample
-  Python or per-component work;
+* the E-step for all components is one matrix product ``X @ [P_1 .. P_K]`` (``P_k`` the
+  precision Cholesky factors; float64 in EM, float32 by default when every row is labelled)
+  and the M-step one weighted product, instead of per-sample Python or per-component work;
 * the convergence test is relative: the change of the mean per-sample log normaliser, so the
   tolerance does not shrink with N (scikit-learn's absolute ``tol`` effectively never stops).
 """
@@ -64,7 +64,10 @@ class DPGMM(BaseEstimator):
     max_iter, tol : EM stops when the mean per-sample log normaliser changes by less than tol.
     max_fit_samples : EM runs on at most this many randomly chosen rows (``None``: all rows).
     n_init_kmeans_iter : Lloyd iterations after k-means++ seeding.
-    dtype : "float32" (fast) or "float64" for the big per-sample products.
+    dtype : "float32" (fast) or "float64" for the per-sample products of labelling rows
+        (``predict``). The variational EM on the subsample always runs in float64: in
+        float32 its rounding, which depends on the BLAS kernel and thread count, grew over
+        the iterations into a different fit of the same data on another machine.
     merge, max_merge_rounds : after EM converges, greedy merge moves on the components'
         sufficient statistics (accepted when the evidence plus DP partition term rises), then
         EM again; repeated up to ``max_merge_rounds`` times. ``merge=False`` is plain VB.
@@ -151,11 +154,13 @@ class DPGMM(BaseEstimator):
         moves and EM again."""
         # Centre once: float32 products are then accurate, and the mean prior becomes 0.
         self._center = Xf.mean(axis=0)
-        Xc64 = Xf - self._center
-        self._work_dtype = np.dtype(self.dtype)
-        Xc = Xc64.astype(self._work_dtype)
+        Xc = Xf - self._center
+        # EM in float64 whatever ``dtype``: its iterations amplify rounding, and float32's
+        # differs with the BLAS kernel and thread count, so one data set gave different fits
+        # on different machines. Labelling rows (predict) is not iterated: it uses ``dtype``.
+        self._work_dtype = np.dtype(np.float64)
         self.n_features_in_ = Xf.shape[1]
-        self._set_priors(Xc64)
+        self._set_priors(Xc)
         k = int(min(self.n_components, Xf.shape[0]))
         resp = self._init_resp(Xc, k, rng)
         self._m_step(Xc, resp)
@@ -170,6 +175,7 @@ class DPGMM(BaseEstimator):
         self._finalise()
         labels = self._log_resp(Xc).argmax(axis=1)
         self.n_active_ = int(np.unique(labels).size)
+        self._work_dtype = np.dtype(self.dtype)
         return self
 
     def _set_priors(self, Xc64: np.ndarray) -> None:
