@@ -88,6 +88,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--retry-rejected", action="store_true",
                    help="read files rejected by an earlier run again (e.g. after an upgrade); "
                         "by default they are skipped")
+    p.add_argument("--no-evaluate", dest="evaluate", action="store_false",
+                   help="do not score newly published models against the annotated "
+                        "procedures (by default each is, as `evaluate` does, and stored)")
 
 
 #: Commands that take the data root's run lock: refused at once on a busy data root.
@@ -120,6 +123,7 @@ def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
             ingest_only=args.ingest_only, rate_hz=args.rate_hz, runner=args.runner,
             dask_address=args.dask_address, workers=args.workers,
             model_rate_hz=args.model_rate_hz, retry_rejected=args.retry_rejected,
+            evaluate=args.evaluate,
         )
     except ConfigError as exc:
         raise CliError(f"--{exc.option.replace('_', '-')} {exc.problem}") from None

@@ -49,6 +49,8 @@ class PipelineConfig:
     model_rate_hz: float | None = None
     #: read files rejected by an earlier run again
     retry_rejected: bool = False
+    #: score every newly published model against its task's annotated procedures
+    evaluate: bool = True
 
     def __post_init__(self) -> None:
         if self.dask_address and self.runner != "dask":

@@ -21,6 +21,7 @@ from prefect import flow
 import warehouse
 from flows.config import PipelineConfig
 from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO
+from flows.evaluation import evaluate_model
 from flows.features_flow import FeaturesReport, features_flow
 from flows.ingest_flow import ingest_flow
 from flows.runners import DEFAULT_RUNNER, default_workers, make_task_runner
@@ -61,18 +62,20 @@ def nightly_flow(
     workers: int | None = None,
     model_rate_hz: float | None = None,
     retry_rejected: bool = False,
+    evaluate: bool = True,
 ) -> RunSummary:
     """Ingest ``paths`` into ``data_root`` (kinematics at ``rate_hz``, default 30 Hz); unless
     ``ingest_only``, rebuild the features of (at ``model_rate_hz``, default 10 Hz) and retrain
-    every task that has procedures its current model was not trained on. Files rejected
-    before are skipped unless ``retry_rejected``.
+    every task that has procedures its current model was not trained on, and (``evaluate``)
+    score each newly published model against its task's annotated procedures. Files
+    rejected before are skipped unless ``retry_rejected``.
 
     The parameters are :class:`~flows.config.PipelineConfig`'s fields, flat, as a deployment
     of ``tsc-pipeline serve`` stores them; they are validated once, into that config."""
     config = PipelineConfig(
         data_root=data_root, task=task, rho=rho, delta=delta, ingest_only=ingest_only,
         rate_hz=rate_hz, runner=runner, dask_address=dask_address, workers=workers,
-        model_rate_hz=model_rate_hz, retry_rejected=retry_rejected,
+        model_rate_hz=model_rate_hz, retry_rejected=retry_rejected, evaluate=evaluate,
     )
     return _nightly(paths, config)
 
@@ -100,6 +103,8 @@ def _nightly(paths: list[str], config: PipelineConfig) -> RunSummary:
             config.model_rate)
         summary.failed_tasks.update(feats.failed)
         _train(summary, feats, procedures, params, data_root, new_runner)
+        if config.evaluate:
+            _evaluate(summary, data_root)
     return summary.finish()
 
 
@@ -146,6 +151,15 @@ def _train(summary: RunSummary, feats: FeaturesReport, procedures: dict[str, lis
         except Exception as exc:  # one task's failure does not stop the others
             summary.failed_tasks[t] = f"training: {type(exc).__name__}: {exc}"
             progress(f"train: {t}: FAILED ({exc})")
+
+
+def _evaluate(summary: RunSummary, data_root: str) -> None:
+    """Score every model this run published; a task without annotations is left out."""
+    for t in summary.trained:
+        if t.published:
+            result = evaluate_model(data_root, t.task, t.model_id, t.previous_model_id)
+            if result is not None:
+                summary.evaluated.append(result)
 
 
 def run_configured(paths: list[str], config: PipelineConfig) -> RunSummary:

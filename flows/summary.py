@@ -46,6 +46,23 @@ class TaskTraining:
     published: bool  # False when the same model was already current (nothing new)
     empty_reason: str | None = None  # why no cluster was kept (None: some were)
     n_without_transitions: int = 0  # procedures left as one segment (no kept transition)
+    previous_model_id: str | None = None  # the task's current model before this one
+
+
+@dataclass
+class TaskEvaluation:
+    """One published model's evaluation, beside its predecessor's latest one."""
+
+    task: str
+    model_id: str
+    n_procedures: int = 0  # annotated procedures scored
+    boundary_f1: float | None = None  # None: undefined (nothing predicted) or not evaluated
+    tolerance_s: float | None = None
+    tsc_surgeme: float | None = None
+    surgeme_tsc: float | None = None
+    previous_model_id: str | None = None
+    previous_boundary_f1: float | None = None  # None: no predecessor, or never evaluated
+    error: str | None = None  # why scoring failed (the model stays published)
 
 
 @dataclass
@@ -61,6 +78,7 @@ class RunSummary:
     rejected: list[Rejection] = field(default_factory=list)
     failed: list[Rejection] = field(default_factory=list)
     trained: list[TaskTraining] = field(default_factory=list)
+    evaluated: list[TaskEvaluation] = field(default_factory=list)  # new models, annotated tasks
     failed_tasks: dict[str, str] = field(default_factory=dict)  # task -> why it was not trained
     # procedure_id -> why its features could not be used: left out of its task's fit (the task
     # is trained on the others); tasks with no usable procedure left: task -> why (not failed)
@@ -92,6 +110,25 @@ class RunSummary:
         return [t.task for t in self.trained if t.published]
 
 
+def _f1_text(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.2f}"
+
+
+def evaluation_text(e: TaskEvaluation) -> str:
+    """One summary line: the new model against the task's annotations, beside its
+    predecessor's boundary F1."""
+    if e.error:
+        return f"EVALUATION FAILED (model published): {e.error}"
+    text = (f"evaluated on {e.n_procedures} annotated procedures: boundary F1 "
+            f"{_f1_text(e.boundary_f1)} (±{e.tolerance_s:g} s), TSC-Surgeme "
+            f"{100 * (e.tsc_surgeme or 0):.0f} %, Surgeme-TSC {100 * (e.surgeme_tsc or 0):.0f} %")
+    if e.previous_model_id:
+        prev = ("not evaluated" if e.previous_boundary_f1 is None
+                else f"F1 {_f1_text(e.previous_boundary_f1)}")
+        text += f"; previous model {e.previous_model_id}: {prev}"
+    return text
+
+
 def format_summary(s: RunSummary) -> str:
     """A plain-text table of the run's outcome, for the terminal."""
     rows: list[tuple[str, str]] = [
@@ -119,6 +156,7 @@ def format_summary(s: RunSummary) -> str:
         if t.n_without_transitions:
             rows.append((f"  {t.task}", f"{t.n_without_transitions} of {t.n_procedures} "
                          "procedures got no kept transition (left as one segment)"))
+    rows += [(f"  {e.task}", evaluation_text(e)) for e in s.evaluated]
     for t, why in sorted(s.failed_tasks.items()):
         rows.append((f"  {t}", f"NOT RETRAINED: {why}"))
     for t, why in sorted(s.not_retrained.items()):

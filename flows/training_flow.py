@@ -217,5 +217,7 @@ def training_flow(
     progress(f"train: {task_name}: {n_clusters} clusters, model {fitted.model_id}"
              + ("" if published else " (already current)")
              + (f"; FLAGGED: {empty_reason}" if empty_reason else ""))
+    previous = str(current["model_id"]) if current and published else None
     return TaskTraining(task_name, fitted.model_id, len(procedures), n_clusters, published,
-                        empty_reason, int(rows.model.get("n_procedures_without_transitions") or 0))
+                        empty_reason, int(rows.model.get("n_procedures_without_transitions") or 0),
+                        previous)

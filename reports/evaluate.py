@@ -55,6 +55,10 @@ class EvaluationError(Exception):
     """Nothing to evaluate (no model, no annotations) or inconsistent inputs."""
 
 
+class NoAnnotationsError(EvaluationError):
+    """The model's procedures carry no gesture annotation: nothing to score it against."""
+
+
 @dataclass
 class ProcedureLabels:
     """One annotated procedure, frame by frame on its kinematics clock."""
@@ -287,8 +291,8 @@ def evaluate_labels(
             filled.append(f)
             used.append(p)
     if not used:
-        raise EvaluationError(f"task {task!r}: no procedure of model {model_id} has gesture "
-                              "annotations (/annotations/gesture)")
+        raise NoAnnotationsError(f"task {task!r}: no procedure of model {model_id} has "
+                                 "gesture annotations (/annotations/gesture)")
     compacted = compact_surgemes(filled, surgeme_rho)
     true_switch_s = [metrics.switch_times(f, p.times_s) for f, p in zip(filled, used,
                                                                           strict=True)]
