@@ -21,6 +21,7 @@ stray ``.tmp`` file that no reader looks at, never half a file under the real na
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import pyarrow as pa
@@ -137,15 +138,21 @@ def write_partition_table(
                               within=within)
 
 
-def read_kinematics(data_root: str | os.PathLike, task: str, procedure_id: str) -> pa.Table:
-    """One procedure's kinematics; ``FileNotFoundError`` naming the path if absent."""
+def read_kinematics(data_root: str | os.PathLike, task: str, procedure_id: str,
+                    columns: Sequence[str] | None = None) -> pa.Table:
+    """One procedure's kinematics (only ``columns``, in that order, when given: a third of
+    the time for the clock and the gesture); ``FileNotFoundError`` naming the path if
+    absent."""
     path = kinematics_path(data_root, task, procedure_id)
     if not path.is_file():
         raise FileNotFoundError(f"no kinematics for task={task!r} procedure_id={procedure_id!r}"
                                 f" (expected {path})")
-    table = pq.read_table(path)
-    # Hive readers may add partition columns; keep exactly the schema's columns.
-    return table.select(KINEMATICS_SCHEMA.names)
+    names = KINEMATICS_SCHEMA.names if columns is None else list(columns)
+    unknown = sorted(set(names) - set(KINEMATICS_SCHEMA.names))
+    if unknown:
+        raise ValueError(f"{path}: no kinematics column(s) {unknown}")
+    # Hive readers may add partition columns; keep exactly the schema's (or asked) columns.
+    return pq.read_table(path, columns=names).select(names)
 
 
 def stored_sha256(path: str | os.PathLike) -> str | None:

@@ -361,7 +361,7 @@ def load_procedure_labels(
     for proc in reads.segmented_procedures(con, model_id, annotated_only=annotated_only):
         pid = proc["procedure_id"]
         try:
-            kin = lake.read_kinematics(data_root, task, pid)
+            kin = lake.read_kinematics(data_root, task, pid, columns=(T_NS, GESTURE_COLUMN))
         except FileNotFoundError:
             continue  # the lake file was removed: nothing to compare with
         t_ns = kin.column(T_NS).to_numpy().astype(np.int64)

@@ -245,9 +245,10 @@ def test_evaluate_reads_no_lake_file_of_a_procedure_ingested_without_annotation(
     read: list[str] = []
     real = ev_mod.lake.read_kinematics
 
-    def counting(root, task, pid):
+    def counting(root, task, pid, columns=None):
         read.append(pid)
-        return real(root, task, pid)
+        assert columns is not None  # the clock and the gesture, not every column
+        return real(root, task, pid, columns)
 
     monkeypatch.setattr(ev_mod.lake, "read_kinematics", counting)
     ev = evaluate_task(s.data_root, s.task, store=False)

@@ -88,6 +88,16 @@ def test_roundtrip_and_listing(tmp_path):
     assert pq.ParquetFile(path).metadata.row_group(0).column(0).compression == "ZSTD"
 
 
+def test_reading_some_columns_gives_them_as_the_full_read_does_and_names_a_wrong_one(tmp_path):
+    tab = small_table()
+    lake.write_kinematics(tmp_path, "suturing", "p1", tab)
+    some = lake.read_kinematics(tmp_path, "suturing", "p1", columns=("gesture", "t_ns"))
+    assert some.column_names == ["gesture", "t_ns"]
+    assert some.equals(tab.select(["gesture", "t_ns"]))
+    with pytest.raises(ValueError, match=r"p1.*kinematics.parquet: no kinematics column.*'x_y'"):
+        lake.read_kinematics(tmp_path, "suturing", "p1", columns=("t_ns", "x_y"))
+
+
 def test_read_missing_names_the_path(tmp_path):
     with pytest.raises(FileNotFoundError, match="procedure_id='nope'"):
         lake.read_kinematics(tmp_path, "suturing", "nope")
