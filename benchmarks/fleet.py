@@ -97,6 +97,15 @@ def night(data: str, paths: list[str]) -> dict:
     for attr, name in (("ingest_flow", "ingest"), ("features_flow", "features"),
                        ("training_flow", "training")):
         setattr(nightly, attr, Timed(getattr(nightly, attr), name))
+    evaluate = nightly._evaluate  # scoring the published models: a step, not a flow
+
+    def timed_evaluation(*a: object, **k: object) -> None:
+        s = time.perf_counter()
+        try:
+            evaluate(*a, **k)
+        finally:
+            stages["evaluation"] = stages.get("evaluation", 0.0) + time.perf_counter() - s
+    nightly._evaluate = timed_evaluation
     t0 = time.perf_counter()
     summary = nightly.run_pipeline(paths, data)
     wall = time.perf_counter() - t0
@@ -123,16 +132,17 @@ def run_night(data: Path, paths: list[Path]) -> dict:
 
 def table(rows: list[tuple[str, dict]]) -> list[str]:
     lines = ["| night | recordings ingested | tasks retrained | Prefect start-up s | "
-             "night s | ingest s | features s | training s | no-op flow + sub-flow s | "
-             "peak RSS MiB | process s |",
-             "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "night s | ingest s | features s | training s | evaluation s | "
+             "no-op flow + sub-flow s | peak RSS MiB | process s |",
+             "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for name, r in rows:
         st = r["stages"]
         lines.append(
             f"| {name} | {r['ingested']} | {', '.join(r['retrained']) or '-'} | "
             f"{r['startup_s']:.1f} | {r['night_s']:.1f} | {st.get('ingest', 0):.1f} | "
             f"{st.get('features', 0):.1f} | {st.get('training', 0):.1f} | "
-            f"{r['flow_runs_s']:.1f} | {r['peak_rss_mib']:.0f} | {r['process_s']:.1f} |")
+            f"{st.get('evaluation', 0):.1f} | {r['flow_runs_s']:.1f} | "
+            f"{r['peak_rss_mib']:.0f} | {r['process_s']:.1f} |")
     return lines
 
 
