@@ -17,7 +17,7 @@ from schemas.rates import DEFAULT_MODEL_RATE_HZ, DEFAULT_RATE_HZ
 #: task's procedures. 0.5, not the paper's 80 % (the estimator's own default): on JIGSAWS
 #: suturing / knot tying, when it was chosen, 0.8 kept 7 / 3 clusters and boundary F1 0.37 /
 #: 0.48 at +-1 s, 0.5 kept 16 / 7 and 0.56 / 0.61 (README, "Choices worth knowing").
-DEFAULT_RHO = 0.5
+DEFAULT_RHO = 0.4
 #: TSC's loop compaction threshold, in squared standardised units (see flows.training_flow's
 #: docstring); not the paper's 0.01 (the estimator's own default). On the simulator's
 #: suturing and needle passing recordings (10 Hz, 9 procedures each) every delta in
