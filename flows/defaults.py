@@ -14,9 +14,10 @@ from __future__ import annotations
 from schemas.rates import DEFAULT_MODEL_RATE_HZ, DEFAULT_RATE_HZ
 
 #: TSC's pruning: regimes and clusters must hold transitions of at least this fraction of the
-#: task's procedures. 0.5, not the paper's 80 % (the estimator's own default): on JIGSAWS
-#: suturing / knot tying, when it was chosen, 0.8 kept 7 / 3 clusters and boundary F1 0.37 /
-#: 0.48 at +-1 s, 0.5 kept 16 / 7 and 0.56 / 0.61 (README, "Choices worth knowing").
+#: task's procedures. 0.4, not the paper's 80 % (the estimator's own default): real
+#: demonstrations are less consistent. Chosen on JIGSAWS suturing / knot tying over random
+#: states 0-9, the one value of 0.3-0.5 that raised every figure of both tasks against 0.5
+#: (README, "Choices worth knowing").
 DEFAULT_RHO = 0.4
 #: TSC's loop compaction threshold, in squared standardised units (see flows.training_flow's
 #: docstring); not the paper's 0.01 (the estimator's own default). On the simulator's
