@@ -6,7 +6,6 @@ replaced, and ``model_history`` / ``switches_found`` fill without anyone running
 
 from __future__ import annotations
 
-import duckdb
 from prefect import task
 
 import warehouse
@@ -18,7 +17,7 @@ from warehouse import reads
 #: inconsistent labels, a busy or missing warehouse, an unreadable lake file, a DuckDB error.
 #: Each is reported in the summary; the model stays published.
 _EVALUATION_FAILURES: tuple[type[BaseException], ...] = (
-    EvaluationError, warehouse.WarehouseBusy, OSError, ValueError, duckdb.Error,
+    EvaluationError, warehouse.WarehouseBusy, warehouse.DatabaseError, OSError, ValueError,
 )
 
 

@@ -4,7 +4,14 @@
 ``schemas.warehouse``.
 """
 
-from warehouse.db import WAREHOUSE_FILE, WarehouseBusy, WarehouseMissing, connect, warehouse_path
+from warehouse.db import (
+    WAREHOUSE_FILE,
+    DatabaseError,
+    WarehouseBusy,
+    WarehouseMissing,
+    connect,
+    warehouse_path,
+)
 from warehouse.locks import RUN_LOCK_FILE, RunLocked, check_run_lock, reader, run_lock, writer
 from warehouse.outcomes import record_exclusions, rejected_sources
 from warehouse.queries import (
@@ -54,6 +61,7 @@ __all__ = [
     "TEST_SLEEP_ENV",
     "WAREHOUSE_FILE",
     "RunLocked",
+    "DatabaseError",
     "WarehouseBusy",
     "WarehouseMissing",
     "add_procedure_segmentation",

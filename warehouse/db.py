@@ -29,6 +29,11 @@ WAREHOUSE_FILE = "warehouse.duckdb"
 _PID_RE = re.compile(r"\(PID (\d+)\)")
 
 
+#: What a failed warehouse statement raises, for callers outside ``warehouse/`` (which never
+#: import duckdb themselves).
+DatabaseError = duckdb.Error
+
+
 class WarehouseBusy(RuntimeError):
     """Another process holds the warehouse file (a run publishing, or readers blocking a run)."""
 
