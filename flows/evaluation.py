@@ -52,6 +52,7 @@ def evaluate_model(data_root: str, task_name: str, model_id: str,
     result.boundary_f1 = _defined(ev.boundary_f1)
     result.tolerance_s = ev.boundary_tolerance_s
     result.tsc_surgeme, result.surgeme_tsc = ev.tsc_surgeme, ev.surgeme_tsc
+    result.unreadable = dict(ev.unreadable)
     progress(f"evaluate: {task_name}: boundary F1 {ev.boundary_f1:.2f} on {ev.n_procedures} "
              "annotated procedures")
     return result

@@ -63,6 +63,7 @@ class TaskEvaluation:
     previous_model_id: str | None = None
     previous_boundary_f1: float | None = None  # None: no predecessor, or never evaluated
     error: str | None = None  # why scoring failed (the model stays published)
+    unreadable: dict[str, str] = field(default_factory=dict)  # left out: lake file unreadable
 
 
 @dataclass
@@ -126,6 +127,10 @@ def evaluation_text(e: TaskEvaluation) -> str:
         prev = ("not evaluated" if e.previous_boundary_f1 is None
                 else f"F1 {_f1_text(e.previous_boundary_f1)}")
         text += f"; previous model {e.previous_model_id}: {prev}"
+    if e.unreadable:
+        first = min(e.unreadable)
+        text += (f"; {len(e.unreadable)} not scored, lake file unreadable "
+                 f"({first}: {e.unreadable[first]})")
     return text
 
 

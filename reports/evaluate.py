@@ -107,6 +107,9 @@ class Evaluation:
     # Which annotated switches were found, by gesture pair (``evaluation_switches``): the
     # counts add up to the boundary recall's.
     switches: list[PairRecall] = field(default_factory=list)
+    # Procedures left out because their lake file could not be read: id -> why. The others
+    # are scored (one damaged file does not lose the evaluation).
+    unreadable: dict[str, str] = field(default_factory=dict)
 
     def row(self) -> dict[str, Any]:
         """The ``evaluations`` row (``evaluated_at`` left to the warehouse)."""
@@ -344,13 +347,20 @@ def frame_labels(
     return lab[idx]
 
 
+#: What reading one procedure's lake file may raise when it is missing or damaged (pyarrow's
+#: ArrowInvalid is a ValueError, its I/O errors OSErrors): that procedure is left out.
+_UNREADABLE_LAKE_FILE: tuple[type[BaseException], ...] = (OSError, ValueError)
+
+
 def load_procedure_labels(
     con: Any, data_root: str | os.PathLike[str], model_id: str, task: str, *,
-    annotated_only: bool = False,
+    annotated_only: bool = False, unreadable: dict[str, str] | None = None,
 ) -> list[ProcedureLabels]:
     """Every procedure segmented by the model, with its annotation and TSC labels per frame;
     with ``annotated_only``, not those ingested without annotation (their lake files are
-    not read: what scoring needs on a fleet with a few annotated recordings)."""
+    not read: what scoring needs on a fleet with a few annotated recordings). A procedure
+    whose lake file is missing or cannot be read is left out, and noted in ``unreadable``
+    (id -> the error) when given."""
     segs_by: dict[str, list[dict]] = {}
     for s in reads.model_segments(con, model_id):
         segs_by.setdefault(s["procedure_id"], []).append(s)
@@ -362,8 +372,10 @@ def load_procedure_labels(
         pid = proc["procedure_id"]
         try:
             kin = lake.read_kinematics(data_root, task, pid, columns=(T_NS, GESTURE_COLUMN))
-        except FileNotFoundError:
-            continue  # the lake file was removed: nothing to compare with
+        except _UNREADABLE_LAKE_FILE as exc:  # nothing to compare with; the others still are
+            if unreadable is not None:
+                unreadable[pid] = f"{type(exc).__name__}: {exc}"
+            continue
         t_ns = kin.column(T_NS).to_numpy().astype(np.int64)
         kept = [t for t in trans_by.get(pid, []) if t["status"] == KEPT]
         out.append(ProcedureLabels(
@@ -393,11 +405,19 @@ def evaluate_task(
             raise EvaluationError(f"task {task!r} has no current model (run `tsc-pipeline run`)")
         model_id = str(model["model_id"])
         clusters = [c for c in reads.model_clusters(con, model_id) if not c["pruned"]]
-        procs = load_procedure_labels(con, data_root, model_id, task, annotated_only=True)
+        unreadable: dict[str, str] = {}
+        procs = load_procedure_labels(con, data_root, model_id, task, annotated_only=True,
+                                      unreadable=unreadable)
+    if unreadable and not procs:
+        first = min(unreadable)
+        raise EvaluationError(f"task {task!r}: no lake file of model {model_id}'s annotated "
+                              f"procedures could be read ({len(unreadable)}; {first}: "
+                              f"{unreadable[first]})")
     windows = {int(c["cluster_id"]): (float(c["time_lo_s"]), float(c["time_hi_s"]))
                for c in clusters}
     ev = evaluate_labels(procs, windows, model_id=model_id, task=task,
                          n_tsc_clusters=len(clusters), tolerance_s=tolerance_s)
+    ev.unreadable = unreadable
     if store:
         with warehouse.writer(data_root, wait_s=wait_s) as con:
             warehouse.record_evaluation(con, ev.row(), ev.switch_rows())
@@ -451,9 +471,11 @@ def format_evaluation(ev: Evaluation) -> str:
               f"TSC-Surgeme {_pct_range(ev.tsc_surgeme_ci_lo, ev.tsc_surgeme_ci_hi)} %, "
               f"Surgeme-TSC {_pct_range(ev.surgeme_tsc_ci_lo, ev.surgeme_tsc_ci_hi)} %, "
               f"boundary F1 {frac(ev.boundary_f1_ci_lo)}–{frac(ev.boundary_f1_ci_hi)}")
+    left_out = [f"not scored, lake file unreadable: {pid}: {why}"
+                for pid, why in sorted(ev.unreadable.items())]
     return "\n".join([
         f"model {ev.model_id}: {ev.n_procedures} annotated procedures",
-        head, row, tail, windows, spread, *_switch_lines(ev),
+        *left_out, head, row, tail, windows, spread, *_switch_lines(ev),
         "paper (JIGSAWS): needle passing 19.3 ± 3.2 | 14.4 ± 2.57 | 11 | 83 | 74; "
         "suturing 20.3 ± 3.5 | 15.9 ± 3.11 | 13 | 73 | 66",
     ])

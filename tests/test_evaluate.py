@@ -255,3 +255,35 @@ def test_evaluate_reads_no_lake_file_of_a_procedure_ingested_without_annotation(
     assert sorted(read) == pids[1:] and ev.n_procedures == len(pids) - 1
     with warehouse.reader(s.data_root) as con:  # the other readers still see it
         assert [p["procedure_id"] for p in reads.segmented_procedures(con, s.model_id)] == pids
+
+
+def _damage(path: Path) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])  # the footer is gone: not a Parquet file any more
+
+
+def test_a_damaged_lake_file_leaves_its_procedure_out_and_the_others_are_scored(tmp_path: Path):
+    from ingest import lake
+
+    s = sample_root_copy(tmp_path / "data")
+    whole = evaluate_task(s.data_root, s.task, store=False)
+    with warehouse.reader(s.data_root) as con:
+        pids = sorted(p["procedure_id"] for p in reads.segmented_procedures(con, s.model_id))
+    _damage(lake.kinematics_path(s.data_root, s.task, pids[0]))
+    ev = evaluate_task(s.data_root, s.task, store=False)
+    assert ev.n_procedures == whole.n_procedures - 1
+    assert list(ev.unreadable) == [pids[0]]
+    assert "kinematics.parquet" in ev.unreadable[pids[0]]
+    assert f"not scored, lake file unreadable: {pids[0]}: ArrowInvalid" in format_evaluation(ev)
+
+
+def test_an_evaluation_whose_every_lake_file_is_unreadable_says_so(tmp_path: Path):
+    from ingest import lake
+
+    s = sample_root_copy(tmp_path / "data")
+    with warehouse.reader(s.data_root) as con:
+        pids = [p["procedure_id"] for p in reads.segmented_procedures(con, s.model_id)]
+    for pid in pids:
+        _damage(lake.kinematics_path(s.data_root, s.task, pid))
+    with pytest.raises(EvaluationError, match=rf"no lake file .* could be read \({len(pids)}; "):
+        evaluate_task(s.data_root, s.task, store=False)

@@ -107,3 +107,12 @@ def test_the_summary_line_says_n_a_for_an_undefined_f1_and_when_the_predecessor_
         "evaluated on 3 annotated procedures: boundary F1 n/a (±1 s), TSC-Surgeme 50 %, "
         "Surgeme-TSC 25 %; previous model suturing-old: not evaluated")
 
+
+
+def test_the_summary_line_names_a_procedure_left_out_for_an_unreadable_lake_file():
+    e = TaskEvaluation("suturing", "suturing-new", n_procedures=3, boundary_f1=0.5,
+                       tolerance_s=1.0, tsc_surgeme=0.5, surgeme_tsc=0.5,
+                       unreadable={"p2": "ArrowInvalid: p2/kinematics.parquet: no footer",
+                                   "p1": "FileNotFoundError: no kinematics for p1"})
+    assert evaluation_text(e).endswith(
+        "; 2 not scored, lake file unreadable (p1: FileNotFoundError: no kinematics for p1)")
