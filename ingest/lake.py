@@ -138,6 +138,11 @@ def write_partition_table(
                               within=within)
 
 
+#: What reading a lake file raises when it is missing or damaged (pyarrow's ArrowInvalid is a
+#: ValueError, its I/O errors and FileNotFoundError OSErrors); each message names the file.
+READ_ERRORS: tuple[type[BaseException], ...] = (OSError, ValueError)
+
+
 def read_kinematics(data_root: str | os.PathLike, task: str, procedure_id: str,
                     columns: Sequence[str] | None = None) -> pa.Table:
     """One procedure's kinematics (only ``columns``, in that order, when given: a third of

@@ -347,11 +347,6 @@ def frame_labels(
     return lab[idx]
 
 
-#: What reading one procedure's lake file may raise when it is missing or damaged (pyarrow's
-#: ArrowInvalid is a ValueError, its I/O errors OSErrors): that procedure is left out.
-_UNREADABLE_LAKE_FILE: tuple[type[BaseException], ...] = (OSError, ValueError)
-
-
 def load_procedure_labels(
     con: Any, data_root: str | os.PathLike[str], model_id: str, task: str, *,
     annotated_only: bool = False, unreadable: dict[str, str] | None = None,
@@ -372,7 +367,7 @@ def load_procedure_labels(
         pid = proc["procedure_id"]
         try:
             kin = lake.read_kinematics(data_root, task, pid, columns=(T_NS, GESTURE_COLUMN))
-        except _UNREADABLE_LAKE_FILE as exc:  # nothing to compare with; the others still are
+        except lake.READ_ERRORS as exc:  # nothing to compare with; the others still are
             if unreadable is not None:
                 unreadable[pid] = f"{type(exc).__name__}: {exc}"
             continue

@@ -176,8 +176,8 @@ def gather(data_root: str | os.PathLike[str], task: str, *, wait_s: float = 30.0
         pid = p["procedure_id"]
         try:
             kin = lake.read_kinematics(data_root, task, pid)
-        except FileNotFoundError as exc:
-            notes.append(str(exc))
+        except lake.READ_ERRORS as exc:  # missing or damaged: the page shows the others
+            notes.append(f"{pid} left out: {type(exc).__name__}: {exc}")
             continue
         t_s = (kin.column(T_NS).to_numpy() - int(p["start_ns"])) / 1e9
         g = kin.column(GESTURE_COLUMN).to_pylist()

@@ -163,3 +163,19 @@ def test_cli_report_and_its_errors(tmp_path: Path, capsys):
     f.write_text("x")
     assert main(["report", "--task", s.task, "--data", str(s.data_root), "--out", str(f)]) == 2
     assert "exists and is not a folder" in capsys.readouterr().err
+
+
+def test_a_damaged_lake_file_leaves_its_procedure_out_of_the_report_with_a_note(tmp_path: Path):
+    from ingest import lake
+
+    s = sample_root_copy(tmp_path / "data")
+    with warehouse.reader(s.data_root) as con:
+        pids = sorted(p["procedure_id"] for p in reads.segmented_procedures(con, s.model_id))
+    path = lake.kinematics_path(s.data_root, s.task, pids[0])
+    path.write_bytes(path.read_bytes()[:100])  # truncated: no Parquet footer
+    page = build_report(s.data_root, s.task, tmp_path / "report")
+    parser = _Page()
+    parser.feed(page.read_text(encoding="utf-8"))
+    text = " ".join(parser.text)
+    assert f"{pids[0]} left out: ArrowInvalid" in text and "kinematics.parquet" in text
+    assert "(e) Evaluation against the gesture annotations" in text  # the others are scored
