@@ -28,6 +28,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -77,35 +78,31 @@ def night(data: str, paths: list[str]) -> dict:
     flow_runs = time.perf_counter() - t0
     stages: dict[str, float] = {}
 
+    def timed(name: str, run: Callable[..., object]) -> Callable[..., object]:
+        """``run``, its calls' wall time summed into ``stages[name]``."""
+
+        def call(*a: object, **k: object) -> object:
+            s = time.perf_counter()
+            try:
+                return run(*a, **k)
+            finally:
+                stages[name] = stages.get(name, 0.0) + time.perf_counter() - s
+        return call
+
     class Timed:
-        """A stage's flow, its runs' wall time summed into ``stages``."""
+        """A stage's flow: each ``with_options`` run timed into ``stages``."""
 
         def __init__(self, f: object, name: str) -> None:
             self.f, self.name = f, name
 
         def with_options(self, **kw: object) -> object:
-            run = self.f.with_options(**kw)
-
-            def call(*a: object, **k: object) -> object:
-                s = time.perf_counter()
-                try:
-                    return run(*a, **k)
-                finally:
-                    stages[self.name] = stages.get(self.name, 0.0) + time.perf_counter() - s
-            return call
+            return timed(self.name, self.f.with_options(**kw))
 
     for attr, name in (("ingest_flow", "ingest"), ("features_flow", "features"),
                        ("training_flow", "training")):
         setattr(nightly, attr, Timed(getattr(nightly, attr), name))
-    evaluate = nightly._evaluate  # scoring the published models: a step, not a flow
-
-    def timed_evaluation(*a: object, **k: object) -> None:
-        s = time.perf_counter()
-        try:
-            evaluate(*a, **k)
-        finally:
-            stages["evaluation"] = stages.get("evaluation", 0.0) + time.perf_counter() - s
-    nightly._evaluate = timed_evaluation
+    # Scoring the published models: a step of the night, not a flow.
+    nightly._evaluate = timed("evaluation", nightly._evaluate)
     t0 = time.perf_counter()
     summary = nightly.run_pipeline(paths, data)
     wall = time.perf_counter() - t0
