@@ -40,6 +40,7 @@ def _bench(name: str) -> ModuleType:
 
 
 core, pipeline, report = _bench("core"), _bench("pipeline"), _bench("report")
+sweep = _bench("sweep")
 
 
 @pytest.fixture(scope="module")
@@ -52,8 +53,9 @@ def layout(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def procs(layout: Path, tmp_path_factory: pytest.TempPathFactory) -> list:
-    """The layout imported, ingested and featurised as the pipeline does (without Prefect)."""
+def bench_data(layout: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A data root with the layout imported, ingested and featurised as the pipeline does
+    (without Prefect)."""
     work = tmp_path_factory.mktemp("bench")
     written = import_jigsaws(layout, work / "mcap").written
     data = work / "data"
@@ -63,7 +65,13 @@ def procs(layout: Path, tmp_path_factory: pytest.TempPathFactory) -> list:
         assert out.status == "ok", out
         pids.append(out.procedure_row["procedure_id"])
     build_task_features.fn(str(data), "suturing", sorted(pids))
-    return core.load_task(data, "suturing")
+    return data
+
+
+@pytest.fixture(scope="module")
+def procs(bench_data: Path) -> list:
+    """The data root's suturing procedures as the benchmark reads them."""
+    return core.load_task(bench_data, "suturing")
 
 
 def _perfect(procs: list) -> list:
@@ -299,3 +307,79 @@ def test_the_script_runs_end_to_end_on_a_generated_layout(
         in text and "\n| all | " in text
     assert (out / "jigsaws.png").read_bytes()[:4] == b"\x89PNG"
     assert (tmp_path / "data" / "warehouse.duckdb").is_file()  # --data is kept
+
+
+def test_a_sweep_override_replaces_one_pipeline_parameter_and_keeps_the_others(procs) -> None:
+    est = core._fit_tsc(procs, 3, {"rho": 0.9})
+    assert (est.rho, est.random_state) == (0.9, 3)
+    default = core._fit_tsc(procs, 3)
+    assert default.rho != 0.9
+    assert {k: v for k, v in est.get_params().items() if k != "rho"} == \
+        {k: v for k, v in default.get_params().items() if k != "rho"}
+
+
+def test_a_sweep_row_is_what_evaluate_scores_for_that_refit(procs) -> None:
+    (row,) = sweep.sweep(procs, (1,), {"rho": 0.5})
+    pred, n = core.tsc_prediction(procs, 1, {"rho": 0.5})
+    ev = core.evaluations(pred, n_clusters=n)[1.0]
+    assert row.random_state == 1 and row.kept_clusters == n
+    assert (row.recall, row.f1, row.tsc_surgeme, row.surgeme_tsc) == (
+        ev.boundary_recall, ev.boundary_f1, ev.tsc_surgeme, ev.surgeme_tsc)
+    strict, lax = sweep.sweep(procs, (1,), {"rho": 1.0}), sweep.sweep(procs, (1,), {"rho": 0.01})
+    assert strict[0].kept_clusters <= lax[0].kept_clusters  # rho only ever prunes more
+
+
+def test_random_states_read_ranges_and_lists_in_order() -> None:
+    assert sweep.random_states("0-3,7") == (0, 1, 2, 3, 7)
+    assert sweep.random_states("5") == (5,)
+    with pytest.raises(sweep.SweepError, match="'x' is not N or N-M"):
+        sweep.random_states("0-2,x")
+
+
+def test_overrides_read_json_else_strings_and_refuse_unknown_or_fixed_keys() -> None:
+    assert sweep.overrides(["rho=0.35", "regime_merge_tol=null", "regime_pruning=absorb"]) == {
+        "rho": 0.35, "regime_merge_tol": None, "regime_pruning": "absorb"}
+    with pytest.raises(sweep.SweepError, match="--set rhoo: not a parameter"):
+        sweep.overrides(["rhoo=1"])
+    with pytest.raises(sweep.SweepError, match="--set random_state: not a parameter"):
+        sweep.overrides(["random_state=1"])  # what a sweep varies
+    with pytest.raises(sweep.SweepError, match="expected KEY=VALUE"):
+        sweep.overrides(["rho"])
+
+
+def test_the_held_out_task_is_refused_unless_a_default_is_to_be_reported_on_it() -> None:
+    with pytest.raises(sweep.SweepError, match="needle_passing is the held-out task"):
+        sweep.check_task("needle_passing", report_held_out=False)
+    sweep.check_task("needle_passing", report_held_out=True)
+    sweep.check_task("suturing", report_held_out=False)
+
+
+def test_the_sweep_table_ends_with_the_mean_and_sd_of_its_rows() -> None:
+    rows = [sweep.SweepRow(s, k, 0.5, 0.6, f1, 0.7, 0.8, 0) for s, k, f1 in
+            ((0, 8, 0.60), (1, 10, 0.64))]
+    text = sweep.table("knot_tying", {"rho": 0.4}, rows)
+    lines = text.splitlines()
+    assert lines[0] == "### knot_tying: rho=0.4"
+    assert lines[-2].startswith("| **mean** | 9.0 | 0.500 | 0.600 | 0.620 | 70.0 | 80.0 |")
+    assert lines[-1].startswith("| sd | 1.4 | 0.000 | 0.000 | 0.028 |")
+
+
+def test_the_sweep_script_writes_its_table_and_exits_2_naming_a_bad_request(
+        bench_data: Path, tmp_path: Path) -> None:
+    script = [sys.executable, str(ROOT / "benchmarks" / "jigsaws_sweep.py"), str(bench_data)]
+    out = tmp_path / "sweep.md"
+    ok = subprocess.run([*script, "--task", "suturing", "--random-states", "0",
+                         "--set", "rho=0.5", "--out", str(out)],
+                        capture_output=True, text=True, timeout=300, check=False)
+    assert ok.returncode == 0, ok.stderr[-3000:]
+    assert out.read_text().startswith("### suturing: rho=0.5\n")
+    assert "3 procedures, 1 refits" in ok.stdout
+    held = subprocess.run([*script, "--task", "needle_passing"], capture_output=True,
+                          text=True, timeout=300, check=False)
+    assert held.returncode == 2 and "held-out task" in held.stderr
+    empty = subprocess.run([*script, "--task", "knot_tying"], capture_output=True, text=True,
+                           timeout=300, check=False)
+    assert empty.returncode == 2 and "no features of task 'knot_tying'" in empty.stderr
+    bad = subprocess.run([*script, "--task", "suturing", "--set", "rho=2"], capture_output=True,
+                         text=True, timeout=300, check=False)
+    assert bad.returncode == 2 and "suturing: rho must be in (0, 1], got 2" in bad.stderr

@@ -212,23 +212,27 @@ def f1_lead_interval(a: Row, b: Row, tolerance_s: float = TOLERANCES_S[0]
                                             np.array([cb[i] for i in ids]))
 
 
-def tsc_prediction(procs: Sequence[BenchProcedure],
-                   seed: int) -> tuple[list[ProcedureLabels], int]:
-    """The pipeline's TSC (``flows.training_flow``'s estimator and parameters) fitted in this
-    process on the same features with ``random_state=seed``; per procedure, the cluster that
-    opens each segment, and the number of kept clusters."""
-    est = _fit_tsc(procs, seed)
+def tsc_prediction(procs: Sequence[BenchProcedure], seed: int,
+                   overrides: dict[str, Any] | None = None
+                   ) -> tuple[list[ProcedureLabels], int]:
+    """The pipeline's TSC (``flows.training_flow``'s estimator and parameters, with
+    ``overrides`` on top) fitted in this process on the same features with
+    ``random_state=seed``; per procedure, the cluster that opens each segment, and the number
+    of kept clusters."""
+    est = _fit_tsc(procs, seed, overrides)
     out = [procedure_labels(p, _labels_of(p, segments), kept)
            for p, segments, kept in zip(procs, est.segments_, est.transitions_, strict=True)]
     return out, sum(not c.pruned for c in est.clusters_)
 
 
-def _fit_tsc(procs: Sequence[BenchProcedure], seed: int) -> Any:
-    """The pipeline's TSC (``flows.training_flow``'s estimator and parameters) fitted on
-    ``procs`` with ``random_state=seed``."""
+def _fit_tsc(procs: Sequence[BenchProcedure], seed: int,
+             overrides: dict[str, Any] | None = None) -> Any:
+    """The pipeline's TSC (``flows.training_flow``'s estimator and parameters, ``overrides``
+    replacing any of them) fitted on ``procs`` with ``random_state=seed``."""
     from flows.training_flow import _estimator, model_params
 
-    est = _estimator(model_params(random_state=seed), procs[0].columns)
+    params = {**model_params(random_state=seed), **(overrides or {})}
+    est = _estimator(params, procs[0].columns)
     return est.fit([p.X for p in procs], times=[p.times_s[p.rows] for p in procs])
 
 
