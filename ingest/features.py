@@ -57,7 +57,6 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from ingest import lake
 from ingest.quaternions import quat_conj, quat_mul, quat_to_rotvec
@@ -571,7 +570,7 @@ def read_features(data_root: str | os.PathLike, task: str, procedure_id: str) ->
     if not path.is_file():
         raise FileNotFoundError(
             f"no features for task={task!r} procedure_id={procedure_id!r} (expected {path})")
-    table = pq.read_table(path)
+    table = lake.read_file(path)
     meta = table.schema.metadata or {}
     if _META_COLUMNS in meta:
         columns = json.loads(meta[_META_COLUMNS])

@@ -143,6 +143,21 @@ def write_partition_table(
 READ_ERRORS: tuple[type[BaseException], ...] = (OSError, ValueError)
 
 
+def read_file(path: str | os.PathLike, columns: Sequence[str] | None = None) -> pa.Table:
+    """One lake file (only ``columns`` when given), read as the single file it is, not through
+    pyarrow's dataset layer (``pq.read_table``), which infers a filesystem and the Hive
+    partitions of every path it is given and adds their columns: the clock and gesture
+    columns (what the nightly evaluation reads of every annotated procedure) read 1.8x as
+    fast, a whole file 1.1x (``benchmarks/lake_read.py``). A read error keeps its type and
+    names the file (the file reader's own message does not)."""
+    try:
+        return pq.ParquetFile(path).read(columns=None if columns is None else list(columns))
+    except READ_ERRORS as exc:
+        if str(path) in str(exc):
+            raise
+        raise type(exc)(f"{path}: {exc}") from exc
+
+
 def read_kinematics(data_root: str | os.PathLike, task: str, procedure_id: str,
                     columns: Sequence[str] | None = None) -> pa.Table:
     """One procedure's kinematics (only ``columns``, in that order, when given: a third of
@@ -156,8 +171,7 @@ def read_kinematics(data_root: str | os.PathLike, task: str, procedure_id: str,
     unknown = sorted(set(names) - set(KINEMATICS_SCHEMA.names))
     if unknown:
         raise ValueError(f"{path}: no kinematics column(s) {unknown}")
-    # Hive readers may add partition columns; keep exactly the schema's (or asked) columns.
-    return pq.read_table(path, columns=names).select(names)
+    return read_file(path, names).select(names)
 
 
 def stored_sha256(path: str | os.PathLike) -> str | None:

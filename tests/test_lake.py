@@ -98,6 +98,27 @@ def test_reading_some_columns_gives_them_as_the_full_read_does_and_names_a_wrong
         lake.read_kinematics(tmp_path, "suturing", "p1", columns=("t_ns", "x_y"))
 
 
+def test_a_lake_file_reads_as_the_dataset_reader_reads_it_without_partition_columns(tmp_path):
+    tab = small_table()
+    path = lake.write_kinematics(tmp_path, "suturing", "p1", tab)
+    assert "task=suturing" in str(path)  # a Hive folder: the dataset reader adds its columns
+    whole = lake.read_file(path)
+    reference = pq.read_table(path)
+    assert whole.equals(reference.select(tab.column_names))
+    assert whole.schema.metadata == reference.schema.metadata  # the sha256 / id tags
+    assert lake.read_file(path, ["t_ns", "gesture"]).equals(tab.select(["t_ns", "gesture"]))
+
+
+def test_a_damaged_lake_file_keeps_its_error_type_and_names_the_file(tmp_path):
+    path = lake.write_kinematics(tmp_path, "suturing", "p1", small_table())
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(pa.ArrowInvalid, match=rf"^{path}: .*magic bytes"):
+        lake.read_file(path)
+    assert issubclass(pa.ArrowInvalid, lake.READ_ERRORS)  # what evaluate and report leave out
+    with pytest.raises(FileNotFoundError, match="nothing.parquet"):
+        lake.read_file(tmp_path / "nothing.parquet")
+
+
 def test_read_missing_names_the_path(tmp_path):
     with pytest.raises(FileNotFoundError, match="procedure_id='nope'"):
         lake.read_kinematics(tmp_path, "suturing", "nope")
