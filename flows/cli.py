@@ -40,7 +40,13 @@ from flows.commands import (
 )
 from flows.commands import data_root as _data_root
 from flows.config import ConfigError, PipelineConfig
-from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO, MODEL_RATE_HZ, PIPELINE_RATE_HZ
+from flows.defaults import (
+    DEFAULT_DELTA,
+    DEFAULT_RHO,
+    EVALUATE_MAX_PROCEDURES,
+    MODEL_RATE_HZ,
+    PIPELINE_RATE_HZ,
+)
 from flows.runners import DEFAULT_RUNNER, RUNNERS
 from schemas.warehouse import QUERY_FORMATS
 
@@ -91,6 +97,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-evaluate", dest="evaluate", action="store_false",
                    help="do not score newly published models against the annotated "
                         "procedures (by default each is, as `evaluate` does, and stored)")
+    p.add_argument("--evaluate-max", type=int, default=EVALUATE_MAX_PROCEDURES, metavar="N",
+                   help="score a new model on at most N annotated procedures, a stable sample "
+                        f"(default {EVALUATE_MAX_PROCEDURES}; 0: every one, as `evaluate`)")
 
 
 #: Commands that take the data root's run lock: refused at once on a busy data root.
@@ -123,7 +132,7 @@ def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
             ingest_only=args.ingest_only, rate_hz=args.rate_hz, runner=args.runner,
             dask_address=args.dask_address, workers=args.workers,
             model_rate_hz=args.model_rate_hz, retry_rejected=args.retry_rejected,
-            evaluate=args.evaluate,
+            evaluate=args.evaluate, evaluate_max=args.evaluate_max or None,
         )
     except ConfigError as exc:
         raise CliError(f"--{exc.option.replace('_', '-')} {exc.problem}") from None

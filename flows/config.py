@@ -12,7 +12,13 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO, MODEL_RATE_HZ, PIPELINE_RATE_HZ
+from flows.defaults import (
+    DEFAULT_DELTA,
+    DEFAULT_RHO,
+    EVALUATE_MAX_PROCEDURES,
+    MODEL_RATE_HZ,
+    PIPELINE_RATE_HZ,
+)
 from flows.runners import DEFAULT_RUNNER, RUNNERS
 
 
@@ -51,6 +57,8 @@ class PipelineConfig:
     retry_rejected: bool = False
     #: score every newly published model against its task's annotated procedures
     evaluate: bool = True
+    #: score it on at most this many of them (a stable sample); None: every one
+    evaluate_max: int | None = EVALUATE_MAX_PROCEDURES
 
     def __post_init__(self) -> None:
         if self.dask_address and self.runner != "dask":
@@ -65,6 +73,9 @@ class PipelineConfig:
             raise ConfigError("rate_hz", f"must be > 0, got {self.rate_hz}")
         if self.model_rate_hz is not None and self.model_rate_hz <= 0:
             raise ConfigError("model_rate_hz", f"must be > 0, got {self.model_rate_hz}")
+        if self.evaluate_max is not None and self.evaluate_max < 1:
+            raise ConfigError("evaluate_max", f"must be >= 1 (0 on the command line: every "
+                                              f"procedure), got {self.evaluate_max}")
 
     @property
     def lake_rate(self) -> float:

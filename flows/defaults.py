@@ -41,3 +41,12 @@ MIN_SEGMENT_S = 1.5
 #: ``evaluate --tolerance-s``: a found boundary within this many seconds of an annotated one
 #: counts as a hit.
 DEFAULT_TOLERANCE_S = 1.0
+#: ``run --evaluate-max``: the most annotated procedures a run scores a new model on (a stable
+#: sample, ``reports.evaluate.scored_sample``; ``evaluate`` scores every one). Scoring reads
+#: each scored procedure's lake file, ~17 ms on the 3,000-recording fleet with a cold page
+#: cache, so a fleet annotated throughout would pay for every procedure every night: 51 s of
+#: a 173 s 1 % night at 3,000. On that fleet (1,010 annotated procedures a task) 500 of them
+#: gave each task's boundary F1 within 0.001 of all of them, its 95 % interval +-0.011 instead
+#: of +-0.007, in half the time (README, "Fleet scale"); every JIGSAWS task and the demo are
+#: scored whole.
+EVALUATE_MAX_PROCEDURES = 500

@@ -20,7 +20,7 @@ from prefect import flow
 
 import warehouse
 from flows.config import PipelineConfig
-from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO
+from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO, EVALUATE_MAX_PROCEDURES
 from flows.evaluation import evaluate_model
 from flows.features_flow import FeaturesReport, features_flow
 from flows.ingest_flow import ingest_flow
@@ -63,11 +63,13 @@ def nightly_flow(
     model_rate_hz: float | None = None,
     retry_rejected: bool = False,
     evaluate: bool = True,
+    evaluate_max: int | None = EVALUATE_MAX_PROCEDURES,
 ) -> RunSummary:
     """Ingest ``paths`` into ``data_root`` (kinematics at ``rate_hz``, default 30 Hz); unless
     ``ingest_only``, rebuild the features of (at ``model_rate_hz``, default 10 Hz) and retrain
     every task that has procedures its current model was not trained on, and (``evaluate``)
-    score each newly published model against its task's annotated procedures. Files
+    score each newly published model against its task's annotated procedures (at most
+    ``evaluate_max`` of them, a stable sample; None: all). Files
     rejected before are skipped unless ``retry_rejected``.
 
     The parameters are :class:`~flows.config.PipelineConfig`'s fields, flat, as a deployment
@@ -76,6 +78,7 @@ def nightly_flow(
         data_root=data_root, task=task, rho=rho, delta=delta, ingest_only=ingest_only,
         rate_hz=rate_hz, runner=runner, dask_address=dask_address, workers=workers,
         model_rate_hz=model_rate_hz, retry_rejected=retry_rejected, evaluate=evaluate,
+        evaluate_max=evaluate_max,
     )
     return _nightly(paths, config)
 
@@ -104,7 +107,7 @@ def _nightly(paths: list[str], config: PipelineConfig) -> RunSummary:
         summary.failed_tasks.update(feats.failed)
         _train(summary, feats, procedures, params, data_root, new_runner)
         if config.evaluate:
-            _evaluate(summary, data_root)
+            _evaluate(summary, data_root, config.evaluate_max)
     return summary.finish()
 
 
@@ -153,11 +156,13 @@ def _train(summary: RunSummary, feats: FeaturesReport, procedures: dict[str, lis
             progress(f"train: {t}: FAILED ({exc})")
 
 
-def _evaluate(summary: RunSummary, data_root: str) -> None:
-    """Score every model this run published; a task without annotations is left out."""
+def _evaluate(summary: RunSummary, data_root: str, max_procedures: int | None) -> None:
+    """Score every model this run published (on at most ``max_procedures`` annotated
+    procedures each); a task without annotations is left out."""
     for t in summary.trained:
         if t.published:
-            result = evaluate_model(data_root, t.task, t.model_id, t.previous_model_id)
+            result = evaluate_model(data_root, t.task, t.model_id, t.previous_model_id,
+                                    max_procedures)
             if result is not None:
                 summary.evaluated.append(result)
 

@@ -56,6 +56,7 @@ class TaskEvaluation:
     task: str
     model_id: str
     n_procedures: int = 0  # annotated procedures scored
+    n_annotated: int = 0  # the model's annotated procedures (more than scored: a sample)
     boundary_f1: float | None = None  # None: undefined (nothing predicted) or not evaluated
     tolerance_s: float | None = None
     tsc_surgeme: float | None = None
@@ -120,7 +121,9 @@ def evaluation_text(e: TaskEvaluation) -> str:
     predecessor's boundary F1."""
     if e.error:
         return f"EVALUATION FAILED (model published): {e.error}"
-    text = (f"evaluated on {e.n_procedures} annotated procedures: boundary F1 "
+    sample = (f" (a sample of {e.n_annotated}: --evaluate-max; `tsc-pipeline evaluate` scores "
+              "every one)" if e.n_annotated > e.n_procedures + len(e.unreadable) else "")
+    text = (f"evaluated on {e.n_procedures} annotated procedures{sample}: boundary F1 "
             f"{_f1_text(e.boundary_f1)} (±{e.tolerance_s:g} s), TSC-Surgeme "
             f"{100 * (e.tsc_surgeme or 0):.0f} %, Surgeme-TSC {100 * (e.surgeme_tsc or 0):.0f} %")
     if e.previous_model_id:

@@ -26,6 +26,7 @@ model is fitted: they never feed the model. Measured, as in the paper's Table 1 
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 from collections.abc import Sequence
@@ -110,6 +111,9 @@ class Evaluation:
     # Procedures left out because their lake file could not be read: id -> why. The others
     # are scored (one damaged file does not lose the evaluation).
     unreadable: dict[str, str] = field(default_factory=dict)
+    # The model's annotated procedures; n_procedures of them were scored (fewer when a run
+    # scored a sample, :func:`scored_sample`, or a lake file was unreadable). 0: not counted.
+    n_annotated_procedures: int = 0
 
     def row(self) -> dict[str, Any]:
         """The ``evaluations`` row (``evaluated_at`` left to the warehouse)."""
@@ -347,23 +351,43 @@ def frame_labels(
     return lab[idx]
 
 
+def scored_sample(procedure_ids: Sequence[str], max_procedures: int | None) -> set[str]:
+    """The ``max_procedures`` of ``procedure_ids`` a sampled evaluation scores (all when
+    ``None`` or not more): those whose id has the smallest SHA-256. A procedure's place in
+    the order never changes, so as a fleet grows the sample keeps the procedures it had, but
+    for the few new ones that come before them: successive nights score almost the same
+    procedures, and their models' figures stay comparable."""
+    if max_procedures is None or len(procedure_ids) <= max_procedures:
+        return set(procedure_ids)
+    ranked = sorted(procedure_ids, key=lambda pid: hashlib.sha256(pid.encode()).hexdigest())
+    return set(ranked[:max_procedures])
+
+
 def load_procedure_labels(
     con: Any, data_root: str | os.PathLike[str], model_id: str, task: str, *,
     annotated_only: bool = False, unreadable: dict[str, str] | None = None,
+    max_procedures: int | None = None, considered: list[str] | None = None,
 ) -> list[ProcedureLabels]:
     """Every procedure segmented by the model, with its annotation and TSC labels per frame;
     with ``annotated_only``, not those ingested without annotation (their lake files are
-    not read: what scoring needs on a fleet with a few annotated recordings). A procedure
-    whose lake file is missing or cannot be read is left out, and noted in ``unreadable``
-    (id -> the error) when given."""
+    not read: what scoring needs on a fleet with a few annotated recordings); with
+    ``max_procedures``, only :func:`scored_sample`'s of them (the others are not read). A
+    procedure whose lake file is missing or cannot be read is left out, and noted in
+    ``unreadable`` (id -> the error) when given; ``considered``, when given, receives the id
+    of every procedure before the sample."""
     segs_by: dict[str, list[dict]] = {}
     for s in reads.model_segments(con, model_id):
         segs_by.setdefault(s["procedure_id"], []).append(s)
     trans_by: dict[str, list[dict]] = {}
     for t in reads.model_transitions(con, model_id):
         trans_by.setdefault(t["procedure_id"], []).append(t)
+    procedures = reads.segmented_procedures(con, model_id, annotated_only=annotated_only)
+    ids = [p["procedure_id"] for p in procedures]
+    if considered is not None:
+        considered.extend(ids)
+    chosen = scored_sample(ids, max_procedures)
     out = []
-    for proc in reads.segmented_procedures(con, model_id, annotated_only=annotated_only):
+    for proc in (p for p in procedures if p["procedure_id"] in chosen):
         pid = proc["procedure_id"]
         try:
             kin = lake.read_kinematics(data_root, task, pid, columns=(T_NS, GESTURE_COLUMN))
@@ -391,8 +415,10 @@ def evaluate_task(
     tolerance_s: float = DEFAULT_TOLERANCE_S,
     store: bool = True,
     wait_s: float = 30.0,
+    max_procedures: int | None = None,
 ) -> Evaluation:
-    """Evaluate ``task``'s current model on its annotated procedures; store the row."""
+    """Evaluate ``task``'s current model on its annotated procedures (at most
+    ``max_procedures`` of them, :func:`scored_sample`); store the row."""
     data_root = Path(data_root)
     with warehouse.reader(data_root, wait_s=wait_s) as con:
         model = warehouse.current_model(con, task)
@@ -401,8 +427,10 @@ def evaluate_task(
         model_id = str(model["model_id"])
         clusters = [c for c in reads.model_clusters(con, model_id) if not c["pruned"]]
         unreadable: dict[str, str] = {}
+        annotated: list[str] = []
         procs = load_procedure_labels(con, data_root, model_id, task, annotated_only=True,
-                                      unreadable=unreadable)
+                                      unreadable=unreadable, max_procedures=max_procedures,
+                                      considered=annotated)
     if unreadable and not procs:
         first = min(unreadable)
         raise EvaluationError(f"task {task!r}: no lake file of model {model_id}'s annotated "
@@ -413,6 +441,7 @@ def evaluate_task(
     ev = evaluate_labels(procs, windows, model_id=model_id, task=task,
                          n_tsc_clusters=len(clusters), tolerance_s=tolerance_s)
     ev.unreadable = unreadable
+    ev.n_annotated_procedures = len(annotated)
     if store:
         with warehouse.writer(data_root, wait_s=wait_s) as con:
             warehouse.record_evaluation(con, ev.row(), ev.switch_rows())
@@ -446,6 +475,12 @@ def _switch_lines(ev: Evaluation) -> list[str]:
             + "; ".join(parts)]
 
 
+def _scored_text(n_scored: int, n_annotated: int) -> str:
+    if n_annotated <= n_scored:
+        return f"{n_scored} annotated procedures"
+    return f"{n_scored} of {n_annotated} annotated procedures scored"
+
+
 def format_evaluation(ev: Evaluation) -> str:
     """The evaluation as the paper's Table 1 plus the boundary/NMI/edit line."""
     pct, frac = percent_text, fraction_text
@@ -469,7 +504,7 @@ def format_evaluation(ev: Evaluation) -> str:
     left_out = [f"not scored, lake file unreadable: {pid}: {why}"
                 for pid, why in sorted(ev.unreadable.items())]
     return "\n".join([
-        f"model {ev.model_id}: {ev.n_procedures} annotated procedures",
+        f"model {ev.model_id}: {_scored_text(ev.n_procedures, ev.n_annotated_procedures)}",
         *left_out, head, row, tail, windows, spread, *_switch_lines(ev),
         "paper (JIGSAWS): needle passing 19.3 ± 3.2 | 14.4 ± 2.57 | 11 | 83 | 74; "
         "suturing 20.3 ± 3.5 | 15.9 ± 3.11 | 13 | 73 | 66",

@@ -195,6 +195,9 @@ EVALUATIONS = Table(
         ("tsc_surgeme_ci_hi", "DOUBLE"),
         ("surgeme_tsc_ci_lo", "DOUBLE"),
         ("surgeme_tsc_ci_hi", "DOUBLE"),
+        # The model's annotated procedures, of which n_procedures were scored: fewer when a
+        # nightly run scored a sample (--evaluate-max) or a lake file was unreadable.
+        ("n_annotated_procedures", "INTEGER"),
     ),
 )
 

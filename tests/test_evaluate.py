@@ -18,6 +18,7 @@ from reports.evaluate import (
     format_evaluation,
     frame_labels,
     local_surgeme_agreement,
+    scored_sample,
 )
 from reports.sample import sample_root_copy
 from reports.switch_recall import PairRecall
@@ -287,3 +288,43 @@ def test_an_evaluation_whose_every_lake_file_is_unreadable_says_so(tmp_path: Pat
         _damage(lake.kinematics_path(s.data_root, s.task, pid))
     with pytest.raises(EvaluationError, match=rf"no lake file .* could be read \({len(pids)}; "):
         evaluate_task(s.data_root, s.task, store=False)
+
+
+def test_a_scored_sample_takes_the_smallest_id_hashes_and_keeps_them_as_the_fleet_grows():
+    import hashlib
+
+    ids = [f"suturing_{i:04d}" for i in range(200)]
+    assert scored_sample(ids, None) == set(ids) == scored_sample(ids, 200)
+    chosen = scored_sample(ids, 20)
+    reference = sorted(ids, key=lambda i: hashlib.sha256(i.encode()).hexdigest())[:20]
+    assert chosen == set(reference)
+    new = [f"suturing_{i:04d}" for i in range(200, 230)]
+    grown = scored_sample(ids + new, 20)
+    assert len(grown) == 20
+    # an old procedure leaves the sample only for a new one that ranks before it
+    assert len(chosen - grown) == len(grown - chosen) <= len(new)
+    assert grown - chosen <= set(new)
+
+
+def test_a_sampled_evaluation_scores_and_reads_only_the_sample_and_says_of_how_many(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    import reports.evaluate as ev_mod
+
+    s = sample_root_copy(tmp_path / "data")
+    with warehouse.reader(s.data_root) as con:
+        pids = [p["procedure_id"] for p in reads.segmented_procedures(con, s.model_id)]
+    assert len(pids) > 2
+    read: list[str] = []
+    real = ev_mod.lake.read_kinematics
+    monkeypatch.setattr(ev_mod.lake, "read_kinematics",
+                        lambda *a, **kw: read.append(a[2]) or real(*a, **kw))
+    ev = evaluate_task(s.data_root, s.task, max_procedures=2)
+    assert sorted(read) == sorted(scored_sample(pids, 2))  # the others' files are not read
+    assert (ev.n_procedures, ev.n_annotated_procedures) == (2, len(pids))
+    assert f"2 of {len(pids)} annotated procedures scored" in format_evaluation(ev)
+    with warehouse.reader(s.data_root) as con:
+        row = reads.latest_evaluation(con, s.model_id)
+    assert (row["n_procedures"], row["n_annotated_procedures"]) == (2, len(pids))
+    whole = evaluate_task(s.data_root, s.task, store=False)
+    assert (whole.n_procedures, whole.n_annotated_procedures) == (len(pids), len(pids))
+    assert f"model {s.model_id}: {len(pids)} annotated procedures\n" in format_evaluation(whole)

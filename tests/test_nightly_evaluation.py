@@ -77,8 +77,41 @@ def test_the_command_line_turns_the_evaluation_off_with_no_evaluate(tmp_path):
     assert off.flow_parameters()["evaluate"] is False  # what `serve` stores for the schedule
 
 
+def test_a_run_scores_a_sample_of_at_most_evaluate_max_procedures_unless_told_every_one(
+        tmp_path):
+    parse = cli.build_parser().parse_args
+    base = ["run", str(tmp_path), "--data", str(tmp_path)]
+    assert cli._pipeline_config(parse(base)).evaluate_max == 500
+    assert cli._pipeline_config(parse([*base, "--evaluate-max", "40"])).evaluate_max == 40
+    every = cli._pipeline_config(parse([*base, "--evaluate-max", "0"]))
+    assert every.evaluate_max is None and every.flow_parameters()["evaluate_max"] is None
+    with pytest.raises(cli.CliError, match="--evaluate-max must be >= 1"):
+        cli._pipeline_config(parse([*base, "--evaluate-max", "-3"]))
+
+
+def test_the_nightly_step_passes_its_sample_size_and_the_summary_names_a_sample(
+        monkeypatch, tmp_path):
+    seen = {}
+
+    def fake(data_root, task, max_procedures=None):
+        seen["max"] = max_procedures
+        from reports.evaluate import Evaluation
+        return Evaluation("m1", task, 2, 0.5, 0.5, 0.5, 0.5, 0.5, 1.0, 0.1, 0.2, 10.0, 1.0,
+                          9.0, 1.0, 3, 4.0, n_annotated_procedures=7)
+
+    monkeypatch.setattr(evaluation, "evaluate_task", fake)
+    e = evaluation.evaluate_model.fn(str(tmp_path), "suturing", "m1", None, 2)
+    assert seen["max"] == 2 and (e.n_procedures, e.n_annotated) == (2, 7)
+    assert evaluation_text(e).startswith(
+        "evaluated on 2 annotated procedures (a sample of 7: --evaluate-max; "
+        "`tsc-pipeline evaluate` scores every one): boundary F1 0.50")
+    whole = TaskEvaluation("suturing", "m1", n_procedures=7, n_annotated=7, boundary_f1=0.5,
+                           tolerance_s=1.0)
+    assert "evaluated on 7 annotated procedures: boundary F1 0.50" in evaluation_text(whole)
+
+
 def test_a_failed_evaluation_is_reported_and_leaves_the_run_ok(monkeypatch, tmp_path):
-    def broken(data_root, task):
+    def broken(data_root, task, max_procedures=None):
         raise ValueError(f"{data_root}/lake/kinematics/task={task}/p1.parquet: bad footer")
 
     monkeypatch.setattr(evaluation, "evaluate_task", broken)
@@ -92,7 +125,7 @@ def test_a_failed_evaluation_is_reported_and_leaves_the_run_ok(monkeypatch, tmp_
 
 
 def test_a_task_without_annotations_is_not_evaluated(monkeypatch, tmp_path):
-    def unannotated(data_root, task):
+    def unannotated(data_root, task, max_procedures=None):
         raise NoAnnotationsError(f"task {task!r}: no procedure has gesture annotations")
 
     monkeypatch.setattr(evaluation, "evaluate_task", unannotated)
