@@ -155,7 +155,11 @@ def read_file(path: str | os.PathLike, columns: Sequence[str] | None = None) -> 
     except READ_ERRORS as exc:
         if str(path) in str(exc):
             raise
-        raise type(exc)(f"{path}: {exc}") from exc
+        try:
+            named = type(exc)(f"{path}: {exc}")
+        except TypeError:  # a type whose constructor takes more than a message
+            named = (OSError if isinstance(exc, OSError) else ValueError)(f"{path}: {exc}")
+        raise named from exc
 
 
 def read_kinematics(data_root: str | os.PathLike, task: str, procedure_id: str,

@@ -119,6 +119,17 @@ def test_a_damaged_lake_file_keeps_its_error_type_and_names_the_file(tmp_path):
         lake.read_file(tmp_path / "nothing.parquet")
 
 
+def test_a_read_error_whose_type_needs_more_than_a_message_is_still_named(tmp_path, monkeypatch):
+    path = lake.write_kinematics(tmp_path, "suturing", "p1", small_table())
+
+    def undecodable(_path):
+        raise UnicodeDecodeError("utf-8", b"\xff", 0, 1, "invalid start byte")
+
+    monkeypatch.setattr(lake.pq, "ParquetFile", undecodable)
+    with pytest.raises(ValueError, match=rf"^{path}: 'utf-8' codec can't decode"):
+        lake.read_file(path)
+
+
 def test_read_missing_names_the_path(tmp_path):
     with pytest.raises(FileNotFoundError, match="procedure_id='nope'"):
         lake.read_kinematics(tmp_path, "suturing", "nope")
