@@ -164,9 +164,9 @@ def read_file(path: str | os.PathLike, columns: Sequence[str] | None = None) -> 
 
 def read_kinematics(data_root: str | os.PathLike, task: str, procedure_id: str,
                     columns: Sequence[str] | None = None) -> pa.Table:
-    """One procedure's kinematics (only ``columns``, in that order, when given: a third of
-    the time for the clock and the gesture); ``FileNotFoundError`` naming the path if
-    absent."""
+    """One procedure's kinematics (only ``columns``, in that order, when given: the clock and
+    the gesture read in under a quarter of a whole file's time, ``benchmarks/lake_read.py``);
+    ``FileNotFoundError`` naming the path if absent."""
     path = kinematics_path(data_root, task, procedure_id)
     if not path.is_file():
         raise FileNotFoundError(f"no kinematics for task={task!r} procedure_id={procedure_id!r}"

@@ -9,7 +9,6 @@ A default is chosen on suturing and knot tying only: needle passing is the held-
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -18,7 +17,6 @@ import numpy as np
 
 from jigsaws_bench import core
 from jigsaws_bench.report import HELD_OUT_TASK
-from tsc.labels import filled_gestures
 
 #: Parameters a sweep may not override: the random state is what it varies, and the features
 #: (their rates) are the lake's, fixed when the pipeline wrote them.
@@ -93,16 +91,13 @@ def sweep(procs: Sequence[core.BenchProcedure], states: Sequence[int],
     rows = []
     for seed in states:
         pred, n_clusters = core.tsc_prediction(procs, seed, params)
-        ev = core.evaluations(pred, n_clusters=n_clusters, name=f"seed {seed}")[
-            core.TOLERANCES_S[0]]
-        scored = [p for p in pred if filled_gestures(p.gestures) is not None]
+        ev = core.evaluations(pred, n_clusters=n_clusters, name=f"seed {seed}")
+        row = core.score(f"seed {seed}", pred, evaluated=ev)  # the benchmark's own measures
         rows.append(SweepRow(
             random_state=int(seed), kept_clusters=int(n_clusters),
-            precision=ev.boundary_precision if any(p.kept_times_s.size for p in scored)
-            else math.nan,
-            recall=ev.boundary_recall, f1=ev.boundary_f1, tsc_surgeme=ev.tsc_surgeme,
-            surgeme_tsc=ev.surgeme_tsc,
-            no_transition=sum(p.kept_times_s.size == 0 for p in scored)))
+            precision=row.precision_1s, recall=row.recall_1s, f1=row.f1_1s,
+            tsc_surgeme=row.tsc_surgeme, surgeme_tsc=row.surgeme_tsc,
+            no_transition=row.n_no_boundary))
     return rows
 
 
