@@ -734,6 +734,28 @@ def test_time_subclusters_split_repeated_visits_not_jitter() -> None:
     assert _time_subclusters(three, list(durations), time_jitter_fraction=None) == [30]
 
 
+def test_order_slots_split_consecutive_visits_that_time_smears_together() -> None:
+    # Knot tying's case: two motion changes 3-5 s apart in one state region, whose times vary
+    # across operators by more than that gap; the time DP-GMM does not tell them apart.
+    rng = np.random.default_rng(1)
+    durations = rng.uniform(40.0, 80.0, size=12)
+    shift = rng.uniform(-0.12, 0.12, size=12)
+    two = [[(0.3 + s) * d, (0.3 + s) * d + 4.0] for s, d in zip(shift, durations, strict=True)]
+    assert _time_subclusters(two, list(durations)) == [4, 20]  # both changes of most in one
+    assert _time_subclusters(two, list(durations), repeat_split="order") == [12, 12]
+    # a procedure with only the second change joins the second slot, not the first
+    late = [*two, [0.3 * 60.0 + 4.0]]
+    assert _time_subclusters(late, [*durations, 60.0], repeat_split="order") == [12, 13]
+    # a region visited once per procedure is split by time either way
+    once = [[0.5 * d + rng.normal(0, 0.03 * d)] for d in durations]
+    assert _time_subclusters(once, list(durations), repeat_split="order") == [12]
+
+
+def test_repeat_split_accepts_only_its_two_rules() -> None:
+    with pytest.raises(ValueError, match="repeat_split must be 'time' or 'order', got 'rank'"):
+        TransitionStateClustering(repeat_split="rank").fit([np.zeros((20, 2))] * 3)
+
+
 def _step_demos(n_step: int, n_flat: int, seed: int = 0) -> list[np.ndarray]:
     """``n_step`` demos that jump from one rest point to another half-way, ``n_flat`` that
     never leave the first."""

@@ -18,6 +18,7 @@ from sklearn.covariance import ledoit_wolf
 from sklearn.utils import check_random_state
 
 from tsc.dpgmm import DPGMM, SEED_MAX
+from tsc.slots import ordered_slots
 from tsc.types import PRUNED, TransitionCluster, TransitionState
 
 TIME_DOF = 20.0  # Wishart dof of the time DP-GMM when its scale is the expected jitter
@@ -102,6 +103,7 @@ class TransitionClusterer:
     time_jitter_fraction: float | None
     time_sd_factor: float
     weight_concentration_prior: float | None
+    repeat_split: str = "time"
 
     def cluster(
         self, states: list[TransitionState], survivors: list[int], taus: list[np.ndarray],
@@ -167,11 +169,18 @@ class TransitionClusterer:
 
         Time sub-clusters separate distinct visits of one state region (circle cutting
         passes a point twice, suturing repeats a throw), not the timing jitter of one
-        transition (see ``time_jitter_fraction`` and :meth:`_time_axis`)."""
+        transition (see ``time_jitter_fraction`` and :meth:`_time_axis`). With
+        ``repeat_split="order"`` a region the median demo visits several times is split into
+        that many slots by the visits' order in each demo instead (``tsc.slots``)."""
         rs = check_random_state(seed)
         groups: list[np.ndarray] = []
         for c in np.unique(state_labels):
             members = np.flatnonzero(state_labels == c)
+            visits = int(np.median(np.unique(found.demo[members], return_counts=True)[1]))
+            if self.repeat_split == "order" and visits >= 2:  # tsc.slots
+                slot = ordered_slots(fraction[members], found.demo[members], visits)
+                groups.extend(members[slot == k] for k in np.unique(slot))
+                continue
             t, prior, dof = self._time_axis(
                 found.shifted_time[members], fraction[members], found.demo[members]
             )

@@ -155,6 +155,12 @@ class TransitionStateClustering(BaseEstimator):
         separated times split into one sub-cluster per visit. A cluster visited once per
         demo keeps the rule on seconds with ``time_covariance_prior`` (jitter is not
         split). ``None``: that rule for every cluster.
+    repeat_split : how step 7 splits a state cluster that the median demo visits ``m >= 2``
+        times: ``"time"`` (default, the paper's), by the time DP-GMM above; ``"order"``
+        (beyond the paper; the product's pipeline), into ``m`` slots by the visits' order in
+        each demo, each visit the slot of the order-preserving assignment closest to the
+        slots' times on the fraction-of-duration axis (``tsc.slots``). A cluster visited
+        once per demo is split by time either way.
     time_sd_factor : a cluster's time interval is mean +- ``time_sd_factor`` sd of its
         transition times, never starting before the demos' first time stamp:
         ``time_lo``/``time_hi`` on the compaction-shifted times
@@ -208,6 +214,7 @@ class TransitionStateClustering(BaseEstimator):
         time_covariance_prior: float = 1.0,
         time_jitter_fraction: float | None = 0.05,
         time_sd_factor: float = 2.0,
+        repeat_split: str = "time",
         segment_chi2_quantile: float = 0.99,
         segment_time_margin: float = 0.5,
         transient_frames: int | None = None,
@@ -236,6 +243,7 @@ class TransitionStateClustering(BaseEstimator):
         self.time_covariance_prior = time_covariance_prior
         self.time_jitter_fraction = time_jitter_fraction
         self.time_sd_factor = time_sd_factor
+        self.repeat_split = repeat_split
         self.segment_chi2_quantile = segment_chi2_quantile
         self.segment_time_margin = segment_time_margin
         self.transient_frames = transient_frames
@@ -258,6 +266,7 @@ class TransitionStateClustering(BaseEstimator):
         "regime_changepoint_penalty": [Interval("real", 0, None, closed="neither"), None],
         "regime_merge_tol": [Interval("real", 0, None), None],
         "regime_pruning": [Options(("absorb", "relabel"))],
+        "repeat_split": [Options(("time", "order"))],
         "regime_pca_dims": [Interval("count", 1, None), None],
         "segment_chi2_quantile": [Interval("real", 0, 1, closed="neither")],
         "cluster_covariance_prior": [Interval("real", 0, None, closed="neither")],
@@ -634,6 +643,7 @@ class TransitionStateClustering(BaseEstimator):
             time_covariance_prior=self.time_covariance_prior,
             time_jitter_fraction=self.time_jitter_fraction, time_sd_factor=self.time_sd_factor,
             weight_concentration_prior=self.weight_concentration_prior,
+            repeat_split=self.repeat_split,
         ).cluster(states, survivors, taus, seed_state, seed_time)
 
     def _merge_transients(self, states: list[TransitionState], x: np.ndarray,

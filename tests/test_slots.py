@@ -1,0 +1,62 @@
+"""tsc.slots: repeated visits of one state region told apart by their order in each demo."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from tsc.slots import assign_ordered, ordered_slots, slot_times
+
+
+def _best_by_enumeration(times: np.ndarray, slots: np.ndarray) -> float:
+    """Reference: the least summed distance over every order-preserving assignment (distinct
+    slots while there are no more visits than slots, else non-decreasing)."""
+    n, m = len(times), len(slots)
+    if n <= m:
+        candidates = itertools.combinations(range(m), n)
+    else:
+        candidates = itertools.combinations_with_replacement(range(m), n)
+    return min(float(np.abs(times - slots[list(c)]).sum()) for c in candidates)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_assignment_is_the_cheapest_order_preserving_one(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n, m = int(rng.integers(1, 6)), int(rng.integers(1, 5))
+    times = np.sort(rng.uniform(0, 1, n))
+    slots = np.sort(rng.uniform(0, 1, m))
+    got = assign_ordered(times, slots)
+    assert np.all(np.diff(got) > 0) if n <= m else np.all(np.diff(got) >= 0)
+    assert got.min() >= 0 and got.max() < m
+    assert np.abs(times - slots[got]).sum() == pytest.approx(_best_by_enumeration(times, slots))
+
+
+def test_a_demo_with_a_visit_missing_skips_the_slot_it_lacks() -> None:
+    slots = np.array([0.2, 0.5, 0.8])
+    assert assign_ordered(np.array([0.22, 0.79]), slots).tolist() == [0, 2]
+    assert assign_ordered(np.array([0.45, 0.85]), slots).tolist() == [1, 2]
+    # more visits than slots: neighbours share, the order is kept
+    assert assign_ordered(np.array([0.1, 0.25, 0.5, 0.8]), slots).tolist() == [0, 0, 1, 2]
+    assert assign_ordered(np.array([]), slots).tolist() == []
+
+
+def test_slot_times_are_the_median_visits_of_the_demos_with_the_typical_count() -> None:
+    times = np.array([0.1, 0.4, 0.3, 0.6, 0.9, 0.2, 0.5])
+    demo = np.array([0, 0, 1, 1, 1, 2, 2])
+    # demos 0 and 2 have two visits (the median count); demo 1's three do not count
+    assert slot_times(times, demo, 2).tolist() == pytest.approx([0.15, 0.45])
+    # no demo with exactly m visits: the quantiles of all the times
+    assert slot_times(times, demo, 4) == pytest.approx(
+        np.quantile(times, [0.125, 0.375, 0.625, 0.875]))
+
+
+def test_visits_smeared_across_demos_keep_their_order() -> None:
+    rng = np.random.default_rng(0)
+    # two visits 0.08 apart, each demo shifted by up to 0.2: the times overlap across demos
+    shift = rng.uniform(-0.2, 0.2, 12)
+    times = np.concatenate([[0.4 + s, 0.48 + s] for s in shift])
+    demo = np.repeat(np.arange(12), 2)
+    slot = ordered_slots(times, demo, 2)
+    assert slot.tolist() == [0, 1] * 12

@@ -1,0 +1,73 @@
+"""Repeated visits of one state region, told apart by their order in each demo (beyond the
+paper; ``repeat_split="order"``, step 7).
+
+A region that the median demo visits ``m >= 2`` times (suturing's four throws, knot tying's
+consecutive motion changes in one small workspace) holds ``m`` different transitions per demo.
+The paper splits such a region by a DP-GMM over the transitions' times, which separates the
+visits only where demos agree on when they happen; operators of different speed and set-up
+smear them into one cluster. Here the visits are ``m`` slots instead: the slots' times are the
+median visit times of the demos with exactly ``m`` visits (on the axis given, the fraction of
+each demo's duration), and each demo's visits take slots in their time order, each the slot
+that makes the order-preserving assignment closest in time (a demo with fewer visits skips
+the slots it lacks; one with more shares slots between neighbours).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def slot_times(times: np.ndarray, demo: np.ndarray, m: int) -> np.ndarray:
+    """The ``m`` slot times: per visit rank, the median time over the demos with exactly ``m``
+    visits; without such a demo, the ``(k + 0.5) / m`` quantiles of all the times."""
+    times = np.asarray(times, dtype=np.float64)
+    demos, counts = np.unique(demo, return_counts=True)
+    full = [np.sort(times[demo == d]) for d, c in zip(demos, counts, strict=True) if c == m]
+    if full:
+        return np.median(np.vstack(full), axis=0)
+    return np.quantile(times, (np.arange(m) + 0.5) / m)
+
+
+def assign_ordered(times: np.ndarray, slots: np.ndarray) -> np.ndarray:
+    """The slot of each of one demo's visits (``times`` sorted ascending): the assignment that
+    keeps their order and minimises the summed distance to the slots' times. Visits take
+    distinct slots while there are no more visits than slots, else neighbours may share.
+
+    Dynamic programme over (visit, slot), O(n m^2) for n visits and m slots."""
+    t = np.asarray(times, dtype=np.float64)
+    s = np.asarray(slots, dtype=np.float64)
+    n, m = t.size, s.size
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    strict = n <= m  # each visit its own slot
+    cost = np.abs(t[:, None] - s[None, :])
+    total = np.full((n, m), np.inf)
+    back = np.zeros((n, m), dtype=np.int64)
+    total[0] = cost[0]
+    for k in range(1, n):
+        for j in range(m):
+            last = j - 1 if strict else j  # the previous visit's slot is at most this
+            if last < 0:
+                continue
+            prev = int(np.argmin(total[k - 1, : last + 1]))
+            total[k, j] = cost[k, j] + total[k - 1, prev]
+            back[k, j] = prev
+    out = np.zeros(n, dtype=np.int64)
+    out[-1] = int(np.argmin(total[-1]))
+    for k in range(n - 1, 0, -1):
+        out[k - 1] = back[k, out[k]]
+    return out
+
+
+def ordered_slots(times: np.ndarray, demo: np.ndarray, m: int) -> np.ndarray:
+    """The slot (0 .. m-1) of every visit of one region: :func:`slot_times`, then each demo's
+    visits by :func:`assign_ordered` in their time order."""
+    times = np.asarray(times, dtype=np.float64)
+    demo = np.asarray(demo)
+    slots = slot_times(times, demo, m)
+    out = np.zeros(times.size, dtype=np.int64)
+    for d in np.unique(demo):
+        idx = np.flatnonzero(demo == d)
+        idx = idx[np.argsort(times[idx], kind="stable")]
+        out[idx] = assign_ordered(times[idx], slots)
+    return out
