@@ -7,7 +7,8 @@ import itertools
 import numpy as np
 import pytest
 
-from tsc.slots import assign_ordered, ordered_slots, slot_times
+from tsc.slots import assign_ordered, ordered_slots, reassign_in_order, slot_times
+from tsc.types import KEPT, TransitionCluster, TransitionState
 
 
 def _best_by_enumeration(times: np.ndarray, slots: np.ndarray) -> float:
@@ -60,3 +61,37 @@ def test_visits_smeared_across_demos_keep_their_order() -> None:
     demo = np.repeat(np.arange(12), 2)
     slot = ordered_slots(times, demo, 2)
     assert slot.tolist() == [0, 1] * 12
+
+
+def _cluster(cid: int, lo: float, hi: float, region: int | None) -> TransitionCluster:
+    return TransitionCluster(cluster_id=cid, state_mean=np.zeros(2), state_cov=np.eye(2),
+                             time_lo=lo * 100, time_hi=hi * 100, n_transitions=10, n_demos=10,
+                             pruned=False, fraction_lo=lo, fraction_hi=hi, region=region)
+
+
+def _state(time: float, cluster: int) -> TransitionState:
+    return TransitionState(demo=0, frame=int(time), time=time, regime_from=0, regime_to=1,
+                           status=KEPT, cluster=cluster, state=np.zeros(2))
+
+
+def test_segment_gives_a_regions_slots_to_a_new_demos_transitions_in_their_order() -> None:
+    # slots 1 and 2 of region 7 (times 0.3 and 0.6 of the duration); cluster 5 is no slot
+    clusters = [_cluster(1, 0.2, 0.4, 7), _cluster(2, 0.5, 0.7, 7), _cluster(5, 0.0, 1.0, None)]
+    # both of the demo's changes in region 7 joined slot 2 as the likeliest, on a slow clock
+    states = [_state(40.0, 2), _state(55.0, 2), _state(50.0, 5)]
+    reassign_in_order(states, clusters, span=(0.0, 100.0))
+    assert [s.cluster for s in states] == [1, 2, 5]
+    # one change only: the slot closest to its time, whatever it joined
+    lone = [_state(33.0, 2)]
+    reassign_in_order(lone, clusters, span=(0.0, 100.0))
+    assert lone[0].cluster == 1
+
+
+def test_a_model_without_regions_is_segmented_as_before() -> None:
+    old = _cluster(1, 0.2, 0.4, None)
+    del old.__dict__["region"]  # a model file written before regions existed
+    states = [_state(60.0, 1)]
+    reassign_in_order(states, [old, _cluster(2, 0.5, 0.7, None)], span=(0.0, 100.0))
+    assert states[0].cluster == 1
+    reassign_in_order(states, [_cluster(3, 0.5, 0.7, 4)], span=None)
+    assert states[0].cluster == 1

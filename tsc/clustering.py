@@ -117,10 +117,11 @@ class TransitionClusterer:
         found = _Survivors.of([states[j] for j in survivors])
         fraction = duration_fraction(found.shifted_time, found.demo, shifted_spans(states, taus))
         state_labels = self._state_clusters(found.points, seed_state)  # step 6
-        groups = self._time_sub_clusters(state_labels, found, fraction, seed_time)  # step 7
+        groups, regions = self._time_sub_clusters(state_labels, found, fraction,  # step 7
+                                                  seed_time)
         time_floor = min(float(t[0]) for t in taus)  # a window never starts before it
-        clusters, groups = self._prune_clusters(groups, found, fraction, len(taus),  # step 8
-                                                time_floor)
+        clusters, groups = self._prune_clusters(groups, regions, found, fraction,  # step 8
+                                                len(taus), time_floor)
         for c, g in zip(clusters, groups, strict=True):
             for j in g.tolist():
                 st = states[survivors[j]]
@@ -163,9 +164,11 @@ class TransitionClusterer:
         return model.fit_predict((points - points.mean(axis=0)) / _scale(points))
 
     def _time_sub_clusters(self, state_labels: np.ndarray, found: _Survivors,
-                           fraction: np.ndarray, seed: int) -> list[np.ndarray]:
+                           fraction: np.ndarray, seed: int
+                           ) -> tuple[list[np.ndarray], list[int | None]]:
         """Step 7 (section 4.6): each state cluster split by a DP-GMM over its transitions'
-        times; the members (indices into ``found``) of every sub-cluster.
+        times; the members (indices into ``found``) of every sub-cluster, and the state
+        cluster of each that is a slot (``repeat_split="order"``), else None.
 
         Time sub-clusters separate distinct visits of one state region (circle cutting
         passes a point twice, suturing repeats a throw), not the timing jitter of one
@@ -174,12 +177,15 @@ class TransitionClusterer:
         that many slots by the visits' order in each demo instead (``tsc.slots``)."""
         rs = check_random_state(seed)
         groups: list[np.ndarray] = []
+        regions: list[int | None] = []
         for c in np.unique(state_labels):
             members = np.flatnonzero(state_labels == c)
             visits = int(np.median(np.unique(found.demo[members], return_counts=True)[1]))
             if self.repeat_split == "order" and visits >= 2:  # tsc.slots
                 slot = ordered_slots(fraction[members], found.demo[members], visits)
-                groups.extend(members[slot == k] for k in np.unique(slot))
+                for k in np.unique(slot):
+                    groups.append(members[slot == k])
+                    regions.append(int(c))
                 continue
             t, prior, dof = self._time_axis(
                 found.shifted_time[members], fraction[members], found.demo[members]
@@ -187,7 +193,8 @@ class TransitionClusterer:
             time_labels = self._split_times(t, prior, dof, rs)
             for tc in np.unique(time_labels):
                 groups.append(members[time_labels == tc])
-        return groups
+                regions.append(None)
+        return groups, regions
 
     def _time_axis(self, shifted_time: np.ndarray, fraction: np.ndarray,
                    demo: np.ndarray) -> tuple[np.ndarray, float, float | None]:
@@ -226,17 +233,19 @@ class TransitionClusterer:
         return model.fit_predict(((t - t.mean()) / t.std())[:, None])
 
     def _prune_clusters(
-        self, groups: list[np.ndarray], found: _Survivors, fraction: np.ndarray, n_demos: int,
-        time_floor: float,
+        self, groups: list[np.ndarray], regions: list[int | None], found: _Survivors,
+        fraction: np.ndarray, n_demos: int, time_floor: float,
     ) -> tuple[list[TransitionCluster], list[np.ndarray]]:
         """Step 8 (section 5.3): a ``TransitionCluster`` of every group, numbered by its time
         (as the paper's figures), pruned when its transitions come from fewer than a fraction
         ``rho`` of the demos; the groups in that order."""
-        groups = sorted(groups, key=lambda g: (float(found.shifted_time[g].mean()), int(g.min())))
+        order = sorted(range(len(groups)), key=lambda i: (
+            float(found.shifted_time[groups[i]].mean()), int(groups[i].min())))
+        groups, regions = [groups[i] for i in order], [regions[i] for i in order]
         points = found.points
         global_cov = _robust_cov(points, np.diag(_scale(points) ** 2))
         clusters: list[TransitionCluster] = []
-        for cid, g in enumerate(groups):
+        for cid, (g, region) in enumerate(zip(groups, regions, strict=True)):
             n_d = int(np.unique(found.demo[g]).size)
             lo, hi = self._time_window(found.shifted_time[g], time_floor)
             lo_recorded, hi_recorded = self._time_window(found.recorded_time[g], time_floor)
@@ -255,6 +264,7 @@ class TransitionClusterer:
                     time_hi_recorded=hi_recorded,
                     fraction_lo=lo_fraction,
                     fraction_hi=hi_fraction,
+                    region=region,
                 )
             )
         return clusters, groups

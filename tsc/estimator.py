@@ -65,6 +65,7 @@ from tsc.regimes import (
     stacked_window_vectors,
     window_moments,
 )
+from tsc.slots import reassign_in_order
 from tsc.transients import merge_transients, thinned_clusters
 from tsc.types import (
     COMPACTED,
@@ -709,7 +710,9 @@ class TransitionStateClustering(BaseEstimator):
         precision of its location) and widened time interval contain it, the time taken as a
         fraction of the demo's duration (``fraction_lo``/``fraction_hi``; in seconds for a
         model fitted before clusters had them); a transition that fits no kept cluster is
-        ``pruned``. Then ``transient_frames`` applies, as in ``fit``.
+        ``pruned``. With ``repeat_split="order"`` the transitions that joined the slots of one
+        region then take them by their order (``tsc.slots.reassign_in_order``). Then
+        ``transient_frames`` applies, as in ``fit``.
         """
         self._check_fitted()
         x = check_demo(demo, n_features=self.n_features_in_, reference="the fitted model",
@@ -721,8 +724,10 @@ class TransitionStateClustering(BaseEstimator):
         )
         labels = self._to_regime_ids(self._raw_regimes([x]))[0]
         states, kept = self._demo_transitions(0, x, tau, labels)
-        self._join_clusters([states[j] for j in kept], x, self._frame_period([tau]),
-                            span=shifted_spans(states, [tau])[0])
+        span = shifted_spans(states, [tau])[0]
+        self._join_clusters([states[j] for j in kept], x, self._frame_period([tau]), span=span)
+        # slots of one region (repeat_split="order") by the new demo's order, as fit gave them
+        reassign_in_order(states, [c for c in self.clusters_ if not c.pruned], span)
         self._merge_transients(states, x, tau)
         transitions, segments = self._segments(states, x.shape[0])
         return Segmentation(transition_states=states, transitions=transitions, segments=segments)

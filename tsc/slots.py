@@ -9,12 +9,17 @@ smear them into one cluster. Here the visits are ``m`` slots instead: the slots'
 median visit times of the demos with exactly ``m`` visits (on the axis given, the fraction of
 each demo's duration), and each demo's visits take slots in their time order, each the slot
 that makes the order-preserving assignment closest in time (a demo with fewer visits skips
-the slots it lacks; one with more shares slots between neighbours).
+the slots it lacks; one with more shares slots between neighbours). ``segment`` gives a new
+demo's transitions the slots of a region the same way (:func:`reassign_in_order`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+
+from tsc.types import KEPT, TransitionCluster, TransitionState
 
 
 def slot_times(times: np.ndarray, demo: np.ndarray, m: int) -> np.ndarray:
@@ -71,3 +76,34 @@ def ordered_slots(times: np.ndarray, demo: np.ndarray, m: int) -> np.ndarray:
         idx = idx[np.argsort(times[idx], kind="stable")]
         out[idx] = assign_ordered(times[idx], slots)
     return out
+
+
+def reassign_in_order(states: Sequence[TransitionState],
+                      clusters: Sequence[TransitionCluster],
+                      span: tuple[float, float] | None) -> None:
+    """``segment``'s counterpart of :func:`ordered_slots`, once each of a new demo's
+    ``states`` has joined its likeliest kept cluster: within each region (the kept slots of one
+    state cluster, ``TransitionCluster.region``), the demo's transitions that joined one of its
+    slots take them by :func:`assign_ordered` in their time order, the slots' times being the
+    centres of their fraction windows. ``span``: the demo's (start, duration) on the shifted
+    clock; without it, or in a model without regions, nothing changes."""
+    if span is None:
+        return
+    regions: dict[int, list[TransitionCluster]] = {}
+    for c in clusters:
+        # (a model file written before regions existed has no such attribute)
+        region = getattr(c, "region", None)
+        if region is not None and c.fraction_lo is not None and c.fraction_hi is not None:
+            regions.setdefault(region, []).append(c)
+    start, length = span
+    for slots in regions.values():
+        ids = {c.cluster_id for c in slots}
+        mine = sorted((s for s in states if s.status == KEPT and s.cluster in ids),
+                      key=lambda s: s.shifted_time)
+        if not mine:
+            continue
+        slots = sorted(slots, key=lambda c: c.fraction_lo + c.fraction_hi)
+        centres = np.array([0.5 * (c.fraction_lo + c.fraction_hi) for c in slots])
+        f = np.array([(s.shifted_time - start) / length for s in mine])
+        for s, k in zip(mine, assign_ordered(f, centres), strict=True):
+            s.cluster = slots[k].cluster_id

@@ -63,7 +63,9 @@ class TransitionCluster:
     time as a fraction of their demo's (shifted) duration, the axis on which operators of
     different speeds make a transition at the same place; ``segment`` tests a new
     transition's time there. ``None`` in models fitted before they existed (``segment`` then
-    tests the seconds).
+    tests the seconds). ``region``: with ``repeat_split="order"``, the state cluster of which
+    this is one slot (the slots of one region share it; ``segment`` assigns a new demo's
+    transitions among them by their order); ``None`` otherwise.
     """
 
     cluster_id: int
@@ -78,6 +80,7 @@ class TransitionCluster:
     time_hi_recorded: float | None = None
     fraction_lo: float | None = None
     fraction_hi: float | None = None
+    region: int | None = None
 
     def __post_init__(self) -> None:
         if self.time_lo_recorded is None:
