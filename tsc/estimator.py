@@ -157,8 +157,9 @@ class TransitionStateClustering(BaseEstimator):
         demo keeps the rule on seconds with ``time_covariance_prior`` (jitter is not
         split). ``None``: that rule for every cluster.
     repeat_split : how step 7 splits a state cluster that the median demo visits ``m >= 2``
-        times: ``"time"`` (default, the paper's), by the time DP-GMM above; ``"order"``
-        (beyond the paper; the product's pipeline), into ``m`` slots by the visits' order in
+        times: ``"time"`` (default, the paper's, and the pipeline's), by the time DP-GMM
+        above; ``"order"`` (beyond the paper; measured in README, "Tried and left out, 17
+        Dec"), into ``m`` slots by the visits' order in
         each demo, each visit the slot of the order-preserving assignment closest to the
         slots' times on the fraction-of-duration axis (``tsc.slots``). A cluster visited
         once per demo is split by time either way.
