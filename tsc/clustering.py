@@ -180,6 +180,7 @@ class TransitionClusterer:
         regions: list[int | None] = []
         for c in np.unique(state_labels):
             members = np.flatnonzero(state_labels == c)
+            # how many times the median demo visits this region
             visits = int(np.median(np.unique(found.demo[members], return_counts=True)[1]))
             if self.repeat_split == "order" and visits >= 2:  # tsc.slots
                 slot = ordered_slots(fraction[members], found.demo[members], visits)
@@ -187,27 +188,25 @@ class TransitionClusterer:
                     groups.append(members[slot == k])
                     regions.append(int(c))
                 continue
-            t, prior, dof = self._time_axis(
-                found.shifted_time[members], fraction[members], found.demo[members]
-            )
+            t, prior, dof = self._time_axis(found.shifted_time[members], fraction[members],
+                                            repeated=visits >= 2)
             time_labels = self._split_times(t, prior, dof, rs)
             for tc in np.unique(time_labels):
                 groups.append(members[time_labels == tc])
                 regions.append(None)
         return groups, regions
 
-    def _time_axis(self, shifted_time: np.ndarray, fraction: np.ndarray,
-                   demo: np.ndarray) -> tuple[np.ndarray, float, float | None]:
+    def _time_axis(self, shifted_time: np.ndarray, fraction: np.ndarray, *,
+                   repeated: bool) -> tuple[np.ndarray, float, float | None]:
         """The times of one state cluster's transitions that step 7 splits, and the Wishart
         scale and dof of its DP-GMM. A region the demos visit once: the seconds, and a prior
         of the full spread of its times (no split). A region the (median) demo visits several
-        times: time as a fraction of the demo's (shifted) duration, where a demo twice as slow
-        makes the same repetition at the same fraction, and a prior sd of the expected
-        jitter."""
-        visits = np.unique(demo, return_counts=True)[1]
+        times (``repeated``): time as a fraction of the demo's (shifted) duration, where a
+        demo twice as slow makes the same repetition at the same fraction, and a prior sd of
+        the expected jitter."""
         prior, dof = float(self.time_covariance_prior), None
         t = shifted_time
-        if self.time_jitter_fraction is not None and np.median(visits) >= 2:
+        if self.time_jitter_fraction is not None and repeated:
             t = fraction
             if t.std() > 0:
                 jitter_prior = (float(self.time_jitter_fraction) / float(t.std())) ** 2

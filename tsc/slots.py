@@ -90,11 +90,9 @@ def reassign_in_order(states: Sequence[TransitionState],
     if span is None:
         return
     regions: dict[int, list[TransitionCluster]] = {}
-    for c in clusters:
-        # (a model file written before regions existed has no such attribute)
-        region = getattr(c, "region", None)
-        if region is not None and c.fraction_lo is not None and c.fraction_hi is not None:
-            regions.setdefault(region, []).append(c)
+    for c in clusters:  # (a model file written before regions has the class default, None)
+        if c.region is not None and c.fraction_lo is not None and c.fraction_hi is not None:
+            regions.setdefault(c.region, []).append(c)
     start, length = span
     for slots in regions.values():
         ids = {c.cluster_id for c in slots}
