@@ -78,6 +78,7 @@ PRODUCT_TSC_PARAMS: dict[str, Any] = {
     "regime_changepoint_penalty": 1.5,
     "regime_merge_tol": None,
     "regime_pruning": "relabel",
+    "repeat_split": "order",
 }
 
 

@@ -735,13 +735,13 @@ def test_time_subclusters_split_repeated_visits_not_jitter() -> None:
 
 
 def test_order_slots_split_consecutive_visits_that_time_smears_together() -> None:
-    # Knot tying's case: two motion changes 3-5 s apart in one state region, whose times vary
+    # Knot tying's case: two motion changes 4 s apart in one state region, whose times vary
     # across operators by more than that gap; the time DP-GMM does not tell them apart.
-    rng = np.random.default_rng(1)
+    rng = np.random.default_rng(2)
     durations = rng.uniform(40.0, 80.0, size=12)
     shift = rng.uniform(-0.12, 0.12, size=12)
     two = [[(0.3 + s) * d, (0.3 + s) * d + 4.0] for s, d in zip(shift, durations, strict=True)]
-    assert _time_subclusters(two, list(durations)) == [4, 20]  # both changes of most in one
+    assert _time_subclusters(two, list(durations)) == [24]  # both changes of every one in one
     assert _time_subclusters(two, list(durations), repeat_split="order") == [12, 12]
     # a procedure with only the second change joins the second slot, not the first
     late = [*two, [0.3 * 60.0 + 4.0]]
@@ -749,6 +749,22 @@ def test_order_slots_split_consecutive_visits_that_time_smears_together() -> Non
     # a region visited once per procedure is split by time either way
     once = [[0.5 * d + rng.normal(0, 0.03 * d)] for d in durations]
     assert _time_subclusters(once, list(durations), repeat_split="order") == [12]
+
+
+def test_order_slots_cut_only_what_the_time_split_left_repeated() -> None:
+    # visits the time DP-GMM already tells apart are left as it split them
+    rng = np.random.default_rng(3)
+    durations = rng.uniform(60.0, 130.0, size=10)
+    three = [[f * d + rng.normal(0, 0.02 * d) for f in (0.2, 0.5, 0.8)] for d in durations]
+    assert _time_subclusters(three, list(durations), repeat_split="order") == [10, 10, 10]
+    # a time sub-cluster that still holds both changes of most procedures is cut in two; the
+    # 4 transitions the time split set apart stay together
+    r1 = np.random.default_rng(1)
+    d12 = r1.uniform(40.0, 80.0, size=12)
+    shift = r1.uniform(-0.12, 0.12, size=12)
+    two = [[(0.3 + s) * d, (0.3 + s) * d + 4.0] for s, d in zip(shift, d12, strict=True)]
+    assert _time_subclusters(two, list(d12)) == [4, 20]
+    assert _time_subclusters(two, list(d12), repeat_split="order") == [4, 9, 11]
 
 
 def test_repeat_split_accepts_only_its_two_rules() -> None:

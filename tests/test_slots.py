@@ -7,7 +7,14 @@ import itertools
 import numpy as np
 import pytest
 
-from tsc.slots import assign_ordered, ordered_slots, reassign_in_order, slot_times
+from tsc.clustering import _robust_cov
+from tsc.slots import (
+    assign_ordered,
+    ordered_slots,
+    reassign_in_order,
+    regions_as_one,
+    slot_times,
+)
 from tsc.types import KEPT, TransitionCluster, TransitionState
 
 
@@ -95,3 +102,38 @@ def test_a_model_without_regions_is_segmented_as_before() -> None:
     assert states[0].cluster == 1
     reassign_in_order(states, [_cluster(3, 0.5, 0.7, 4)], span=None)
     assert states[0].cluster == 1
+
+
+def _slot_of(cid: int, points: np.ndarray, fractions: tuple[float, float],
+             region: int | None) -> TransitionCluster:
+    return TransitionCluster(
+        cluster_id=cid, state_mean=points.mean(axis=0), state_cov=np.cov(points.T, bias=True),
+        time_lo=100 * fractions[0], time_hi=100 * fractions[1], n_transitions=len(points),
+        n_demos=len(points), pruned=False, fraction_lo=fractions[0], fraction_hi=fractions[1],
+        region=region)
+
+
+def test_a_new_transition_is_tested_against_the_region_its_slots_were_cut_from() -> None:
+    rng = np.random.default_rng(4)
+    early, late = rng.normal(0, 1, (6, 3)), rng.normal(3, 2, (10, 3))
+    other = _slot_of(9, rng.normal(-5, 1, (5, 3)), (0.0, 1.0), None)
+    slots = [_slot_of(4, late, (0.5, 0.7), 2), _slot_of(3, early, (0.25, 0.45), 2), other]
+    joined = regions_as_one(slots)
+    assert [c.cluster_id for c in joined] == [3, 9]  # the region under its earliest slot's id
+    region, union = joined[0], np.vstack([early, late])
+    np.testing.assert_allclose(region.state_mean, union.mean(axis=0))
+    np.testing.assert_allclose(region.state_cov, np.cov(union.T, bias=True))
+    assert (region.fraction_lo, region.fraction_hi) == (0.25, 0.7)
+    assert (region.time_lo, region.time_hi) == (25.0, 70.0)
+    assert region.n_transitions == 16
+    assert joined[1] is other
+    assert slots[1].state_cov.shape == (3, 3) and slots[1].fraction_hi == 0.45  # untouched
+
+
+def test_an_ellipsoid_fitted_on_two_transitions_is_the_fallback_not_a_line() -> None:
+    # Ledoit-Wolf's shrinkage is 0 for two points: its estimate has rank 1
+    rng = np.random.default_rng(0)
+    fallback = np.diag(rng.uniform(1, 2, 5))
+    np.testing.assert_array_equal(_robust_cov(rng.normal(size=(2, 5)), fallback), fallback)
+    three = _robust_cov(rng.normal(size=(3, 5)), fallback)
+    assert np.linalg.matrix_rank(three) == 5 and not np.allclose(three, fallback)

@@ -26,6 +26,11 @@ _STATE_FIT_MAX = 10_000  # transition states the state DP-GMM is fitted on at mo
 _TIME_FIT_MAX = 5_000  # transition times each time DP-GMM is fitted on at most
 
 
+def _median_visits(demo: np.ndarray) -> int:
+    """How many of a set of transitions the median demo among theirs has."""
+    return int(np.median(np.unique(demo, return_counts=True)[1]))
+
+
 def below_rho(fraction: float | np.ndarray, rho: float) -> np.ndarray:
     """Whether a fraction of the demos is under ``rho``: the pruning rule of regimes (step 4)
     and clusters (step 8, and again after the transient merge). A fraction exactly at ``rho``
@@ -59,8 +64,12 @@ def _scale(points: np.ndarray) -> np.ndarray:
 
 
 def _robust_cov(points: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """Ledoit-Wolf covariance (well conditioned with few points); ``fallback`` for n < 2."""
-    if points.shape[0] < 2:
+    """Ledoit-Wolf covariance (well conditioned with few points); ``fallback`` for n < 3.
+
+    Two points are too few: each centred outer product equals their sample covariance, so
+    Ledoit-Wolf's shrinkage is 0 and the ellipsoid is a line (a small fleet's cluster of one
+    transition from each of two demos then contained nothing new)."""
+    if points.shape[0] < 3:
         return fallback.copy()
     cov, _ = ledoit_wolf(points)
     d = cov.shape[0]
@@ -167,33 +176,35 @@ class TransitionClusterer:
                            fraction: np.ndarray, seed: int
                            ) -> tuple[list[np.ndarray], list[int | None]]:
         """Step 7 (section 4.6): each state cluster split by a DP-GMM over its transitions'
-        times; the members (indices into ``found``) of every sub-cluster, and the state
-        cluster of each that is a slot (``repeat_split="order"``), else None.
+        times; the members (indices into ``found``) of every sub-cluster, and for each slot
+        (``repeat_split="order"``) the id of the region it was cut from, else None.
 
         Time sub-clusters separate distinct visits of one state region (circle cutting
         passes a point twice, suturing repeats a throw), not the timing jitter of one
         transition (see ``time_jitter_fraction`` and :meth:`_time_axis`). With
-        ``repeat_split="order"`` a region the median demo visits several times is split into
-        that many slots by the visits' order in each demo instead (``tsc.slots``)."""
+        ``repeat_split="order"`` a time sub-cluster that the median demo still visits
+        ``m >= 2`` times (visits that the demos' speeds smear together in time) is cut into
+        ``m`` slots by the visits' order in each demo (``tsc.slots``)."""
         rs = check_random_state(seed)
         groups: list[np.ndarray] = []
         regions: list[int | None] = []
         for c in np.unique(state_labels):
             members = np.flatnonzero(state_labels == c)
-            # how many times the median demo visits this region
-            visits = int(np.median(np.unique(found.demo[members], return_counts=True)[1]))
-            if self.repeat_split == "order" and visits >= 2:  # tsc.slots
-                slot = ordered_slots(fraction[members], found.demo[members], visits)
-                for k in np.unique(slot):
-                    groups.append(members[slot == k])
-                    regions.append(int(c))
-                continue
             t, prior, dof = self._time_axis(found.shifted_time[members], fraction[members],
-                                            repeated=visits >= 2)
+                                            repeated=_median_visits(found.demo[members]) >= 2)
             time_labels = self._split_times(t, prior, dof, rs)
             for tc in np.unique(time_labels):
-                groups.append(members[time_labels == tc])
-                regions.append(None)
+                sub = members[time_labels == tc]
+                visits = _median_visits(found.demo[sub])
+                if self.repeat_split != "order" or visits < 2:
+                    groups.append(sub)
+                    regions.append(None)
+                    continue
+                slot = ordered_slots(fraction[sub], found.demo[sub], visits)  # tsc.slots
+                region = len(groups)  # any id unique to this sub-cluster
+                for k in np.unique(slot):
+                    groups.append(sub[slot == k])
+                    regions.append(region)
         return groups, regions
 
     def _time_axis(self, shifted_time: np.ndarray, fraction: np.ndarray, *,

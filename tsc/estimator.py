@@ -65,7 +65,7 @@ from tsc.regimes import (
     stacked_window_vectors,
     window_moments,
 )
-from tsc.slots import reassign_in_order
+from tsc.slots import reassign_in_order, regions_as_one
 from tsc.transients import merge_transients, thinned_clusters
 from tsc.types import (
     COMPACTED,
@@ -156,13 +156,12 @@ class TransitionStateClustering(BaseEstimator):
         separated times split into one sub-cluster per visit. A cluster visited once per
         demo keeps the rule on seconds with ``time_covariance_prior`` (jitter is not
         split). ``None``: that rule for every cluster.
-    repeat_split : how step 7 splits a state cluster that the median demo visits ``m >= 2``
-        times: ``"time"`` (default, the paper's, and the pipeline's), by the time DP-GMM
-        above; ``"order"`` (beyond the paper; measured in README, "Tried and left out, 17
-        Dec"), into ``m`` slots by the visits' order in
-        each demo, each visit the slot of the order-preserving assignment closest to the
-        slots' times on the fraction-of-duration axis (``tsc.slots``). A cluster visited
-        once per demo is split by time either way.
+    repeat_split : ``"time"`` (default, the paper's): step 7 is the time DP-GMM above;
+        ``"order"`` (beyond the paper; the pipeline's, README "Choices worth knowing"): then
+        each time sub-cluster that the median demo still visits ``m >= 2`` times is cut into
+        ``m`` slots by the visits' order in each demo, each visit the slot of the
+        order-preserving assignment closest to the slots' times on the fraction-of-duration
+        axis (``tsc.slots``).
     time_sd_factor : a cluster's time interval is mean +- ``time_sd_factor`` sd of its
         transition times, never starting before the demos' first time stamp:
         ``time_lo``/``time_hi`` on the compaction-shifted times
@@ -727,8 +726,6 @@ class TransitionStateClustering(BaseEstimator):
         states, kept = self._demo_transitions(0, x, tau, labels)
         span = shifted_spans(states, [tau])[0]
         self._join_clusters([states[j] for j in kept], x, self._frame_period([tau]), span=span)
-        # slots of one region (repeat_split="order") by the new demo's order, as fit gave them
-        reassign_in_order(states, [c for c in self.clusters_ if not c.pruned], span)
         self._merge_transients(states, x, tau)
         transitions, segments = self._segments(states, x.shape[0])
         return Segmentation(transition_states=states, transitions=transitions, segments=segments)
@@ -737,9 +734,12 @@ class TransitionStateClustering(BaseEstimator):
                        period: float, span: tuple[float, float] | None = None) -> None:
         """Each of ``states`` (transitions of the demo ``x``) takes the most likely of the kept
         clusters that contain it (:func:`tsc.membership.join_clusters`), else the pruned
-        status."""
+        status. The slots of one region (``repeat_split="order"``) are tested as the region
+        they were cut from (``tsc.slots.regions_as_one``), then given by the demo's order
+        (``tsc.slots.reassign_in_order``), as ``fit`` gave them."""
+        kept = [c for c in self.clusters_ if not c.pruned]
         join_clusters(
-            states, x, [c for c in self.clusters_ if not c.pruned],
+            states, x, regions_as_one(kept),
             chi2_quantile=float(self.segment_chi2_quantile),
             time_margin=float(self.segment_time_margin),
             time_sd_factor=float(self.time_sd_factor),
@@ -748,3 +748,4 @@ class TransitionStateClustering(BaseEstimator):
             period=period,
             span=span,
         )
+        reassign_in_order(states, kept, span)

@@ -1,11 +1,12 @@
 """Repeated visits of one state region, told apart by their order in each demo (beyond the
-paper; ``repeat_split="order"``, step 7).
+paper; ``repeat_split="order"``, step 7, the pipeline's).
 
-A region that the median demo visits ``m >= 2`` times (suturing's four throws, knot tying's
-consecutive motion changes in one small workspace) holds ``m`` different transitions per demo.
-The paper splits such a region by a DP-GMM over the transitions' times, which separates the
-visits only where demos agree on when they happen; operators of different speed and set-up
-smear them into one cluster. Here the visits are ``m`` slots instead: the slots' times are the
+A transition cluster is one transition per demo. The paper splits a state region by a DP-GMM
+over its transitions' times, which separates repeated visits (suturing's four throws) only
+where demos agree on when they happen: knot tying's consecutive motion changes 3-5 s apart in
+one small workspace, made by operators of different speed, stay in one time sub-cluster that
+the median demo visits ``m >= 2`` times. Such a sub-cluster (a region, here) is cut into ``m``
+slots: the slots' times are the
 median visit times of the demos with exactly ``m`` visits (on the axis given, the fraction of
 each demo's duration), and each demo's visits take slots in their time order, each the slot
 that makes the order-preserving assignment closest in time (a demo with fewer visits skips
@@ -16,6 +17,7 @@ demo's transitions the slots of a region the same way (:func:`reassign_in_order`
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -78,29 +80,74 @@ def ordered_slots(times: np.ndarray, demo: np.ndarray, m: int) -> np.ndarray:
     return out
 
 
+def _regions(clusters: Sequence[TransitionCluster]) -> dict[int, list[TransitionCluster]]:
+    """The slots of each region among ``clusters``, in time order (a model file written before
+    regions has the class default, None, for every cluster: no region)."""
+    regions: dict[int, list[TransitionCluster]] = {}
+    for c in clusters:
+        if c.region is not None and c.fraction_lo is not None and c.fraction_hi is not None:
+            regions.setdefault(c.region, []).append(c)
+    return {r: sorted(slots, key=lambda c: c.fraction_lo + c.fraction_hi)
+            for r, slots in regions.items()}
+
+
+def regions_as_one(clusters: Sequence[TransitionCluster]) -> list[TransitionCluster]:
+    """What ``segment`` tests a new transition against before :func:`reassign_in_order`:
+    ``clusters`` with each region's slots replaced by one cluster under its first slot's id,
+    the region as the time split left it: the slots' pooled ellipsoid (their moments weighted
+    by their transitions) and the hull of their windows. A slot is a share of its region's
+    transitions, so its own ellipsoid and window are narrower than where a new procedure's
+    visit may fall (with two training procedures a third kept nothing)."""
+    regions = _regions(clusters)
+    first = {slots[0].cluster_id: slots for slots in regions.values()}
+    in_region = {c.cluster_id for slots in regions.values() for c in slots}
+    out: list[TransitionCluster] = []
+    for c in clusters:
+        if c.cluster_id in first:
+            out.append(_pooled(first[c.cluster_id]))
+        elif c.cluster_id not in in_region:
+            out.append(c)
+    return out
+
+
+def _pooled(slots: list[TransitionCluster]) -> TransitionCluster:
+    w = np.array([c.n_transitions for c in slots], dtype=np.float64)
+    w /= w.sum()
+    means = np.stack([c.state_mean for c in slots])
+    mean = w @ means
+    spread = means - mean
+    cov = sum(wk * (c.state_cov + np.outer(d, d)) for wk, c, d in zip(w, slots, spread,
+                                                                       strict=True))
+    return replace(
+        slots[0], state_mean=mean, state_cov=cov,
+        time_lo=min(c.time_lo for c in slots), time_hi=max(c.time_hi for c in slots),
+        time_lo_recorded=min(c.time_lo_recorded for c in slots),
+        time_hi_recorded=max(c.time_hi_recorded for c in slots),
+        fraction_lo=min(c.fraction_lo for c in slots),
+        fraction_hi=max(c.fraction_hi for c in slots),
+        n_transitions=sum(c.n_transitions for c in slots),
+        n_demos=max(c.n_demos for c in slots))
+
+
 def reassign_in_order(states: Sequence[TransitionState],
                       clusters: Sequence[TransitionCluster],
                       span: tuple[float, float] | None) -> None:
     """``segment``'s counterpart of :func:`ordered_slots`, once each of a new demo's
-    ``states`` has joined its likeliest kept cluster: within each region (the kept slots of one
-    state cluster, ``TransitionCluster.region``), the demo's transitions that joined one of its
+    ``states`` has joined its likeliest kept cluster (a region's slots tested as one,
+    :func:`regions_as_one`): within each region (the kept slots of one time sub-cluster,
+    ``TransitionCluster.region``), the demo's transitions that joined one of its
     slots take them by :func:`assign_ordered` in their time order, the slots' times being the
     centres of their fraction windows. ``span``: the demo's (start, duration) on the shifted
     clock; without it, or in a model without regions, nothing changes."""
     if span is None:
         return
-    regions: dict[int, list[TransitionCluster]] = {}
-    for c in clusters:  # (a model file written before regions has the class default, None)
-        if c.region is not None and c.fraction_lo is not None and c.fraction_hi is not None:
-            regions.setdefault(c.region, []).append(c)
     start, length = span
-    for slots in regions.values():
+    for slots in _regions(clusters).values():
         ids = {c.cluster_id for c in slots}
         mine = sorted((s for s in states if s.status == KEPT and s.cluster in ids),
                       key=lambda s: s.shifted_time)
         if not mine:
             continue
-        slots = sorted(slots, key=lambda c: c.fraction_lo + c.fraction_hi)
         centres = np.array([0.5 * (c.fraction_lo + c.fraction_hi) for c in slots])
         f = np.array([(s.shifted_time - start) / length for s in mine])
         for s, k in zip(mine, assign_ordered(f, centres), strict=True):

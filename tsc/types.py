@@ -63,8 +63,8 @@ class TransitionCluster:
     time as a fraction of their demo's (shifted) duration, the axis on which operators of
     different speeds make a transition at the same place; ``segment`` tests a new
     transition's time there. ``None`` in models fitted before they existed (``segment`` then
-    tests the seconds). ``region``: with ``repeat_split="order"``, the state cluster of which
-    this is one slot (the slots of one region share it; ``segment`` assigns a new demo's
+    tests the seconds). ``region``: with ``repeat_split="order"``, the time sub-cluster of
+    which this is one slot (the slots of one region share it; ``segment`` assigns a new demo's
     transitions among them by their order); ``None`` otherwise.
     """
 
