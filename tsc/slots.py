@@ -111,6 +111,8 @@ def regions_as_one(clusters: Sequence[TransitionCluster]) -> list[TransitionClus
 
 
 def _pooled(slots: list[TransitionCluster]) -> TransitionCluster:
+    """One cluster of a region's slots: the mean and covariance of the mixture of their
+    Gaussians (weighted by transitions), the hull of their windows, under the first's id."""
     w = np.array([c.n_transitions for c in slots], dtype=np.float64)
     w /= w.sum()
     means = np.stack([c.state_mean for c in slots])
