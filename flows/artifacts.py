@@ -41,6 +41,7 @@ from schemas.warehouse import (
     TRANSITION_CLUSTERS,
     TRANSITIONS,
 )
+from tsc.slots import regions
 from tsc.types import KEPT
 
 MODELS_DIR = "models"
@@ -155,10 +156,11 @@ def transition_row(ts: Any, *, model_id: str, clock: ProcedureClock) -> dict[str
     }
 
 
-def cluster_row(c: Any, *, model_id: str, task: str,
-                thinned: Collection[int] = ()) -> dict[str, Any]:
+def cluster_row(c: Any, *, model_id: str, task: str, thinned: Collection[int] = (),
+                slot: tuple[int, int] | None = None) -> dict[str, Any]:
     """The ``transition_clusters`` row of one fitted ``tsc.TransitionCluster``; ``thinned``:
-    the ids the transient merge left under rho (the model's ``thinned_clusters_``)."""
+    the ids the transient merge left under rho (the model's ``thinned_clusters_``);
+    ``slot``: (region, 1-based visit rank) when it is a slot (:func:`slot_ranks`)."""
     pruned_by = None
     if c.pruned:
         pruned_by = PRUNED_BY_TRANSIENT_MERGE if c.cluster_id in thinned else PRUNED_BY_RHO
@@ -176,7 +178,18 @@ def cluster_row(c: Any, *, model_id: str, task: str,
         "n_procedures": int(c.n_demos),
         "pruned": bool(c.pruned),
         "pruned_by": pruned_by,
+        "slot_region": None if slot is None else slot[0],
+        "slot_rank": None if slot is None else slot[1],
     }
+
+
+def slot_ranks(clusters: Any) -> dict[int, tuple[int, int]]:
+    """cluster id -> (region, visit rank from 1) of every slot among a model's clusters
+    (``tsc.slots.regions``, kept and pruned alike: a rank says which visit, not which kept);
+    a region is named by the cluster id of its first slot."""
+    return {c.cluster_id: (int(slots[0].cluster_id), rank)
+            for slots in regions(clusters).values()
+            for rank, c in enumerate(slots, start=1)}
 
 
 def model_to_rows(
@@ -200,7 +213,9 @@ def model_to_rows(
         )
     trained_at = trained_at or datetime.now(UTC).replace(tzinfo=None)
     thinned = set(getattr(model, "thinned_clusters_", ()))  # absent in older model files
-    clusters = [cluster_row(c, model_id=model_id, task=task, thinned=thinned)
+    slots = slot_ranks(model.clusters_)
+    clusters = [cluster_row(c, model_id=model_id, task=task, thinned=thinned,
+                            slot=slots.get(c.cluster_id))
                 for c in model.clusters_]
     transitions: list[dict[str, Any]] = []
     kept_by_demo: list[list[tuple[int, int | None]]] = [[] for _ in clocks]

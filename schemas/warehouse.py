@@ -83,6 +83,11 @@ TRANSITION_CLUSTERS = Table(
         # Extension after the contract's columns: which rule pruned the cluster (NULL when
         # kept), PRUNED_BY_RHO or PRUNED_BY_TRANSIENT_MERGE.
         ("pruned_by", "VARCHAR"),
+        # Extensions: a slot of a repeatedly visited region (tsc.slots; NULL otherwise): its
+        # region, named by the cluster_id of the region's first slot, and its visit order
+        # there (1 = each procedure's first visit).
+        ("slot_region", "INTEGER"),
+        ("slot_rank", "INTEGER"),
     ),
 )
 #: ``transition_clusters.pruned_by``: fitted on transitions of fewer than rho of the

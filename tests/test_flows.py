@@ -126,6 +126,22 @@ def test_each_pruned_cluster_says_which_rule_pruned_it():
     assert [c["pruned_by"] for c in rows.clusters] == [None, None, PRUNED_BY_RHO, PRUNED_BY_RHO]
 
 
+def test_the_slots_of_a_region_are_published_with_their_region_and_visit_order():
+    clocks = [_clock("p0", 80, 10 * S), _clock("p1", 50, 99 * S)]
+    model = _fake_model()
+    # clusters 4 and 5 are the second and the first visit of one region (repeat_split=order);
+    # the first was pruned, and still names the region and takes rank 1
+    model.clusters_ += [
+        TransitionCluster(4, np.zeros(2), np.eye(2), 6.0, 7.0, 2, 2, False,
+                          fraction_lo=0.5, fraction_hi=0.7, region=17),
+        TransitionCluster(5, np.zeros(2), np.eye(2), 2.0, 3.0, 1, 1, True,
+                          fraction_lo=0.1, fraction_hi=0.3, region=17),
+    ]
+    rows = model_to_rows(model, model_id="m1", task="suturing", params={}, clocks=clocks)
+    by = {c["cluster_id"]: (c["slot_region"], c["slot_rank"]) for c in rows.clusters}
+    assert by == {0: (None, None), 1: (None, None), 2: (None, None), 4: (5, 2), 5: (5, 1)}
+
+
 def test_cluster_windows_are_published_in_recorded_time():
     """transition_clusters.time_lo_s/time_hi_s are seconds from the procedure's start on the
     recording's clock (TransitionCluster.time_*_recorded), like transitions.t_s, not the

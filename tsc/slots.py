@@ -80,15 +80,15 @@ def ordered_slots(times: np.ndarray, demo: np.ndarray, m: int) -> np.ndarray:
     return out
 
 
-def _regions(clusters: Sequence[TransitionCluster]) -> dict[int, list[TransitionCluster]]:
+def regions(clusters: Sequence[TransitionCluster]) -> dict[int, list[TransitionCluster]]:
     """The slots of each region among ``clusters``, in time order (a model file written before
     regions has the class default, None, for every cluster: no region)."""
-    regions: dict[int, list[TransitionCluster]] = {}
+    found: dict[int, list[TransitionCluster]] = {}
     for c in clusters:
         if c.region is not None and c.fraction_lo is not None and c.fraction_hi is not None:
-            regions.setdefault(c.region, []).append(c)
+            found.setdefault(c.region, []).append(c)
     return {r: sorted(slots, key=lambda c: c.fraction_lo + c.fraction_hi)
-            for r, slots in regions.items()}
+            for r, slots in found.items()}
 
 
 def regions_as_one(clusters: Sequence[TransitionCluster]) -> list[TransitionCluster]:
@@ -98,9 +98,9 @@ def regions_as_one(clusters: Sequence[TransitionCluster]) -> list[TransitionClus
     by their transitions) and the hull of their windows. A slot is a share of its region's
     transitions, so its own ellipsoid and window are narrower than where a new procedure's
     visit may fall (with two training procedures a third kept nothing)."""
-    regions = _regions(clusters)
-    first = {slots[0].cluster_id: slots for slots in regions.values()}
-    in_region = {c.cluster_id for slots in regions.values() for c in slots}
+    by_region = regions(clusters)
+    first = {slots[0].cluster_id: slots for slots in by_region.values()}
+    in_region = {c.cluster_id for slots in by_region.values() for c in slots}
     out: list[TransitionCluster] = []
     for c in clusters:
         if c.cluster_id in first:
@@ -144,7 +144,7 @@ def reassign_in_order(states: Sequence[TransitionState],
     if span is None:
         return
     start, length = span
-    for slots in _regions(clusters).values():
+    for slots in regions(clusters).values():
         ids = {c.cluster_id for c in slots}
         mine = sorted((s for s in states if s.status == KEPT and s.cluster in ids),
                       key=lambda s: s.shifted_time)

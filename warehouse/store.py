@@ -478,7 +478,7 @@ def _model_clusters(clusters: Rows, model_id: str, task: str, what: str) -> list
     that is one, a ``d x d`` covariance for a ``d``-dimensional mean."""
     cl = to_arrow(W.TRANSITION_CLUSTERS, clusters, what="transition_clusters",
                   required=set(W.TRANSITION_CLUSTERS.column_names)
-                  - {"model_id", "task", "pruned_by"}
+                  - {"model_id", "task", "pruned_by", "slot_region", "slot_rank"}
                   ).to_pylist()
     _fill(cl, "model_id", model_id, "transition_clusters")
     _fill(cl, "task", task, "transition_clusters")
