@@ -363,18 +363,25 @@ def scored_sample(procedure_ids: Sequence[str], max_procedures: int | None) -> s
     return set(ranked[:max_procedures])
 
 
+@dataclass
+class LoadedLabels:
+    """What :func:`load_procedure_labels` read."""
+
+    procedures: list[ProcedureLabels]
+    unreadable: dict[str, str]  # procedure id -> why its lake file could not be read
+    considered: list[str]  # every procedure id before the sample
+
+
 def load_procedure_labels(
     con: Any, data_root: str | os.PathLike[str], model_id: str, task: str, *,
-    annotated_only: bool = False, unreadable: dict[str, str] | None = None,
-    max_procedures: int | None = None, considered: list[str] | None = None,
-) -> list[ProcedureLabels]:
+    annotated_only: bool = False, max_procedures: int | None = None,
+) -> LoadedLabels:
     """Every procedure segmented by the model, with its annotation and TSC labels per frame;
     with ``annotated_only``, not those ingested without annotation (their lake files are
     not read: what scoring needs on a fleet with a few annotated recordings); with
     ``max_procedures``, only :func:`scored_sample`'s of them (the others are not read). A
     procedure whose lake file is missing or cannot be read is left out, and noted in
-    ``unreadable`` (id -> the error) when given; ``considered``, when given, receives the id
-    of every procedure before the sample."""
+    ``unreadable``."""
     segs_by: dict[str, list[dict]] = {}
     for s in reads.model_segments(con, model_id):
         segs_by.setdefault(s["procedure_id"], []).append(s)
@@ -383,17 +390,15 @@ def load_procedure_labels(
         trans_by.setdefault(t["procedure_id"], []).append(t)
     procedures = reads.segmented_procedures(con, model_id, annotated_only=annotated_only)
     ids = [p["procedure_id"] for p in procedures]
-    if considered is not None:
-        considered.extend(ids)
     chosen = scored_sample(ids, max_procedures)
     out = []
+    unreadable: dict[str, str] = {}
     for proc in (p for p in procedures if p["procedure_id"] in chosen):
         pid = proc["procedure_id"]
         try:
             kin = lake.read_kinematics(data_root, task, pid, columns=(T_NS, GESTURE_COLUMN))
         except lake.READ_ERRORS as exc:  # nothing to compare with; the others still are
-            if unreadable is not None:
-                unreadable[pid] = f"{type(exc).__name__}: {exc}"
+            unreadable[pid] = f"{type(exc).__name__}: {exc}"
             continue
         t_ns = kin.column(T_NS).to_numpy().astype(np.int64)
         kept = [t for t in trans_by.get(pid, []) if t["status"] == KEPT]
@@ -405,7 +410,7 @@ def load_procedure_labels(
             kept_times_s=np.array([t["t_s"] for t in kept], dtype=float),
             kept_clusters=[int(t["cluster_id"]) for t in kept],
         ))
-    return out
+    return LoadedLabels(out, unreadable, ids)
 
 
 def evaluate_task(
@@ -426,11 +431,9 @@ def evaluate_task(
             raise EvaluationError(f"task {task!r} has no current model (run `tsc-pipeline run`)")
         model_id = str(model["model_id"])
         clusters = [c for c in reads.model_clusters(con, model_id) if not c["pruned"]]
-        unreadable: dict[str, str] = {}
-        annotated: list[str] = []
-        procs = load_procedure_labels(con, data_root, model_id, task, annotated_only=True,
-                                      unreadable=unreadable, max_procedures=max_procedures,
-                                      considered=annotated)
+        loaded = load_procedure_labels(con, data_root, model_id, task, annotated_only=True,
+                                       max_procedures=max_procedures)
+    procs, unreadable = loaded.procedures, loaded.unreadable
     if unreadable and not procs:
         first = min(unreadable)
         raise EvaluationError(f"task {task!r}: no lake file of model {model_id}'s annotated "
@@ -441,7 +444,7 @@ def evaluate_task(
     ev = evaluate_labels(procs, windows, model_id=model_id, task=task,
                          n_tsc_clusters=len(clusters), tolerance_s=tolerance_s)
     ev.unreadable = unreadable
-    ev.n_annotated_procedures = len(annotated)
+    ev.n_annotated_procedures = len(loaded.considered)
     if store:
         with warehouse.writer(data_root, wait_s=wait_s) as con:
             warehouse.record_evaluation(con, ev.row(), ev.switch_rows())

@@ -161,7 +161,7 @@ def gather(data_root: str | os.PathLike[str], task: str, *, wait_s: float = 30.0
         transitions = reads.model_transitions(con, model_id)
         seg_rows = reads.model_segments(con, model_id)
         procs_eval = (ev_mod.load_procedure_labels(con, data_root, model_id, task,
-                                                   annotated_only=True)
+                                                   annotated_only=True).procedures
                       if with_evaluation else [])
     notes: list[str] = []
     segments: dict[str, list[dict[str, Any]]] = {}

@@ -199,7 +199,7 @@ def tsc_result(data_root: str | os.PathLike, task: str) -> TSCResult | None:
             return None
         model_id = str(model["model_id"])
         clusters = reads.model_clusters(con, model_id)
-        procs = load_procedure_labels(con, data_root, model_id, task)
+        procs = load_procedure_labels(con, data_root, model_id, task).procedures
         found: dict[str, list[float]] = {}
         for t in reads.model_transitions(con, model_id):
             found.setdefault(str(t["procedure_id"]), []).append(float(t["t_s"]))
