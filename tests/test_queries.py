@@ -23,6 +23,7 @@ EXPECTED_QUERIES = {
     "rejections_by_reason",
     "model_history",
     "switches_found",
+    "region_visits",
 }
 
 
@@ -98,6 +99,25 @@ def test_transition_cluster_traffic(built):
         assert r["n_procedures_through"] == len(expected.get(key, ())), key
     assert got[("suturing", 3)]["n_procedures_through"] == 0  # a cluster nobody crosses
     assert got[("suturing", 0)]["share_of_procedures"] == pytest.approx(1.0)
+
+
+def test_region_visits_lists_a_regions_slots_in_visit_order_with_their_segments(built):
+    con, sample = built
+    rows = wh.run_named_query(con, "region_visits").to_pylist()
+    model = sample.current("suturing")
+    assert [(r["model_id"], r["slot_region"], r["slot_rank"], r["cluster_id"]) for r in rows] \
+        == [(model, 1, 1, 1), (model, 1, 2, 2)]  # knot tying's model has no slot
+    for r in rows:
+        kept = [t for t in sample.transitions[model]
+                if t["status"] == "kept" and t["cluster_id"] == r["cluster_id"]]
+        durations = [s["duration_s"] for s in sample.segments[model]
+                     if s["start_cluster_id"] == r["cluster_id"]]
+        assert r["n_procedures"] == len({t["procedure_id"] for t in kept})
+        assert r["median_start_s"] == pytest.approx(statistics.median(t["t_s"] for t in kept))
+        assert r["median_duration_s"] == pytest.approx(statistics.median(durations))
+        q25, _, q75 = statistics.quantiles(durations, n=4, method="inclusive")
+        assert (r["duration_q25_s"], r["duration_q75_s"]) == (pytest.approx(q25),
+                                                              pytest.approx(q75))
 
 
 def test_procedure_timeline(built):

@@ -8,7 +8,7 @@ query's answer in Python.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -90,13 +90,17 @@ def segmentation_rows(
     return trans, segs
 
 
-def cluster_rows(task: str, n: int, *, pruned: Sequence[int] = (), d: int = 2) -> list[dict]:
-    """``n`` transition_clusters rows (ids 0..n-1) in a ``d``-dimensional state space."""
+def cluster_rows(task: str, n: int, *, pruned: Sequence[int] = (), d: int = 2,
+                 slots: Mapping[int, tuple[int, int]] | None = None) -> list[dict]:
+    """``n`` transition_clusters rows (ids 0..n-1) in a ``d``-dimensional state space;
+    ``slots``: cluster id -> (slot_region, slot_rank) of those that are slots."""
+    slots = slots or {}
     return [
         {"cluster_id": c, "task": task, "state_mean": [float(c)] * d,
          "state_cov": [1.0 if i == j else 0.0 for i in range(d) for j in range(d)],
          "time_lo_s": float(c), "time_hi_s": float(c) + 1.0, "n_transitions": 0,
-         "n_procedures": 0, "pruned": c in pruned}
+         "n_procedures": 0, "pruned": c in pruned,
+         "slot_region": slots.get(c, (None, None))[0], "slot_rank": slots.get(c, (None, None))[1]}
         for c in range(n)
     ]
 
@@ -110,6 +114,7 @@ class Sample:
     transitions: dict[str, list[dict]] = field(default_factory=dict)  # model_id -> rows
     segments: dict[str, list[dict]] = field(default_factory=dict)
     rejections: list[dict] = field(default_factory=list)
+    slots: dict[str, dict[int, tuple[int, int]]] = field(default_factory=dict)  # model_id ->
 
     def current(self, task: str) -> str:
         return [m["model_id"] for m in self.models if m["task"] == task][-1]
@@ -122,9 +127,11 @@ def publish_rows(
     task: str,
     specs: dict[str, tuple[Sequence[tuple[float, int]], Sequence[tuple[float, str]]]],
     n_clusters: int,
+    slots: Mapping[int, tuple[int, int]] | None = None,
 ) -> None:
     """Publish a model of ``task`` whose procedures (keys of ``specs``) have the given
-    (kept, others) transitions; record what was written in ``sample``."""
+    (kept, others) transitions (``slots``: as :func:`cluster_rows`); record what was
+    written in ``sample``."""
     procs = {p["procedure_id"]: p for p in sample.procedures}
     trans: list[dict] = []
     segs: list[dict] = []
@@ -134,8 +141,10 @@ def publish_rows(
         segs += s
     model = {"model_id": model_id, "task": task, "params": {"rho": 0.8, "delta": 0.5},
              "n_regimes": 4}
-    publish_model(con, model, cluster_rows(task, n_clusters), trans, segs, list(specs))
+    publish_model(con, model, cluster_rows(task, n_clusters, slots=slots), trans, segs,
+                  list(specs))
     sample.models.append(model)
+    sample.slots[model_id] = dict(slots or {})
     sample.transitions[model_id] = [dict(r, model_id=model_id) for r in trans]
     sample.segments[model_id] = [dict(r, model_id=model_id) for r in segs]
 
@@ -178,7 +187,8 @@ def populate(con: duckdb.DuckDBPyConnection) -> Sample:
         if k == 3:  # and a second loop, ending at the procedure's end
             others += [(7.0, "compacted")]
         specs[pid] = (kept, others)
-    publish_rows(con, s, "sut_m2", "suturing", specs, 4)
+    # clusters 1 and 2 are the first and second visit of one region (slots), 0 and 3 are not
+    publish_rows(con, s, "sut_m2", "suturing", specs, 4, slots={1: (1, 1), 2: (1, 2)})
     knot_ids = [p["procedure_id"] for p in s.procedures if p["task"] == "knot_tying"]
     publish_rows(con, s, "knot_m1", "knot_tying",
                  {pid: ([(2.0, 0), (4.0, 1)], [(1.0, "compacted")] if pid == "knot_02" else [])
