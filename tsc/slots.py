@@ -97,7 +97,7 @@ def regions_as_one(clusters: Sequence[TransitionCluster]) -> list[TransitionClus
     the region as the time split left it: the slots' pooled ellipsoid (their moments weighted
     by their transitions) and the hull of their windows. A slot is a share of its region's
     transitions, so its own ellipsoid and window are narrower than where a new procedure's
-    visit may fall (with two training procedures a third kept nothing)."""
+    visit may fall, and which slot it is, is decided by order, as in ``fit``."""
     by_region = regions(clusters)
     first = {slots[0].cluster_id: slots for slots in by_region.values()}
     in_region = {c.cluster_id for slots in by_region.values() for c in slots}
