@@ -24,6 +24,7 @@ from flows.artifacts import (
     load_model,
     model_path,
     procedure_segments,
+    slot_ranks,
     transition_row,
 )
 from ingest import lake, pipeline
@@ -50,6 +51,8 @@ class SegmentResult:
     transitions: list[dict[str, Any]] = field(default_factory=list)
     segments: list[dict[str, Any]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    # cluster id -> (region, visit rank) of the model's slots (flows.artifacts.slot_ranks)
+    slots: dict[int, tuple[int, int]] = field(default_factory=dict)
 
 
 def artifact_parts(artifact: Mapping[str, Any], where: str) -> tuple[Any, TaskStandardizer]:
@@ -166,7 +169,8 @@ def segment_recording(
         transitions, segments = segmentation_rows(seg, model_id=model_id, task=ptask,
                                                   clock=clock)
         warehouse.add_procedure_segmentation(con, model_id, pid, transitions, segments)
-    return SegmentResult(str(path), pid, ptask, model_id, status, transitions, segments, notes)
+    return SegmentResult(str(path), pid, ptask, model_id, status, transitions, segments, notes,
+                         slot_ranks(estimator.clusters_))
 
 
 def format_segmentation(result: SegmentResult) -> str:
@@ -183,6 +187,9 @@ def format_segmentation(result: SegmentResult) -> str:
     lines.append(f"  {'t_s':>8}  {'frame':>6}  {'status':<9}  cluster")
     for t in result.transitions:
         c = "" if t["cluster_id"] is None else str(t["cluster_id"])
+        if t["cluster_id"] in result.slots:
+            region, rank = result.slots[t["cluster_id"]]
+            c += f" (visit {rank} of region {region})"
         lines.append(f"  {t['t_s']:8.2f}  {t['frame']:6d}  {t['status']:<9}  {c}")
     lines.append(f"\nsegments: {len(result.segments)}")
     lines.append(f"  {'#':>3}  {'start_s':>8}  {'end_s':>8}  {'dur_s':>7}  from -> to cluster")

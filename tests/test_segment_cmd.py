@@ -9,12 +9,17 @@ import numpy as np
 import pytest
 
 import warehouse
-from flows.artifacts import load_model, model_path
+from flows.artifacts import load_model, model_path, slot_ranks
 from flows.cli import main
 from ingest import lake
 from ingest.features import TaskStandardizer
 from reports.sample import sample_root_copy
-from reports.segment_one import SegmentError, segment_recording
+from reports.segment_one import (
+    SegmentError,
+    SegmentResult,
+    format_segmentation,
+    segment_recording,
+)
 from schemas.lake import T_NS
 from warehouse import reads
 
@@ -54,6 +59,18 @@ def test_segment_ingests_applies_the_model_and_stores_its_segments(sample):
     assert [t["cluster_id"] for t in trans] == [ts.cluster for ts in direct.transition_states]
     assert np.array_equal([t["frame"] for t in trans],
                           [ts.frame for ts in direct.transition_states])
+    assert result.slots == slot_ranks(art["model"].clusters_)
+
+
+def test_the_printed_transitions_name_a_slots_visit_and_region():
+    kept = {"t_s": 2.5, "frame": 75, "status": "kept", "cluster_id": 7}
+    plain = {"t_s": 4.0, "frame": 120, "status": "kept", "cluster_id": 3}
+    result = SegmentResult("r.mcap", "p1", "knot_tying", "m1", "ok", [kept, plain], [],
+                           slots={7: (6, 2)})
+    rows = [line.rstrip() for line in format_segmentation(result).splitlines()
+            if "  kept  " in line]
+    assert rows == ["      2.50      75  kept       7 (visit 2 of region 6)",
+                    "      4.00     120  kept       3"]
 
 
 def test_segmenting_again_replaces_instead_of_duplicating(sample):
