@@ -24,15 +24,26 @@ import numpy as np
 from tsc.types import KEPT, TransitionCluster, TransitionState
 
 
+def _visits_by_demo(times: np.ndarray, demo: np.ndarray) -> list[np.ndarray]:
+    """The indices of each demo's visits, in time order (ties in index order): one sort, not a
+    scan of every visit per demo."""
+    order = np.lexsort((times, demo))
+    cuts = np.flatnonzero(np.diff(demo[order]) != 0) + 1
+    return np.split(order, cuts)
+
+
+def _slot_times_of(times: np.ndarray, visits: list[np.ndarray], m: int) -> np.ndarray:
+    full = [times[idx] for idx in visits if idx.size == m]
+    if full:
+        return np.median(np.vstack(full), axis=0)
+    return np.quantile(times, (np.arange(m) + 0.5) / m)
+
+
 def slot_times(times: np.ndarray, demo: np.ndarray, m: int) -> np.ndarray:
     """The ``m`` slot times: per visit rank, the median time over the demos with exactly ``m``
     visits; without such a demo, the ``(k + 0.5) / m`` quantiles of all the times."""
     times = np.asarray(times, dtype=np.float64)
-    demos, counts = np.unique(demo, return_counts=True)
-    full = [np.sort(times[demo == d]) for d, c in zip(demos, counts, strict=True) if c == m]
-    if full:
-        return np.median(np.vstack(full), axis=0)
-    return np.quantile(times, (np.arange(m) + 0.5) / m)
+    return _slot_times_of(times, _visits_by_demo(times, np.asarray(demo)), m)
 
 
 def assign_ordered(times: np.ndarray, slots: np.ndarray) -> np.ndarray:
@@ -70,12 +81,10 @@ def ordered_slots(times: np.ndarray, demo: np.ndarray, m: int) -> np.ndarray:
     """The slot (0 .. m-1) of every visit of one region: :func:`slot_times`, then each demo's
     visits by :func:`assign_ordered` in their time order."""
     times = np.asarray(times, dtype=np.float64)
-    demo = np.asarray(demo)
-    slots = slot_times(times, demo, m)
+    visits = _visits_by_demo(times, np.asarray(demo))
+    slots = _slot_times_of(times, visits, m)
     out = np.zeros(times.size, dtype=np.int64)
-    for d in np.unique(demo):
-        idx = np.flatnonzero(demo == d)
-        idx = idx[np.argsort(times[idx], kind="stable")]
+    for idx in visits:
         out[idx] = assign_ordered(times[idx], slots)
     return out
 
