@@ -79,6 +79,7 @@ PRODUCT_TSC_PARAMS: dict[str, Any] = {
     "regime_merge_tol": None,
     "regime_pruning": "relabel",
     "repeat_split": "order",
+    "repeat_clock": "aligned",
 }
 
 

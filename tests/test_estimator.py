@@ -703,6 +703,7 @@ def _time_subclusters(
     times_per_demo: list[list[float]], durations: list[float], **params: object
 ) -> list[int]:
     """Sizes of the clusters ``_cluster_transitions`` makes of transitions at one state."""
+    from tsc.clock import demo_clocks
     from tsc.types import KEPT as _KEPT
     from tsc.types import TransitionState
 
@@ -714,7 +715,8 @@ def _time_subclusters(
     model = TransitionStateClustering(random_state=0, **params)
     # each demo's clock runs from 0 to its duration (no compacted loop)
     taus = [np.array([0.0, d]) for d in durations]
-    clusters = model._cluster_transitions(states, list(range(len(states))), taus, 0, 1)
+    clocks = demo_clocks(states, taus, [None] * len(taus))
+    clusters = model._cluster_transitions(states, list(range(len(states))), taus, clocks, 0, 1)
     return sorted(c.n_transitions for c in clusters)
 
 

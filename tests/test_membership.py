@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tsc import TransitionStateClustering
-from tsc.clustering import duration_fraction, shifted_spans
+from tsc.clock import DemoClock, demo_clocks, fractions
 from tsc.membership import join_clusters
 from tsc.types import KEPT, PRUNED, TransitionCluster, TransitionState
 
@@ -29,8 +29,9 @@ def _state(t: float) -> TransitionState:
 
 
 def _join(states, clusters, span):
+    clock = None if span is None else DemoClock(*span)
     join_clusters(states, np.zeros((3, D)), clusters, chi2_quantile=0.99, time_margin=0.5,
-                  time_sd_factor=2.0, jitter=1, period=0.1, span=span)
+                  time_sd_factor=2.0, jitter=1, period=0.1, clock=clock)
 
 
 # Fitted on 100 s procedures: a first visit at 20-30 s (fraction 0.2-0.3), a second at
@@ -84,14 +85,14 @@ def test_fitted_fraction_windows_are_mean_and_sds_of_the_members_fractions():
         demos.append(x + 0.01 * rng.normal(size=x.shape))
         times.append(t)
     m = TransitionStateClustering(random_state=0, rho=0.5).fit(demos, times)
-    spans = shifted_spans(m.transition_states_, times)
+    clocks = demo_clocks(m.transition_states_, times, [None] * len(times))
     live = [c for c in m.clusters_ if not c.pruned]
     assert live
     for c in live:
         members = [s for s in m.transition_states_
                    if s.status == KEPT and s.cluster == c.cluster_id]
-        f = duration_fraction(np.array([s.shifted_time for s in members]),
-                              np.array([s.demo for s in members]), spans)
+        f = fractions(np.array([s.shifted_time for s in members]),
+                      np.array([s.demo for s in members]), clocks)
         half = m.time_sd_factor * f.std()
         assert (c.fraction_lo, c.fraction_hi) == pytest.approx((f.mean() - half, f.mean() + half))
         assert 0.0 <= f.min() and f.max() <= 1.0

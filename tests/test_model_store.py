@@ -30,7 +30,9 @@ def fitted():
     xs = [_demo_matrix(d) for d in demos]
     scaler = TaskStandardizer.fit(xs[:3], ["a", "b", "c", "d", "e", "f", "g"])
     train = [scaler.transform(x) for x in xs[:3]]
-    est = TransitionStateClustering(random_state=0, regime_pca_dims=3).fit(train)
+    # the pipeline's clock, so its reference demo goes through the file too
+    est = TransitionStateClustering(random_state=0, regime_pca_dims=3,
+                                    repeat_clock="aligned").fit(train)
     artifact = {"model": est, "standardizer": scaler.to_dict(), "scaler_object": scaler,
                 "task": "suturing", "model_id": "m1", "params": {"rho": 0.8, "nan": float("nan")},
                 "procedure_ids": ["p1", "p2", "p3"], "pair": (1, np.float32(2.5)),
@@ -56,6 +58,7 @@ def test_a_fitted_model_saved_and_loaded_segments_a_new_demo_identically(tmp_pat
     assert [t.frame for t in back.transition_states_] == [t.frame for t in est.transition_states_]
     assert back.clusters_[0].state_cov.dtype == est.clusters_[0].state_cov.dtype
     assert back.get_params() == est.get_params()
+    np.testing.assert_array_equal(back.clock_reference_, est.clock_reference_)
     assert np.isnan(loaded["params"]["nan"]) and loaded["pair"] == (1, np.float32(2.5))
     assert type(loaded["pair"][1]) is np.float32 and loaded["by_int"] == {3: "three"}
     assert isinstance(loaded["scaler_object"], TaskStandardizer)

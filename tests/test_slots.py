@@ -7,6 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
+from tsc.clock import DemoClock
 from tsc.clustering import _robust_cov
 from tsc.slots import (
     assign_ordered,
@@ -86,11 +87,11 @@ def test_segment_gives_a_regions_slots_to_a_new_demos_transitions_in_their_order
     clusters = [_cluster(1, 0.2, 0.4, 7), _cluster(2, 0.5, 0.7, 7), _cluster(5, 0.0, 1.0, None)]
     # both of the demo's changes in region 7 joined slot 2 as the likeliest, on a slow clock
     states = [_state(40.0, 2), _state(55.0, 2), _state(50.0, 5)]
-    reassign_in_order(states, clusters, span=(0.0, 100.0))
+    reassign_in_order(states, clusters, clock=DemoClock(0.0, 100.0))
     assert [s.cluster for s in states] == [1, 2, 5]
     # one change only: the slot closest to its time, whatever it joined
     lone = [_state(33.0, 2)]
-    reassign_in_order(lone, clusters, span=(0.0, 100.0))
+    reassign_in_order(lone, clusters, clock=DemoClock(0.0, 100.0))
     assert lone[0].cluster == 1
 
 
@@ -98,9 +99,9 @@ def test_a_model_without_regions_is_segmented_as_before() -> None:
     old = _cluster(1, 0.2, 0.4, None)
     del old.__dict__["region"]  # a model file written before regions existed
     states = [_state(60.0, 1)]
-    reassign_in_order(states, [old, _cluster(2, 0.5, 0.7, None)], span=(0.0, 100.0))
+    reassign_in_order(states, [old, _cluster(2, 0.5, 0.7, None)], clock=DemoClock(0.0, 100.0))
     assert states[0].cluster == 1
-    reassign_in_order(states, [_cluster(3, 0.5, 0.7, 4)], span=None)
+    reassign_in_order(states, [_cluster(3, 0.5, 0.7, 4)], clock=None)
     assert states[0].cluster == 1
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from tsc import TransitionStateClustering
+from tsc.clock import demo_clocks
 from tsc.transients import merge_transients, thinned_clusters
 from tsc.types import COMPACTED, KEPT, PRUNED, TransitionCluster, TransitionState
 
@@ -190,7 +191,8 @@ def test_a_thinned_clusters_transition_joins_the_kept_cluster_that_contains_it()
                                cluster_id=99, n_demos=1))
     s.cluster = 99
     first = np.searchsorted([t.demo for t in m.transition_states_], np.arange(len(xs) + 1))
-    m._prune_thinned(m.transition_states_, xs, ts, first.tolist())
+    m._prune_thinned(m.transition_states_, xs, ts, first.tolist(),
+                     demo_clocks(m.transition_states_, ts, [None] * len(ts)))
     assert m.thinned_clusters_ == [99]
     assert next(c for c in m.clusters_ if c.cluster_id == 99).pruned
     assert (s.status, s.cluster) == (KEPT, home)
@@ -206,7 +208,8 @@ def test_a_model_the_merge_thins_to_nothing_says_so():
     m = TransitionStateClustering(rho=1.0, transient_frames=15)
     m.clusters_ = [_cluster(0), _cluster(1)]
     m.transition_states_ = states
-    m._prune_thinned(states, [x, x], [tau, tau], [0, 2, 4])
+    m._prune_thinned(states, [x, x], [tau, tau], [0, 2, 4],
+                     demo_clocks(states, [tau, tau], [None, None]))
     assert m.thinned_clusters_ == [0, 1] and all(c.pruned for c in m.clusters_)
     assert all(s.status == PRUNED and s.cluster is None for s in states)
     assert "after one boundary per transient (transient_frames = 15)" in m._empty_reason(2)

@@ -17,6 +17,7 @@ import numpy as np
 from sklearn.covariance import ledoit_wolf
 from sklearn.utils import check_random_state
 
+from tsc.clock import DemoClock, fractions
 from tsc.dpgmm import DPGMM, SEED_MAX
 from tsc.slots import ordered_slots
 from tsc.types import PRUNED, TransitionCluster, TransitionState
@@ -78,27 +79,6 @@ def _robust_cov(points: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     return cov + floor * np.eye(d)
 
 
-def shifted_spans(states: list[TransitionState],
-                  taus: list[np.ndarray]) -> list[tuple[float, float]]:
-    """(start, duration) of every demo on the compaction-shifted clock: the recorded
-    duration minus the time its compacted loops removed."""
-    removed = [0.0] * len(taus)
-    for st in states:
-        removed[st.demo] = max(removed[st.demo], st.time - st.shifted_time)
-    return [
-        (float(t[0]), max(float(t[-1] - t[0]) - r, 1e-12))
-        for t, r in zip(taus, removed, strict=True)
-    ]
-
-
-def duration_fraction(shifted_time: np.ndarray, demo: np.ndarray,
-                      spans: list[tuple[float, float]]) -> np.ndarray:
-    """Each time as a fraction of its demo's duration on the shifted clock (:func:`shifted_spans`):
-    where a demo twice as slow makes the same transition at the same fraction."""
-    start, length = np.asarray(spans, dtype=np.float64).reshape(-1, 2).T
-    return (np.asarray(shifted_time, dtype=np.float64) - start[demo]) / length[demo]
-
-
 @dataclass(frozen=True)
 class TransitionClusterer:
     """Steps 6-8 with the estimator's parameters of the same names."""
@@ -116,15 +96,16 @@ class TransitionClusterer:
 
     def cluster(
         self, states: list[TransitionState], survivors: list[int], taus: list[np.ndarray],
-        seed_state: int, seed_time: int,
+        clocks: list[DemoClock], seed_state: int, seed_time: int,
     ) -> list[TransitionCluster]:
         """Steps 6-8 on the transitions ``states[j]``, ``j`` in ``survivors``: state clusters,
         their time sub-clusters, each sub-cluster a ``TransitionCluster``, pruned by ``rho``
-        (the states take the cluster, or the pruned status, of theirs)."""
+        (the states take the cluster, or the pruned status, of theirs). ``clocks``: each
+        demo's fraction axis (``tsc.clock``)."""
         if not survivors:
             return []
         found = _Survivors.of([states[j] for j in survivors])
-        fraction = duration_fraction(found.shifted_time, found.demo, shifted_spans(states, taus))
+        fraction = fractions(found.shifted_time, found.demo, clocks)
         state_labels = self._state_clusters(found.points, seed_state)  # step 6
         groups, regions = self._time_sub_clusters(state_labels, found, fraction,  # step 7
                                                   seed_time)
@@ -212,7 +193,8 @@ class TransitionClusterer:
         """The times of one state cluster's transitions that step 7 splits, and the Wishart
         scale and dof of its DP-GMM. A region the demos visit once: the seconds, and a prior
         of the full spread of its times (no split). A region the (median) demo visits several
-        times (``repeated``): time as a fraction of the demo's (shifted) duration, where a
+        times (``repeated``): time on the demos' fraction axis (``tsc.clock``: the fraction
+        of the demo's shifted duration, or of the reference demo it is aligned onto), where a
         demo twice as slow makes the same repetition at the same fraction, and a prior sd of
         the expected jitter."""
         prior, dof = float(self.time_covariance_prior), None

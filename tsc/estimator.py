@@ -47,7 +47,8 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 
 from tsc.changepoints import check_weights, regime_breaks, segment_majority
-from tsc.clustering import TransitionClusterer, below_rho, shifted_spans
+from tsc.clock import DemoClock, demo_clocks, reference_profile, warp_onto
+from tsc.clustering import TransitionClusterer, below_rho
 from tsc.compaction import compact_loops
 from tsc.demos import check_demo, check_demos, check_times
 from tsc.dpgmm import DPGMM, SEED_MAX
@@ -150,7 +151,8 @@ class TransitionStateClustering(BaseEstimator):
         when ``time_jitter_fraction`` is set.
     time_jitter_fraction : if set (default 0.05), a state cluster that the median demo
         visits at least twice is sub-clustered on each transition's time as a fraction of
-        its demo's (compaction-shifted) duration (demos of different speed make the same
+        its demo's (compaction-shifted) duration, or of the reference demo with
+        ``repeat_clock="aligned"`` (demos of different speed make the same
         repetition at the same fraction), with a Wishart prior of a sub-cluster sd of this
         fraction (``tsc.clustering.TIME_DOF`` degrees of freedom) and no merge moves: visits at well
         separated times split into one sub-cluster per visit. A cluster visited once per
@@ -160,8 +162,14 @@ class TransitionStateClustering(BaseEstimator):
         ``"order"`` (beyond the paper; the pipeline's, README "Choices worth knowing"): then
         each time sub-cluster that the median demo still visits ``m >= 2`` times is cut into
         ``m`` slots by the visits' order in each demo, each visit the slot of the
-        order-preserving assignment closest to the slots' times on the fraction-of-duration
-        axis (``tsc.slots``).
+        order-preserving assignment closest to the slots' times on the fraction axis
+        (``repeat_clock``; ``tsc.slots``).
+    repeat_clock : the fraction axis of step 7's repeated visits, of the slots and of
+        ``segment``'s time windows (``tsc.clock``). ``"duration"`` (default): the fraction of
+        each demo's (compaction-shifted) duration. ``"aligned"`` (beyond the paper; the
+        pipeline's): that fraction carried onto the fit's demo of median length by DTW of
+        the two demos' features (``clock_reference_``), so a demo slow in one phase and quick
+        in the next makes each repetition at the reference's fraction of it.
     time_sd_factor : a cluster's time interval is mean +- ``time_sd_factor`` sd of its
         transition times, never starting before the demos' first time stamp:
         ``time_lo``/``time_hi`` on the compaction-shifted times
@@ -188,8 +196,10 @@ class TransitionStateClustering(BaseEstimator):
     ``n_regimes_`` (DESIGN.md), plus ``regime_labels_`` (per demo, per frame regime after
     smoothing), ``pruned_regimes_``, ``regime_demo_fraction_``, ``regime_model_``, and
     ``empty_reason_``: None when a cluster was kept, else why none was (the largest regime
-    and cluster supports found and the rho that would keep something), and
-    ``thinned_clusters_``: the clusters pruned after the transient merge.
+    and cluster supports found and the rho that would keep something),
+    ``thinned_clusters_``: the clusters pruned after the transient merge, and
+    ``clock_reference_``: the reference demo of ``repeat_clock="aligned"`` as
+    ``tsc.clock.profile`` resamples it (None with ``"duration"``).
     """
 
     def __init__(
@@ -216,12 +226,11 @@ class TransitionStateClustering(BaseEstimator):
         time_jitter_fraction: float | None = 0.05,
         time_sd_factor: float = 2.0,
         repeat_split: str = "time",
+        repeat_clock: str = "duration",
         segment_chi2_quantile: float = 0.99,
         segment_time_margin: float = 0.5,
         transient_frames: int | None = None,
-        prune_regimes: bool = True,
-        compact: bool = True,
-        prune_clusters: bool = True,
+        prune_regimes: bool = True, compact: bool = True, prune_clusters: bool = True,
         random_state: int | np.random.RandomState | None = None,
     ) -> None:
         self.window = window
@@ -245,6 +254,7 @@ class TransitionStateClustering(BaseEstimator):
         self.time_jitter_fraction = time_jitter_fraction
         self.time_sd_factor = time_sd_factor
         self.repeat_split = repeat_split
+        self.repeat_clock = repeat_clock
         self.segment_chi2_quantile = segment_chi2_quantile
         self.segment_time_margin = segment_time_margin
         self.transient_frames = transient_frames
@@ -268,6 +278,7 @@ class TransitionStateClustering(BaseEstimator):
         "regime_merge_tol": [Interval("real", 0, None), None],
         "regime_pruning": [Options(("absorb", "relabel"))],
         "repeat_split": [Options(("time", "order"))],
+        "repeat_clock": [Options(("duration", "aligned"))],
         "regime_pca_dims": [Interval("count", 1, None), None],
         "segment_chi2_quantile": [Interval("real", 0, 1, closed="neither")],
         "cluster_covariance_prior": [Interval("real", 0, None, closed="neither")],
@@ -486,14 +497,17 @@ class TransitionStateClustering(BaseEstimator):
         self._prune_regimes(labels)
         labels = self._relabel_pruned(xs, labels, labelling)
         states, survivors, first = self._fit_transitions(xs, taus, labels)  # steps 3-5
+        self.clock_reference_ = (reference_profile(xs) if self.repeat_clock == "aligned"
+                                 else None)
+        clocks = demo_clocks(states, taus, [self._warp(x) for x in xs])
         self.clusters_ = self._cluster_transitions(  # steps 6-8
-            states, survivors, taus, seeds.state, seeds.time
+            states, survivors, taus, clocks, seeds.state, seeds.time
         )
         self.transition_states_ = states
         self.transitions_, self.segments_ = [], []
         for i, x in enumerate(xs):
             self._merge_transients(states[first[i] : first[i + 1]], x, taus[i])
-        self._prune_thinned(states, xs, taus, first)
+        self._prune_thinned(states, xs, taus, first, clocks)
         for i, x in enumerate(xs):
             tr, seg = self._segments(states[first[i] : first[i + 1]], x.shape[0])
             self.transitions_.append(tr)
@@ -632,9 +646,15 @@ class TransitionStateClustering(BaseEstimator):
         return float(np.median(d)) if d.size else 1.0
 
     # -------------------------------------------------------------- clusters
+    def _warp(self, x: np.ndarray) -> np.ndarray | None:
+        """``x``'s warp onto ``clock_reference_`` (``tsc.clock.warp_onto``), or None without
+        one (``repeat_clock="duration"``, or a model file written before it existed)."""
+        reference = getattr(self, "clock_reference_", None)
+        return None if reference is None else warp_onto(x, reference)
+
     def _cluster_transitions(
         self, states: list[TransitionState], survivors: list[int], taus: list[np.ndarray],
-        seed_state: int, seed_time: int,
+        clocks: list[DemoClock], seed_state: int, seed_time: int,
     ) -> list[TransitionCluster]:
         """Steps 6-8 (``tsc.clustering``) with this estimator's parameters."""
         return TransitionClusterer(
@@ -645,7 +665,7 @@ class TransitionStateClustering(BaseEstimator):
             time_jitter_fraction=self.time_jitter_fraction, time_sd_factor=self.time_sd_factor,
             weight_concentration_prior=self.weight_concentration_prior,
             repeat_split=self.repeat_split,
-        ).cluster(states, survivors, taus, seed_state, seed_time)
+        ).cluster(states, survivors, taus, clocks, seed_state, seed_time)
 
     def _merge_transients(self, states: list[TransitionState], x: np.ndarray,
                           tau: np.ndarray) -> None:
@@ -656,7 +676,8 @@ class TransitionStateClustering(BaseEstimator):
             merge_transients(states, x, tau, int(n))
 
     def _prune_thinned(self, states: list[TransitionState], xs: list[np.ndarray],
-                       taus: list[np.ndarray], first: list[int]) -> None:
+                       taus: list[np.ndarray], first: list[int],
+                       clocks: list[DemoClock]) -> None:
         """Cluster pruning again after the transient merge (``tsc.transients``): a kept cluster
         whose kept transitions now come from fewer than ``rho`` of the demos is pruned
         (``thinned_clusters_``), and each of its kept transitions takes the most likely kept
@@ -670,7 +691,6 @@ class TransitionStateClustering(BaseEstimator):
         for c in self.clusters_:
             c.pruned = c.pruned or c.cluster_id in thinned
         self.thinned_clusters_ = thinned
-        spans = shifted_spans(states, taus)  # once: per demo it would be quadratic in demos
         for i, x in enumerate(xs):
             orphans = [s for s in states[first[i] : first[i + 1]]
                        if s.status == KEPT and s.cluster in thinned]
@@ -678,7 +698,7 @@ class TransitionStateClustering(BaseEstimator):
                 continue
             for s in orphans:
                 s.cluster = None
-            self._join_clusters(orphans, x, self._frame_period([taus[i]]), span=spans[i])
+            self._join_clusters(orphans, x, self._frame_period([taus[i]]), clock=clocks[i])
 
     @staticmethod
     def _segments(states: list[TransitionState],
@@ -707,9 +727,11 @@ class TransitionStateClustering(BaseEstimator):
         the most likely (:func:`tsc.membership.join_clusters`) of the kept clusters whose
         ellipsoid (d^2 below the ``segment_chi2_quantile`` of chi2 with d dof, for the state
         at the transition or at most ``min_segment_frames // 2`` frames from it, the
-        precision of its location) and widened time interval contain it, the time taken as a
-        fraction of the demo's duration (``fraction_lo``/``fraction_hi``; in seconds for a
-        model fitted before clusters had them); a transition that fits no kept cluster is
+        precision of its location) and widened time interval contain it, the time taken on
+        the fraction axis of ``repeat_clock`` (the new demo aligned onto
+        ``clock_reference_`` when the model has one; ``fraction_lo``/``fraction_hi``; in
+        seconds for a model fitted before clusters had them); a transition that fits no
+        kept cluster is
         ``pruned``. With ``repeat_split="order"`` the transitions that joined the slots of one
         region then take them by their order (``tsc.slots.reassign_in_order``). Then
         ``transient_frames`` applies, as in ``fit``.
@@ -724,14 +746,14 @@ class TransitionStateClustering(BaseEstimator):
         )
         labels = self._to_regime_ids(self._raw_regimes([x]))[0]
         states, kept = self._demo_transitions(0, x, tau, labels)
-        span = shifted_spans(states, [tau])[0]
-        self._join_clusters([states[j] for j in kept], x, self._frame_period([tau]), span=span)
+        clock = demo_clocks(states, [tau], [self._warp(x)])[0]
+        self._join_clusters([states[j] for j in kept], x, self._frame_period([tau]), clock=clock)
         self._merge_transients(states, x, tau)
         transitions, segments = self._segments(states, x.shape[0])
         return Segmentation(transition_states=states, transitions=transitions, segments=segments)
 
     def _join_clusters(self, states: list[TransitionState], x: np.ndarray,
-                       period: float, span: tuple[float, float] | None = None) -> None:
+                       period: float, clock: DemoClock | None = None) -> None:
         """Each of ``states`` (transitions of the demo ``x``) takes the most likely of the kept
         clusters that contain it (:func:`tsc.membership.join_clusters`), else the pruned
         status. The slots of one region (``repeat_split="order"``) are tested as the region
@@ -746,6 +768,6 @@ class TransitionStateClustering(BaseEstimator):
             # A transition is located only to within the blip guard.
             jitter=max(1, int(self.min_segment_frames) // 2),
             period=period,
-            span=span,
+            clock=clock,
         )
-        reassign_in_order(states, kept, span)
+        reassign_in_order(states, kept, clock)

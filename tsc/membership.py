@@ -8,13 +8,14 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.stats import chi2
 
+from tsc.clock import DemoClock
 from tsc.types import PRUNED, TransitionCluster, TransitionState
 
 
 def join_clusters(states: Sequence[TransitionState], x: np.ndarray,
                   clusters: Sequence[TransitionCluster], *, chi2_quantile: float,
                   time_margin: float, time_sd_factor: float, jitter: int,
-                  period: float, span: tuple[float, float] | None = None) -> None:
+                  period: float, clock: DemoClock | None = None) -> None:
     """Set each of ``states`` (transitions of the demo ``x``, rows = frames) to the most
     likely of ``clusters`` (the kept ones) that contain it, else to the pruned status.
 
@@ -22,12 +23,12 @@ def join_clusters(states: Sequence[TransitionState], x: np.ndarray,
     of chi2 with d dof for the state of some frame within ``jitter`` frames of the transition
     (it is located only that precisely), and a time inside the cluster's interval widened by
     ``time_margin`` times its half-width plus one frame (``period``). The time is the
-    ``shifted_time`` as a fraction of the demo's ``span`` ((start, duration) on the shifted
-    clock) against the cluster's ``fraction_lo``/``fraction_hi``: a slower operator makes
+    ``shifted_time`` on the demo's fraction axis (``clock``, ``tsc.clock``) against the
+    cluster's ``fraction_lo``/``fraction_hi``: a slower operator makes
     the same transition later in seconds but at the same fraction (on JIGSAWS suturing,
     procedures the model never saw kept 69 % of TSC-Surgeme so, 60 % in seconds; README,
     "Choices worth knowing"). In seconds (``time_lo``/``time_hi``) for a model fitted before
-    clusters had a fraction window, or without ``span``.
+    clusters had a fraction window, or without ``clock``.
 
     Most likely: the largest Gaussian density of the state times that of the time (the
     interval's centre, sd its half-width over ``time_sd_factor``), equal weights. Not the
@@ -45,7 +46,7 @@ def join_clusters(states: Sequence[TransitionState], x: np.ndarray,
         for c, p, log_det in zip(clusters, precisions, log_dets, strict=True):
             diff = near - c.state_mean
             d2 = float(np.einsum("nd,de,ne->n", diff, p, diff).min())
-            time_cost = _time_cost(st, c, span, time_margin=time_margin,
+            time_cost = _time_cost(st, c, clock, time_margin=time_margin,
                                    time_sd_factor=time_sd_factor, period=period)
             if d2 > limit or time_cost is None:
                 continue
@@ -58,14 +59,13 @@ def join_clusters(states: Sequence[TransitionState], x: np.ndarray,
             st.cluster = best
 
 
-def _time_cost(st: TransitionState, c: TransitionCluster, span: tuple[float, float] | None, *,
+def _time_cost(st: TransitionState, c: TransitionCluster, clock: DemoClock | None, *,
                time_margin: float, time_sd_factor: float, period: float) -> float | None:
     """-2 log of the time's Gaussian density under ``c`` (+ const), or None when the time is
-    outside ``c``'s widened interval; on the fraction axis when both ``c`` and ``span`` allow."""
-    if span is not None and c.fraction_lo is not None and c.fraction_hi is not None:
-        start, length = span
-        t, lo, hi, unit = ((st.shifted_time - start) / length, c.fraction_lo, c.fraction_hi,
-                           period / length)
+    outside ``c``'s widened interval; on the fraction axis when both ``c`` and ``clock`` allow."""
+    if clock is not None and c.fraction_lo is not None and c.fraction_hi is not None:
+        t, lo, hi, unit = (float(clock.fraction(st.shifted_time)), c.fraction_lo,
+                           c.fraction_hi, clock.unit(period))
     else:
         t, lo, hi, unit = st.shifted_time, c.time_lo, c.time_hi, period
     half = 0.5 * (hi - lo)

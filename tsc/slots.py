@@ -21,6 +21,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from tsc.clock import DemoClock
 from tsc.types import KEPT, TransitionCluster, TransitionState
 
 
@@ -142,17 +143,16 @@ def _pooled(slots: list[TransitionCluster]) -> TransitionCluster:
 
 def reassign_in_order(states: Sequence[TransitionState],
                       clusters: Sequence[TransitionCluster],
-                      span: tuple[float, float] | None) -> None:
+                      clock: DemoClock | None) -> None:
     """``segment``'s counterpart of :func:`ordered_slots`, once each of a new demo's
     ``states`` has joined its likeliest kept cluster (a region's slots tested as one,
     :func:`regions_as_one`): within each region (the kept slots of one time sub-cluster,
     ``TransitionCluster.region``), the demo's transitions that joined one of its
     slots take them by :func:`assign_ordered` in their time order, the slots' times being the
-    centres of their fraction windows. ``span``: the demo's (start, duration) on the shifted
-    clock; without it, or in a model without regions, nothing changes."""
-    if span is None:
+    centres of their fraction windows. ``clock``: the demo's fraction axis (``tsc.clock``);
+    without it, or in a model without regions, nothing changes."""
+    if clock is None:
         return
-    start, length = span
     for slots in regions(clusters).values():
         ids = {c.cluster_id for c in slots}
         mine = sorted((s for s in states if s.status == KEPT and s.cluster in ids),
@@ -160,6 +160,6 @@ def reassign_in_order(states: Sequence[TransitionState],
         if not mine:
             continue
         centres = np.array([0.5 * (c.fraction_lo + c.fraction_hi) for c in slots])
-        f = np.array([(s.shifted_time - start) / length for s in mine])
+        f = clock.fraction(np.array([s.shifted_time for s in mine]))
         for s, k in zip(mine, assign_ordered(f, centres), strict=True):
             s.cluster = slots[k].cluster_id

@@ -60,8 +60,9 @@ class TransitionCluster:
     comparing the window with transition times should use. The two pairs are equal when no
     member comes after a compacted loop. ``None`` when constructed without them (then set to
     ``time_lo``/``time_hi``). ``fraction_lo``, ``fraction_hi``: the same rule on the members'
-    time as a fraction of their demo's (shifted) duration, the axis on which operators of
-    different speeds make a transition at the same place; ``segment`` tests a new
+    time on the fraction axis (``repeat_clock``, ``tsc.clock``: the fraction of their demo's
+    shifted duration, or of the reference demo it is aligned onto), the axis on which
+    operators of different speeds make a transition at the same place; ``segment`` tests a new
     transition's time there. ``None`` in models fitted before they existed (``segment`` then
     tests the seconds). ``region``: with ``repeat_split="order"``, the time sub-cluster of
     which this is one slot (the slots of one region share it; ``segment`` assigns a new demo's
