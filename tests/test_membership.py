@@ -1,5 +1,5 @@
 """Which kept cluster a new demonstration's transition joins (tsc.membership): the time is
-compared on the fraction-of-duration axis, where operators of different speeds agree."""
+compared on the fraction axis (tsc.clock), where operators of different speeds agree."""
 
 from __future__ import annotations
 
@@ -99,3 +99,22 @@ def test_fitted_fraction_windows_are_mean_and_sds_of_the_members_fractions():
     # a training procedure is segmented as fit did, now through the fraction windows
     again = m.segment(demos[3], times=times[3])
     assert again.transitions.tolist() == m.transitions_[3].tolist()
+
+
+def test_a_new_procedure_slow_in_its_first_phase_joins_by_its_aligned_time():
+    # fitted visits at 0.2-0.3 and 0.6-0.7 of the reference; the new procedure spends its
+    # first half on what took the reference a tenth (its warp, as DTW would find it), so its
+    # visits come at 0.6 and 0.83 of its own duration
+    grid = np.linspace(0.0, 1.0, 101)
+    warp = np.interp(grid, [0.0, 0.5, 1.0], [0.0, 0.1, 1.0])
+    aligned = DemoClock(0.0, 100.0, warp=warp)
+    first, second = _state(60.0), _state(83.0)  # 0.28 and 0.69 of the reference
+    join_clusters([first, second], np.zeros((3, D)), _fitted(), chi2_quantile=0.99,
+                  time_margin=0.5, time_sd_factor=2.0, jitter=1, period=0.1, clock=aligned)
+    assert (first.cluster, second.cluster) == (0, 1)
+    # on the fraction of its duration the first visit takes the second's cluster and the
+    # second fits no window
+    again_first, again_second = _state(60.0), _state(83.0)
+    _join([again_first, again_second], _fitted(), span=(0.0, 100.0))
+    assert again_first.cluster == 1
+    assert again_second.status == PRUNED
