@@ -16,6 +16,7 @@ from tsc.clock import (
     reference_profile,
     warp_onto,
 )
+from tsc.dtw import dtw_distance
 from tsc.types import KEPT, TransitionState
 
 
@@ -66,11 +67,42 @@ def test_long_demos_are_resampled_and_each_column_standardised() -> None:
     assert np.all(constant[:, 0] == 0.0)
 
 
-def test_the_reference_is_the_demo_of_median_length() -> None:
-    demos = [_phases([n, n, n], seed=n) for n in (50, 90, 70, 30, 110)]
-    np.testing.assert_array_equal(reference_profile(demos), profile(demos[2]))
-    # with an even number, the longer of the two middle ones
-    np.testing.assert_array_equal(reference_profile(demos[:4]), profile(demos[2]))
+def test_the_reference_is_the_most_typical_demo_not_an_odd_one_of_median_length() -> None:
+    typical = [_phases([n, n, n], seed=n) for n in (50, 60, 80, 90)]
+    odd = _phases([70, 70, 70], seed=1)[::-1]  # the median length, its phases in reverse
+    demos = [typical[0], typical[1], odd, typical[2], typical[3]]
+    got = reference_profile(demos)
+    assert not np.array_equal(got, profile(odd))
+    assert any(np.array_equal(got, profile(x)) for x in typical)
+    # the medoid of the summed DTW distances, recomputed here
+    profiles = [profile(x) for x in demos]
+    sums = [sum(dtw_distance(p, q) for q in profiles) for p in profiles]
+    np.testing.assert_array_equal(got, profiles[int(np.argmin(sums))])
+
+
+def test_adding_one_procedure_rarely_moves_the_reference() -> None:
+    rng = np.random.default_rng(7)
+    demos = [_phases([int(n) for n in rng.integers(40, 120, size=3)], seed=k) for k in range(9)]
+    added = [*demos, _phases([90, 90, 80], seed=99)]
+    np.testing.assert_array_equal(reference_profile(demos), reference_profile(added))
+
+    # the demo of median length, the reference before the medoid, would have moved
+    def median_length(xs: list[np.ndarray]) -> int:
+        return int(np.argsort([x.shape[0] for x in xs], kind="stable")[len(xs) // 2])
+
+    assert median_length(demos) != median_length(added)
+
+
+def test_beyond_the_candidate_cap_the_medoid_is_sought_among_demos_spread_over_lengths(
+        monkeypatch) -> None:
+    import tsc.clock
+
+    monkeypatch.setattr(tsc.clock, "REFERENCE_CANDIDATES", 3)
+    demos = [_phases([n, n, n], seed=n) for n in (90, 30, 60, 45, 75)]
+    # by length: 30, 45, 60, 75, 90 -> the candidates are 30, 60 and 90
+    candidates = [profile(demos[i]) for i in (1, 2, 0)]
+    sums = [sum(dtw_distance(p, q) for q in candidates) for p in candidates]
+    np.testing.assert_array_equal(reference_profile(demos), candidates[int(np.argmin(sums))])
 
 
 def _states(times_per_demo: list[list[float]]) -> list[TransitionState]:

@@ -11,6 +11,7 @@ from tsc.dtw import (
     aligned_l2,
     aligned_l2_lower_bound,
     box_lower_bounds,
+    dtw_distance,
     dtw_path,
     resample_index,
 )
@@ -169,3 +170,25 @@ def test_resampling_keeps_short_segments_and_spreads_long_ones_as_the_distance_d
     got = box_lower_bounds(*_concatenated([a, b], 50), [0], [1])[0]
     assert got == pytest.approx(_box_reference(a[idx], b[resample_index(900, 50)]), rel=1e-12)
     assert got <= aligned_l2(a, b, max_len=50)
+
+
+def _dtw_distance_reference(a: np.ndarray, b: np.ndarray) -> float:
+    """The textbook dynamic programme: cumulative squared Euclidean cost, then its root."""
+    cost = np.full((a.shape[0] + 1, b.shape[0] + 1), np.inf)
+    cost[0, 0] = 0.0
+    for i in range(1, a.shape[0] + 1):
+        for j in range(1, b.shape[0] + 1):
+            step = float(np.sum((a[i - 1] - b[j - 1]) ** 2))
+            cost[i, j] = step + min(cost[i - 1, j], cost[i, j - 1], cost[i - 1, j - 1])
+    return float(np.sqrt(cost[-1, -1]))
+
+
+def test_the_dtw_distance_is_the_root_of_the_optimal_paths_summed_squared_cost() -> None:
+    rng = np.random.default_rng(4)
+    for n, m, d in ((12, 17, 3), (20, 9, 1), (1, 5, 2)):
+        a, b = rng.normal(size=(n, d)), rng.normal(size=(m, d))
+        assert dtw_distance(a, b) == pytest.approx(_dtw_distance_reference(a, b), rel=1e-10)
+    x = rng.normal(size=(30, 2))
+    assert dtw_distance(x, np.repeat(x, 2, axis=0)) == 0.0  # a slowed copy
+    with pytest.raises(ValueError, match="different dimensions"):
+        dtw_distance(np.zeros((4, 2)), np.zeros((4, 3)))

@@ -6,9 +6,10 @@ compaction-shifted clock, so a demo twice as slow makes the same transition at t
 fraction. ``repeat_clock="aligned"`` (beyond the paper; the pipeline's): that fraction carried
 onto one reference demo by dynamic time warping of the two demos' features, so an operator
 who is slow in one phase and quick in the next still makes a transition at the reference's
-moment of it (README, "Choices worth knowing"). The reference is the fit's demo of median
-length, resampled to :data:`CLOCK_POINTS` frames and stored with the model (``segment``
-aligns a new demo onto it).
+moment of it (README, "Choices worth knowing"). The reference is the fit's medoid demo (the
+one of least summed DTW distance to the others: the most typical, and one that another
+night's added procedure rarely changes), resampled to :data:`CLOCK_POINTS` frames and stored
+with the model (``segment`` aligns a new demo onto it).
 """
 
 from __future__ import annotations
@@ -18,12 +19,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tsc.dtw import dtw_path, resample_index
+from tsc.dtw import dtw_distance, dtw_path, resample_index
+from tsc.parallel import ordered_map
 from tsc.types import TransitionState
 
 #: Frames each demo is resampled to for the alignment: the DTW costs CLOCK_POINTS^2 per demo.
 #: On JIGSAWS 200, 400 and 800 gave TSC-Surgeme within 0.6 points of each other.
 CLOCK_POINTS = 400
+#: Demos the medoid is sought among at most (n (n - 1) / 2 DTW distances): all of them up to
+#: this many, else this many evenly spaced in the order of their lengths.
+REFERENCE_CANDIDATES = 32
 
 
 @dataclass(frozen=True)
@@ -90,10 +95,23 @@ def profile(x: np.ndarray) -> np.ndarray:
 
 
 def reference_profile(xs: Sequence[np.ndarray]) -> np.ndarray:
-    """The :func:`profile` of the demo of median length (the longer of the two middle ones):
-    the reference every demo is warped onto."""
-    lengths = np.array([x.shape[0] for x in xs])
-    return profile(xs[int(np.argsort(lengths, kind="stable")[lengths.size // 2])])
+    """The reference every demo is warped onto: the :func:`profile` of the candidates' medoid,
+    the one of least summed DTW distance (:func:`tsc.dtw.dtw_distance`) between profiles to
+    the other candidates (the first such on a tie). Candidates: every demo, or
+    :data:`REFERENCE_CANDIDATES` of them evenly spaced in the order of length (shortest to
+    longest, ties in the given order)."""
+    order = np.argsort([x.shape[0] for x in xs], kind="stable")
+    k = min(len(xs), REFERENCE_CANDIDATES)
+    candidates = [profile(xs[i]) for i in order[np.linspace(0, len(xs) - 1, k).round().astype(int)]]
+    pairs = [(i, j) for i in range(k) for j in range(i + 1, k)]
+
+    def between(pair: tuple[int, int]) -> float:
+        return dtw_distance(candidates[pair[0]], candidates[pair[1]])
+
+    distance = np.zeros((k, k))
+    for (i, j), d in zip(pairs, ordered_map(between, pairs), strict=True):
+        distance[i, j] = distance[j, i] = d
+    return candidates[int(np.argmin(distance.sum(axis=1)))]
 
 
 def warp_onto(x: np.ndarray, reference: np.ndarray) -> np.ndarray:

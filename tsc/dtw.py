@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 from dtaidistance import dtw as _dtw
+from dtaidistance import dtw_ndim as _dtw_ndim
 from scipy.spatial.distance import cdist
 
 from tsc.labels import concatenated_ranges
@@ -56,6 +57,16 @@ def dtw_path(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     else:
         path = _dtw.warping_path(a, b, use_c=True, use_ndim=True)
     return np.asarray(path, dtype=np.int64).reshape(-1, 2)
+
+
+def dtw_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """DTW distance between ``a (n, d)`` and ``b (m, d)``: the square root of the squared
+    Euclidean distances summed along the optimal warping path (dtaidistance's C
+    ``dtw_ndim.distance``; no path is built)."""
+    _require_c()
+    a, b = _as_series(a), _as_series(b)
+    _check_pair(a, b)
+    return float(_dtw_ndim.distance(a, b, use_c=True))
 
 
 def aligned_l2(a: np.ndarray, b: np.ndarray, max_len: int = 400) -> float:

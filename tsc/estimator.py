@@ -167,9 +167,10 @@ class TransitionStateClustering(BaseEstimator):
     repeat_clock : the fraction axis of step 7's repeated visits, of the slots and of
         ``segment``'s time windows (``tsc.clock``). ``"duration"`` (default): the fraction of
         each demo's (compaction-shifted) duration. ``"aligned"`` (beyond the paper; the
-        pipeline's): that fraction carried onto the fit's demo of median length by DTW of
-        the two demos' features (``clock_reference_``), so a demo slow in one phase and quick
-        in the next makes each repetition at the reference's fraction of it.
+        pipeline's): that fraction carried onto the fit's medoid demo (least summed DTW
+        distance to the others) by DTW of the two demos' features (``clock_reference_``), so
+        a demo slow in one phase and quick in the next makes each repetition at the
+        reference's fraction of it.
     time_sd_factor : a cluster's time interval is mean +- ``time_sd_factor`` sd of its
         transition times, never starting before the demos' first time stamp:
         ``time_lo``/``time_hi`` on the compaction-shifted times
@@ -499,7 +500,7 @@ class TransitionStateClustering(BaseEstimator):
         states, survivors, first = self._fit_transitions(xs, taus, labels)  # steps 3-5
         self.clock_reference_ = (reference_profile(xs) if self.repeat_clock == "aligned"
                                  else None)
-        clocks = demo_clocks(states, taus, [self._warp(x) for x in xs])
+        clocks = demo_clocks(states, taus, list(ordered_map(self._warp, xs)))
         self.clusters_ = self._cluster_transitions(  # steps 6-8
             states, survivors, taus, clocks, seeds.state, seeds.time
         )
