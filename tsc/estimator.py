@@ -498,9 +498,12 @@ class TransitionStateClustering(BaseEstimator):
         self._prune_regimes(labels)
         labels = self._relabel_pruned(xs, labels, labelling)
         states, survivors, first = self._fit_transitions(xs, taus, labels)  # steps 3-5
-        self.clock_reference_ = (reference_profile(xs) if self.repeat_clock == "aligned"
-                                 else None)
-        clocks = demo_clocks(states, taus, list(ordered_map(self._warp, xs)))
+        self.clock_reference_ = None
+        warps: list[np.ndarray | None] = [None] * len(xs)
+        if self.repeat_clock == "aligned":
+            self.clock_reference_ = reference_profile(xs)
+            warps = list(ordered_map(self._warp, xs))
+        clocks = demo_clocks(states, taus, warps)
         self.clusters_ = self._cluster_transitions(  # steps 6-8
             states, survivors, taus, clocks, seeds.state, seeds.time
         )
