@@ -239,9 +239,17 @@ def model_to_rows(
         "n_transition_clusters": n_clusters,
         "empty_reason": getattr(model, "empty_reason_", None),
         "n_procedures_without_transitions": sum(1 for kept in kept_by_demo if not kept),
+        "clock_reference_procedure": _clock_reference(model, clocks),
     }
     _check_columns(model_row, clusters, transitions, segments)
     return ModelRows(model_row, clusters, transitions, segments)
+
+
+def _clock_reference(model: Any, clocks: list[ProcedureClock]) -> str | None:
+    """The procedure ``model``'s aligned clock is the timeline of, or None (the duration's
+    clock, or a model file written before it)."""
+    demo = getattr(model, "clock_reference_demo_", None)
+    return None if demo is None else clocks[int(demo)].procedure_id
 
 
 def procedure_segments(

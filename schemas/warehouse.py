@@ -61,9 +61,12 @@ MODELS = Table(
         ("n_regimes", "INTEGER"),
         ("n_transition_clusters", "INTEGER"),
         # Extensions after the contract's columns: why a model kept no cluster (NULL when it
-        # kept one), and how many of its procedures got no kept transition (one segment).
+        # kept one), how many of its procedures got no kept transition (one segment), and the
+        # procedure whose timeline its repeated visits are timed on (repeat_clock="aligned";
+        # NULL on the duration's clock).
         ("empty_reason", "VARCHAR"),
         ("n_procedures_without_transitions", "INTEGER"),
+        ("clock_reference_procedure", "VARCHAR"),
     ),
     primary_key=("model_id",),
 )

@@ -13,7 +13,7 @@ from tsc.clock import (
     demo_clocks,
     fractions,
     profile,
-    reference_profile,
+    reference_demo,
     warp_onto,
 )
 from tsc.dtw import dtw_distance
@@ -71,20 +71,19 @@ def test_the_reference_is_the_most_typical_demo_not_an_odd_one_of_median_length(
     typical = [_phases([n, n, n], seed=n) for n in (50, 60, 80, 90)]
     odd = _phases([70, 70, 70], seed=1)[::-1]  # the median length, its phases in reverse
     demos = [typical[0], typical[1], odd, typical[2], typical[3]]
-    got = reference_profile(demos)
-    assert not np.array_equal(got, profile(odd))
-    assert any(np.array_equal(got, profile(x)) for x in typical)
+    got = reference_demo(demos)
+    assert got != 2  # not the odd one
     # the medoid of the summed DTW distances, recomputed here
     profiles = [profile(x) for x in demos]
     sums = [sum(dtw_distance(p, q) for q in profiles) for p in profiles]
-    np.testing.assert_array_equal(got, profiles[int(np.argmin(sums))])
+    assert got == int(np.argmin(sums))
 
 
 def test_adding_one_procedure_rarely_moves_the_reference() -> None:
     rng = np.random.default_rng(7)
     demos = [_phases([int(n) for n in rng.integers(40, 120, size=3)], seed=k) for k in range(9)]
     added = [*demos, _phases([90, 90, 80], seed=99)]
-    np.testing.assert_array_equal(reference_profile(demos), reference_profile(added))
+    assert reference_demo(demos) == reference_demo(added)
 
     # the demo of median length, the reference before the medoid, would have moved
     def median_length(xs: list[np.ndarray]) -> int:
@@ -100,9 +99,10 @@ def test_beyond_the_candidate_cap_the_medoid_is_sought_among_demos_spread_over_l
     monkeypatch.setattr(tsc.clock, "REFERENCE_CANDIDATES", 3)
     demos = [_phases([n, n, n], seed=n) for n in (90, 30, 60, 45, 75)]
     # by length: 30, 45, 60, 75, 90 -> the candidates are 30, 60 and 90
-    candidates = [profile(demos[i]) for i in (1, 2, 0)]
+    picked = [1, 2, 0]
+    candidates = [profile(demos[i]) for i in picked]
     sums = [sum(dtw_distance(p, q) for q in candidates) for p in candidates]
-    np.testing.assert_array_equal(reference_profile(demos), candidates[int(np.argmin(sums))])
+    assert reference_demo(demos) == picked[int(np.argmin(sums))]
 
 
 def _states(times_per_demo: list[list[float]]) -> list[TransitionState]:
@@ -155,7 +155,9 @@ def test_an_aligned_model_segments_its_training_demos_as_it_fitted_them() -> Non
              for k in range(6)]
     model = TransitionStateClustering(random_state=0, rho=0.5, repeat_clock="aligned")
     model.fit(demos)
-    np.testing.assert_array_equal(model.clock_reference_, reference_profile(demos))
+    assert model.clock_reference_demo_ == reference_demo(demos)
+    np.testing.assert_array_equal(model.clock_reference_,
+                                  profile(demos[model.clock_reference_demo_]))
     assert any(not c.pruned for c in model.clusters_)
     for k in (0, 3):
         assert model.segment(demos[k]).transitions.tolist() == model.transitions_[k].tolist()

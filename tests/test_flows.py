@@ -581,3 +581,23 @@ def test_an_empty_model_is_flagged_in_its_models_row_and_the_run_summary():
     kept = TransitionStateClustering(rho=0.8, random_state=0).fit(demos)
     row = model_to_rows(kept, model_id="m", task="suturing", params={}, clocks=clocks).model
     assert row["empty_reason"] is None and row["n_procedures_without_transitions"] == 1
+
+
+def test_the_models_row_names_the_procedure_its_aligned_clock_is_the_timeline_of():
+    from tsc import TransitionStateClustering
+    from tsc.clock import reference_demo
+
+    rng = np.random.default_rng(1)
+    demos = [rng.normal(0, 0.05, (80, 2)) + np.where(np.arange(80)[:, None] >= 30 + 4 * i,
+                                                     5.0, 0.0) for i in range(5)]
+    clocks = [_clock(f"p{i}", 80, 10 * S) for i in range(5)]
+    aligned = TransitionStateClustering(rho=0.8, random_state=0, repeat_clock="aligned")
+    row = model_to_rows(aligned.fit(demos), model_id="m", task="suturing", params={},
+                        clocks=clocks).model
+    assert row["clock_reference_procedure"] == f"p{reference_demo(demos)}"
+    duration = TransitionStateClustering(rho=0.8, random_state=0).fit(demos)
+    row = model_to_rows(duration, model_id="m", task="suturing", params={}, clocks=clocks).model
+    assert row["clock_reference_procedure"] is None
+    del duration.__dict__["clock_reference_demo_"]  # a model file from before it existed
+    row = model_to_rows(duration, model_id="m", task="suturing", params={}, clocks=clocks).model
+    assert row["clock_reference_procedure"] is None

@@ -94,15 +94,16 @@ def profile(x: np.ndarray) -> np.ndarray:
     return (z - z.mean(axis=0)) / np.where(sd > 1e-12, sd, 1.0)
 
 
-def reference_profile(xs: Sequence[np.ndarray]) -> np.ndarray:
-    """The reference every demo is warped onto: the :func:`profile` of the candidates' medoid,
-    the one of least summed DTW distance (:func:`tsc.dtw.dtw_distance`) between profiles to
-    the other candidates (the first such on a tie). Candidates: every demo, or
+def reference_demo(xs: Sequence[np.ndarray]) -> int:
+    """The index of the demo every demo is warped onto: the candidates' medoid, the one of
+    least summed DTW distance (:func:`tsc.dtw.dtw_distance`) between :func:`profile` s to the
+    other candidates (the first such on a tie). Candidates: every demo, or
     :data:`REFERENCE_CANDIDATES` of them evenly spaced in the order of length (shortest to
-    longest, ties in the given order)."""
+    longest, ties in the given order). The reference is its :func:`profile`."""
     order = np.argsort([x.shape[0] for x in xs], kind="stable")
     k = min(len(xs), REFERENCE_CANDIDATES)
-    candidates = [profile(xs[i]) for i in order[np.linspace(0, len(xs) - 1, k).round().astype(int)]]
+    picked = order[np.linspace(0, len(xs) - 1, k).round().astype(int)]
+    candidates = [profile(xs[i]) for i in picked]
     pairs = [(i, j) for i in range(k) for j in range(i + 1, k)]
 
     def between(pair: tuple[int, int]) -> float:
@@ -111,13 +112,13 @@ def reference_profile(xs: Sequence[np.ndarray]) -> np.ndarray:
     distance = np.zeros((k, k))
     for (i, j), d in zip(pairs, ordered_map(between, pairs), strict=True):
         distance[i, j] = distance[j, i] = d
-    return candidates[int(np.argmin(distance.sum(axis=1)))]
+    return int(picked[int(np.argmin(distance.sum(axis=1)))])
 
 
 def warp_onto(x: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """``x``'s warp onto ``reference`` (a :func:`reference_profile`): for each frame of
-    ``x``'s profile, the mean of the reference frames DTW aligns it to, as a fraction of the
-    reference (non-decreasing, from 0 to 1)."""
+    """``x``'s warp onto ``reference`` (the :func:`profile` of the :func:`reference_demo`):
+    for each frame of ``x``'s profile, the mean of the reference frames DTW aligns it to, as
+    a fraction of the reference (non-decreasing, from 0 to 1)."""
     a = profile(x)
     path = dtw_path(a, reference)
     n = a.shape[0]

@@ -47,7 +47,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 
 from tsc.changepoints import check_weights, regime_breaks, segment_majority
-from tsc.clock import DemoClock, demo_clocks, reference_profile, warp_onto
+from tsc.clock import DemoClock, demo_clocks, profile, reference_demo, warp_onto
 from tsc.clustering import TransitionClusterer, below_rho
 from tsc.compaction import compact_loops
 from tsc.demos import check_demo, check_demos, check_times
@@ -200,7 +200,8 @@ class TransitionStateClustering(BaseEstimator):
     and cluster supports found and the rho that would keep something),
     ``thinned_clusters_``: the clusters pruned after the transient merge, and
     ``clock_reference_``: the reference demo of ``repeat_clock="aligned"`` as
-    ``tsc.clock.profile`` resamples it (None with ``"duration"``).
+    ``tsc.clock.profile`` resamples it, and ``clock_reference_demo_``, its index among the
+    fitted demos (both None with ``"duration"``).
     """
 
     def __init__(
@@ -498,10 +499,11 @@ class TransitionStateClustering(BaseEstimator):
         self._prune_regimes(labels)
         labels = self._relabel_pruned(xs, labels, labelling)
         states, survivors, first = self._fit_transitions(xs, taus, labels)  # steps 3-5
-        self.clock_reference_ = None
+        self.clock_reference_, self.clock_reference_demo_ = None, None
         warps: list[np.ndarray | None] = [None] * len(xs)
         if self.repeat_clock == "aligned":
-            self.clock_reference_ = reference_profile(xs)
+            self.clock_reference_demo_ = reference_demo(xs)
+            self.clock_reference_ = profile(xs[self.clock_reference_demo_])
             warps = list(ordered_map(self._warp, xs))
         clocks = demo_clocks(states, taus, warps)
         self.clusters_ = self._cluster_transitions(  # steps 6-8
