@@ -76,12 +76,16 @@ def demo_clocks(states: Sequence[TransitionState], taus: Sequence[np.ndarray],
 
 def fractions(shifted_time: np.ndarray, demo: np.ndarray,
               clocks: Sequence[DemoClock]) -> np.ndarray:
-    """Each of ``shifted_time`` on the fraction axis of its ``demo``'s clock."""
+    """Each of ``shifted_time`` on the fraction axis of its ``demo``'s clock: one sort into
+    demos, not a scan of every time per demo (a fleet's fit has ~10^5 of each)."""
     shifted_time = np.asarray(shifted_time, dtype=np.float64)
+    demo = np.asarray(demo)
     out = np.empty_like(shifted_time)
-    for i in np.unique(demo).tolist():
-        mine = demo == i
-        out[mine] = clocks[i].fraction(shifted_time[mine])
+    order = np.argsort(demo, kind="stable")
+    cuts = np.flatnonzero(np.diff(demo[order]) != 0) + 1
+    for mine in np.split(order, cuts):
+        if mine.size:
+            out[mine] = clocks[int(demo[mine[0]])].fraction(shifted_time[mine])
     return out
 
 

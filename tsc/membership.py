@@ -40,13 +40,16 @@ def join_clusters(states: Sequence[TransitionState], x: np.ndarray,
     limit = float(chi2.ppf(chi2_quantile, df=d))
     precisions = [np.linalg.inv(c.state_cov) for c in clusters]
     log_dets = [float(np.linalg.slogdet(c.state_cov)[1]) for c in clusters]
+    fraction_unit = None if clock is None else clock.unit(period)
     for st in states:
         near = x[max(0, st.frame - jitter) : st.frame + jitter + 1]
+        # once per transition, not per cluster: an interpolation on the aligned clock
+        fraction = None if clock is None else float(clock.fraction(st.shifted_time))
         best, best_cost = None, np.inf
         for c, p, log_det in zip(clusters, precisions, log_dets, strict=True):
             diff = near - c.state_mean
             d2 = float(np.einsum("nd,de,ne->n", diff, p, diff).min())
-            time_cost = _time_cost(st, c, clock, time_margin=time_margin,
+            time_cost = _time_cost(st, c, fraction, fraction_unit, time_margin=time_margin,
                                    time_sd_factor=time_sd_factor, period=period)
             if d2 > limit or time_cost is None:
                 continue
@@ -59,13 +62,14 @@ def join_clusters(states: Sequence[TransitionState], x: np.ndarray,
             st.cluster = best
 
 
-def _time_cost(st: TransitionState, c: TransitionCluster, clock: DemoClock | None, *,
-               time_margin: float, time_sd_factor: float, period: float) -> float | None:
+def _time_cost(st: TransitionState, c: TransitionCluster, fraction: float | None,
+               fraction_unit: float | None, *, time_margin: float, time_sd_factor: float,
+               period: float) -> float | None:
     """-2 log of the time's Gaussian density under ``c`` (+ const), or None when the time is
-    outside ``c``'s widened interval; on the fraction axis when both ``c`` and ``clock`` allow."""
-    if clock is not None and c.fraction_lo is not None and c.fraction_hi is not None:
-        t, lo, hi, unit = (float(clock.fraction(st.shifted_time)), c.fraction_lo,
-                           c.fraction_hi, clock.unit(period))
+    outside ``c``'s widened interval; on the fraction axis (``st``'s time there, and one
+    frame period there) when both ``c`` and the demo's clock allow."""
+    if fraction is not None and c.fraction_lo is not None and c.fraction_hi is not None:
+        t, lo, hi, unit = fraction, c.fraction_lo, c.fraction_hi, float(fraction_unit)
     else:
         t, lo, hi, unit = st.shifted_time, c.time_lo, c.time_hi, period
     half = 0.5 * (hi - lo)
