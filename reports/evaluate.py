@@ -204,6 +204,19 @@ def _mean_sd(values: Sequence[float]) -> tuple[float, float]:
     return float(a.mean()), float(a.std(ddof=1)) if a.size > 1 else 0.0
 
 
+def cluster_extents(times: np.ndarray, clusters: Sequence[int], switches: np.ndarray,
+                    tolerance_s: float) -> tuple[list[int], np.ndarray]:
+    """One procedure's kept clusters (sorted ids) and, per cluster and gesture switch, whether
+    the switch lies within ``tolerance_s`` of one of the cluster's kept transitions there:
+    ``(n_clusters, n_switches)`` booleans, the cluster's extent in that procedure."""
+    times = np.asarray(times, dtype=float)
+    sw = np.asarray(switches, dtype=float)
+    cl = np.asarray(clusters, dtype=int)
+    ids = sorted(set(cl.tolist()))
+    near = np.abs(times[:, None] - sw[None, :]) <= tolerance_s  # (transitions, switches)
+    return ids, np.array([near[cl == c].any(axis=0) for c in ids]).reshape(len(ids), sw.size)
+
+
 def local_surgeme_scores(
     kept: Sequence[tuple[np.ndarray, Sequence[int]]],
     gesture_switches: Sequence[np.ndarray],
@@ -224,16 +237,12 @@ def local_surgeme_scores(
     ts = np.full(len(kept), np.nan)
     st = np.full(len(kept), np.nan)
     for i, ((times, clusters), sw) in enumerate(zip(kept, gesture_switches, strict=True)):
-        times = np.asarray(times, dtype=float)
         sw = np.asarray(sw, dtype=float)
-        ids = sorted(set(int(c) for c in clusters))
+        ids, inside = cluster_extents(times, clusters, sw, tolerance_s)
         if not ids:
             if sw.size:
                 st[i] = 0.0
             continue
-        cl = np.asarray(clusters, dtype=int)
-        near = np.abs(times[:, None] - sw[None, :]) <= tolerance_s  # (transitions, switches)
-        inside = np.array([near[cl == c].any(axis=0) for c in ids]).reshape(len(ids), sw.size)
         ts[i] = float(np.mean(inside.sum(axis=1) == 1))
         if sw.size:
             st[i] = float(np.mean(inside.sum(axis=0) == 1))
@@ -276,6 +285,32 @@ def _intervals(counts: np.ndarray, ts: np.ndarray, st: np.ndarray) -> dict[str, 
     return out
 
 
+@dataclass(frozen=True)
+class AnnotatedSwitches:
+    """The annotated procedures of a set and their gesture switches, as Table 1 counts them."""
+
+    procedures: list[ProcedureLabels]  # those with a gesture annotation, in the order given
+    filled: list[np.ndarray]  # their per-frame gestures, unlabelled gaps filled
+    compacted: list[np.ndarray]  # the same after the paper's compaction/pruning
+    switch_s: list[np.ndarray]  # times of their annotated gesture switches
+    compacted_switch_s: list[np.ndarray]  # times of the compacted switches (TSC-Surgeme's)
+
+
+def annotated_switches(procs: Sequence[ProcedureLabels],
+                       surgeme_rho: float = DEFAULT_SURGEME_RHO) -> AnnotatedSwitches:
+    """The gesture switches of ``procs``' annotated procedures, before and after the paper's
+    surgeme compaction (which looks at all of them at once: pruning keeps the gestures of at
+    least ``surgeme_rho`` of the procedures)."""
+    pairs = [(p, f) for p in procs if (f := filled_gestures(p.gestures)) is not None]
+    used, filled = [p for p, _ in pairs], [f for _, f in pairs]
+    compacted = compact_surgemes(filled, surgeme_rho) if filled else []
+    return AnnotatedSwitches(
+        procedures=used, filled=filled, compacted=compacted,
+        switch_s=[metrics.switch_times(f, p.times_s) for p, f in pairs],
+        compacted_switch_s=[metrics.switch_times(c, p.times_s)
+                            for p, c in zip(used, compacted, strict=True)])
+
+
 def evaluate_labels(
     procs: Sequence[ProcedureLabels],
     cluster_windows: dict[int, tuple[float, float]],
@@ -289,22 +324,15 @@ def evaluate_labels(
     """All Table 1 measures from per-frame labels (pure: no files, no database)."""
     if tolerance_s < 0:
         raise EvaluationError(f"tolerance must be >= 0 s, got {tolerance_s}")
-    filled, used = [], []
     for p in procs:
         if not (p.times_s.shape == p.gestures.shape == p.pred.shape):
             raise EvaluationError(f"procedure {p.procedure_id}: per-frame arrays differ in length")
-        f = filled_gestures(p.gestures)
-        if f is not None:
-            filled.append(f)
-            used.append(p)
-    if not used:
+    ann = annotated_switches(procs, surgeme_rho)
+    if not ann.procedures:
         raise NoAnnotationsError(f"task {task!r}: no procedure of model {model_id} has "
                                  "gesture annotations (/annotations/gesture)")
-    compacted = compact_surgemes(filled, surgeme_rho)
-    true_switch_s = [metrics.switch_times(f, p.times_s) for f, p in zip(filled, used,
-                                                                          strict=True)]
-    cp_switch_s = [metrics.switch_times(c, p.times_s) for c, p in zip(compacted, used,
-                                                                        strict=True)]
+    used, filled, compacted = ann.procedures, ann.filled, ann.compacted
+    true_switch_s, cp_switch_s = ann.switch_s, ann.compacted_switch_s
     ts, st = local_surgeme_scores(
         [(p.kept_times_s, p.kept_clusters) for p in used], cp_switch_s, tolerance_s
     )

@@ -9,7 +9,7 @@ import importlib.util
 import subprocess
 import sys
 from pathlib import Path
-from types import ModuleType
+from types import ModuleType, SimpleNamespace
 
 import numpy as np
 import pytest
@@ -17,10 +17,11 @@ import pytest
 from flows.features_flow import build_task_features
 from ingest.jigsaws import import_jigsaws, write_jigsaws_layout
 from ingest.pipeline import ingest_file
-from reports.evaluate import DEFAULT_SURGEME_RHO, compact_surgemes
+from reports.evaluate import DEFAULT_SURGEME_RHO, ProcedureLabels, compact_surgemes
 from tsc import metrics
 from tsc.labels import filled_gestures
 from tsc.synthetic import simulate_task
+from tsc.types import TransitionCluster
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks" / "jigsaws_bench"
@@ -40,7 +41,7 @@ def _bench(name: str) -> ModuleType:
 
 
 core, pipeline, report = _bench("core"), _bench("pipeline"), _bench("report")
-sweep = _bench("sweep")
+sweep, diagnose = _bench("sweep"), _bench("diagnose")
 
 
 @pytest.fixture(scope="module")
@@ -310,9 +311,9 @@ def test_the_script_runs_end_to_end_on_a_generated_layout(
 
 
 def test_a_sweep_override_replaces_one_pipeline_parameter_and_keeps_the_others(procs) -> None:
-    est = core._fit_tsc(procs, 3, {"rho": 0.9})
+    est = core.fit_tsc(procs, 3, {"rho": 0.9})
     assert (est.rho, est.random_state) == (0.9, 3)
-    default = core._fit_tsc(procs, 3)
+    default = core.fit_tsc(procs, 3)
     assert default.rho != 0.9
     assert {k: v for k, v in est.get_params().items() if k != "rho"} == \
         {k: v for k, v in default.get_params().items() if k != "rho"}
@@ -383,3 +384,99 @@ def test_the_sweep_script_writes_its_table_and_exits_2_naming_a_bad_request(
     bad = subprocess.run([*script, "--task", "suturing", "--set", "rho=2"], capture_output=True,
                          text=True, timeout=300, check=False)
     assert bad.returncode == 2 and "suturing: rho must be in (0, 1], got 2" in bad.stderr
+
+
+def _labelled(kept_s: list[float], clusters: list[int], pid: str = "P") -> ProcedureLabels:
+    """A 30 s procedure at 10 Hz, gestures G1 | G2 | G3 switching at 10 s and 20 s."""
+    t = np.arange(300) / 10.0
+    gestures = np.array(["G1"] * 100 + ["G2"] * 100 + ["G3"] * 100, dtype=object)
+    return ProcedureLabels(pid, t, gestures, np.zeros(300, dtype=np.int64),
+                           np.array(kept_s, dtype=float), list(clusters))
+
+
+def _cluster(cid: int, n_transitions: int, n_demos: int, width: float,
+             region: int | None = None) -> TransitionCluster:
+    return TransitionCluster(cluster_id=cid, state_mean=np.zeros(2), state_cov=np.eye(2) * 2.0,
+                             time_lo=0.0, time_hi=1.0, n_transitions=n_transitions,
+                             n_demos=n_demos, pruned=False, fraction_lo=0.5 - width / 2,
+                             fraction_hi=0.5 + width / 2, region=region)
+
+
+def test_a_transitions_stability_is_the_share_of_the_other_fits_keeping_one_near_it() -> None:
+    fits = [diagnose.Fit(s, None, [_labelled(times, [0] * len(times))])
+            for s, times in ((0, [1.0, 5.0]), (1, [1.2, 9.0]), (2, [0.9, 5.4]))]
+    stability = diagnose.transition_stability(fits, window_s=0.5)
+    np.testing.assert_allclose(stability[0][0], [1.0, 0.5])  # 1.0: both others; 5.0: fit 2
+    np.testing.assert_allclose(stability[1][0], [1.0, 0.0])
+    np.testing.assert_allclose(stability[2][0], [1.0, 0.5])
+    alone = diagnose.transition_stability(fits[:1])
+    assert np.isnan(alone[0][0]).all()  # no other fit: undefined, not 0
+
+
+def test_each_cluster_row_counts_the_switches_its_extent_holds_per_procedure() -> None:
+    # switches at 10 s and 20 s; cluster 0 at a switch, 1 far from both, 2 at both
+    labels = [_labelled([9.6, 10.3, 15.0, 20.4], [2, 0, 1, 2], "A"),
+              _labelled([9.5, 3.0], [0, 1], "B")]
+    est = SimpleNamespace(clusters_=[_cluster(0, 2, 2, 0.1), _cluster(1, 2, 2, 0.3, region=4),
+                                     _cluster(2, 2, 1, 0.2)])
+    fit = diagnose.Fit(7, est, labels)
+    stability = [np.array([0.5, 1.0, 0.0, 0.5]), np.array([0.0, 1.0])]
+    rows = {r.cluster_id: r for r in diagnose.cluster_rows(fit, stability, tolerance_s=1.0)}
+    assert rows[0].held == (0, 2, 0) and rows[0].holds_a_switch
+    assert rows[1].held == (2, 0, 0) and not rows[1].holds_a_switch
+    assert rows[2].held == (0, 0, 1) and not rows[2].holds_a_switch
+    assert rows[2].statistics["support"] == 0.5 and rows[0].statistics["support"] == 1.0
+    assert rows[1].statistics["slot"] == 1.0 and rows[0].statistics["slot"] == 0.0
+    assert rows[1].statistics["aligned_width"] == pytest.approx(0.3)
+    assert rows[0].statistics["stability"] == 0.5  # mean of its transitions' 1.0 and 0.0
+    assert rows[0].statistics["log_det_covariance"] == pytest.approx(2 * np.log(2.0))
+
+
+def test_separability_is_the_share_of_good_bad_pairs_ordered_ties_counting_half() -> None:
+    rng = np.random.default_rng(3)
+    holds, values = rng.integers(0, 2, 60), rng.integers(0, 5, 60)
+    rows = [diagnose.ClusterRow(0, i, (int(h == 0), int(h == 1), 0), {"support": float(v)})
+            for i, (h, v) in enumerate(zip(holds, values, strict=True))]
+    good = [r.statistics["support"] for r in rows if r.holds_a_switch]
+    bad = [r.statistics["support"] for r in rows if not r.holds_a_switch]
+    reference = np.mean([1.0 if g > b else 0.5 if g == b else 0.0 for g in good for b in bad])
+    assert diagnose.separability(rows, "support") == pytest.approx(reference)
+    assert np.isnan(diagnose.separability([r for r in rows if r.holds_a_switch], "support"))
+
+
+def test_dropping_clusters_removes_exactly_their_transitions_and_the_first_row_drops_none(
+        procs) -> None:
+    labels = [_labelled([10.0, 15.0, 20.0], [0, 1, 2])]
+    (out,) = diagnose.without_clusters(labels, {1})
+    assert out.kept_clusters == [0, 2] and out.kept_times_s.tolist() == [10.0, 20.0]
+    assert labels[0].kept_clusters == [0, 1, 2]  # the input is left as it was
+    fits = diagnose.refits(procs, (0, 1))
+    stability = diagnose.transition_stability(fits)
+    rows = [r for f, s in zip(fits, stability, strict=True)
+            for r in diagnose.cluster_rows(f, s)]
+    table = diagnose.tradeoff(fits, rows, "support", (-1.0, 2.0), drop_above=True)
+    (_, none), (_, every), (_, nothing) = table
+    evs = [core.evaluations(f.labels, n_clusters=len(f.kept_clusters))[1.0] for f in fits]
+    assert none[0] == np.mean([len(f.kept_clusters) for f in fits]) > 0
+    assert none[1] == pytest.approx(np.mean([e.boundary_f1 for e in evs]))
+    assert every[0] == 0 and every[1] == 0.0  # every support is above -1: all dropped
+    np.testing.assert_allclose(nothing, none)  # none is above 2
+
+
+def test_the_diagnosis_script_reports_a_task_and_exits_2_naming_a_bad_request(
+        bench_data: Path, tmp_path: Path) -> None:
+    script = [sys.executable, str(ROOT / "benchmarks" / "jigsaws_diagnose.py"), str(bench_data)]
+    out = tmp_path / "diagnosis.md"
+    ok = subprocess.run([*script, "--task", "suturing", "--random-states", "0,1",
+                         "--out", str(out)], capture_output=True, text=True, timeout=300,
+                        check=False)
+    assert ok.returncode == 0, ok.stderr[-3000:]
+    text = out.read_text()
+    assert text.startswith("### suturing, random states 0, 1\n")
+    assert "| `stability` |" in text and "3 procedures, 2 refits" in text
+    one = subprocess.run([*script, "--task", "suturing", "--random-states", "0"],
+                         capture_output=True, text=True, timeout=300, check=False)
+    assert one.returncode == 2 and "two random states at least" in one.stderr
+    held = subprocess.run([*script, "--task", "needle_passing"], capture_output=True,
+                          text=True, timeout=300, check=False)
+    assert held.returncode == 2 and "held-out task" in held.stderr

@@ -219,13 +219,17 @@ def tsc_prediction(procs: Sequence[BenchProcedure], seed: int,
     ``overrides`` on top) fitted in this process on the same features with
     ``random_state=seed``; per procedure, the cluster that opens each segment, and the number
     of kept clusters."""
-    est = _fit_tsc(procs, seed, overrides)
-    out = [procedure_labels(p, _labels_of(p, segments), kept)
-           for p, segments, kept in zip(procs, est.segments_, est.transitions_, strict=True)]
-    return out, sum(not c.pruned for c in est.clusters_)
+    est = fit_tsc(procs, seed, overrides)
+    return fitted_labels(procs, est), sum(not c.pruned for c in est.clusters_)
 
 
-def _fit_tsc(procs: Sequence[BenchProcedure], seed: int,
+def fitted_labels(procs: Sequence[BenchProcedure], est: Any) -> list[ProcedureLabels]:
+    """Per procedure, the prediction of the TSC fit ``est`` made on ``procs``."""
+    return [procedure_labels(p, _labels_of(p, segments), kept)
+            for p, segments, kept in zip(procs, est.segments_, est.transitions_, strict=True)]
+
+
+def fit_tsc(procs: Sequence[BenchProcedure], seed: int,
              overrides: dict[str, Any] | None = None) -> Any:
     """The pipeline's TSC (``flows.training_flow``'s estimator and parameters, ``overrides``
     replacing any of them) fitted on ``procs`` with ``random_state=seed``."""
@@ -269,7 +273,7 @@ def tsc_unseen_prediction(procs: Sequence[BenchProcedure], folds: int = UNSEEN_F
     windows: dict[int, tuple[float, float]] = {}
     n_clusters = []
     for k in np.unique(fold_of).tolist():
-        est = _fit_tsc([p for p, f in zip(procs, fold_of, strict=True) if f != k], seed)
+        est = fit_tsc([p for p, f in zip(procs, fold_of, strict=True) if f != k], seed)
         offset = k * _FOLD_ID_STRIDE
         live = [c for c in est.clusters_ if not c.pruned]
         windows.update({offset + c.cluster_id: (c.time_lo_recorded, c.time_hi_recorded)
