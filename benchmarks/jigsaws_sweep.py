@@ -16,65 +16,26 @@ refused unless ``--report-held-out``: defaults are chosen without looking at it.
 
 from __future__ import annotations
 
-import argparse
 import sys
-import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 # The repository root goes first: with benchmarks/ first, benchmarks/ingest.py would shadow
 # the product's ingest package. jigsaws_bench is then found in benchmarks/ (sys.path[1]).
 sys.path.insert(0, str(ROOT))
 
-from jigsaws_bench import core, sweep  # noqa: E402
+from jigsaws_bench import core, refit_cli, sweep  # noqa: E402
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("data", metavar="DATA", type=Path, help="the pipeline's data root")
-    p.add_argument("--task", action="append", required=True, dest="tasks",
-                   help="a task name as the lake has it (suturing, knot_tying); repeatable")
-    p.add_argument("--set", action="append", default=[], dest="pairs", metavar="KEY=VALUE",
-                   help="override one TSC parameter of the pipeline; repeatable")
-    p.add_argument("--random-states", default="0-9", metavar="SPEC",
-                   help="e.g. 0-9 (the default) or 0,2,5")
-    p.add_argument("--out", type=Path, default=None, help="also write the tables here")
-    p.add_argument("--report-held-out", action="store_true",
-                   help="allow the held-out task (needle_passing)")
-    return p
+def _table(task: str, procs: Sequence[core.BenchProcedure], states: tuple[int, ...],
+           params: dict[str, Any]) -> str:
+    return sweep.table(task, params, sweep.sweep(procs, states, params))
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    try:
-        params = sweep.overrides(args.pairs)
-        states = sweep.random_states(args.random_states)
-        for task in args.tasks:
-            sweep.check_task(task, report_held_out=args.report_held_out)
-    except sweep.SweepError as exc:
-        print(f"jigsaws_sweep: {exc}", file=sys.stderr)
-        return 2
-    tables = []
-    for task in args.tasks:
-        procs = core.load_task(args.data, task)
-        if not procs:
-            print(f"jigsaws_sweep: {args.data}: no features of task {task!r} in its lake",
-                  file=sys.stderr)
-            return 2
-        t0 = time.perf_counter()
-        try:
-            rows = sweep.sweep(procs, states, params)
-        except ValueError as exc:  # the estimator's parameter checks name the value
-            print(f"jigsaws_sweep: {task}: {exc}", file=sys.stderr)
-            return 2
-        tables.append(sweep.table(task, params, rows)
-                      + f"\n{len(procs)} procedures, {len(states)} refits in "
-                        f"{time.perf_counter() - t0:.0f} s.\n")
-        print(tables[-1], flush=True)
-    if args.out is not None:
-        args.out.write_text("\n".join(tables))
-    return 0
+    return refit_cli.run("jigsaws_sweep", __doc__, _table, argv)
 
 
 if __name__ == "__main__":

@@ -247,7 +247,10 @@ def report(task: str, fits: Sequence[Fit], rows: Sequence[ClusterRow], transitio
 
 def diagnose(task: str, procs: Sequence[core.BenchProcedure], states: Sequence[int],
              overrides: Mapping[str, Any] | None = None) -> str:
-    """Refit, break down and report one task (:func:`report`)."""
+    """Refit, break down and report one task (:func:`report`); two random states at least."""
+    if len(states) < 2:
+        raise ValueError("the stability of a transition needs two random states at least, "
+                         f"got {len(states)}")
     fits = refits(procs, states, dict(overrides or {}))
     stability = transition_stability(fits)
     rows = [r for fit, s in zip(fits, stability, strict=True) for r in cluster_rows(fit, s)]
