@@ -8,6 +8,7 @@ import importlib
 import importlib.util
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 from types import ModuleType, SimpleNamespace
 
@@ -442,6 +443,16 @@ def test_separability_is_the_share_of_good_bad_pairs_ordered_ties_counting_half(
     reference = np.mean([1.0 if g > b else 0.5 if g == b else 0.0 for g in good for b in bad])
     assert diagnose.separability(rows, "support") == pytest.approx(reference)
     assert np.isnan(diagnose.separability([r for r in rows if r.holds_a_switch], "support"))
+
+
+def test_a_transitions_stability_is_scored_against_lying_near_a_switch() -> None:
+    # switches at 10 s and 20 s: the stable transitions are the ones near them
+    fit = diagnose.Fit(0, None, [_labelled([10.2, 15.0, 19.9, 25.0], [0, 1, 2, 3])])
+    assert diagnose.stability_separability([fit], [[np.array([0.9, 0.1, 0.8, 0.2])]]) == 1.0
+    assert diagnose.stability_separability([fit], [[np.array([0.1, 0.9, 0.2, 0.8])]]) == 0.0
+    unannotated = replace(fit.labels[0], gestures=np.full(300, None, dtype=object))
+    assert np.isnan(diagnose.stability_separability(
+        [diagnose.Fit(0, None, [unannotated])], [[np.array([0.9, 0.1, 0.8, 0.2])]]))
 
 
 def test_dropping_clusters_removes_exactly_their_transitions_and_the_first_row_drops_none(

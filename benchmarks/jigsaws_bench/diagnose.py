@@ -123,8 +123,8 @@ def cluster_rows(fit: Fit, stability: Sequence[np.ndarray],
     n_procs = len(fit.labels)
     rows = []
     for c in fit.kept_clusters:
-        mine = [s[np.asarray(p.kept_clusters, dtype=int) == c.cluster_id]
-                for p, s in zip(fit.labels, stability, strict=True)]
+        mine = np.concatenate([s[np.asarray(p.kept_clusters, dtype=int) == c.cluster_id]
+                               for p, s in zip(fit.labels, stability, strict=True)])
         n = np.asarray(counts.get(c.cluster_id, []), dtype=int)
         width = (np.nan if c.fraction_lo is None else float(c.fraction_hi - c.fraction_lo))
         rows.append(ClusterRow(
@@ -136,7 +136,7 @@ def cluster_rows(fit: Fit, stability: Sequence[np.ndarray],
                 "aligned_width": width,
                 "log_det_covariance": float(np.linalg.slogdet(c.state_cov)[1]),
                 "slot": float(c.region is not None),
-                "stability": float(np.mean(np.concatenate(mine))) if mine else np.nan,
+                "stability": float(np.mean(mine)) if mine.size else np.nan,
             }))
     return rows
 
@@ -146,10 +146,15 @@ def separability(rows: Sequence[ClusterRow], statistic: str) -> float:
     the annotated clusters with a defined value (NaN when one class is empty)."""
     pairs = [(r.holds_a_switch, r.statistics[statistic]) for r in rows
              if sum(r.held) and np.isfinite(r.statistics[statistic])]
-    y = np.array([h for h, _ in pairs], dtype=bool)
+    return _auc([h for h, _ in pairs], [v for _, v in pairs])
+
+
+def _auc(positive: Sequence[bool], score: Sequence[float]) -> float:
+    """Area under the ROC curve of ``score`` for ``positive``; NaN when one class is empty."""
+    y = np.asarray(positive, dtype=bool)
     if y.size == 0 or y.all() or not y.any():
         return float("nan")
-    return float(roc_auc_score(y, [v for _, v in pairs]))
+    return float(roc_auc_score(y, np.asarray(score, dtype=float)))
 
 
 def stability_separability(fits: Sequence[Fit], stability: Sequence[Sequence[np.ndarray]],
@@ -168,10 +173,7 @@ def stability_separability(fits: Sequence[Fit], stability: Sequence[Sequence[np.
             sw = by_id[p.procedure_id]
             near.extend((np.abs(t[:, None] - sw[None, :]) <= tolerance_s).any(axis=1).tolist())
             score.extend(s.tolist())
-    y = np.asarray(near, dtype=bool)
-    if y.size == 0 or y.all() or not y.any():
-        return float("nan")
-    return float(roc_auc_score(y, score))
+    return _auc(near, score)
 
 
 def without_clusters(labels: Sequence[ProcedureLabels], dropped: set[int]
