@@ -108,6 +108,8 @@ class Evaluation:
     # Which annotated switches were found, by gesture pair (``evaluation_switches``): the
     # counts add up to the boundary recall's.
     switches: list[PairRecall] = field(default_factory=list)
+    # Each kept cluster's part in TSC-Surgeme (``evaluation_clusters``).
+    clusters: list[ClusterAgreement] = field(default_factory=list)
     # Procedures left out because their lake file could not be read: id -> why. The others
     # are scored (one damaged file does not lose the evaluation).
     unreadable: dict[str, str] = field(default_factory=dict)
@@ -128,6 +130,13 @@ class Evaluation:
         return [{"before_gesture": r.before, "after_gesture": r.after,
                  "n_switches": r.n_switches, "n_found": r.n_found,
                  "boundary_tolerance_s": self.boundary_tolerance_s} for r in self.switches]
+
+    def cluster_rows(self) -> list[dict[str, Any]]:
+        """The ``evaluation_clusters`` rows (keyed as :meth:`switch_rows`)."""
+        return [{"cluster_id": c.cluster_id, "n_procedures": c.n_procedures,
+                 "n_no_switch": c.n_no_switch, "n_one_switch": c.n_one_switch,
+                 "n_several_switches": c.n_several_switches,
+                 "boundary_tolerance_s": self.boundary_tolerance_s} for c in self.clusters]
 
 
 def _runs(labels: np.ndarray) -> list[tuple[str, int, int]]:
@@ -249,6 +258,37 @@ def local_surgeme_scores(
     return ts, st
 
 
+@dataclass(frozen=True)
+class ClusterAgreement:
+    """One kept cluster's part in TSC-Surgeme (``evaluation_clusters``): of the scored
+    procedures with a kept transition of it, in how many its extent holds no, one, or several
+    compacted switches."""
+
+    cluster_id: int
+    n_no_switch: int
+    n_one_switch: int
+    n_several_switches: int
+
+    @property
+    def n_procedures(self) -> int:
+        return self.n_no_switch + self.n_one_switch + self.n_several_switches
+
+
+def cluster_agreement(
+    kept: Sequence[tuple[np.ndarray, Sequence[int]]],
+    gesture_switches: Sequence[np.ndarray],
+    tolerance_s: float,
+) -> list[ClusterAgreement]:
+    """Per kept cluster (by id), the switches its extent holds in each procedure, counted as
+    :func:`local_surgeme_scores` scores them (``kept``, ``gesture_switches``: as there)."""
+    counts: dict[int, list[int]] = {}
+    for (times, clusters), sw in zip(kept, gesture_switches, strict=True):
+        ids, inside = cluster_extents(times, clusters, sw, tolerance_s)
+        for cid, n in zip(ids, inside.sum(axis=1).tolist(), strict=True):
+            counts.setdefault(cid, [0, 0, 0])[min(int(n), 2)] += 1
+    return [ClusterAgreement(cid, *c) for cid, c in sorted(counts.items())]
+
+
 def _defined_mean(v: np.ndarray) -> float:
     """Mean over the defined (non-NaN) values; 0 when none is defined."""
     d = v[~np.isnan(v)]
@@ -333,9 +373,8 @@ def evaluate_labels(
                                  "gesture annotations (/annotations/gesture)")
     used, filled, compacted = ann.procedures, ann.filled, ann.compacted
     true_switch_s, cp_switch_s = ann.switch_s, ann.compacted_switch_s
-    ts, st = local_surgeme_scores(
-        [(p.kept_times_s, p.kept_clusters) for p in used], cp_switch_s, tolerance_s
-    )
+    kept = [(p.kept_times_s, p.kept_clusters) for p in used]
+    ts, st = local_surgeme_scores(kept, cp_switch_s, tolerance_s)
     windowed = metrics.surgeme_agreement(
         cluster_windows, cp_switch_s, [sorted(set(p.kept_clusters)) for p in used]
     )
@@ -361,6 +400,7 @@ def evaluate_labels(
         n_tsc_clusters=int(n_tsc_clusters), tsc_segments_mean=tsc_mean,
         window_tsc_surgeme=windowed.tsc_surgeme, window_surgeme_tsc=windowed.surgeme_tsc,
         **_intervals(counts, ts, st), switches=switch_recall_by_pair(used, tolerance_s),
+        clusters=cluster_agreement(kept, cp_switch_s, tolerance_s),
     )
 
 
@@ -475,7 +515,7 @@ def evaluate_task(
     ev.n_annotated_procedures = len(loaded.considered)
     if store:
         with warehouse.writer(data_root, wait_s=wait_s) as con:
-            warehouse.record_evaluation(con, ev.row(), ev.switch_rows())
+            warehouse.record_evaluation(con, ev.row(), ev.switch_rows(), ev.cluster_rows())
     return ev
 
 
@@ -504,6 +544,20 @@ def _switch_lines(ev: Evaluation) -> list[str]:
         return []
     return [f"annotated switches found (±{ev.boundary_tolerance_s:g} s), by gesture pair: "
             + "; ".join(parts)]
+
+
+def _cluster_lines(ev: Evaluation) -> list[str]:
+    """How many kept clusters hold one switch in most of their procedures, and which hold
+    none in most (the clusters TSC-Surgeme loses)."""
+    if not ev.clusters:
+        return []
+    one = sum(2 * c.n_one_switch > c.n_procedures for c in ev.clusters)
+    none = [c.cluster_id for c in ev.clusters if 2 * c.n_no_switch > c.n_procedures]
+    text = (f"kept clusters holding one switch (±{ev.boundary_tolerance_s:g} s) in most of "
+            f"their procedures: {one} of {len(ev.clusters)}")
+    if none:
+        text += f"; holding none in most: {len(none)} (clusters {', '.join(map(str, none))})"
+    return [text]
 
 
 def _scored_text(n_scored: int, n_annotated: int) -> str:
@@ -536,7 +590,7 @@ def format_evaluation(ev: Evaluation) -> str:
                 for pid, why in sorted(ev.unreadable.items())]
     return "\n".join([
         f"model {ev.model_id}: {_scored_text(ev.n_procedures, ev.n_annotated_procedures)}",
-        *left_out, head, row, tail, windows, spread, *_switch_lines(ev),
+        *left_out, head, row, tail, windows, spread, *_switch_lines(ev), *_cluster_lines(ev),
         "paper (JIGSAWS): needle passing 19.3 ± 3.2 | 14.4 ± 2.57 | 11 | 83 | 74; "
         "suturing 20.3 ± 3.5 | 15.9 ± 3.11 | 13 | 73 | 66",
     ])

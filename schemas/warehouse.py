@@ -225,6 +225,27 @@ EVALUATION_SWITCHES = Table(
     ),
 )
 
+# How each kept cluster of an evaluated model agrees with the annotation (TSC-Surgeme by
+# cluster, reports.evaluate.cluster_agreement): of the scored procedures with a kept
+# transition of the cluster, in how many its extent (those transitions ± the tolerance)
+# holds no, one, or several compacted gesture switches. A procedure's TSC-Surgeme is the share
+# of its clusters holding one; a cluster that holds none in most of its procedures marks a
+# motion change the annotators do not mark. Keyed to its ``evaluations`` row by
+# (model_id, evaluated_at).
+EVALUATION_CLUSTERS = Table(
+    "evaluation_clusters",
+    (
+        ("model_id", "VARCHAR"),
+        ("evaluated_at", "TIMESTAMP"),
+        ("boundary_tolerance_s", "DOUBLE"),
+        ("cluster_id", "INTEGER"),
+        ("n_procedures", "INTEGER"),
+        ("n_no_switch", "INTEGER"),
+        ("n_one_switch", "INTEGER"),
+        ("n_several_switches", "INTEGER"),
+    ),
+)
+
 # Which procedures each model was trained on ("trained"), later segmented with ("applied"), or
 # left out of its fit because their features could not be used ("excluded", the reason is in
 # procedure_details): a task needs retraining when it has procedures its current model was
@@ -238,6 +259,7 @@ MODEL_PROCEDURE_ROLES: tuple[str, ...] = ("trained", "applied", "excluded")
 
 EXTENSION_TABLES: tuple[Table, ...] = (
     SCHEMA_VERSION, PROCEDURE_DETAILS, EVALUATIONS, MODEL_PROCEDURES, EVALUATION_SWITCHES,
+    EVALUATION_CLUSTERS,
 )
 ALL_TABLES: tuple[Table, ...] = CONTRACT_TABLES + EXTENSION_TABLES
 

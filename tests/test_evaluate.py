@@ -10,6 +10,7 @@ import pytest
 
 import warehouse
 from reports.evaluate import (
+    ClusterAgreement,
     EvaluationError,
     ProcedureLabels,
     compact_surgemes,
@@ -222,16 +223,58 @@ def test_the_switches_found_land_in_the_warehouse_beside_their_evaluation(tmp_pa
             for r in rows] == [(p.before, p.after, p.n_switches, p.n_found) for p in ev.switches]
 
 
+def test_each_clusters_part_in_tsc_surgeme_is_counted_per_procedure_and_printed():
+    # switches at 10 s and 20 s; cluster 0 at the first switch everywhere, cluster 1 at both
+    # switches in p0 (several), at 20 s in p1 (one) and far from both in p2 (none); cluster 2,
+    # only in p2, far from both
+    procs = [_proc("p0", THREE, [(10.0, 0), (19.8, 1), (10.4, 1)]),
+             _proc("p1", THREE, [(10.3, 0), (20.2, 1)]),
+             _proc("p2", THREE, [(9.8, 0), (15.0, 1), (25.0, 2)])]
+    ev = _evaluate(procs, windows={0: (9.0, 11.0), 1: (9.0, 21.0), 2: (24.0, 26.0)})
+    assert ev.clusters == [ClusterAgreement(0, 0, 3, 0), ClusterAgreement(1, 1, 1, 1),
+                           ClusterAgreement(2, 1, 0, 0)]
+    # a procedure's TSC-Surgeme is the share of its clusters holding one switch
+    per_procedure = [1 / 2, 2 / 2, 1 / 3]
+    assert ev.tsc_surgeme == pytest.approx(np.mean(per_procedure))
+    assert ev.cluster_rows()[1] == {"cluster_id": 1, "n_procedures": 3, "n_no_switch": 1,
+                                    "n_one_switch": 1, "n_several_switches": 1,
+                                    "boundary_tolerance_s": 1.0}
+    assert ("kept clusters holding one switch (±1 s) in most of their procedures: 1 of 3; "
+            "holding none in most: 1 (clusters 2)") in format_evaluation(ev)
+
+
+def test_each_clusters_agreement_lands_in_the_warehouse_beside_its_evaluation(tmp_path: Path):
+    s = sample_root_copy(tmp_path / "data")
+    ev = evaluate_task(s.data_root, s.task)
+    with warehouse.reader(s.data_root) as con:
+        evaluation = reads.latest_evaluation(con, s.model_id)
+        rows = reads.latest_evaluation_clusters(con, s.model_id)
+        kept = {int(c["cluster_id"]) for c in reads.model_clusters(con, s.model_id)
+                if not c["pruned"]}
+    assert evaluation is not None and len(rows) == len(ev.clusters) > 1
+    assert {r["evaluated_at"] for r in rows} == {evaluation["evaluated_at"]}
+    assert {r["cluster_id"] for r in rows} <= kept
+    assert [(r["cluster_id"], r["n_no_switch"], r["n_one_switch"], r["n_several_switches"])
+            for r in rows] == [(c.cluster_id, c.n_no_switch, c.n_one_switch,
+                                c.n_several_switches) for c in ev.clusters]
+    assert all(r["n_procedures"] == r["n_no_switch"] + r["n_one_switch"]
+               + r["n_several_switches"] <= evaluation["n_procedures"] for r in rows)
+
+
 def test_an_evaluation_with_a_bad_switch_row_stores_nothing(tmp_path: Path):
     s = sample_root_copy(tmp_path / "data")
     ev = evaluate_task(s.data_root, s.task, store=False)
     bad = [*ev.switch_rows(), {"before_gesture": "G1", "bogus": 1}]
     with warehouse.writer(s.data_root) as con:
         with pytest.raises(ValueError, match="evaluation of model .*bogus"):
-            warehouse.record_evaluation(con, ev.row(), bad)
+            warehouse.record_evaluation(con, ev.row(), bad, ev.cluster_rows())
+        with pytest.raises(ValueError, match="evaluation of model .*bogus"):
+            warehouse.record_evaluation(con, ev.row(), ev.switch_rows(),
+                                        [*ev.cluster_rows(), {"cluster_id": 9, "bogus": 1}])
     with warehouse.reader(s.data_root) as con:
         assert reads.latest_evaluation(con, s.model_id) is None
         assert reads.latest_evaluation_switches(con, s.model_id) == []
+        assert reads.latest_evaluation_clusters(con, s.model_id) == []
 
 
 def test_evaluate_reads_no_lake_file_of_a_procedure_ingested_without_annotation(

@@ -24,6 +24,7 @@ EXPECTED_QUERIES = {
     "model_history",
     "switches_found",
     "region_visits",
+    "cluster_agreement",
 }
 
 
@@ -257,4 +258,31 @@ def test_switches_found_shows_the_current_models_latest_evaluation_beside_the_pr
         ("suturing", "sut_m2", "G2", "G3", 12, 3, 0.25, 0.1),
         ("suturing", "sut_m2", "G3", "G6", 8, 8, 1.0, 0.75),
         ("suturing", "sut_m2", "G1", "G5", 2, 1, 0.5, None),
+    ]
+
+
+def test_cluster_agreement_shows_each_kept_cluster_of_the_current_models_latest_evaluation(
+        tmp_path):
+    def agreement(cid, none, one, several):
+        return {"cluster_id": cid, "n_procedures": none + one + several, "n_no_switch": none,
+                "n_one_switch": one, "n_several_switches": several, "boundary_tolerance_s": 1.0}
+
+    at = [f"2026-12-0{d} 03:00:00" for d in (1, 2, 3)]
+    with wh.writer(tmp_path) as con:
+        populate(con)
+        wh.record_evaluation(con, {"model_id": "sut_m1", "evaluated_at": at[0]},
+                             clusters=[agreement(0, 0, 4, 0)])  # not the current model
+        wh.record_evaluation(con, {"model_id": "sut_m2", "evaluated_at": at[1]},
+                             clusters=[agreement(0, 9, 0, 0)])  # superseded by the next one
+        wh.record_evaluation(con, {"model_id": "sut_m2", "evaluated_at": at[2]},
+                             clusters=[agreement(2, 1, 8, 0), agreement(0, 2, 6, 1),
+                                       agreement(1, 6, 3, 0)])
+        rows = wh.run_named_query(con, "cluster_agreement").to_pylist()
+    got = [(r["task"], r["model_id"], r["cluster_id"], r["time_lo_s"], r["slot_region"],
+            r["slot_rank"], r["n_procedures"], r["n_one_switch"], r["share_one_switch"])
+           for r in rows]
+    assert got == [  # in time order; knot_m1, never evaluated, has no row
+        ("suturing", "sut_m2", 0, 0.0, None, None, 9, 6, pytest.approx(6 / 9)),
+        ("suturing", "sut_m2", 1, 1.0, 1, 1, 9, 3, pytest.approx(3 / 9)),
+        ("suturing", "sut_m2", 2, 2.0, 1, 2, 9, 8, pytest.approx(8 / 9)),
     ]

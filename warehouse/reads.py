@@ -130,6 +130,18 @@ def latest_evaluation_switches(con: duckdb.DuckDBPyConnection,
     )
 
 
+def latest_evaluation_clusters(con: duckdb.DuckDBPyConnection,
+                               model_id: str) -> list[dict[str, Any]]:
+    """The ``evaluation_clusters`` rows of a model's most recent evaluation, by cluster id."""
+    return fetch_dicts(
+        con,
+        f"SELECT {_cols(W.EVALUATION_CLUSTERS)} FROM evaluation_clusters WHERE model_id = ? "
+        "AND evaluated_at = (SELECT max(evaluated_at) FROM evaluations WHERE model_id = ?) "
+        "ORDER BY cluster_id",
+        [model_id, model_id],
+    )
+
+
 def known_sources(con: duckdb.DuckDBPyConnection) -> tuple[set[str], dict[str, str]]:
     """(sha256 of every stored procedure, procedure_id -> sha256) for ingest's skip test."""
     rows = con.execute("SELECT procedure_id, source_sha256 FROM procedures").fetchall()

@@ -610,10 +610,11 @@ def add_procedure_segmentation(
 
 
 def record_evaluation(con: duckdb.DuckDBPyConnection, row: Mapping[str, Any],
-                      switches: Sequence[Mapping[str, Any]] = ()) -> None:
+                      switches: Sequence[Mapping[str, Any]] = (),
+                      clusters: Sequence[Mapping[str, Any]] = ()) -> None:
     """Insert one ``evaluations`` row (``evaluated_at`` defaults to now; ``task`` to the
-    model's task) and its ``evaluation_switches`` rows, which take its ``model_id`` and
-    ``evaluated_at``; all or nothing."""
+    model's task) and its ``evaluation_switches`` and ``evaluation_clusters`` rows, which take
+    its ``model_id`` and ``evaluated_at``; all or nothing."""
     r = dict(row)
     if not r.get("model_id"):
         raise ValueError("evaluation row: model_id is required")
@@ -625,7 +626,9 @@ def record_evaluation(con: duckdb.DuckDBPyConnection, row: Mapping[str, Any],
     data = to_arrow(W.EVALUATIONS, [r], what=what)
     key = {"model_id": r["model_id"], "evaluated_at": r["evaluated_at"]}
     pairs = to_arrow(W.EVALUATION_SWITCHES, [{**s, **key} for s in switches], what=what)
+    by_cluster = to_arrow(W.EVALUATION_CLUSTERS, [{**c, **key} for c in clusters], what=what)
     with transaction(con):
         _insert(con, W.EVALUATIONS, data)
-        if pairs.num_rows:
-            _insert(con, W.EVALUATION_SWITCHES, pairs)
+        for table, rows in ((W.EVALUATION_SWITCHES, pairs), (W.EVALUATION_CLUSTERS, by_cluster)):
+            if rows.num_rows:
+                _insert(con, table, rows)

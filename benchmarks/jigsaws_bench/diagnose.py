@@ -23,7 +23,7 @@ import numpy as np
 from sklearn.metrics import roc_auc_score
 
 from jigsaws_bench import core
-from reports.evaluate import ProcedureLabels, annotated_switches, cluster_extents
+from reports.evaluate import ProcedureLabels, annotated_switches, cluster_agreement
 
 #: The statistics of a kept cluster a rule could read without annotations: name -> meaning.
 STATISTICS: dict[str, str] = {
@@ -103,33 +103,29 @@ def transition_stability(fits: Sequence[Fit], window_s: float = STABILITY_WINDOW
     return out
 
 
-def _held_counts(fit: Fit, tolerance_s: float) -> dict[int, list[int]]:
-    """Per kept cluster, per annotated procedure it appears in: how many compacted switches its
-    extent there holds."""
+def _agreement(fit: Fit, tolerance_s: float) -> dict[int, tuple[int, int, int]]:
+    """Per kept cluster: in how many annotated procedures its extent holds 0, 1, 2+ compacted
+    switches (``reports.evaluate.cluster_agreement``, as ``evaluate`` stores it)."""
     ann = annotated_switches(fit.labels)
-    counts: dict[int, list[int]] = {}
-    for p, sw in zip(ann.procedures, ann.compacted_switch_s, strict=True):
-        ids, inside = cluster_extents(p.kept_times_s, p.kept_clusters, sw, tolerance_s)
-        for cid, n in zip(ids, inside.sum(axis=1).tolist(), strict=True):
-            counts.setdefault(cid, []).append(int(n))
-    return counts
+    kept = [(p.kept_times_s, p.kept_clusters) for p in ann.procedures]
+    return {a.cluster_id: (a.n_no_switch, a.n_one_switch, a.n_several_switches)
+            for a in cluster_agreement(kept, ann.compacted_switch_s, tolerance_s)}
 
 
 def cluster_rows(fit: Fit, stability: Sequence[np.ndarray],
                  tolerance_s: float = TOLERANCE_S) -> list[ClusterRow]:
     """One :class:`ClusterRow` per kept cluster of ``fit`` (``stability``: its entry of
     :func:`transition_stability`)."""
-    counts = _held_counts(fit, tolerance_s)
+    held = _agreement(fit, tolerance_s)
     n_procs = len(fit.labels)
     rows = []
     for c in fit.kept_clusters:
         mine = np.concatenate([s[np.asarray(p.kept_clusters, dtype=int) == c.cluster_id]
                                for p, s in zip(fit.labels, stability, strict=True)])
-        n = np.asarray(counts.get(c.cluster_id, []), dtype=int)
         width = (np.nan if c.fraction_lo is None else float(c.fraction_hi - c.fraction_lo))
         rows.append(ClusterRow(
             random_state=fit.random_state, cluster_id=int(c.cluster_id),
-            held=(int(np.sum(n == 0)), int(np.sum(n == 1)), int(np.sum(n >= 2))),
+            held=held.get(int(c.cluster_id), (0, 0, 0)),
             statistics={
                 "support": c.n_demos / n_procs,
                 "transitions_per_procedure": c.n_transitions / max(c.n_demos, 1),
