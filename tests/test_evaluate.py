@@ -209,18 +209,28 @@ def test_the_switches_found_are_counted_by_gesture_pair_and_printed():
             "G2 → G3 0 of 3 (0 %)") in format_evaluation(ev)
 
 
-def test_the_switches_found_land_in_the_warehouse_beside_their_evaluation(tmp_path: Path):
+def test_the_switches_found_and_each_clusters_agreement_land_beside_their_evaluation(
+        tmp_path: Path):
     s = sample_root_copy(tmp_path / "data")
     ev = evaluate_task(s.data_root, s.task)
     with warehouse.reader(s.data_root) as con:
         evaluation = reads.latest_evaluation(con, s.model_id)
         rows = reads.latest_evaluation_switches(con, s.model_id)
+        by_cluster = reads.latest_evaluation_clusters(con, s.model_id)
+        kept = {int(c["cluster_id"]) for c in reads.model_clusters(con, s.model_id)
+                if not c["pruned"]}
     assert evaluation is not None and len(rows) == len(ev.switches) > 1
-    assert {r["evaluated_at"] for r in rows} == {evaluation["evaluated_at"]}
+    assert {r["evaluated_at"] for r in rows + by_cluster} == {evaluation["evaluated_at"]}
     found = sum(r["n_found"] for r in rows)
     assert found / sum(r["n_switches"] for r in rows) == pytest.approx(ev.boundary_recall)
     assert [(r["before_gesture"], r["after_gesture"], r["n_switches"], r["n_found"])
             for r in rows] == [(p.before, p.after, p.n_switches, p.n_found) for p in ev.switches]
+    assert len(by_cluster) == len(ev.clusters) > 1 and {r["cluster_id"] for r in by_cluster} <= kept
+    assert [(r["cluster_id"], r["n_no_switch"], r["n_one_switch"], r["n_several_switches"])
+            for r in by_cluster] == [(c.cluster_id, c.n_no_switch, c.n_one_switch,
+                                      c.n_several_switches) for c in ev.clusters]
+    assert all(r["n_procedures"] == r["n_no_switch"] + r["n_one_switch"]
+               + r["n_several_switches"] <= evaluation["n_procedures"] for r in by_cluster)
 
 
 def test_each_clusters_part_in_tsc_surgeme_is_counted_per_procedure_and_printed():
@@ -241,24 +251,6 @@ def test_each_clusters_part_in_tsc_surgeme_is_counted_per_procedure_and_printed(
                                     "boundary_tolerance_s": 1.0}
     assert ("kept clusters holding one switch (±1 s) in most of their procedures: 1 of 3; "
             "holding none in most: 1 (clusters 2)") in format_evaluation(ev)
-
-
-def test_each_clusters_agreement_lands_in_the_warehouse_beside_its_evaluation(tmp_path: Path):
-    s = sample_root_copy(tmp_path / "data")
-    ev = evaluate_task(s.data_root, s.task)
-    with warehouse.reader(s.data_root) as con:
-        evaluation = reads.latest_evaluation(con, s.model_id)
-        rows = reads.latest_evaluation_clusters(con, s.model_id)
-        kept = {int(c["cluster_id"]) for c in reads.model_clusters(con, s.model_id)
-                if not c["pruned"]}
-    assert evaluation is not None and len(rows) == len(ev.clusters) > 1
-    assert {r["evaluated_at"] for r in rows} == {evaluation["evaluated_at"]}
-    assert {r["cluster_id"] for r in rows} <= kept
-    assert [(r["cluster_id"], r["n_no_switch"], r["n_one_switch"], r["n_several_switches"])
-            for r in rows] == [(c.cluster_id, c.n_no_switch, c.n_one_switch,
-                                c.n_several_switches) for c in ev.clusters]
-    assert all(r["n_procedures"] == r["n_no_switch"] + r["n_one_switch"]
-               + r["n_several_switches"] <= evaluation["n_procedures"] for r in rows)
 
 
 def test_an_evaluation_with_a_bad_switch_row_stores_nothing(tmp_path: Path):
