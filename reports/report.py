@@ -253,9 +253,13 @@ def _cluster_table(data: TaskReportData) -> str:
     for t in data.transitions:
         if t["status"] == KEPT and t["cluster_id"] is not None:
             kept_counts[int(t["cluster_id"])] = kept_counts.get(int(t["cluster_id"]), 0) + 1
+    agreement = ({a.cluster_id: a for a in data.evaluation.clusters}
+                 if data.evaluation is not None else None)
     head = ("<tr><th class=l>cluster</th><th>time interval (s)</th><th>transitions</th>"
             "<th>procedures</th><th>support</th><th>kept transitions (all procedures)</th>"
-            "<th class=l>status</th></tr>")
+            + ("" if agreement is None else
+               "<th>annotated procedures where it holds one switch</th>")
+            + "<th class=l>status</th></tr>")
     rows = []
     for c in sorted(data.clusters, key=lambda c: (c["pruned"], c["time_lo_s"])):
         cid = int(c["cluster_id"])
@@ -267,9 +271,19 @@ def _cluster_table(data: TaskReportData) -> str:
             f"<td>{c['n_transitions']}</td><td>{c['n_procedures']}</td>"
             f"<td>{100 * c['n_procedures'] / n_procs:.0f} %</td>"
             f"<td>{kept_counts.get(cid, 0)}</td>"
-            f"<td class=l>{'pruned' if c['pruned'] else 'kept'}</td></tr>"
+            + ("" if agreement is None else f"<td>{_one_switch_text(agreement.get(cid))}</td>")
+            + f"<td class=l>{'pruned' if c['pruned'] else 'kept'}</td></tr>"
         )
     return f"<table>{head}{''.join(rows)}</table>"
+
+
+def _one_switch_text(a: ev_mod.ClusterAgreement | None) -> str:
+    """"k of n (p %)" for a cluster the evaluation scored; "–" for one it did not (pruned,
+    or with no kept transition in an annotated procedure)."""
+    if a is None or not a.n_procedures:
+        return "–"
+    return (f"{a.n_one_switch} of {a.n_procedures} "
+            f"({ev_mod.percent_text(a.n_one_switch / a.n_procedures)} %)")
 
 
 def _evaluation_html(e: ev_mod.Evaluation) -> str:
@@ -357,7 +371,12 @@ def render_html(data: TaskReportData, images: dict[str, Path]) -> str:
         _img(images["timeline"], "segments timeline"),
         "<h2>(d) Transition clusters</h2>",
         "<p>Support: share of the model's training procedures with a transition in the "
-        "cluster (kept when at least rho).</p>",
+        "cluster (kept when at least rho)."
+        + ("" if data.evaluation is None else
+           " Where it holds one switch: the annotated procedures in which the kept cluster's "
+           f"transitions come within ±{data.evaluation.boundary_tolerance_s:g} s of exactly "
+           "one compacted gesture switch, of those with one of its transitions (TSC-Surgeme "
+           "by cluster, section (e)).") + "</p>",
         _cluster_table(data),
     ]
     if data.evaluation is not None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from html.parser import HTMLParser
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -83,6 +84,7 @@ def test_report_writes_a_page_with_every_cluster_and_valid_pngs(tmp_path: Path):
     assert "TSC-Surgeme" in text and "Notes" not in text  # ellipsoids came from the model
     assert "95 % intervals over these procedures" in text and "n/a" not in text
     assert "Annotated switches found (±1 s), by the gestures they join:" in text
+    assert "annotated procedures where it holds one switch" in text
     assert len(procs) == len(s.recordings)
 
 
@@ -179,3 +181,20 @@ def test_a_damaged_lake_file_leaves_its_procedure_out_of_the_report_with_a_note(
     text = " ".join(parser.text)
     assert f"{pids[0]} left out: ArrowInvalid" in text and "kinematics.parquet" in text
     assert "(e) Evaluation against the gesture annotations" in text  # the others are scored
+
+
+def test_the_cluster_table_shows_where_each_kept_cluster_holds_one_annotated_switch():
+    from reports import report
+    from reports.evaluate import ClusterAgreement
+
+    clusters = [{"cluster_id": c, "time_lo_s": float(c), "time_hi_s": c + 1.0,
+                 "n_transitions": 4, "n_procedures": 4, "pruned": c == 2} for c in range(3)]
+    ev = SimpleNamespace(clusters=[ClusterAgreement(0, 1, 3, 0), ClusterAgreement(1, 4, 0, 0)])
+    data = SimpleNamespace(model={"n_procedures": 4}, procedures=[], transitions=[],
+                           clusters=clusters, evaluation=ev)
+    page = report._cluster_table(data)
+    assert "<td>3 of 4 (75 %)</td>" in page and "<td>0 of 4 (0 %)</td>" in page
+    pruned_row = page[page.index("cluster 2"):]
+    assert "<td>–</td>" in pruned_row  # the evaluation scores kept clusters only
+    data.evaluation = None
+    assert "holds one switch" not in report._cluster_table(data)
