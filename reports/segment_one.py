@@ -53,6 +53,9 @@ class SegmentResult:
     notes: list[str] = field(default_factory=list)
     # cluster id -> (region, visit rank) of the model's slots (flows.artifacts.slot_ranks)
     slots: dict[int, tuple[int, int]] = field(default_factory=dict)
+    # cluster id -> (annotated procedures where it holds one switch, those it appears in),
+    # from the model's latest evaluation (``evaluation_clusters``); empty when never evaluated
+    agreement: dict[int, tuple[int, int]] = field(default_factory=dict)
 
 
 def artifact_parts(artifact: Mapping[str, Any], where: str) -> tuple[Any, TaskStandardizer]:
@@ -169,8 +172,10 @@ def segment_recording(
         transitions, segments = segmentation_rows(seg, model_id=model_id, task=ptask,
                                                   clock=clock)
         warehouse.add_procedure_segmentation(con, model_id, pid, transitions, segments)
+        agreement = {int(r["cluster_id"]): (int(r["n_one_switch"]), int(r["n_procedures"]))
+                     for r in reads.latest_evaluation_clusters(con, model_id)}
     return SegmentResult(str(path), pid, ptask, model_id, status, transitions, segments, notes,
-                         slot_ranks(estimator.clusters_))
+                         slot_ranks(estimator.clusters_), agreement)
 
 
 def format_segmentation(result: SegmentResult) -> str:
@@ -184,12 +189,18 @@ def format_segmentation(result: SegmentResult) -> str:
     lines += [f"note: {n}" for n in result.notes]
     n_kept = sum(t["status"] == KEPT for t in result.transitions)
     lines.append(f"\ntransitions: {len(result.transitions)} found, {n_kept} kept")
+    if result.agreement:
+        lines.append("  (in [ ]: of the annotated procedures the model was evaluated on with a "
+                     "transition of that cluster, those where it holds one gesture switch)")
     lines.append(f"  {'t_s':>8}  {'frame':>6}  {'status':<9}  cluster")
     for t in result.transitions:
         c = "" if t["cluster_id"] is None else str(t["cluster_id"])
         if t["cluster_id"] in result.slots:
             region, rank = result.slots[t["cluster_id"]]
             c += f" (visit {rank} of region {region})"
+        if t["cluster_id"] in result.agreement:
+            one, n = result.agreement[t["cluster_id"]]
+            c += f" [{one} of {n}]"
         lines.append(f"  {t['t_s']:8.2f}  {t['frame']:6d}  {t['status']:<9}  {c}")
     lines.append(f"\nsegments: {len(result.segments)}")
     lines.append(f"  {'#':>3}  {'start_s':>8}  {'end_s':>8}  {'dur_s':>7}  from -> to cluster")

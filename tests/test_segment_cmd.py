@@ -73,6 +73,30 @@ def test_the_printed_transitions_name_a_slots_visit_and_region():
                     "      4.00     120  kept       3"]
 
 
+def test_the_printed_transitions_say_how_often_their_cluster_holds_an_annotated_switch():
+    kept = {"t_s": 2.5, "frame": 75, "status": "kept", "cluster_id": 7}
+    plain = {"t_s": 4.0, "frame": 120, "status": "kept", "cluster_id": 3}
+    result = SegmentResult("r.mcap", "p1", "knot_tying", "m1", "ok", [kept, plain], [],
+                           slots={7: (6, 2)}, agreement={7: (13, 23)})
+    text = format_segmentation(result)
+    rows = [line.rstrip() for line in text.splitlines() if "  kept  " in line]
+    assert rows == ["      2.50      75  kept       7 (visit 2 of region 6) [13 of 23]",
+                    "      4.00     120  kept       3"]  # cluster 3 was never scored
+    assert "those where it holds one gesture switch" in text
+
+
+def test_segment_reads_each_clusters_agreement_from_the_models_latest_evaluation(sample):
+    from reports.evaluate import evaluate_task
+
+    before = segment_recording(sample.held_out[0], sample.data_root)
+    assert before.agreement == {}  # never evaluated: nothing said
+    ev = evaluate_task(sample.data_root, sample.task)
+    after = segment_recording(sample.held_out[0], sample.data_root)
+    assert after.agreement == {c.cluster_id: (c.n_one_switch, c.n_procedures)
+                               for c in ev.clusters}
+    assert after.agreement
+
+
 def test_segmenting_again_replaces_instead_of_duplicating(sample):
     first = segment_recording(sample.held_out[0], sample.data_root)
     again = segment_recording(sample.held_out[0], sample.data_root)
