@@ -25,7 +25,8 @@ DEFAULT_RHO = 0.4
 #: 0.01 .. 0.1 keeps the separate throws apart (boundary F1 0.83 / 0.69 at ±1 s); 0.3 already
 #: merges throws at different insertion points (0.67 / 0.61) and 1.0 most of them
 #: (0.52 / 0.41): the paper's rule, delta below the distance between insertion points. 0.05
-#: sits inside that plateau.
+#: sits inside that plateau. On JIGSAWS suturing and knot tying nothing is compacted up to
+#: 1.0, and 2.0 / 5.0 compact real switches (suturing F1 0.667 -> 0.653 / 0.577).
 DEFAULT_DELTA = 0.05
 #: Kinematics rate of the pipeline's lake (``--rate-hz``): the aligner's 30 Hz default (issue
 #: 3). TSC itself works on fewer rows, at the model rate (``--model-rate-hz``,
