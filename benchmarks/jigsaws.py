@@ -40,6 +40,7 @@ sys.path.insert(0, str(ROOT))
 
 from jigsaws_bench import core, pipeline, report  # noqa: E402
 
+from reports.evaluate import cluster_agreement_text  # noqa: E402
 from reports.switch_recall import PairRecall, switch_recall_by_pair  # noqa: E402
 
 TASK_ORDER = ("suturing", "needle_passing", "knot_tying")
@@ -106,6 +107,9 @@ def _task_block(data: Path, task: str, run: pipeline.PipelineRun,
     block.notes.append(_procedure_spread(rows, block.table1))
     block.notes.append(_seed_spread(procs, rows))
     block.notes.append(_unseen(procs, rows))
+    agreement = cluster_agreement_text(block.table1)
+    if agreement is not None:  # the clusters TSC-Surgeme loses (README "Which switches ...")
+        block.notes.append(agreement[0].upper() + agreement[1:] + ".")
     block.switches = _switches_found(tsc, rows)
     return block
 

@@ -546,18 +546,18 @@ def _switch_lines(ev: Evaluation) -> list[str]:
             + "; ".join(parts)]
 
 
-def _cluster_lines(ev: Evaluation) -> list[str]:
+def cluster_agreement_text(ev: Evaluation) -> str | None:
     """How many kept clusters hold one switch in most of their procedures, and which hold
-    none in most (the clusters TSC-Surgeme loses)."""
+    none in most (the clusters TSC-Surgeme loses); None without scored clusters."""
     if not ev.clusters:
-        return []
+        return None
     one = sum(2 * c.n_one_switch > c.n_procedures for c in ev.clusters)
     none = [c.cluster_id for c in ev.clusters if 2 * c.n_no_switch > c.n_procedures]
     text = (f"kept clusters holding one switch (±{ev.boundary_tolerance_s:g} s) in most of "
             f"their procedures: {one} of {len(ev.clusters)}")
     if none:
         text += f"; holding none in most: {len(none)} (clusters {', '.join(map(str, none))})"
-    return [text]
+    return text
 
 
 def _scored_text(n_scored: int, n_annotated: int) -> str:
@@ -588,9 +588,11 @@ def format_evaluation(ev: Evaluation) -> str:
               f"boundary F1 {frac(ev.boundary_f1_ci_lo)}–{frac(ev.boundary_f1_ci_hi)}")
     left_out = [f"not scored, lake file unreadable: {pid}: {why}"
                 for pid, why in sorted(ev.unreadable.items())]
+    agreement = cluster_agreement_text(ev)
     return "\n".join([
         f"model {ev.model_id}: {_scored_text(ev.n_procedures, ev.n_annotated_procedures)}",
-        *left_out, head, row, tail, windows, spread, *_switch_lines(ev), *_cluster_lines(ev),
+        *left_out, head, row, tail, windows, spread, *_switch_lines(ev),
+        *([agreement] if agreement else []),
         "paper (JIGSAWS): needle passing 19.3 ± 3.2 | 14.4 ± 2.57 | 11 | 83 | 74; "
         "suturing 20.3 ± 3.5 | 15.9 ± 3.11 | 13 | 73 | 66",
     ])
