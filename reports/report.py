@@ -65,7 +65,7 @@ class TaskReportData:
     segments: dict[str, list[dict[str, Any]]]
     gestures: dict[str, list[tuple[float, float, str]]]
     ellipsoids: dict[str, list[plots.Ellipsoid]]
-    ellipsoid_source: str  # "model" (standardiser) or "empirical"
+    ellipsoid_source: str  # "model" (standardiser), "positions" or "empirical" (see gather)
     evaluation: ev_mod.Evaluation | None = None
     notes: list[str] = field(default_factory=list)
 
@@ -73,7 +73,8 @@ class TaskReportData:
 def position_ellipsoids(
     clusters: Sequence[dict[str, Any]], scaler: TaskStandardizer, arms: Sequence[str]
 ) -> dict[str, list[plots.Ellipsoid]]:
-    """Per arm, each kept cluster's (x, y, z) mean and covariance in metres.
+    """Per arm, each kept cluster's (x, y, z) mean and covariance in metres (an arm whose
+    positions were standardised within each procedure has none: :func:`within_procedure`).
 
     ``state_mean``/``state_cov`` are in standardised feature space (column order
     ``scaler.columns``); with ``z = (x - mu) / s`` the position block maps back as
@@ -83,7 +84,7 @@ def position_ellipsoids(
     out: dict[str, list[plots.Ellipsoid]] = {}
     for arm in arms:
         names = [arm_column(arm, s) for s in ("x", "y", "z")]
-        if not all(n in scaler.columns for n in names):
+        if not all(n in scaler.columns for n in names) or within_procedure(scaler, names):
             continue
         idx = [scaler.columns.index(n) for n in names]
         s = np.asarray(scaler.scale)[idx]
@@ -102,6 +103,13 @@ def position_ellipsoids(
             out.setdefault(arm, []).append(plots.Ellipsoid(
                 int(c["cluster_id"]), m[idx] * s + mu, cov * np.outer(s, s)))
     return out
+
+
+def within_procedure(scaler: TaskStandardizer, columns: Sequence[str]) -> bool:
+    """Whether any of ``columns`` was standardised within each procedure before the task's
+    standardiser (``ingest.features.PER_PROCEDURE_SUFFIXES``): the model's states are then on
+    each procedure's own scale, and its ellipsoids have no common scale in metres."""
+    return bool(set(columns) & set(scaler.per_procedure))
 
 
 def empirical_ellipsoids(
@@ -196,6 +204,10 @@ def gather(data_root: str | os.PathLike[str], task: str, *, wait_s: float = 30.0
         notes.append(f"ellipsoids from the transitions' positions (model artifact unusable: "
                      f"{exc})")
         ellipsoids, source = empirical_ellipsoids(transitions, arms), "empirical"
+    else:
+        positions = [arm_column(a, s) for a in arms for s in ("x", "y", "z")]
+        if within_procedure(scaler, positions):  # no common scale: draw them in metres
+            ellipsoids, source = empirical_ellipsoids(transitions, arms), "positions"
     evaluation = None
     if procs_eval and any(filled_gestures(p.gestures) is not None for p in procs_eval):
         kept = [c for c in clusters if not c["pruned"]]
@@ -330,6 +342,20 @@ def _switches_html(e: ev_mod.Evaluation) -> str:
             f"<th>found (%)</th></tr>{''.join(rows)}</table>")
 
 
+_ELLIPSOID_CAPTIONS = {
+    "model": "Ellipsoids of the model's clusters (position block of the state, back in metres "
+             "through the task standardiser)",
+    "positions": "Ellipsoids fitted to each cluster's kept transition positions, in metres as "
+                 "in (a) (the model standardises positions within each procedure, so its own "
+                 "ellipsoids have no common scale in metres)",
+    "empirical": "Ellipsoids fitted to each cluster's kept transition positions",
+}
+
+
+def _ellipsoid_caption(source: str) -> str:
+    return _ELLIPSOID_CAPTIONS.get(source, _ELLIPSOID_CAPTIONS["empirical"])
+
+
 def _img(path: Path, alt: str) -> str:
     data = base64.b64encode(path.read_bytes()).decode()
     return f'<img src="data:image/png;base64,{data}" alt="{_esc(alt)}" title="{path.name}">'
@@ -359,9 +385,7 @@ def render_html(data: TaskReportData, images: dict[str, Path]) -> str:
         "crosses, compacted (loop) ones hollow grey circles.</p>",
         _img(images["states"], "transition states"),
         "<h2>(b) Transition clusters, 75 % confidence ellipsoids</h2>",
-        "<p>" + ("Ellipsoids of the model's clusters (position block of the state, back in "
-                 "metres through the task standardiser)" if data.ellipsoid_source == "model"
-                 else "Ellipsoids fitted to each cluster's kept transition positions")
+        "<p>" + _ellipsoid_caption(data.ellipsoid_source)
         + "; radius the chi-square (3 dof) 0.75 quantile.</p>",
         _img(images["clusters"], "transition clusters"),
         "<h2>(c) Segments per procedure</h2>",

@@ -81,7 +81,8 @@ def test_report_writes_a_page_with_every_cluster_and_valid_pngs(tmp_path: Path):
         assert f"cluster {c['cluster_id']}" in text
     assert s.model_id in text
     assert "(e) Evaluation against the gesture annotations" in text  # the sample is annotated
-    assert "TSC-Surgeme" in text and "Notes" not in text  # ellipsoids came from the model
+    assert "TSC-Surgeme" in text and "Notes" not in text  # nothing left out
+    assert "in metres as in (a)" in text  # the sample's positions are per procedure
     assert "95 % intervals over these procedures" in text and "n/a" not in text
     assert "Annotated switches found (±1 s), by the gestures they join:" in text
     assert "annotated procedures where it holds one switch" in text
@@ -122,6 +123,29 @@ def test_ellipsoids_are_mapped_back_from_the_standardised_space():
                                @ np.diag(scale[idx]))
     with pytest.raises(ReportError, match="state has 7 dims but the model's standardiser has 3"):
         position_ellipsoids([cluster], TaskStandardizer(cols[:3], mean[:3], scale[:3]), ["PSM1"])
+
+
+def test_positions_standardised_within_each_procedure_get_no_ellipsoid_in_metres():
+    cols = ["psm1_x", "psm1_y", "psm1_z", "psm1_jaw"]
+    scaler = TaskStandardizer(cols, np.zeros(4), np.ones(4), per_procedure=cols[:3])
+    cluster = {"cluster_id": 3, "pruned": False, "state_mean": [2.0, 0.0, 0.0, 0.0],
+               "state_cov": np.eye(4).ravel().tolist()}
+    assert position_ellipsoids([cluster], scaler, ["PSM1"]) == {}  # 2 sd is not 2 m
+
+
+def test_the_report_of_a_model_with_per_procedure_positions_draws_ellipsoids_in_metres(
+        tmp_path: Path):
+    from reports.report import gather
+
+    s = sample_root_copy(tmp_path / "data")
+    data = gather(s.data_root, s.task)
+    assert data.ellipsoid_source == "positions" and data.notes == []
+    for arm, ells in data.ellipsoids.items():
+        for e in ells:  # the mean of the cluster's kept transitions' tool-tip positions
+            pts = np.array([t["positions"][arm] for t in data.transitions
+                            if t["status"] == "kept" and t["cluster_id"] == e.cluster_id])
+            np.testing.assert_allclose(e.mean, pts.mean(axis=0))
+            assert np.all(np.abs(e.mean) < 0.5)  # metres at a tool tip, not standard units
 
 
 def test_the_ellipsoid_surface_is_the_75_percent_contour():
