@@ -342,6 +342,7 @@ def _switches_html(e: ev_mod.Evaluation) -> str:
             f"<th>found (%)</th></tr>{''.join(rows)}</table>")
 
 
+#: Panel (b)'s caption by ``TaskReportData.ellipsoid_source``.
 _ELLIPSOID_CAPTIONS = {
     "model": "Ellipsoids of the model's clusters (position block of the state, back in metres "
              "through the task standardiser)",
@@ -350,10 +351,6 @@ _ELLIPSOID_CAPTIONS = {
                  "ellipsoids have no common scale in metres)",
     "empirical": "Ellipsoids fitted to each cluster's kept transition positions",
 }
-
-
-def _ellipsoid_caption(source: str) -> str:
-    return _ELLIPSOID_CAPTIONS.get(source, _ELLIPSOID_CAPTIONS["empirical"])
 
 
 def _img(path: Path, alt: str) -> str:
@@ -385,7 +382,7 @@ def render_html(data: TaskReportData, images: dict[str, Path]) -> str:
         "crosses, compacted (loop) ones hollow grey circles.</p>",
         _img(images["states"], "transition states"),
         "<h2>(b) Transition clusters, 75 % confidence ellipsoids</h2>",
-        "<p>" + _ellipsoid_caption(data.ellipsoid_source)
+        "<p>" + _ELLIPSOID_CAPTIONS[data.ellipsoid_source]
         + "; radius the chi-square (3 dof) 0.75 quantile.</p>",
         _img(images["clusters"], "transition clusters"),
         "<h2>(c) Segments per procedure</h2>",
