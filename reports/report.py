@@ -195,19 +195,8 @@ def gather(data_root: str | os.PathLike[str], task: str, *, wait_s: float = 30.0
                                                     FEATURE_ARMS), strict=True):
             t["positions"] = pos
     arms = [a for a in FEATURE_ARMS if any(a in t["positions"] for t in transitions)]
-    source = "model"
-    try:
-        artifact = load_model(model_path(data_root, task, model_id))
-        scaler = TaskStandardizer.from_dict(artifact["standardizer"])
-        ellipsoids = position_ellipsoids(clusters, scaler, arms)
-    except (FileNotFoundError, ValueError, KeyError, TypeError) as exc:
-        notes.append(f"ellipsoids from the transitions' positions (model artifact unusable: "
-                     f"{exc})")
-        ellipsoids, source = empirical_ellipsoids(transitions, arms), "empirical"
-    else:
-        positions = [arm_column(a, s) for a in arms for s in ("x", "y", "z")]
-        if within_procedure(scaler, positions):  # no common scale: draw them in metres
-            ellipsoids, source = empirical_ellipsoids(transitions, arms), "positions"
+    ellipsoids, source = _ellipsoids(model_path(data_root, task, model_id), clusters,
+                                     transitions, arms, notes)
     evaluation = None
     if procs_eval and any(filled_gestures(p.gestures) is not None for p in procs_eval):
         kept = [c for c in clusters if not c["pruned"]]
@@ -217,6 +206,26 @@ def gather(data_root: str | os.PathLike[str], task: str, *, wait_s: float = 30.0
                                             n_tsc_clusters=len(kept))
     return TaskReportData(task, model, clusters, procedures, transitions, segments, gestures,
                           ellipsoids, source, evaluation, notes)
+
+
+def _ellipsoids(artifact_path: Path, clusters: Sequence[dict[str, Any]],
+                transitions: Sequence[dict[str, Any]], arms: Sequence[str], notes: list[str]
+                ) -> tuple[dict[str, list[plots.Ellipsoid]], str]:
+    """Panel (b)'s ellipsoids and where they come from (``TaskReportData.ellipsoid_source``):
+    the model's, mapped back to metres; else fitted to the transitions' positions, when the
+    model standardised positions within each procedure ("positions") or its file is unusable
+    ("empirical", with a note)."""
+    try:
+        scaler = TaskStandardizer.from_dict(load_model(artifact_path)["standardizer"])
+        ellipsoids = position_ellipsoids(clusters, scaler, arms)
+    except (FileNotFoundError, ValueError, KeyError, TypeError) as exc:
+        notes.append(f"ellipsoids from the transitions' positions (model artifact unusable: "
+                     f"{exc})")
+        return empirical_ellipsoids(transitions, arms), "empirical"
+    positions = [arm_column(a, s) for a in arms for s in ("x", "y", "z")]
+    if within_procedure(scaler, positions):  # no common scale: draw them in metres
+        return empirical_ellipsoids(transitions, arms), "positions"
+    return ellipsoids, "model"
 
 
 def timeline_rows(data: TaskReportData) -> list[plots.TimelineRow]:
