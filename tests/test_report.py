@@ -148,6 +148,18 @@ def test_the_report_of_a_model_with_per_procedure_positions_draws_ellipsoids_in_
             assert np.all(np.abs(e.mean) < 0.5)  # metres at a tool tip, not standard units
 
 
+def test_a_report_whose_model_file_is_gone_says_so_and_draws_the_transitions_ellipsoids(
+        tmp_path: Path):
+    from flows.artifacts import model_path
+    from reports.report import gather
+
+    s = sample_root_copy(tmp_path / "data")
+    model_path(s.data_root, s.task, s.model_id).unlink()
+    data = gather(s.data_root, s.task)
+    assert data.ellipsoid_source == "empirical" and data.ellipsoids
+    assert len(data.notes) == 1 and "model artifact unusable" in data.notes[0]
+
+
 def test_the_ellipsoid_surface_is_the_75_percent_contour():
     mean = np.array([0.01, -0.02, 0.03])
     cov = np.array([[4e-5, 1e-5, 0], [1e-5, 2e-5, 0], [0, 0, 1e-6]])
