@@ -51,3 +51,10 @@ DEFAULT_TOLERANCE_S = 1.0
 #: of +-0.007, in half the time (README, "Fleet scale"); every JIGSAWS task and the demo are
 #: scored whole.
 EVALUATE_MAX_PROCEDURES = 500
+#: ``stability --refits``: how many refits with other random states a stability assessment
+#: compares the current model with (each costs one fit of the task). Three, as the diagnosis
+#: found four fits give the picture of ten (README, "Which switches are missed").
+STABILITY_REFITS = 3
+#: ``stability --window-s``: a refit agrees with a kept transition when it keeps one this
+#: close in the same procedure (half the boundary tolerance: the same cut, not a neighbour).
+STABILITY_WINDOW_S = 0.5

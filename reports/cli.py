@@ -1,4 +1,5 @@
-"""The reports' subcommands for ``tsc-pipeline``: report, evaluate, segment, export.
+"""The reports' subcommands for ``tsc-pipeline``: report, evaluate, stability, segment,
+export.
 
 Registered in ``flows.commands.COMMANDS`` when this module is imported (``flows.cli.main``
 imports it, and a failed import never breaks the other commands). Each command imports its
@@ -13,7 +14,7 @@ from pathlib import Path
 from flows.commands import EXIT_OK, CliError, Command, register
 from flows.commands import add_data_option as _add_data
 from flows.commands import data_root as _data
-from flows.defaults import DEFAULT_TOLERANCE_S
+from flows.defaults import DEFAULT_TOLERANCE_S, STABILITY_REFITS, STABILITY_WINDOW_S
 
 #: The data root's own files start so (the warehouse and its write-ahead log, the run lock,
 #: the root's id).
@@ -95,6 +96,43 @@ EVALUATE_COMMAND = Command("evaluate", "score a task's model against gesture ann
                            _evaluate_args, cmd_evaluate)
 
 
+# --- stability -----------------------------------------------------------------------------
+
+
+def _stability_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", required=True, help="task whose current model is assessed")
+    _add_data(p)
+    p.add_argument("--refits", type=int, default=STABILITY_REFITS, metavar="N",
+                   help="refits with other random states, one fit of the task each "
+                        f"(default {STABILITY_REFITS})")
+    p.add_argument("--window-s", type=float, default=STABILITY_WINDOW_S, metavar="S",
+                   help="a refit agrees with a kept transition when it keeps one this close "
+                        f"in the same procedure (default {STABILITY_WINDOW_S:g})")
+
+
+def cmd_stability(args: argparse.Namespace) -> int:
+    """Refit a task's current model with other random states; store and print how many of
+    each kept cluster's transitions the refits keep again."""
+    from reports.stability import StabilityError, assess_stability, format_stability
+
+    if args.refits < 1:
+        raise CliError(f"--refits must be >= 1, got {args.refits}")
+    if args.window_s < 0:
+        raise CliError(f"--window-s must be >= 0, got {args.window_s}")
+    try:
+        a = assess_stability(_data(args), args.task, refits=args.refits,
+                             window_s=args.window_s)
+    except StabilityError as exc:
+        raise CliError(str(exc)) from exc
+    print(format_stability(a))
+    return EXIT_OK
+
+
+STABILITY_COMMAND = Command(
+    "stability", "refit a task's model with other random states: how reproducible each "
+    "kept cluster is", _stability_args, cmd_stability)
+
+
 # --- segment -------------------------------------------------------------------------------
 
 
@@ -158,7 +196,7 @@ EXPORT_COMMAND = Command("export", "copy a recording with its segments as Foxglo
 
 
 REPORT_COMMANDS: tuple[Command, ...] = (
-    REPORT_COMMAND, EVALUATE_COMMAND, SEGMENT_COMMAND, EXPORT_COMMAND,
+    REPORT_COMMAND, EVALUATE_COMMAND, STABILITY_COMMAND, SEGMENT_COMMAND, EXPORT_COMMAND,
 )
 for _command in REPORT_COMMANDS:
     register(_command)

@@ -246,6 +246,26 @@ EVALUATION_CLUSTERS = Table(
     ),
 )
 
+# How reproducible each kept cluster of a model is (``tsc-pipeline stability``,
+# tsc.stability): the model's procedures refitted with n_refits other random states
+# (refit_random_states, comma-separated); a kept transition agrees where a refit keeps one
+# within window_s of it in the same procedure, and a cluster's stability is the mean agreement
+# of its kept transitions. No annotation is read. One assessment's rows share assessed_at.
+CLUSTER_STABILITY = Table(
+    "cluster_stability",
+    (
+        ("model_id", "VARCHAR"),
+        ("assessed_at", "TIMESTAMP"),
+        ("cluster_id", "INTEGER"),
+        ("n_procedures", "INTEGER"),
+        ("n_transitions", "INTEGER"),
+        ("stability", "DOUBLE"),
+        ("n_refits", "INTEGER"),
+        ("refit_random_states", "VARCHAR"),
+        ("window_s", "DOUBLE"),
+    ),
+)
+
 # Which procedures each model was trained on ("trained"), later segmented with ("applied"), or
 # left out of its fit because their features could not be used ("excluded", the reason is in
 # procedure_details): a task needs retraining when it has procedures its current model was
@@ -259,7 +279,7 @@ MODEL_PROCEDURE_ROLES: tuple[str, ...] = ("trained", "applied", "excluded")
 
 EXTENSION_TABLES: tuple[Table, ...] = (
     SCHEMA_VERSION, PROCEDURE_DETAILS, EVALUATIONS, MODEL_PROCEDURES, EVALUATION_SWITCHES,
-    EVALUATION_CLUSTERS,
+    EVALUATION_CLUSTERS, CLUSTER_STABILITY,
 )
 ALL_TABLES: tuple[Table, ...] = CONTRACT_TABLES + EXTENSION_TABLES
 

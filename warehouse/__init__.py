@@ -42,6 +42,7 @@ from warehouse.store import (
     record_evaluation,
     record_procedure,
     record_rejection,
+    record_stability,
 )
 from warehouse.views import refresh_lake_views
 
@@ -76,6 +77,7 @@ __all__ = [
     "publish_model",
     "reader",
     "record_evaluation",
+    "record_stability",
     "record_exclusions",
     "record_procedure",
     "record_rejection",

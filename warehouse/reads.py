@@ -142,6 +142,19 @@ def latest_evaluation_clusters(con: duckdb.DuckDBPyConnection,
     )
 
 
+def latest_cluster_stability(con: duckdb.DuckDBPyConnection,
+                             model_id: str) -> list[dict[str, Any]]:
+    """The ``cluster_stability`` rows of a model's most recent stability assessment, by
+    cluster id (empty when never assessed)."""
+    return fetch_dicts(
+        con,
+        f"SELECT {_cols(W.CLUSTER_STABILITY)} FROM cluster_stability WHERE model_id = ? "
+        "AND assessed_at = (SELECT max(assessed_at) FROM cluster_stability WHERE model_id = ?) "
+        "ORDER BY cluster_id",
+        [model_id, model_id],
+    )
+
+
 def known_sources(con: duckdb.DuckDBPyConnection) -> tuple[set[str], dict[str, str]]:
     """(sha256 of every stored procedure, procedure_id -> sha256) for ingest's skip test."""
     rows = con.execute("SELECT procedure_id, source_sha256 FROM procedures").fetchall()

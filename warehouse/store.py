@@ -632,3 +632,21 @@ def record_evaluation(con: duckdb.DuckDBPyConnection, row: Mapping[str, Any],
         for table, rows in ((W.EVALUATION_SWITCHES, pairs), (W.EVALUATION_CLUSTERS, by_cluster)):
             if rows.num_rows:
                 _insert(con, table, rows)
+
+
+def record_stability(con: duckdb.DuckDBPyConnection,
+                     rows: Sequence[Mapping[str, Any]]) -> None:
+    """Insert one stability assessment's ``cluster_stability`` rows (one per kept cluster;
+    ``assessed_at`` defaults to now, the same for every row); all or nothing."""
+    if not rows:
+        return
+    models = {r.get("model_id") for r in rows}
+    if len(models) != 1 or not next(iter(models)):
+        raise ValueError("stability rows: one model_id is required, got "
+                         f"{sorted(map(str, models))}")
+    at = rows[0].get("assessed_at") or utcnow()
+    (model_id,) = models
+    data = to_arrow(W.CLUSTER_STABILITY, [{**r, "assessed_at": at} for r in rows],
+                    what=f"stability of model {model_id!r}")
+    with transaction(con):
+        _insert(con, W.CLUSTER_STABILITY, data)
