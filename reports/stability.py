@@ -23,14 +23,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sklearn.base import clone
 
 import warehouse
 from flows.artifacts import load_model, model_path
 from flows.defaults import STABILITY_REFITS, STABILITY_WINDOW_S
 from ingest import features as F
 from ingest import lake
-from tsc.stability import cluster_stability, kept_transitions, transition_agreement
+from tsc.stability import cluster_stability, kept_transitions, refit_kept, transition_agreement
 from warehouse import reads
 
 #: How many of the least stable clusters the printed assessment names.
@@ -162,11 +161,8 @@ def assess_stability(
     if not states:
         raise StabilityError("no random state to refit with")
     mine = kept_transitions(est.transition_states_, len(fitted.demos))
-    others = []
-    for seed in states:
-        refit = clone(est).set_params(random_state=seed).fit(fitted.demos, times=fitted.times)
-        others.append([k.times for k in kept_transitions(refit.transition_states_,
-                                                          len(fitted.demos))])
+    others = [[k.times for k in fit]
+              for fit in refit_kept(est, fitted.demos, fitted.times, states)]
     agreement = transition_agreement([k.times for k in mine], others, window_s)
     clusters = [k.clusters for k in mine]
     stability = cluster_stability(clusters, agreement)

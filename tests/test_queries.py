@@ -25,6 +25,7 @@ EXPECTED_QUERIES = {
     "switches_found",
     "region_visits",
     "cluster_agreement",
+    "cluster_stability",
 }
 
 

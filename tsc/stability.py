@@ -16,8 +16,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from sklearn.base import clone
 
 from tsc.types import KEPT, TransitionState
 
@@ -43,6 +45,18 @@ def kept_transitions(states: Sequence[TransitionState], n_demos: int) -> list[Ke
         kept.sort(key=lambda ts: ts.time)
         out.append(KeptTransitions(np.array([ts.time for ts in kept], dtype=float),
                                    np.array([ts.cluster for ts in kept], dtype=np.int64)))
+    return out
+
+
+def refit_kept(estimator: Any, demos: Sequence[np.ndarray], times: Sequence[np.ndarray] | None,
+               random_states: Sequence[int]) -> list[list[KeptTransitions]]:
+    """Per random state, the kept transitions of ``estimator`` (its parameters, cloned) refitted
+    on ``demos`` with that random state: what a fit of the same data would have given with
+    another draw."""
+    out = []
+    for seed in random_states:
+        refit = clone(estimator).set_params(random_state=int(seed)).fit(demos, times=times)
+        out.append(kept_transitions(refit.transition_states_, len(demos)))
     return out
 
 

@@ -22,8 +22,10 @@ from typing import Any
 import numpy as np
 from sklearn.metrics import roc_auc_score
 
+from flows.defaults import STABILITY_WINDOW_S
 from jigsaws_bench import core
 from reports.evaluate import ProcedureLabels, annotated_switches, cluster_agreement
+from tsc.stability import cluster_stability, transition_agreement
 
 #: The statistics of a kept cluster a rule could read without annotations: name -> meaning.
 STATISTICS: dict[str, str] = {
@@ -35,7 +37,6 @@ STATISTICS: dict[str, str] = {
     "stability": "mean over its transitions of the fraction of the other random states' fits "
                  "that keep a transition within 0.5 s in the same procedure",
 }
-STABILITY_WINDOW_S = 0.5
 #: The statistics whose trade-off is shown: name -> (drop the clusters above the threshold,
 #: else below; thresholds). The two that separate best on suturing.
 TRADEOFFS: dict[str, tuple[bool, tuple[float, ...]]] = {
@@ -87,19 +88,14 @@ def refits(procs: Sequence[core.BenchProcedure], states: Sequence[int],
 def transition_stability(fits: Sequence[Fit], window_s: float = STABILITY_WINDOW_S
                          ) -> list[list[np.ndarray]]:
     """Per fit, per procedure, per kept transition: the fraction of the *other* fits with a
-    kept transition within ``window_s`` of it in the same procedure (NaN with one fit)."""
+    kept transition within ``window_s`` of it in the same procedure (NaN with one fit;
+    ``tsc.stability.transition_agreement``, as ``tsc-pipeline stability`` measures it)."""
     out = []
     for fit in fits:
-        others = [o for o in fits if o is not fit]
-        per_proc = []
-        for i, p in enumerate(fit.labels):
-            t = np.asarray(p.kept_times_s, dtype=float)
-            agree = np.zeros(t.size)
-            for o in others:
-                u = np.asarray(o.labels[i].kept_times_s, dtype=float)
-                agree += (np.abs(t[:, None] - u[None, :]) <= window_s).any(axis=1)
-            per_proc.append(agree / len(others) if others else np.full(t.size, np.nan))
-        out.append(per_proc)
+        times = [np.asarray(p.kept_times_s, dtype=float) for p in fit.labels]
+        others = [[p.kept_times_s for p in o.labels] for o in fits if o is not fit]
+        out.append(transition_agreement(times, others, window_s) if others
+                   else [np.full(t.size, np.nan) for t in times])
     return out
 
 
@@ -119,9 +115,9 @@ def cluster_rows(fit: Fit, stability: Sequence[np.ndarray],
     held = _agreement(fit, tolerance_s)
     n_procs = len(fit.labels)
     rows = []
+    by_cluster = cluster_stability([np.asarray(p.kept_clusters, dtype=int) for p in fit.labels],
+                                   stability)
     for c in fit.kept_clusters:
-        mine = np.concatenate([s[np.asarray(p.kept_clusters, dtype=int) == c.cluster_id]
-                               for p, s in zip(fit.labels, stability, strict=True)])
         width = (np.nan if c.fraction_lo is None else float(c.fraction_hi - c.fraction_lo))
         rows.append(ClusterRow(
             random_state=fit.random_state, cluster_id=int(c.cluster_id),
@@ -132,7 +128,7 @@ def cluster_rows(fit: Fit, stability: Sequence[np.ndarray],
                 "aligned_width": width,
                 "log_det_covariance": float(np.linalg.slogdet(c.state_cov)[1]),
                 "slot": float(c.region is not None),
-                "stability": float(np.mean(mine)) if mine.size else np.nan,
+                "stability": by_cluster.get(int(c.cluster_id), np.nan),
             }))
     return rows
 

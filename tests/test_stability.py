@@ -1,0 +1,171 @@
+"""How reproducible a model is: refits with other random states (tsc.stability, reports.stability,
+``tsc-pipeline stability``), checked against a brute-force reference and on a real data root."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import warehouse
+from flows import cli
+from ingest import features as F
+from reports.sample import sample_root_copy
+from reports.stability import (
+    StabilityAssessment,
+    StabilityError,
+    assess_stability,
+    format_stability,
+)
+from tsc.stability import (
+    cluster_stability,
+    kept_transitions,
+    transition_agreement,
+)
+from tsc.types import KEPT, PRUNED, TransitionState
+from warehouse import reads
+
+
+def _reference_agreement(times, others, window_s):
+    """The definition, one transition and one fit at a time."""
+    out = []
+    for i, t in enumerate(times):
+        row = []
+        for ti in t:
+            hits = sum(any(abs(ti - u) <= window_s for u in other[i]) for other in others)
+            row.append(hits / len(others))
+        out.append(np.array(row))
+    return out
+
+
+def test_agreement_is_the_share_of_other_fits_with_a_transition_within_the_window():
+    rng = np.random.default_rng(3)
+    times = [np.sort(rng.uniform(0, 60, rng.integers(0, 12))) for _ in range(7)]
+    # other fits: the same cuts jittered, some dropped, a few added, one procedure left empty
+    others = []
+    for k in range(4):
+        fit = []
+        for i, t in enumerate(times):
+            kept = t[rng.random(t.size) > 0.3]
+            moved = kept + rng.normal(0, 0.4, kept.size)
+            extra = rng.uniform(0, 60, rng.integers(0, 3))
+            empty = i == 2 and k == 1
+            fit.append(np.array([]) if empty else rng.permutation(np.r_[moved, extra]))
+        others.append(fit)
+    got = transition_agreement(times, others, 0.5)
+    want = _reference_agreement(times, others, 0.5)
+    assert len(got) == len(want)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_allclose(g, w)
+
+
+def test_a_transition_exactly_at_the_window_agrees_and_just_beyond_does_not():
+    (got,) = transition_agreement([np.array([10.0, 20.0])],
+                                  [[np.array([10.5])], [np.array([20.5001])]], 0.5)
+    np.testing.assert_allclose(got, [0.5, 0.0])
+
+
+@pytest.mark.parametrize("others, window, message", [
+    ([], 0.5, "at least one other fit"),
+    ([[np.array([1.0])]], -1.0, "window_s must be >= 0"),
+    ([[np.array([1.0]), np.array([2.0])]], 0.5, "other fit 0 has 2 procedures, not 1"),
+])
+def test_agreement_refuses_what_it_cannot_compare(others, window, message):
+    with pytest.raises(ValueError, match=message):
+        transition_agreement([np.array([1.0])], others, window)
+
+
+def test_a_clusters_stability_is_the_mean_agreement_of_its_transitions_over_procedures():
+    clusters = [np.array([0, 1, 0]), np.array([], dtype=int), np.array([1, 2])]
+    agreement = [np.array([1.0, 0.0, 0.5]), np.array([]), np.array([1.0, 0.25])]
+    assert cluster_stability(clusters, agreement) == {0: 0.75, 1: 0.5, 2: 0.25}
+    with pytest.raises(ValueError, match="2 transitions' clusters but 3 agreements"):
+        cluster_stability([np.array([0, 1])], [np.array([1.0, 1.0, 1.0])])
+
+
+def _state(demo, frame, status, cluster=None):
+    return TransitionState(demo=demo, frame=frame, time=frame / 10, regime_from=0, regime_to=1,
+                           status=status, cluster=cluster, state=np.zeros(2))
+
+
+def test_kept_transitions_are_the_kept_states_of_each_demo_in_time_order():
+    states = [_state(1, 50, KEPT, 3), _state(0, 40, PRUNED), _state(1, 20, KEPT, 4),
+              _state(0, 10, KEPT, 3)]
+    got = kept_transitions(states, 3)
+    assert [k.times.tolist() for k in got] == [[1.0], [2.0, 5.0], []]
+    assert [k.clusters.tolist() for k in got] == [[3], [4, 3], []]
+    with pytest.raises(ValueError, match="demo 1, outside 0..0"):
+        kept_transitions(states, 1)
+
+
+# --- on a data root (simulated recordings -> lake -> model -> warehouse) ----------------------
+
+
+def test_a_refit_with_the_models_own_random_state_agrees_with_it_everywhere(tmp_path: Path):
+    # The refit reads the features and times the model was fitted on, and clones its
+    # estimator: with the same random state it is the same fit.
+    s = sample_root_copy(tmp_path / "data")
+    a = assess_stability(s.data_root, s.task, random_states=[0], store=False)
+    assert a.model_id == s.model_id and a.clusters
+    assert [c.stability for c in a.clusters] == [1.0] * len(a.clusters)
+    with warehouse.reader(s.data_root) as con:
+        assert reads.latest_cluster_stability(con, s.model_id) == []  # store=False
+
+
+def test_each_kept_cluster_gets_a_stored_row_that_the_named_query_shows(tmp_path: Path):
+    s = sample_root_copy(tmp_path / "data")
+    a = assess_stability(s.data_root, s.task, refits=2)
+    assert a.refit_random_states == [1, 2] and a.window_s == 0.5
+    with warehouse.reader(s.data_root) as con:
+        kept = [c["cluster_id"] for c in reads.model_clusters(con, s.model_id)
+                if not c["pruned"]]
+        n_kept = sum(t["status"] == KEPT for t in reads.model_transitions(con, s.model_id))
+        stored = reads.latest_cluster_stability(con, s.model_id)
+        shown = warehouse.run_named_query(con, "cluster_stability").to_pylist()
+    assert sorted(c.cluster_id for c in a.clusters) == sorted(kept)
+    assert sum(c.n_transitions for c in a.clusters) == n_kept
+    assert [r["cluster_id"] for r in stored] == sorted(kept)
+    for row, c in zip(stored, a.clusters, strict=True):
+        assert 0.0 <= row["stability"] <= 1.0
+        assert row["stability"] == pytest.approx(c.stability)
+        assert (row["n_refits"], row["refit_random_states"]) == (2, "1,2")
+    assert [r["stability"] for r in shown] == sorted(r["stability"] for r in stored)
+    assert {r["task"] for r in shown} == {s.task}
+    text = format_stability(a)
+    assert "refitted with random states 1, 2 (the model's is 0)" in text
+    assert "least stable: cluster" in text
+
+
+def test_features_rewritten_since_the_fit_are_refused_naming_the_file(tmp_path: Path):
+    s = sample_root_copy(tmp_path / "data")
+    with warehouse.reader(s.data_root) as con:
+        pid = reads.segmented_procedures(con, s.model_id)[0]["procedure_id"]
+    ff = F.read_features(s.data_root, s.task, pid)
+    F.write_features(s.data_root, s.task, pid, ff.X * 1.5, ff.columns, ff.t_ns, ff.t_s,
+                     frame=ff.frame)  # as a run re-standardising the task would
+    with pytest.raises(StabilityError, match=rf"{pid}.*features changed since model"):
+        assess_stability(s.data_root, s.task, refits=1)
+
+
+def test_a_model_no_longer_current_when_the_refits_end_is_not_stored(tmp_path: Path):
+    from reports.stability import _store
+
+    s = sample_root_copy(tmp_path / "data")
+    stale = StabilityAssessment(s.task, "suturing-an-older-model", 0, [1], 0.5, 6)
+    with pytest.raises(StabilityError, match="the current model changed to "
+                                             f"{s.model_id} while model suturing-an-older"):
+        _store(s.data_root, stale, wait_s=1.0)
+
+
+def test_the_command_names_a_task_without_a_model_and_refuses_no_refit(tmp_path, capsys):
+    s = sample_root_copy(tmp_path / "data")
+    data = ["--data", str(s.data_root)]
+    assert cli.main(["stability", "--task", "knot_tying", *data]) == cli.EXIT_RUN_FAILED
+    assert "task 'knot_tying' has no current model" in capsys.readouterr().err
+    assert cli.main(["stability", "--task", s.task, "--refits", "0", *data]) == (
+        cli.EXIT_RUN_FAILED)
+    assert "--refits must be >= 1, got 0" in capsys.readouterr().err
+    assert cli.main(["stability", "--task", s.task, "--refits", "1", *data]) == cli.EXIT_OK
+    out = capsys.readouterr().out
+    assert f"model {s.model_id}:" in out and "mean stability" in out
