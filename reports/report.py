@@ -68,6 +68,8 @@ class TaskReportData:
     ellipsoid_source: str  # "model" (standardiser), "positions" or "empirical" (see gather)
     evaluation: ev_mod.Evaluation | None = None
     notes: list[str] = field(default_factory=list)
+    # cluster id -> its row of the model's latest stability assessment (``cluster_stability``)
+    stability: dict[int, dict[str, Any]] = field(default_factory=dict)
 
 
 def position_ellipsoids(
@@ -168,6 +170,8 @@ def gather(data_root: str | os.PathLike[str], task: str, *, wait_s: float = 30.0
         procedures = sort_by_skill(reads.segmented_procedures(con, model_id))
         transitions = reads.model_transitions(con, model_id)
         seg_rows = reads.model_segments(con, model_id)
+        stability = {int(r["cluster_id"]): r
+                     for r in reads.latest_cluster_stability(con, model_id)}
         procs_eval = (ev_mod.load_procedure_labels(con, data_root, model_id, task,
                                                    annotated_only=True).procedures
                       if with_evaluation else [])
@@ -205,7 +209,7 @@ def gather(data_root: str | os.PathLike[str], task: str, *, wait_s: float = 30.0
         evaluation = ev_mod.evaluate_labels(procs_eval, windows, model_id=model_id, task=task,
                                             n_tsc_clusters=len(kept))
     return TaskReportData(task, model, clusters, procedures, transitions, segments, gestures,
-                          ellipsoids, source, evaluation, notes)
+                          ellipsoids, source, evaluation, notes, stability)
 
 
 def _ellipsoids(artifact_path: Path, clusters: Sequence[dict[str, Any]],
@@ -280,6 +284,7 @@ def _cluster_table(data: TaskReportData) -> str:
             "<th>procedures</th><th>support</th><th>kept transitions (all procedures)</th>"
             + ("" if agreement is None else
                "<th>annotated procedures where it holds one switch</th>")
+            + ("<th>stability</th>" if data.stability else "")
             + "<th class=l>status</th></tr>")
     rows = []
     for c in sorted(data.clusters, key=lambda c: (c["pruned"], c["time_lo_s"])):
@@ -293,9 +298,15 @@ def _cluster_table(data: TaskReportData) -> str:
             f"<td>{100 * c['n_procedures'] / n_procs:.0f} %</td>"
             f"<td>{kept_counts.get(cid, 0)}</td>"
             + ("" if agreement is None else f"<td>{_one_switch_text(agreement.get(cid))}</td>")
+            + (f"<td>{_stability_text(data.stability.get(cid))}</td>" if data.stability else "")
             + f"<td class=l>{'pruned' if c['pruned'] else 'kept'}</td></tr>"
         )
     return f"<table>{head}{''.join(rows)}</table>"
+
+
+def _stability_text(row: dict[str, Any] | None) -> str:
+    """A kept cluster's stability to two places; "–" for one not assessed (pruned)."""
+    return "–" if row is None or row["stability"] is None else f"{row['stability']:.2f}"
 
 
 def _one_switch_text(a: ev_mod.ClusterAgreement | None) -> str:
@@ -305,6 +316,17 @@ def _one_switch_text(a: ev_mod.ClusterAgreement | None) -> str:
         return "–"
     return (f"{a.n_one_switch} of {a.n_procedures} "
             f"({ev_mod.percent_text(a.n_one_switch / a.n_procedures)} %)")
+
+
+def _stability_caption(data: TaskReportData) -> str:
+    """What the stability column is, from the latest assessment's rows ("" without one)."""
+    if not data.stability:
+        return ""
+    row = next(iter(data.stability.values()))
+    return (" Stability: of the kept cluster's transitions, the share that refits of the same "
+            f"procedures with random states {_esc(row['refit_random_states'])} keep again "
+            f"within {row['window_s']:g} s in the same procedure (<code>tsc-pipeline "
+            "stability</code>; no annotation read).")
 
 
 def _evaluation_html(e: ev_mod.Evaluation) -> str:
@@ -406,7 +428,7 @@ def render_html(data: TaskReportData, images: dict[str, Path]) -> str:
            " Where it holds one switch: the annotated procedures in which the kept cluster's "
            f"transitions come within ±{data.evaluation.boundary_tolerance_s:g} s of exactly "
            "one compacted gesture switch, of those with one of its transitions (TSC-Surgeme "
-           "by cluster, section (e)).") + "</p>",
+           "by cluster, section (e)).") + _stability_caption(data) + "</p>",
         _cluster_table(data),
     ]
     if data.evaluation is not None:

@@ -227,10 +227,27 @@ def test_the_cluster_table_shows_where_each_kept_cluster_holds_one_annotated_swi
                  "n_transitions": 4, "n_procedures": 4, "pruned": c == 2} for c in range(3)]
     ev = SimpleNamespace(clusters=[ClusterAgreement(0, 1, 3, 0), ClusterAgreement(1, 4, 0, 0)])
     data = SimpleNamespace(model={"n_procedures": 4}, procedures=[], transitions=[],
-                           clusters=clusters, evaluation=ev)
+                           clusters=clusters, evaluation=ev, stability={})
     page = report._cluster_table(data)
     assert "<td>3 of 4 (75 %)</td>" in page and "<td>0 of 4 (0 %)</td>" in page
     pruned_row = page[page.index("cluster 2"):]
     assert "<td>–</td>" in pruned_row  # the evaluation scores kept clusters only
     data.evaluation = None
     assert "holds one switch" not in report._cluster_table(data)
+
+
+def test_the_cluster_table_shows_each_kept_clusters_stability_once_assessed(tmp_path: Path):
+    from reports.stability import assess_stability
+
+    s = sample_root_copy(tmp_path / "data")
+    out = tmp_path / "report"
+    assert "<th>stability</th>" not in build_report(s.data_root, s.task, out).read_text()
+    a = assess_stability(s.data_root, s.task, refits=1)
+    page = build_report(s.data_root, s.task, out).read_text(encoding="utf-8")
+    assert "<th>stability</th>" in page
+    assert "refits of the same procedures with random states 1 keep again within 0.5 s" in page
+    for c in a.clusters:
+        row = page[page.index(f"cluster {c.cluster_id}</td>"):]
+        row = row[:row.index("</tr>")]
+        assert f"<td>{c.stability:.2f}</td>" in row
+
