@@ -100,6 +100,10 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--evaluate-max", type=int, default=EVALUATE_MAX_PROCEDURES, metavar="N",
                    help="score a new model on at most N annotated procedures, a stable sample "
                         f"(default {EVALUATE_MAX_PROCEDURES}; 0: every one, as `evaluate`)")
+    p.add_argument("--stability-refits", type=int, default=0, metavar="N",
+                   help="refit each newly published model N times with other random states "
+                        "and store its kept clusters' stability, as `stability` does "
+                        "(default 0: not assessed; each refit costs one fit of the task)")
 
 
 #: Commands that take the data root's run lock: refused at once on a busy data root.
@@ -133,6 +137,7 @@ def _pipeline_config(args: argparse.Namespace) -> PipelineConfig:
             dask_address=args.dask_address, workers=args.workers,
             model_rate_hz=args.model_rate_hz, retry_rejected=args.retry_rejected,
             evaluate=args.evaluate, evaluate_max=args.evaluate_max or None,
+            stability_refits=args.stability_refits,
         )
     except ConfigError as exc:
         raise CliError(f"--{exc.option.replace('_', '-')} {exc.problem}") from None

@@ -59,6 +59,9 @@ class PipelineConfig:
     evaluate: bool = True
     #: score it on at most this many of them (a stable sample); None: every one
     evaluate_max: int | None = EVALUATE_MAX_PROCEDURES
+    #: refit every newly published model this many times with other random states and store
+    #: each kept cluster's stability, as ``tsc-pipeline stability`` does; 0: not assessed
+    stability_refits: int = 0
 
     def __post_init__(self) -> None:
         if self.dask_address and self.runner != "dask":
@@ -76,6 +79,9 @@ class PipelineConfig:
         if self.evaluate_max is not None and self.evaluate_max < 1:
             raise ConfigError("evaluate_max", f"must be >= 1 (0 on the command line: every "
                                               f"procedure), got {self.evaluate_max}")
+        if self.stability_refits < 0:
+            raise ConfigError("stability_refits", f"must be >= 0 (0: not assessed), got "
+                                                  f"{self.stability_refits}")
 
     @property
     def lake_rate(self) -> float:

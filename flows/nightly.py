@@ -25,6 +25,7 @@ from flows.evaluation import evaluate_model
 from flows.features_flow import FeaturesReport, features_flow
 from flows.ingest_flow import ingest_flow
 from flows.runners import DEFAULT_RUNNER, default_workers, make_task_runner
+from flows.stability import assess_model_stability
 from flows.summary import RunSummary, progress
 from flows.training_flow import REFIT_PARAM_KEYS, model_params, training_flow
 
@@ -64,12 +65,15 @@ def nightly_flow(
     retry_rejected: bool = False,
     evaluate: bool = True,
     evaluate_max: int | None = EVALUATE_MAX_PROCEDURES,
+    stability_refits: int = 0,
 ) -> RunSummary:
     """Ingest ``paths`` into ``data_root`` (kinematics at ``rate_hz``, default 30 Hz); unless
     ``ingest_only``, rebuild the features of (at ``model_rate_hz``, default 10 Hz) and retrain
     every task that has procedures its current model was not trained on, and (``evaluate``)
     score each newly published model against its task's annotated procedures (at most
-    ``evaluate_max`` of them, a stable sample; None: all). Files
+    ``evaluate_max`` of them, a stable sample; None: all), and (``stability_refits``) refit
+    each newly published model that many times with other random states to store how stable
+    its kept clusters are. Files
     rejected before are skipped unless ``retry_rejected``.
 
     The parameters are :class:`~flows.config.PipelineConfig`'s fields, flat, as a deployment
@@ -78,7 +82,7 @@ def nightly_flow(
         data_root=data_root, task=task, rho=rho, delta=delta, ingest_only=ingest_only,
         rate_hz=rate_hz, runner=runner, dask_address=dask_address, workers=workers,
         model_rate_hz=model_rate_hz, retry_rejected=retry_rejected, evaluate=evaluate,
-        evaluate_max=evaluate_max,
+        evaluate_max=evaluate_max, stability_refits=stability_refits,
     )
     return _nightly(paths, config)
 
@@ -108,6 +112,10 @@ def _nightly(paths: list[str], config: PipelineConfig) -> RunSummary:
         _train(summary, feats, procedures, params, data_root, new_runner)
         if config.evaluate:
             _evaluate(summary, data_root, config.evaluate_max)
+        if config.stability_refits:
+            summary.assessed += [
+                assess_model_stability(data_root, t.task, t.model_id, config.stability_refits)
+                for t in summary.trained if t.published]
     return summary.finish()
 
 

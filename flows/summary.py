@@ -68,6 +68,19 @@ class TaskEvaluation:
 
 
 @dataclass
+class TaskStability:
+    """One published model's stability assessment (``tsc-pipeline stability``)."""
+
+    task: str
+    model_id: str
+    n_refits: int = 0
+    n_clusters: int = 0
+    mean_stability: float | None = None
+    least_stable: list[tuple[int, float]] = field(default_factory=list)  # (cluster, stability)
+    error: str | None = None  # why it failed (the model stays published)
+
+
+@dataclass
 class RunSummary:
     """What one ``run`` did. ``failed`` lists files the run could not process (I/O errors
     after retries, unexpected errors): they make the exit status non-zero; rejections do not."""
@@ -81,6 +94,7 @@ class RunSummary:
     failed: list[Rejection] = field(default_factory=list)
     trained: list[TaskTraining] = field(default_factory=list)
     evaluated: list[TaskEvaluation] = field(default_factory=list)  # new models, annotated tasks
+    assessed: list[TaskStability] = field(default_factory=list)  # --stability-refits
     failed_tasks: dict[str, str] = field(default_factory=dict)  # task -> why it was not trained
     # procedure_id -> why its features could not be used: left out of its task's fit (the task
     # is trained on the others); tasks with no usable procedure left: task -> why (not failed)
@@ -137,6 +151,17 @@ def evaluation_text(e: TaskEvaluation) -> str:
     return text
 
 
+def stability_text(a: TaskStability) -> str:
+    """One summary line: how many of the new model's kept transitions refits keep again."""
+    if a.error:
+        return f"STABILITY NOT ASSESSED (model published): {a.error}"
+    if a.mean_stability is None:
+        return f"stability: no kept cluster to assess ({a.n_refits} refits)"
+    least = ", ".join(f"cluster {c} ({v:.2f})" for c, v in a.least_stable)
+    return (f"stability over {a.n_refits} refits: mean {a.mean_stability:.2f} over "
+            f"{a.n_clusters} kept clusters; least stable: {least}")
+
+
 def format_summary(s: RunSummary) -> str:
     """A plain-text table of the run's outcome, for the terminal."""
     rows: list[tuple[str, str]] = [
@@ -165,6 +190,7 @@ def format_summary(s: RunSummary) -> str:
             rows.append((f"  {t.task}", f"{t.n_without_transitions} of {t.n_procedures} "
                          "procedures got no kept transition (left as one segment)"))
     rows += [(f"  {e.task}", evaluation_text(e)) for e in s.evaluated]
+    rows += [(f"  {a.task}", stability_text(a)) for a in s.assessed]
     for t, why in sorted(s.failed_tasks.items()):
         rows.append((f"  {t}", f"NOT RETRAINED: {why}"))
     for t, why in sorted(s.not_retrained.items()):

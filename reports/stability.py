@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -63,6 +64,15 @@ class StabilityAssessment:
     clusters: list[ClusterStability] = field(default_factory=list)
     seconds: float = 0.0
 
+    @property
+    def mean_stability(self) -> float | None:
+        """The kept clusters' mean stability (None without a kept cluster)."""
+        return float(np.mean([c.stability for c in self.clusters])) if self.clusters else None
+
+    def least_stable(self, n: int = LEAST_SHOWN) -> list[ClusterStability]:
+        """The ``n`` least stable kept clusters, least first."""
+        return sorted(self.clusters, key=lambda c: (c.stability, c.cluster_id))[:n]
+
     def rows(self) -> list[dict[str, Any]]:
         """The ``cluster_stability`` rows (``assessed_at`` is set when stored)."""
         states = ",".join(str(s) for s in self.refit_random_states)
@@ -97,9 +107,11 @@ def _check_features(model_id: str, est: Any, pid: str, demo: int, x: np.ndarray,
                                  "it first")
 
 
-def _load_fitted(data_root: Path, task: str, wait_s: float) -> _Fitted:
-    """The current model of ``task`` and its features, read under the run lock."""
-    with warehouse.run_lock(data_root, wait_s=wait_s), warehouse.reader(data_root) as con:
+def _load_fitted(data_root: Path, task: str, wait_s: float, hold_run_lock: bool) -> _Fitted:
+    """The current model of ``task`` and its features, read under the run lock (taken here
+    unless the caller, a run, holds it)."""
+    lock = warehouse.run_lock(data_root, wait_s=wait_s) if hold_run_lock else nullcontext()
+    with lock, warehouse.reader(data_root) as con:
         model = warehouse.current_model(con, task)
         if model is None:
             raise StabilityError(f"task {task!r} has no current model (run `tsc-pipeline run`)")
@@ -145,16 +157,18 @@ def assess_stability(
     window_s: float = STABILITY_WINDOW_S,
     store: bool = True,
     wait_s: float = 30.0,
+    hold_run_lock: bool = True,
 ) -> StabilityAssessment:
     """Refit ``task``'s current model with ``random_states`` (default: the ``refits`` after
-    the model's own) and measure each kept cluster's stability; store the rows."""
+    the model's own) and measure each kept cluster's stability; store the rows.
+    ``hold_run_lock=False`` is for a run, which holds the data root's run lock itself."""
     if random_states is None and refits < 1:
         raise StabilityError(f"refits must be >= 1, got {refits}")
     if window_s < 0:
         raise StabilityError(f"window_s must be >= 0, got {window_s}")
     data_root = Path(data_root)
     started = time.perf_counter()
-    fitted = _load_fitted(data_root, task, wait_s)
+    fitted = _load_fitted(data_root, task, wait_s, hold_run_lock)
     est = fitted.estimator
     states = (list(random_states) if random_states is not None
               else _refit_states(est.random_state, refits))
@@ -202,8 +216,6 @@ def format_stability(a: StabilityAssessment) -> str:
         lines.append(f"{c.cluster_id:>7}  {c.n_procedures:>10}  {c.n_transitions:>11}  "
                      f"{c.stability:>9.2f}")
     if a.clusters:
-        mean = float(np.mean([c.stability for c in a.clusters]))
-        least = sorted(a.clusters, key=lambda c: (c.stability, c.cluster_id))[:LEAST_SHOWN]
-        lines.append(f"mean stability {mean:.2f}; least stable: " + ", ".join(
-            f"cluster {c.cluster_id} ({c.stability:.2f})" for c in least))
+        lines.append(f"mean stability {a.mean_stability:.2f}; least stable: " + ", ".join(
+            f"cluster {c.cluster_id} ({c.stability:.2f})" for c in a.least_stable()))
     return "\n".join(lines)

@@ -7,9 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_flows, sql_rows
 
 import warehouse
 from flows import cli
+from flows.summary import format_summary
 from ingest import features as F
 from reports.sample import sample_root_copy
 from reports.stability import (
@@ -169,3 +171,52 @@ def test_the_command_names_a_task_without_a_model_and_refuses_no_refit(tmp_path,
     assert cli.main(["stability", "--task", s.task, "--refits", "1", *data]) == cli.EXIT_OK
     out = capsys.readouterr().out
     assert f"model {s.model_id}:" in out and "mean stability" in out
+
+
+# --- in the nightly run (run --stability-refits N) -----------------------------------------
+
+
+@pytest.mark.slow
+def test_a_run_asked_for_refits_assesses_each_model_it_publishes(prefect_harness, sim_recordings,
+                                                                 tmp_path):
+    data = tmp_path / "data"
+    s = run_flows([sim_recordings], data, evaluate=False, stability_refits=1)
+    assert s.ok and sorted(a.task for a in s.assessed) == sorted(s.tasks_retrained)
+    for a in s.assessed:
+        assert a.error is None and a.n_refits == 1
+        (kept,) = sql_rows(data, "SELECT n_transition_clusters FROM models WHERE model_id = ?",
+                           [a.model_id])
+        rows = sql_rows(data, "SELECT refit_random_states, stability FROM cluster_stability "
+                              "WHERE model_id = ?", [a.model_id])
+        assert a.n_clusters == len(rows) == kept[0]
+        assert {r[0] for r in rows} == {"1"} and all(0 <= r[1] <= 1 for r in rows)
+        assert a.mean_stability == pytest.approx(np.mean([r[1] for r in rows]))
+    assert "stability over 1 refits: mean" in format_summary(s)
+    # Nothing new the next night: nothing published, nothing assessed again.
+    again = run_flows([sim_recordings], data, evaluate=False, stability_refits=1)
+    assert again.assessed == []
+
+
+def test_a_failed_assessment_in_a_run_is_reported_and_the_model_stays_published(monkeypatch,
+                                                                                 tmp_path):
+    import flows.stability as nightly_stability
+    from flows.summary import stability_text
+
+    def stale(data_root, task, **kw):
+        assert kw["hold_run_lock"] is False  # the run holds it
+        raise StabilityError(f"{data_root}/lake/features/task={task}/p1: features changed")
+
+    monkeypatch.setattr(nightly_stability, "assess_stability", stale)
+    result = nightly_stability.assess_model_stability.fn(str(tmp_path), "suturing", "m1", 2)
+    assert result.error.startswith("StabilityError: ") and "features changed" in result.error
+    assert stability_text(result).startswith("STABILITY NOT ASSESSED (model published): ")
+
+
+def test_the_command_line_takes_the_refits_of_a_run_and_refuses_a_negative_number(tmp_path):
+    parse = cli.build_parser().parse_args
+    base = ["run", str(tmp_path), "--data", str(tmp_path)]
+    assert cli._pipeline_config(parse(base)).stability_refits == 0  # off by default
+    config = cli._pipeline_config(parse([*base, "--stability-refits", "2"]))
+    assert config.flow_parameters()["stability_refits"] == 2  # what `serve` stores
+    with pytest.raises(cli.CliError, match="--stability-refits must be >= 0"):
+        cli._pipeline_config(parse([*base, "--stability-refits", "-1"]))
