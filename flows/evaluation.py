@@ -9,7 +9,7 @@ from __future__ import annotations
 from prefect import task
 
 import warehouse
-from flows.summary import TaskEvaluation, progress
+from flows.summary import TaskEvaluation, other_model, progress, step_failure
 from reports.evaluate import EvaluationError, NoAnnotationsError, evaluate_task
 from warehouse import reads
 
@@ -45,11 +45,10 @@ def evaluate_model(data_root: str, task_name: str, model_id: str,
         progress(f"evaluate: {task_name}: no annotated procedure, not evaluated")
         return None
     except _EVALUATION_FAILURES as exc:
-        progress(f"evaluate: {task_name}: FAILED ({exc})")
-        result.error = f"{type(exc).__name__}: {exc}"
+        result.error = step_failure("evaluate", task_name, exc)
         return result
-    if ev.model_id != model_id:  # the run lock keeps another publisher out; never guess
-        result.error = f"the current model is {ev.model_id}, not {model_id}"
+    result.error = other_model(ev.model_id, model_id)
+    if result.error:
         return result
     result.n_procedures = ev.n_procedures
     result.n_annotated = ev.n_annotated_procedures

@@ -8,7 +8,7 @@ from __future__ import annotations
 from prefect import task
 
 import warehouse
-from flows.summary import TaskStability, progress
+from flows.summary import TaskStability, other_model, progress, step_failure
 from reports.stability import StabilityError, assess_stability
 
 #: What a failed assessment may raise (stated as data, as ``flows.evaluation``'s): stale or
@@ -28,11 +28,10 @@ def assess_model_stability(data_root: str, task_name: str, model_id: str,
     try:
         a = assess_stability(data_root, task_name, refits=refits, hold_run_lock=False)
     except _STABILITY_FAILURES as exc:
-        progress(f"stability: {task_name}: FAILED ({exc})")
-        result.error = f"{type(exc).__name__}: {exc}"
+        result.error = step_failure("stability", task_name, exc)
         return result
-    if a.model_id != model_id:  # the run lock keeps another publisher out; never guess
-        result.error = f"the current model is {a.model_id}, not {model_id}"
+    result.error = other_model(a.model_id, model_id)
+    if result.error:
         return result
     result.n_clusters = len(a.clusters)
     result.mean_stability = a.mean_stability

@@ -126,6 +126,19 @@ class RunSummary:
         return [t.task for t in self.trained if t.published]
 
 
+def step_failure(step: str, task: str, exc: BaseException) -> str:
+    """A nightly step's failure on one task as the summary names it (also a progress line):
+    the exception's type and message."""
+    progress(f"{step}: {task}: FAILED ({exc})")
+    return f"{type(exc).__name__}: {exc}"
+
+
+def other_model(found: str, expected: str) -> str | None:
+    """Why a step's result is not the just-published model's (None when it is): the run lock
+    keeps another publisher out, so this is never guessed around."""
+    return None if found == expected else f"the current model is {found}, not {expected}"
+
+
 def _f1_text(v: float | None) -> str:
     return "n/a" if v is None else f"{v:.2f}"
 
