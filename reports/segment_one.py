@@ -56,6 +56,9 @@ class SegmentResult:
     # cluster id -> (annotated procedures where it holds one switch, those it appears in),
     # from the model's latest evaluation (``evaluation_clusters``); empty when never evaluated
     agreement: dict[int, tuple[int, int]] = field(default_factory=dict)
+    # cluster id -> its stability from the model's latest ``tsc-pipeline stability``
+    # (``cluster_stability``); empty when never assessed
+    stability: dict[int, float] = field(default_factory=dict)
 
 
 def artifact_parts(artifact: Mapping[str, Any], where: str) -> tuple[Any, TaskStandardizer]:
@@ -174,8 +177,10 @@ def segment_recording(
         warehouse.add_procedure_segmentation(con, model_id, pid, transitions, segments)
         agreement = {int(r["cluster_id"]): (int(r["n_one_switch"]), int(r["n_procedures"]))
                      for r in reads.latest_evaluation_clusters(con, model_id)}
+        stability = {int(r["cluster_id"]): float(r["stability"])
+                     for r in reads.latest_cluster_stability(con, model_id)}
     return SegmentResult(str(path), pid, ptask, model_id, status, transitions, segments, notes,
-                         slot_ranks(estimator.clusters_), agreement)
+                         slot_ranks(estimator.clusters_), agreement, stability)
 
 
 def format_segmentation(result: SegmentResult) -> str:
@@ -192,6 +197,9 @@ def format_segmentation(result: SegmentResult) -> str:
     if result.agreement:
         lines.append("  (in [ ]: of the annotated procedures the model was evaluated on with a "
                      "transition of that cluster, those where it holds one gesture switch)")
+    if result.stability:
+        lines.append("  (stability: of that cluster's transitions, the share refits of the model "
+                     "with other random states keep again; `tsc-pipeline stability`)")
     lines.append(f"  {'t_s':>8}  {'frame':>6}  {'status':<9}  cluster")
     for t in result.transitions:
         c = "" if t["cluster_id"] is None else str(t["cluster_id"])
@@ -201,6 +209,8 @@ def format_segmentation(result: SegmentResult) -> str:
         if t["cluster_id"] in result.agreement:
             one, n = result.agreement[t["cluster_id"]]
             c += f" [{one} of {n}]"
+        if t["cluster_id"] in result.stability:
+            c += f" stability {result.stability[t['cluster_id']]:.2f}"
         lines.append(f"  {t['t_s']:8.2f}  {t['frame']:6d}  {t['status']:<9}  {c}")
     lines.append(f"\nsegments: {len(result.segments)}")
     lines.append(f"  {'#':>3}  {'start_s':>8}  {'end_s':>8}  {'dur_s':>7}  from -> to cluster")

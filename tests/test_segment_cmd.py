@@ -85,6 +85,30 @@ def test_the_printed_transitions_say_how_often_their_cluster_holds_an_annotated_
     assert "those where it holds one gesture switch" in text
 
 
+def test_the_printed_transitions_give_their_clusters_stability_once_assessed():
+    kept = {"t_s": 2.5, "frame": 75, "status": "kept", "cluster_id": 7}
+    plain = {"t_s": 4.0, "frame": 120, "status": "kept", "cluster_id": 3}
+    result = SegmentResult("r.mcap", "p1", "knot_tying", "m1", "ok", [kept, plain], [],
+                           agreement={7: (13, 23)}, stability={7: 0.914, 3: 0.25})
+    text = format_segmentation(result)
+    rows = [line.rstrip() for line in text.splitlines() if "  kept  " in line]
+    assert rows == ["      2.50      75  kept       7 [13 of 23] stability 0.91",
+                    "      4.00     120  kept       3 stability 0.25"]
+    assert "the share refits of the model with other random states keep again" in text
+    result.stability = {}
+    assert "stability" not in format_segmentation(result)
+
+
+def test_segment_reads_each_clusters_stability_from_the_models_latest_assessment(sample):
+    from reports.stability import assess_stability
+
+    assert segment_recording(sample.held_out[0], sample.data_root).stability == {}
+    a = assess_stability(sample.data_root, sample.task, refits=1)
+    after = segment_recording(sample.held_out[0], sample.data_root)
+    assert after.stability == {c.cluster_id: pytest.approx(c.stability) for c in a.clusters}
+    assert after.stability
+
+
 def test_segment_reads_each_clusters_agreement_from_the_models_latest_evaluation(sample):
     from reports.evaluate import evaluate_task
 
