@@ -134,6 +134,9 @@ def _load_fitted(data_root: Path, task: str, wait_s: float, hold_run_lock: bool)
                 raise StabilityError(f"model {model_id}: {exc}") from exc
             _check_features(model_id, est, pid, demo, ff.X,
                             Path(lake.features_path(data_root, task, pid)))
+            if pid not in start_ns:
+                raise StabilityError(f"model {model_id}: procedure {pid} of its file is not "
+                                     "among its procedures in the warehouse")
             demos.append(ff.X)
             times.append((np.asarray(ff.t_ns, dtype=np.int64) - start_ns[pid]) / 1e9)
     if len(demos) != est.n_demos_:

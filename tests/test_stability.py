@@ -220,3 +220,12 @@ def test_the_command_line_takes_the_refits_of_a_run_and_refuses_a_negative_numbe
     assert config.flow_parameters()["stability_refits"] == 2  # what `serve` stores
     with pytest.raises(cli.CliError, match="--stability-refits must be >= 0"):
         cli._pipeline_config(parse([*base, "--stability-refits", "-1"]))
+
+
+def test_a_model_whose_file_is_gone_is_refused_naming_it(tmp_path: Path):
+    from flows.artifacts import model_path
+
+    s = sample_root_copy(tmp_path / "data")
+    model_path(s.data_root, s.task, s.model_id).unlink()
+    with pytest.raises(StabilityError, match=f"model {s.model_id}: .*{s.model_id}"):
+        assess_stability(s.data_root, s.task, refits=1)
