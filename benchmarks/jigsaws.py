@@ -41,6 +41,7 @@ sys.path.insert(0, str(ROOT))
 from jigsaws_bench import core, pipeline, report  # noqa: E402
 
 from reports.evaluate import cluster_agreement_text  # noqa: E402
+from reports.stability import assess_stability  # noqa: E402
 from reports.switch_recall import PairRecall, switch_recall_by_pair  # noqa: E402
 
 TASK_ORDER = ("suturing", "needle_passing", "knot_tying")
@@ -110,8 +111,31 @@ def _task_block(data: Path, task: str, run: pipeline.PipelineRun,
     agreement = cluster_agreement_text(block.table1)
     if agreement is not None:  # the clusters TSC-Surgeme loses (README "Which switches ...")
         block.notes.append(agreement[0].upper() + agreement[1:] + ".")
+    block.notes.append(_stability(data, task, block.table1))
     block.switches = _switches_found(tsc, rows)
     return block
+
+
+def _stability(data: Path, task: str, ev: core.Evaluation) -> str:
+    """A note of the product model's stability (``tsc-pipeline stability``, its default
+    refits; no annotation read), beside the clusters' agreement with the annotation."""
+    a = assess_stability(data, task)
+    if not a.clusters:
+        return "Stability: no kept cluster to assess."
+    states = f"{a.refit_random_states[0]}–{a.refit_random_states[-1]}"
+    least = ", ".join(f"{c.cluster_id} ({c.stability:.2f})" for c in a.least_stable())
+    text = (f"Stability (`tsc-pipeline stability`: the share of refits with random states "
+            f"{states} keeping a kept transition within {a.window_s:g} s; {a.seconds:.0f} s): "
+            f"mean {a.mean_stability:.2f} over the kept clusters, least stable {least}.")
+    holds = {c.cluster_id: 2 * c.n_one_switch > c.n_procedures for c in ev.clusters}
+    by = {True: [], False: []}
+    for c in a.clusters:
+        if c.cluster_id in holds:
+            by[holds[c.cluster_id]].append(c.stability)
+    if by[True] and by[False]:
+        text += (f" The clusters that hold one switch in most of their annotated procedures "
+                 f"average {np.mean(by[True]):.2f}, the others {np.mean(by[False]):.2f}.")
+    return text
 
 
 def _switches_found(tsc: pipeline.TSCResult, rows: list[core.Row]

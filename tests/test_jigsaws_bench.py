@@ -305,6 +305,8 @@ def test_the_script_runs_end_to_end_on_a_generated_layout(
     assert unseen.split("|")[10].strip() == "n/a"  # the edit score: no cross-fold matching
     assert "held-out task" in text and "](jigsaws.png)" in text
     assert "- Kept clusters holding one switch (±1 s) in most of their procedures: " in text
+    assert "- Stability (`tsc-pipeline stability`: the share of refits with random states 1–3" \
+        in text and "mean " in text
     assert "an existing Prefect server" in text
     assert "| switch | switches | share (%) | found by TSC (%) | found by TSC's candidates (%)" \
         in text and "\n| all | " in text
