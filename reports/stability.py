@@ -93,18 +93,28 @@ class _Fitted:
     times: list[np.ndarray]
 
 
-def _check_features(model_id: str, est: Any, pid: str, demo: int, x: np.ndarray,
-                    path: Path) -> None:
+def _fitted_states(est: Any) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per demo of ``est``'s fit, the frames of its candidate transitions and their states
+    (one pass over them: a fleet's fit has ~10^5)."""
+    by_demo: list[tuple[list[int], list[np.ndarray]]] = [([], []) for _ in range(est.n_demos_)]
+    for ts in est.transition_states_:
+        by_demo[ts.demo][0].append(ts.frame)
+        by_demo[ts.demo][1].append(ts.state)
+    return [(np.asarray(f, dtype=np.int64), np.asarray(x, dtype=float)) for f, x in by_demo]
+
+
+def _check_features(model_id: str, est: Any, demo: int, fitted: tuple[np.ndarray, np.ndarray],
+                    x: np.ndarray, where: str) -> None:
     """Refuse features that are not those ``est`` was fitted on (rows or values differ)."""
     n_rows = est.segments_[demo][-1].end if est.segments_[demo] else None
     if n_rows is not None and n_rows != x.shape[0]:
-        raise StabilityError(f"{path}: {x.shape[0]} feature rows, model {model_id} was fitted "
+        raise StabilityError(f"{where}: {x.shape[0]} feature rows, model {model_id} was fitted "
                              f"on {n_rows}; run `tsc-pipeline run` to retrain it first")
-    for ts in est.transition_states_:
-        if ts.demo == demo and not np.allclose(x[ts.frame], ts.state, rtol=0, atol=1e-9):
-            raise StabilityError(f"{path}: procedure {pid}'s features changed since model "
-                                 f"{model_id} was fitted; run `tsc-pipeline run` to retrain "
-                                 "it first")
+    frames, states = fitted
+    if frames.size and (frames.max() >= x.shape[0] or states.shape[1:] != x.shape[1:]
+                        or not np.allclose(x[frames], states, rtol=0, atol=1e-9)):
+        raise StabilityError(f"{where}: the features changed since model {model_id} was "
+                             "fitted; run `tsc-pipeline run` to retrain it first")
 
 
 def _load_fitted(data_root: Path, task: str, wait_s: float, hold_run_lock: bool) -> _Fitted:
@@ -126,22 +136,23 @@ def _load_fitted(data_root: Path, task: str, wait_s: float, hold_run_lock: bool)
         est = artifact.get("model")
         if est is None or not hasattr(est, "transition_states_"):
             raise StabilityError(f"{apath}: artifact has no fitted estimator")
+        pids = list(artifact.get("procedure_ids") or [])
+        if len(pids) != est.n_demos_:
+            raise StabilityError(f"{apath}: names {len(pids)} procedures, model {model_id} "
+                                 f"was fitted on {est.n_demos_}")
         demos, times = [], []
-        for demo, pid in enumerate(artifact.get("procedure_ids") or []):
+        for demo, (pid, fitted) in enumerate(zip(pids, _fitted_states(est), strict=True)):
             try:
                 ff = F.read_features(data_root, task, pid)
             except FileNotFoundError as exc:
                 raise StabilityError(f"model {model_id}: {exc}") from exc
-            _check_features(model_id, est, pid, demo, ff.X,
-                            Path(lake.features_path(data_root, task, pid)))
+            where = f"{lake.features_path(data_root, task, pid)} (procedure {pid})"
+            _check_features(model_id, est, demo, fitted, ff.X, where)
             if pid not in start_ns:
                 raise StabilityError(f"model {model_id}: procedure {pid} of its file is not "
                                      "among its procedures in the warehouse")
             demos.append(ff.X)
             times.append((np.asarray(ff.t_ns, dtype=np.int64) - start_ns[pid]) / 1e9)
-    if len(demos) != est.n_demos_:
-        raise StabilityError(f"{apath}: names {len(demos)} procedures, model {model_id} was "
-                             f"fitted on {est.n_demos_}")
     return _Fitted(model_id, est, demos, times)
 
 
