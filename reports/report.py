@@ -284,7 +284,7 @@ def _cluster_table(data: TaskReportData) -> str:
             "<th>procedures</th><th>support</th><th>kept transitions (all procedures)</th>"
             + ("" if agreement is None else
                "<th>annotated procedures where it holds one switch</th>")
-            + ("<th>stability</th>" if data.stability else "")
+            + ("<th>stability</th><th>cohesion</th>" if data.stability else "")
             + "<th class=l>status</th></tr>")
     rows = []
     for c in sorted(data.clusters, key=lambda c: (c["pruned"], c["time_lo_s"])):
@@ -298,15 +298,16 @@ def _cluster_table(data: TaskReportData) -> str:
             f"<td>{100 * c['n_procedures'] / n_procs:.0f} %</td>"
             f"<td>{kept_counts.get(cid, 0)}</td>"
             + ("" if agreement is None else f"<td>{_one_switch_text(agreement.get(cid))}</td>")
-            + (f"<td>{_stability_text(data.stability.get(cid))}</td>" if data.stability else "")
+            + (_stability_cells(data.stability.get(cid)) if data.stability else "")
             + f"<td class=l>{'pruned' if c['pruned'] else 'kept'}</td></tr>"
         )
     return f"<table>{head}{''.join(rows)}</table>"
 
 
-def _stability_text(row: dict[str, Any] | None) -> str:
-    """A kept cluster's stability to two places; "–" for one not assessed (pruned)."""
-    return "–" if row is None or row["stability"] is None else f"{row['stability']:.2f}"
+def _stability_cells(row: dict[str, Any] | None) -> str:
+    """A kept cluster's stability and cohesion to two places; "–" for one not assessed."""
+    return "".join(f"<td>{'–' if row is None or row[k] is None else format(row[k], '.2f')}</td>"
+                   for k in ("stability", "cohesion"))
 
 
 def _one_switch_text(a: ev_mod.ClusterAgreement | None) -> str:
@@ -325,8 +326,9 @@ def _stability_caption(data: TaskReportData) -> str:
     row = next(iter(data.stability.values()))
     return (" Stability: of the kept cluster's transitions, the share that refits of the same "
             f"procedures with random states {_esc(row['refit_random_states'])} keep again "
-            f"within {row['window_s']:g} s in the same procedure (<code>tsc-pipeline "
-            "stability</code>; no annotation read).")
+            f"within {row['window_s']:g} s in the same procedure; cohesion: the share they "
+            "keep in one of their own clusters (<code>tsc-pipeline stability</code>; no "
+            "annotation read).")
 
 
 def _evaluation_html(e: ev_mod.Evaluation) -> str:

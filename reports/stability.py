@@ -30,7 +30,13 @@ from flows.artifacts import load_model, model_path
 from flows.defaults import STABILITY_REFITS, STABILITY_WINDOW_S
 from ingest import features as F
 from ingest import lake
-from tsc.stability import cluster_stability, kept_transitions, refit_kept, transition_agreement
+from tsc.stability import (
+    cluster_cohesion,
+    cluster_stability,
+    kept_transitions,
+    refit_kept,
+    transition_agreement,
+)
 from warehouse import reads
 
 #: How many of the least stable clusters the printed assessment names.
@@ -48,7 +54,8 @@ class ClusterStability:
     cluster_id: int
     n_procedures: int  # procedures with a kept transition of it
     n_transitions: int
-    stability: float
+    stability: float  # the share of its transitions refits keep (tsc.stability)
+    cohesion: float  # the share refits keep in one cluster (tsc.stability.cluster_cohesion)
 
 
 @dataclass
@@ -78,7 +85,8 @@ class StabilityAssessment:
         states = ",".join(str(s) for s in self.refit_random_states)
         return [{"model_id": self.model_id, "cluster_id": c.cluster_id,
                  "n_procedures": c.n_procedures, "n_transitions": c.n_transitions,
-                 "stability": c.stability, "n_refits": len(self.refit_random_states),
+                 "stability": c.stability, "cohesion": c.cohesion,
+                 "n_refits": len(self.refit_random_states),
                  "refit_random_states": states, "window_s": self.window_s}
                 for c in self.clusters]
 
@@ -189,17 +197,18 @@ def assess_stability(
     if not states:
         raise StabilityError("no random state to refit with")
     mine = kept_transitions(est.transition_states_, len(fitted.demos))
-    others = [[k.times for k in fit]
-              for fit in refit_kept(est, fitted.demos, fitted.times, states)]
-    agreement = transition_agreement([k.times for k in mine], others, window_s)
+    refitted = refit_kept(est, fitted.demos, fitted.times, states)
+    agreement = transition_agreement([k.times for k in mine],
+                                     [[k.times for k in fit] for fit in refitted], window_s)
     clusters = [k.clusters for k in mine]
     stability = cluster_stability(clusters, agreement)
+    cohesion = cluster_cohesion(mine, refitted, window_s)
     assessment = StabilityAssessment(task, fitted.model_id, est.random_state, states, window_s,
                                      len(fitted.demos))
     for cid, value in sorted(stability.items()):
         assessment.clusters.append(ClusterStability(
             cid, sum(int(np.any(c == cid)) for c in clusters),
-            sum(int(np.sum(c == cid)) for c in clusters), value))
+            sum(int(np.sum(c == cid)) for c in clusters), value, cohesion[cid]))
     assessment.seconds = time.perf_counter() - started
     if store:
         _store(data_root, assessment, wait_s)
@@ -224,12 +233,17 @@ def format_stability(a: StabilityAssessment) -> str:
              f"procedures, refitted with random states {states} (the model's is "
              f"{a.random_state}) in {a.seconds:.1f} s",
              f"a kept transition agrees where a refit keeps one within {a.window_s:g} s of it "
-             "in the same procedure; a cluster's stability is the mean over its transitions",
-             f"{'cluster':>7}  {'procedures':>10}  {'transitions':>11}  {'stability':>9}"]
+             "in the same procedure; a cluster's stability is the share of its transitions "
+             "that agree, its cohesion the share a refit keeps in one cluster (means over the "
+             "refits)",
+             f"{'cluster':>7}  {'procedures':>10}  {'transitions':>11}  {'stability':>9}  "
+             f"{'cohesion':>8}"]
     for c in a.clusters:
         lines.append(f"{c.cluster_id:>7}  {c.n_procedures:>10}  {c.n_transitions:>11}  "
-                     f"{c.stability:>9.2f}")
+                     f"{c.stability:>9.2f}  {c.cohesion:>8.2f}")
     if a.clusters:
-        lines.append(f"mean stability {a.mean_stability:.2f}; least stable: " + ", ".join(
-            f"cluster {c.cluster_id} ({c.stability:.2f})" for c in a.least_stable()))
+        cohesion = float(np.mean([c.cohesion for c in a.clusters]))
+        lines.append(f"mean stability {a.mean_stability:.2f}, mean cohesion {cohesion:.2f}; "
+                     "least stable: " + ", ".join(f"cluster {c.cluster_id} ({c.stability:.2f})"
+                                                 for c in a.least_stable()))
     return "\n".join(lines)

@@ -250,7 +250,9 @@ EVALUATION_CLUSTERS = Table(
 # tsc.stability): the model's procedures refitted with n_refits other random states
 # (refit_random_states, comma-separated); a kept transition agrees where a refit keeps one
 # within window_s of it in the same procedure, and a cluster's stability is the mean agreement
-# of its kept transitions. No annotation is read. One assessment's rows share assessed_at.
+# of its kept transitions; its cohesion, the mean share of them a refit keeps in one of its
+# clusters (at most the stability). No annotation is read. One assessment's rows share
+# assessed_at.
 CLUSTER_STABILITY = Table(
     "cluster_stability",
     (
@@ -260,6 +262,7 @@ CLUSTER_STABILITY = Table(
         ("n_procedures", "INTEGER"),
         ("n_transitions", "INTEGER"),
         ("stability", "DOUBLE"),
+        ("cohesion", "DOUBLE"),
         ("n_refits", "INTEGER"),
         ("refit_random_states", "VARCHAR"),
         ("window_s", "DOUBLE"),

@@ -242,12 +242,13 @@ def test_the_cluster_table_shows_each_kept_clusters_stability_once_assessed(tmp_
     s = sample_root_copy(tmp_path / "data")
     out = tmp_path / "report"
     assert "<th>stability</th>" not in build_report(s.data_root, s.task, out).read_text()
+    assert "<th>cohesion</th>" not in build_report(s.data_root, s.task, out).read_text()
     a = assess_stability(s.data_root, s.task, refits=1)
     page = build_report(s.data_root, s.task, out).read_text(encoding="utf-8")
-    assert "<th>stability</th>" in page
+    assert "<th>stability</th><th>cohesion</th>" in page
     assert "refits of the same procedures with random states 1 keep again within 0.5 s" in page
     for c in a.clusters:
         row = page[page.index(f"cluster {c.cluster_id}</td>"):]
         row = row[:row.index("</tr>")]
-        assert f"<td>{c.stability:.2f}</td>" in row
+        assert f"<td>{c.stability:.2f}</td><td>{c.cohesion:.2f}</td>" in row
 

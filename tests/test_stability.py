@@ -21,6 +21,8 @@ from reports.stability import (
     format_stability,
 )
 from tsc.stability import (
+    KeptTransitions,
+    cluster_cohesion,
     cluster_stability,
     kept_transitions,
     transition_agreement,
@@ -86,6 +88,62 @@ def test_a_clusters_stability_is_the_mean_agreement_of_its_transitions_over_proc
         cluster_stability([np.array([0, 1])], [np.array([1.0, 1.0, 1.0])])
 
 
+def _kept(times, clusters):
+    return KeptTransitions(np.array(times, dtype=float), np.array(clusters, dtype=np.int64))
+
+
+def _reference_cohesion(mine, refits, window_s):
+    """The definition: per refit, each transition's nearest match within the window (its
+    cluster, or none), then the largest share of a cluster's transitions in one refit cluster."""
+    out = {}
+    ids = sorted({int(c) for k in mine for c in k.clusters})
+    for c in ids:
+        shares = []
+        for refit in refits:
+            got = []
+            for m, r in zip(mine, refit, strict=True):
+                for t, cl in zip(m.times, m.clusters, strict=True):
+                    if cl != c:
+                        continue
+                    d = [abs(t - u) for u in r.times]
+                    j = int(np.argmin(d)) if d else -1
+                    got.append(int(r.clusters[j]) if d and d[j] <= window_s else None)
+            found = [g for g in got if g is not None]
+            shares.append(max((found.count(g) for g in set(found)), default=0) / len(got))
+        out[c] = float(np.mean(shares))
+    return out
+
+
+def test_cohesion_is_the_largest_share_of_a_clusters_cuts_that_one_refit_cluster_holds():
+    mine = [_kept([10.0, 20.0, 30.0], [0, 1, 1]), _kept([11.0, 21.0], [0, 1])]
+    same = [_kept([10.2, 20.1, 29.9], [5, 6, 6]), _kept([11.0, 21.3], [5, 6])]
+    split = [_kept([10.0, 20.0, 30.0], [5, 6, 7]), _kept([11.0], [5])]  # 21.0 not made
+    got = cluster_cohesion(mine, [same, split], 0.5)
+    assert got == pytest.approx({0: 1.0, 1: (1.0 + 1 / 3) / 2})
+    assert got == pytest.approx(_reference_cohesion(mine, [same, split], 0.5))
+    # a refit that keeps nothing in a procedure matches none of its transitions
+    empty = [_kept([10.0, 20.0, 30.0], [5, 6, 6]), _kept([], [])]
+    assert cluster_cohesion(mine, [empty], 0.5) == pytest.approx({0: 0.5, 1: 2 / 3})
+    with pytest.raises(ValueError, match="refit 0 has 1 procedures, not 2"):
+        cluster_cohesion(mine, [[_kept([], [])]], 0.5)
+
+
+def test_cohesion_matches_its_definition_and_never_exceeds_stability():
+    rng = np.random.default_rng(11)
+    mine = [_kept(np.sort(rng.uniform(0, 60, n)), rng.integers(0, 5, n))
+            for n in rng.integers(0, 10, 8)]
+    refits = [[_kept(rng.permutation(np.r_[k.times + rng.normal(0, 0.3, k.times.size),
+                                           rng.uniform(0, 60, 2)]),
+                     rng.integers(0, 4, k.times.size + 2)) for k in mine] for _ in range(3)]
+    cohesion = cluster_cohesion(mine, refits, 0.5)
+    assert cohesion == pytest.approx(_reference_cohesion(mine, refits, 0.5))
+    agreement = transition_agreement([k.times for k in mine],
+                                     [[k.times for k in r] for r in refits], 0.5)
+    stability = cluster_stability([k.clusters for k in mine], agreement)
+    assert cohesion.keys() == stability.keys()
+    assert all(cohesion[c] <= stability[c] + 1e-12 for c in cohesion)
+
+
 def _state(demo, frame, status, cluster=None):
     return TransitionState(demo=demo, frame=frame, time=frame / 10, regime_from=0, regime_to=1,
                            status=status, cluster=cluster, state=np.zeros(2))
@@ -111,6 +169,7 @@ def test_a_refit_with_the_models_own_random_state_agrees_with_it_everywhere(tmp_
     a = assess_stability(s.data_root, s.task, random_states=[0], store=False)
     assert a.model_id == s.model_id and a.clusters
     assert [c.stability for c in a.clusters] == [1.0] * len(a.clusters)
+    assert [c.cohesion for c in a.clusters] == [1.0] * len(a.clusters)
     with warehouse.reader(s.data_root) as con:
         assert reads.latest_cluster_stability(con, s.model_id) == []  # store=False
 
@@ -131,6 +190,8 @@ def test_each_kept_cluster_gets_a_stored_row_that_the_named_query_shows(tmp_path
     for row, c in zip(stored, a.clusters, strict=True):
         assert 0.0 <= row["stability"] <= 1.0
         assert row["stability"] == pytest.approx(c.stability)
+        assert row["cohesion"] == pytest.approx(c.cohesion)
+        assert row["cohesion"] <= row["stability"] + 1e-12
         assert (row["n_refits"], row["refit_random_states"]) == (2, "1,2")
     assert [r["stability"] for r in shown] == sorted(r["stability"] for r in stored)
     assert {r["task"] for r in shown} == {s.task}

@@ -86,12 +86,19 @@ def transition_agreement(times: Sequence[np.ndarray],
 
 def _has_one_within(t: np.ndarray, u: np.ndarray, window_s: float) -> np.ndarray:
     """For each of ``t``: whether the sorted ``u`` has a value within ``window_s`` of it."""
+    return (_nearest_within(t, u, window_s) >= 0).astype(float)
+
+
+def _nearest_within(t: np.ndarray, u: np.ndarray, window_s: float) -> np.ndarray:
+    """For each of ``t``: the index of the nearest of the sorted ``u`` if it is within
+    ``window_s``, else -1."""
     if not u.size:
-        return np.zeros(t.size)
+        return np.full(t.size, -1, dtype=np.int64)
     j = np.searchsorted(u, t)
-    right = np.abs(u[np.minimum(j, u.size - 1)] - t)
-    left = np.abs(u[np.maximum(j - 1, 0)] - t)
-    return (np.minimum(left, right) <= window_s).astype(float)
+    right = np.minimum(j, u.size - 1)
+    left = np.maximum(j - 1, 0)
+    nearest = np.where(np.abs(u[left] - t) <= np.abs(u[right] - t), left, right)
+    return np.where(np.abs(u[nearest] - t) <= window_s, nearest, -1)
 
 
 def cluster_stability(clusters: Sequence[np.ndarray],
@@ -106,3 +113,40 @@ def cluster_stability(clusters: Sequence[np.ndarray],
     if ids.shape != agree.shape:
         raise ValueError(f"{ids.size} transitions' clusters but {agree.size} agreements")
     return {int(c): float(agree[ids == c].mean()) for c in np.unique(ids)}
+
+
+def cluster_cohesion(mine: Sequence[KeptTransitions],
+                     refits: Sequence[Sequence[KeptTransitions]],
+                     window_s: float) -> dict[int, float]:
+    """Per kept cluster of ``mine`` (one fit's kept transitions per procedure): the mean over
+    ``refits`` of the largest share of its transitions that one cluster of the refit holds.
+    Each transition is matched to the refit's nearest kept transition within ``window_s`` in
+    the same procedure; one without a match counts against. 1: every refit makes its cuts and
+    groups them together; at most its stability (the share matched at all)."""
+    if not refits:
+        raise ValueError("cohesion needs at least one refit")
+    for k, refit in enumerate(refits):
+        if len(refit) != len(mine):
+            raise ValueError(f"refit {k} has {len(refit)} procedures, not {len(mine)}")
+    ids = np.concatenate([k.clusters for k in mine] or [np.empty(0, np.int64)])
+    totals = dict.fromkeys((int(c) for c in np.unique(ids)), 0.0)
+    for refit in refits:
+        matched = np.concatenate([_matched_clusters(m, r, window_s)
+                                  for m, r in zip(mine, refit, strict=True)]
+                                 or [np.empty(0, np.int64)])
+        for c in totals:
+            theirs = matched[(ids == c) & (matched >= 0)]
+            most = np.unique(theirs, return_counts=True)[1].max() if theirs.size else 0
+            totals[c] += most / np.count_nonzero(ids == c)
+    return {c: float(v / len(refits)) for c, v in totals.items()}
+
+
+def _matched_clusters(mine: KeptTransitions, refit: KeptTransitions,
+                      window_s: float) -> np.ndarray:
+    """For each of ``mine``'s transitions, the refit's cluster of its match (-1: none)."""
+    if not refit.times.size:
+        return np.full(mine.times.size, -1, dtype=np.int64)
+    order = np.argsort(refit.times, kind="stable")
+    nearest = _nearest_within(mine.times, refit.times[order], window_s)
+    return np.where(nearest >= 0, refit.clusters[order][np.maximum(nearest, 0)], -1)
+

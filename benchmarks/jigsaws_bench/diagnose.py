@@ -25,7 +25,12 @@ from sklearn.metrics import roc_auc_score
 from flows.defaults import STABILITY_WINDOW_S
 from jigsaws_bench import core
 from reports.evaluate import ProcedureLabels, annotated_switches, cluster_agreement
-from tsc.stability import cluster_stability, transition_agreement
+from tsc.stability import (
+    KeptTransitions,
+    cluster_cohesion,
+    cluster_stability,
+    transition_agreement,
+)
 
 #: The statistics of a kept cluster a rule could read without annotations: name -> meaning.
 STATISTICS: dict[str, str] = {
@@ -36,12 +41,15 @@ STATISTICS: dict[str, str] = {
     "slot": "1 for a slot of a repeated region (`repeat_split=\"order\"`), else 0",
     "stability": "mean over its transitions of the fraction of the other random states' fits "
                  "that keep a transition within 0.5 s in the same procedure",
+    "cohesion": "mean over the other random states' fits of the largest share of its "
+                "transitions that one of their clusters holds (matched within 0.5 s)",
 }
 #: The statistics whose trade-off is shown: name -> (drop the clusters above the threshold,
 #: else below; thresholds). The two that separate best on suturing.
 TRADEOFFS: dict[str, tuple[bool, tuple[float, ...]]] = {
     "aligned_width": (True, (0.25, 0.20, 0.16, 0.12)),
     "stability": (False, (0.6, 0.7, 0.8)),
+    "cohesion": (False, (0.4, 0.5, 0.6, 0.7)),
 }
 TOLERANCE_S = core.TOLERANCES_S[0]
 
@@ -108,10 +116,25 @@ def _agreement(fit: Fit, tolerance_s: float) -> dict[int, tuple[int, int, int]]:
             for a in cluster_agreement(kept, ann.compacted_switch_s, tolerance_s)}
 
 
+def kept_of(fit: Fit) -> list[KeptTransitions]:
+    """A fit's kept transitions per procedure, as ``tsc.stability`` takes them."""
+    return [KeptTransitions(np.asarray(p.kept_times_s, dtype=float),
+                            np.asarray(p.kept_clusters, dtype=np.int64)) for p in fit.labels]
+
+
+def transition_cohesion(fits: Sequence[Fit], window_s: float = STABILITY_WINDOW_S
+                        ) -> list[dict[int, float]]:
+    """Per fit, per kept cluster: its cohesion against the *other* fits
+    (``tsc.stability.cluster_cohesion``; empty with one fit)."""
+    return [cluster_cohesion(kept_of(fit), [kept_of(o) for o in fits if o is not fit], window_s)
+            if len(fits) > 1 else {} for fit in fits]
+
+
 def cluster_rows(fit: Fit, stability: Sequence[np.ndarray],
-                 tolerance_s: float = TOLERANCE_S) -> list[ClusterRow]:
+                 tolerance_s: float = TOLERANCE_S,
+                 cohesion: Mapping[int, float] | None = None) -> list[ClusterRow]:
     """One :class:`ClusterRow` per kept cluster of ``fit`` (``stability``: its entry of
-    :func:`transition_stability`)."""
+    :func:`transition_stability`; ``cohesion``: of :func:`transition_cohesion`)."""
     held = _agreement(fit, tolerance_s)
     n_procs = len(fit.labels)
     rows = []
@@ -129,6 +152,7 @@ def cluster_rows(fit: Fit, stability: Sequence[np.ndarray],
                 "log_det_covariance": float(np.linalg.slogdet(c.state_cov)[1]),
                 "slot": float(c.region is not None),
                 "stability": by_cluster.get(int(c.cluster_id), np.nan),
+                "cohesion": (cohesion or {}).get(int(c.cluster_id), np.nan),
             }))
     return rows
 
@@ -247,7 +271,9 @@ def diagnose(task: str, procs: Sequence[core.BenchProcedure], states: Sequence[i
                          f"got {len(states)}")
     fits = refits(procs, states, dict(overrides or {}))
     stability = transition_stability(fits)
-    rows = [r for fit, s in zip(fits, stability, strict=True) for r in cluster_rows(fit, s)]
+    cohesion = transition_cohesion(fits)
+    rows = [r for fit, s, c in zip(fits, stability, cohesion, strict=True)
+            for r in cluster_rows(fit, s, cohesion=c)]
     tables = [(name, above, tradeoff(fits, rows, name, thresholds, above))
               for name, (above, thresholds) in TRADEOFFS.items()]
     return report(task, fits, rows, stability_separability(fits, stability), tables)

@@ -2,7 +2,9 @@
 -- stability assessment (`tsc-pipeline stability`): the model's procedures refitted with other
 -- random states, a cluster's stability is the mean, over its kept transitions, of the share of
 -- refits keeping a transition within window_s of it in the same procedure (1: every refit
--- makes it again; near 0: this model's random state made it). Beside it, where the model was
+-- makes it again; near 0: this model's random state made it) and its cohesion the share a refit
+-- keeps in one of its own clusters (1: the refits group these cuts as this model does). Beside
+-- it, where the model was
 -- evaluated, the share of its annotated procedures where the cluster holds one gesture switch
 -- (`cluster_agreement`). Least stable first.
 WITH assessed AS (
@@ -24,6 +26,7 @@ SELECT
     s.n_procedures,
     s.n_transitions,
     s.stability,
+    s.cohesion,
     s.n_refits,
     s.refit_random_states,
     s.window_s,
