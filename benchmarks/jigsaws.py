@@ -124,11 +124,10 @@ def _stability(data: Path, task: str, ev: core.Evaluation) -> str:
         return "Stability: no kept cluster to assess."
     states = f"{a.refit_random_states[0]}–{a.refit_random_states[-1]}"
     least = ", ".join(f"{c.cluster_id} ({c.stability:.2f})" for c in a.least_stable())
-    cohesion = np.mean([c.cohesion for c in a.clusters])
     text = (f"Stability (`tsc-pipeline stability`: the share of refits with random states "
             f"{states} keeping a kept transition within {a.window_s:g} s; {a.seconds:.0f} s): "
             f"mean {a.mean_stability:.2f} over the kept clusters, least stable {least}; "
-            f"cohesion (the share a refit keeps in one of its clusters) {cohesion:.2f}.")
+            f"cohesion (the share a refit keeps in one of its clusters) {a.mean_cohesion:.2f}.")
     holds = {c.cluster_id: 2 * c.n_one_switch > c.n_procedures for c in ev.clusters}
     scored = [c for c in a.clusters if c.cluster_id in holds]
     if len({holds[c.cluster_id] for c in scored}) == 2:

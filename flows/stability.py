@@ -35,6 +35,7 @@ def assess_model_stability(data_root: str, task_name: str, model_id: str,
         return result
     result.n_clusters = len(a.clusters)
     result.mean_stability = a.mean_stability
+    result.mean_cohesion = a.mean_cohesion
     result.least_stable = [(c.cluster_id, c.stability) for c in a.least_stable()]
     progress(f"stability: {task_name}: {len(a.clusters)} kept clusters, {refits} refits in "
              f"{a.seconds:.1f} s")

@@ -76,6 +76,7 @@ class TaskStability:
     n_refits: int = 0
     n_clusters: int = 0
     mean_stability: float | None = None
+    mean_cohesion: float | None = None
     least_stable: list[tuple[int, float]] = field(default_factory=list)  # (cluster, stability)
     error: str | None = None  # why it failed (the model stays published)
 
@@ -171,8 +172,8 @@ def stability_text(a: TaskStability) -> str:
     if a.mean_stability is None:
         return f"stability: no kept cluster to assess ({a.n_refits} refits)"
     least = ", ".join(f"cluster {c} ({v:.2f})" for c, v in a.least_stable)
-    return (f"stability over {a.n_refits} refits: mean {a.mean_stability:.2f} over "
-            f"{a.n_clusters} kept clusters; least stable: {least}")
+    return (f"stability over {a.n_refits} refits: mean {a.mean_stability:.2f} (cohesion "
+            f"{a.mean_cohesion:.2f}) over {a.n_clusters} kept clusters; least stable: {least}")
 
 
 def format_summary(s: RunSummary) -> str:

@@ -76,6 +76,11 @@ class StabilityAssessment:
         """The kept clusters' mean stability (None without a kept cluster)."""
         return float(np.mean([c.stability for c in self.clusters])) if self.clusters else None
 
+    @property
+    def mean_cohesion(self) -> float | None:
+        """The kept clusters' mean cohesion (None without a kept cluster)."""
+        return float(np.mean([c.cohesion for c in self.clusters])) if self.clusters else None
+
     def least_stable(self, n: int = LEAST_SHOWN) -> list[ClusterStability]:
         """The ``n`` least stable kept clusters, least first."""
         return sorted(self.clusters, key=lambda c: (c.stability, c.cluster_id))[:n]
@@ -242,8 +247,8 @@ def format_stability(a: StabilityAssessment) -> str:
         lines.append(f"{c.cluster_id:>7}  {c.n_procedures:>10}  {c.n_transitions:>11}  "
                      f"{c.stability:>9.2f}  {c.cohesion:>8.2f}")
     if a.clusters:
-        cohesion = float(np.mean([c.cohesion for c in a.clusters]))
-        lines.append(f"mean stability {a.mean_stability:.2f}, mean cohesion {cohesion:.2f}; "
+        lines.append(f"mean stability {a.mean_stability:.2f}, mean cohesion "
+                     f"{a.mean_cohesion:.2f}; "
                      "least stable: " + ", ".join(f"cluster {c.cluster_id} ({c.stability:.2f})"
                                                  for c in a.least_stable()))
     return "\n".join(lines)

@@ -252,7 +252,9 @@ def test_a_run_asked_for_refits_assesses_each_model_it_publishes(prefect_harness
         assert a.n_clusters == len(rows) == kept[0]
         assert {r[0] for r in rows} == {"1"} and all(0 <= r[1] <= 1 for r in rows)
         assert a.mean_stability == pytest.approx(np.mean([r[1] for r in rows]))
+        assert 0 <= a.mean_cohesion <= a.mean_stability + 1e-12
     assert "stability over 1 refits: mean" in format_summary(s)
+    assert "(cohesion " in format_summary(s)
     # Nothing new the next night: nothing published, nothing assessed again.
     again = run_flows([sim_recordings], data, evaluate=False, stability_refits=1)
     assert again.assessed == []
