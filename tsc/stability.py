@@ -8,8 +8,10 @@ suturing, area under the ROC curve 0.93, though not on knot tying, 0.46).
 
 A kept transition's *agreement* is the fraction of other fits (refits of the same procedures
 with other random states) that keep a transition within ``window_s`` of it in the same
-procedure; a kept cluster's *stability* is the mean agreement of its kept transitions. Both need
-no annotation: they say how reproducible a model is, not whether it is right.
+procedure; a kept cluster's *stability* is the mean agreement of its kept transitions, and its
+*cohesion* the mean share of them that one cluster of a refit holds (the refits make these cuts
+and group them together; cohesion 0.93 / 0.48 there). None needs an annotation: they say how
+reproducible a model is, not whether it is right.
 """
 
 from __future__ import annotations
