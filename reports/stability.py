@@ -201,23 +201,28 @@ def assess_stability(
               else _refit_states(est.random_state, refits))
     if not states:
         raise StabilityError("no random state to refit with")
-    mine = kept_transitions(est.transition_states_, len(fitted.demos))
-    refitted = refit_kept(est, fitted.demos, fitted.times, states)
-    agreement = transition_agreement([k.times for k in mine],
-                                     [[k.times for k in fit] for fit in refitted], window_s)
-    clusters = [k.clusters for k in mine]
-    stability = cluster_stability(clusters, agreement)
-    cohesion = cluster_cohesion(mine, refitted, window_s)
     assessment = StabilityAssessment(task, fitted.model_id, est.random_state, states, window_s,
-                                     len(fitted.demos))
-    for cid, value in sorted(stability.items()):
-        assessment.clusters.append(ClusterStability(
-            cid, sum(int(np.any(c == cid)) for c in clusters),
-            sum(int(np.sum(c == cid)) for c in clusters), value, cohesion[cid]))
+                                     len(fitted.demos), _measure(fitted, states, window_s))
     assessment.seconds = time.perf_counter() - started
     if store:
         _store(data_root, assessment, wait_s)
     return assessment
+
+
+def _measure(fitted: _Fitted, states: list[int], window_s: float) -> list[ClusterStability]:
+    """Refit ``fitted`` with ``states`` and measure each kept cluster; a model that kept
+    nothing (flagged empty) has nothing to compare, and no refit is paid for."""
+    mine = kept_transitions(fitted.estimator.transition_states_, len(fitted.demos))
+    if not any(k.times.size for k in mine):
+        return []
+    refitted = refit_kept(fitted.estimator, fitted.demos, fitted.times, states)
+    agreement = transition_agreement([k.times for k in mine],
+                                     [[k.times for k in fit] for fit in refitted], window_s)
+    clusters = [k.clusters for k in mine]
+    cohesion = cluster_cohesion(mine, refitted, window_s)
+    return [ClusterStability(cid, sum(int(np.any(c == cid)) for c in clusters),
+                             sum(int(np.sum(c == cid)) for c in clusters), value, cohesion[cid])
+            for cid, value in sorted(cluster_stability(clusters, agreement).items())]
 
 
 def _store(data_root: Path, assessment: StabilityAssessment, wait_s: float) -> None:
@@ -246,7 +251,9 @@ def format_stability(a: StabilityAssessment) -> str:
     for c in a.clusters:
         lines.append(f"{c.cluster_id:>7}  {c.n_procedures:>10}  {c.n_transitions:>11}  "
                      f"{c.stability:>9.2f}  {c.cohesion:>8.2f}")
-    if a.clusters:
+    if not a.clusters:
+        lines.append("no kept cluster: the model kept no transition, nothing to assess")
+    else:
         lines.append(f"mean stability {a.mean_stability:.2f}, mean cohesion "
                      f"{a.mean_cohesion:.2f}; "
                      "least stable: " + ", ".join(f"cluster {c.cluster_id} ({c.stability:.2f})"

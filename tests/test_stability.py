@@ -292,3 +292,17 @@ def test_a_model_whose_file_is_gone_is_refused_naming_it(tmp_path: Path):
     model_path(s.data_root, s.task, s.model_id).unlink()
     with pytest.raises(StabilityError, match=f"model {s.model_id}: .*{s.model_id}"):
         assess_stability(s.data_root, s.task, refits=1)
+
+
+def test_a_model_that_kept_nothing_is_reported_empty_without_paying_for_a_refit(monkeypatch):
+    from types import SimpleNamespace
+
+    from reports import stability as S
+
+    est = SimpleNamespace(transition_states_=[_state(0, 5, PRUNED)])
+    monkeypatch.setattr(S, "refit_kept", lambda *a, **k: pytest.fail("refitted"))
+    fitted = S._Fitted("m", est, [np.zeros((10, 2))], [np.arange(10.0)])
+    assert S._measure(fitted, [1, 2], 0.5) == []
+    a = StabilityAssessment("suturing", "m", 0, [1, 2], 0.5, 1)
+    assert a.rows() == [] and a.mean_stability is None and a.mean_cohesion is None
+    assert "no kept cluster: the model kept no transition" in format_stability(a)
