@@ -98,12 +98,12 @@ def transition_stability(fits: Sequence[Fit], window_s: float = STABILITY_WINDOW
     """Per fit, per procedure, per kept transition: the fraction of the *other* fits with a
     kept transition within ``window_s`` of it in the same procedure (NaN with one fit;
     ``tsc.stability.transition_agreement``, as ``tsc-pipeline stability`` measures it)."""
+    times = [[k.times for k in kept_of(fit)] for fit in fits]
     out = []
-    for fit in fits:
-        times = [np.asarray(p.kept_times_s, dtype=float) for p in fit.labels]
-        others = [[p.kept_times_s for p in o.labels] for o in fits if o is not fit]
-        out.append(transition_agreement(times, others, window_s) if others
-                   else [np.full(t.size, np.nan) for t in times])
+    for i, mine in enumerate(times):
+        others = [t for j, t in enumerate(times) if j != i]
+        out.append(transition_agreement(mine, others, window_s) if others
+                   else [np.full(t.size, np.nan) for t in mine])
     return out
 
 
@@ -126,8 +126,9 @@ def transition_cohesion(fits: Sequence[Fit], window_s: float = STABILITY_WINDOW_
                         ) -> list[dict[int, float]]:
     """Per fit, per kept cluster: its cohesion against the *other* fits
     (``tsc.stability.cluster_cohesion``; empty with one fit)."""
-    return [cluster_cohesion(kept_of(fit), [kept_of(o) for o in fits if o is not fit], window_s)
-            if len(fits) > 1 else {} for fit in fits]
+    kept = [kept_of(fit) for fit in fits]
+    return [cluster_cohesion(mine, [k for j, k in enumerate(kept) if j != i], window_s)
+            if len(kept) > 1 else {} for i, mine in enumerate(kept)]
 
 
 def cluster_rows(fit: Fit, stability: Sequence[np.ndarray],
@@ -138,8 +139,7 @@ def cluster_rows(fit: Fit, stability: Sequence[np.ndarray],
     held = _agreement(fit, tolerance_s)
     n_procs = len(fit.labels)
     rows = []
-    by_cluster = cluster_stability([np.asarray(p.kept_clusters, dtype=int) for p in fit.labels],
-                                   stability)
+    by_cluster = cluster_stability([k.clusters for k in kept_of(fit)], stability)
     for c in fit.kept_clusters:
         width = (np.nan if c.fraction_lo is None else float(c.fraction_hi - c.fraction_lo))
         rows.append(ClusterRow(
