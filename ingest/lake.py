@@ -21,7 +21,8 @@ stray ``.tmp`` file that no reader looks at, never half a file under the real na
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import pyarrow as pa
@@ -143,15 +144,12 @@ def write_partition_table(
 READ_ERRORS: tuple[type[BaseException], ...] = (OSError, ValueError)
 
 
-def read_file(path: str | os.PathLike, columns: Sequence[str] | None = None) -> pa.Table:
-    """One lake file (only ``columns`` when given), read as the single file it is, not through
-    pyarrow's dataset layer (``pq.read_table``), which infers a filesystem and the Hive
-    partitions of every path it is given and adds their columns: the clock and gesture
-    columns (what the nightly evaluation reads of every annotated procedure) read 1.8x as
-    fast, a whole file 1.1x (``benchmarks/lake_read.py``). A read error keeps its type and
-    names the file (the file reader's own message does not)."""
+@contextmanager
+def _naming_file(path: str | os.PathLike) -> Iterator[None]:
+    """Re-raise a read error (:data:`READ_ERRORS`) with a message that names ``path`` (the
+    file reader's own does not), keeping its type where its constructor takes a message."""
     try:
-        return pq.ParquetFile(path).read(columns=None if columns is None else list(columns))
+        yield
     except READ_ERRORS as exc:
         if str(path) in str(exc):
             raise
@@ -160,6 +158,24 @@ def read_file(path: str | os.PathLike, columns: Sequence[str] | None = None) -> 
         except TypeError:  # a type whose constructor takes more than a message
             named = (OSError if isinstance(exc, OSError) else ValueError)(f"{path}: {exc}")
         raise named from exc
+
+
+def read_file(path: str | os.PathLike, columns: Sequence[str] | None = None) -> pa.Table:
+    """One lake file (only ``columns`` when given), read as the single file it is, not through
+    pyarrow's dataset layer (``pq.read_table``), which infers a filesystem and the Hive
+    partitions of every path it is given and adds their columns: the clock and gesture
+    columns (what the nightly evaluation reads of every annotated procedure) read 1.8x as
+    fast, a whole file 1.1x (``benchmarks/lake_read.py``). A read error keeps its type and
+    names the file."""
+    with _naming_file(path):
+        return pq.ParquetFile(path).read(columns=None if columns is None else list(columns))
+
+
+def read_metadata(path: str | os.PathLike) -> dict[bytes, bytes]:
+    """A lake file's key-value metadata (its footer only); a read error names the file, as
+    :func:`read_file`'s does."""
+    with _naming_file(path):
+        return dict(pq.read_schema(path).metadata or {})
 
 
 def read_kinematics(data_root: str | os.PathLike, task: str, procedure_id: str,
@@ -183,7 +199,7 @@ def stored_sha256(path: str | os.PathLike) -> str | None:
     path = Path(path)
     if not path.is_file():
         return None
-    meta = pq.read_schema(path).metadata or {}
+    meta = read_metadata(path)
     raw = meta.get(META_SHA256)
     return raw.decode() if raw else None
 
@@ -194,7 +210,7 @@ def _list(data_root: str | os.PathLike, kind_dir: str, filename: str, task: str)
         return []
     out = []
     for file in sorted(task_dir.glob(f"{_PROC_COL}=*/{filename}")):
-        meta = pq.read_schema(file).metadata or {}
+        meta = read_metadata(file)
         raw = meta.get(META_PROCEDURE_ID)
         out.append(raw.decode() if raw else file.parent.name.split("=", 1)[1])
     return sorted(out)
@@ -217,7 +233,7 @@ def list_tasks(data_root: str | os.PathLike) -> list[str]:
         return []
     tasks = set()
     for file in base.glob(f"{_TASK_COL}=*/{_PROC_COL}=*/{KINEMATICS_FILE}"):
-        meta = pq.read_schema(file).metadata or {}
+        meta = read_metadata(file)
         raw = meta.get(META_TASK)
         tasks.add(raw.decode() if raw else file.parent.parent.name.split("=", 1)[1])
     return sorted(tasks)

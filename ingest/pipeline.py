@@ -81,6 +81,11 @@ def _clean_str(value: Any) -> str | None:
     return s or None
 
 
+#: ``_check_unclaimed``'s "sha256 on disk" for a lake file that cannot be read: not None, so
+#: the write replaces it instead of publishing exclusively.
+_DAMAGED_ON_DISK = "damaged"
+
+
 class _Decided(Exception):
     """The file's outcome is decided before the lake is written (rejected, or skipped)."""
 
@@ -119,7 +124,7 @@ def ingest_file(
         notes: list[str] = []
         procedure_id, task = _identity(path, uri, sha, md, task_override, notes)
         kin_path, on_disk = _check_unclaimed(path, uri, sha, data_root, task, procedure_id,
-                                             known_procedures)
+                                             known_procedures, notes)
         skill = _skill(md, notes)
         notes.extend(aligned.notes)
         lake_path = _write_lake(path, uri, sha, data_root, task, procedure_id, aligned.table,
@@ -173,11 +178,12 @@ def _identity(path: Path, uri: str, sha: str, md: dict[str, Any], task_override:
 
 def _check_unclaimed(
     path: Path, uri: str, sha: str, data_root: str | os.PathLike, task: str,
-    procedure_id: str, known_procedures: dict[str, str],
+    procedure_id: str, known_procedures: dict[str, str], notes: list[str],
 ) -> tuple[Path, str | None]:
     """The lake path of a procedure no other bytes hold, in the warehouse or the lake, and the
-    sha256 of the lake file already there (ours), if any. Else _Decided: rejected
-    ``conflict``, or skipped when the warehouse has it from these bytes."""
+    sha256 of the lake file already there (ours), if any (:data:`_DAMAGED_ON_DISK` for one
+    that cannot be read, noted in ``notes``). Else _Decided: rejected ``conflict``, or
+    skipped when the warehouse has it from these bytes."""
     known = known_procedures.get(procedure_id)
     if known is not None and known != sha:
         raise _Decided(_rejected(uri, sha, "conflict",
@@ -193,7 +199,13 @@ def _check_unclaimed(
         raise _Decided(_rejected(uri, sha, "unreadable", f"{path.name}: {exc}")) from None
     # A lake file from other bytes that the warehouse does not know (a run that crashed before
     # recording it, or a concurrent ingest of a same-id file): refuse rather than overwrite.
-    on_disk = lake.stored_sha256(kin_path)
+    try:
+        on_disk = lake.stored_sha256(kin_path)
+    except ValueError as exc:  # damaged on disk (OSError is transient I/O: the flow retries)
+        # Writes are atomic, so no writer is midway through it, and the warehouse does not
+        # know it: nothing refers to it, and these bytes' kinematics replace it.
+        notes.append(f"replaced a damaged lake file that no procedure referred to ({exc})")
+        return kin_path, _DAMAGED_ON_DISK
     if on_disk is not None and on_disk != sha:
         raise _Decided(_rejected(uri, sha, "conflict",
                                  f"{path.name}: the lake already holds procedure_id "

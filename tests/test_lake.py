@@ -189,3 +189,16 @@ def test_exclusive_write_refuses_existing_file(tmp_path):
     # the non-exclusive write replaces
     lake.write_kinematics(tmp_path, "t", "p", small_table(7), source_sha256="2" * 64)
     assert lake.stored_sha256(target) == "2" * 64
+
+
+def test_reading_a_damaged_lake_files_metadata_names_the_file(tmp_path):
+    bad = lake.kinematics_path(tmp_path, "suturing", "p1")
+    bad.parent.mkdir(parents=True)
+    bad.write_bytes(b"PAR1 not a parquet file")
+    for read in (lake.stored_sha256, lake.read_metadata):
+        with pytest.raises(ValueError, match="Parquet") as info:
+            read(bad)
+        assert str(bad) in str(info.value)
+    with pytest.raises(ValueError) as info:
+        lake.list_procedures(tmp_path, "suturing")
+    assert str(bad) in str(info.value)

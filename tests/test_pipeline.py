@@ -121,6 +121,23 @@ def test_same_procedure_different_bytes_is_conflict(tmp_path, fake_reader):
     assert first.lake_path.read_bytes() == before
 
 
+def test_a_damaged_lake_file_nothing_refers_to_is_replaced_with_a_note(tmp_path, fake_reader):
+    # A lake file the warehouse does not know and that cannot be read (a damaged disk, a
+    # copied-in fragment): nothing refers to it, so the recording's kinematics replace it.
+    data = tmp_path / "data"
+    target = lake.kinematics_path(data, "suturing", "p1")
+    target.parent.mkdir(parents=True)
+    target.write_bytes(b"PAR1 not a parquet file")
+    out = ingest_file(write(tmp_path, "a.mcap", "procedure_id=p1;task=suturing"), data,
+                      known_sha256s=set(), known_procedures={})
+    assert out.status == "ok"
+    assert lake.stored_sha256(target) == out.sha256
+    assert lake.read_kinematics(data, "suturing", "p1").num_rows == 15
+    [note] = [n for n in out.notes if "damaged lake file" in n]
+    assert str(target) in note
+    assert str(target) in out.details_row["salvage_note"]
+
+
 def test_reader_rejection_and_unexpected_exception(tmp_path, fake_reader):
     out = ingest_file(write(tmp_path, "e.mcap", ""), tmp_path, known_sha256s=set(),
                       known_procedures={})
