@@ -182,15 +182,10 @@ def _demo_args(p: argparse.ArgumentParser) -> None:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Write synthetic recordings for several tasks, run on them, show example queries."""
-    from flows.demo import (
-        DEFAULT_PROCEDURES,
-        DEMO_QUERIES,
-        DEMO_TASKS,
-        truth_boundary_scores,
-        write_demo_recordings,
-    )
+    from flows.demo import DEFAULT_PROCEDURES, DEMO_TASKS, read_truth, write_demo_recordings
     from flows.nightly import run_configured
     from flows.summary import format_summary, progress, set_progress
+    from reports.truth import truth_boundary_scores
 
     config = _pipeline_config(args)  # bad options fail before anything is written
     n_per_task = DEFAULT_PROCEDURES if args.procedures is None else args.procedures
@@ -204,17 +199,31 @@ def cmd_demo(args: argparse.Namespace) -> int:
     progress(f"demo: {len(written)} files written; running the pipeline on them")
     summary = run_configured([str(incoming)], config)
     print(format_summary(summary))
-    for title, sql in DEMO_QUERIES:
-        print(f"\n-- {title}\n$ tsc-pipeline query \"{sql}\" --data {data}")
-        print(_query_text(data, sql, "table"))
+    truth = read_truth(incoming)
+    _print_demo_queries(data, truth)
     print("\n-- boundaries found vs the simulator's true transitions (±1 s, tsc.metrics)")
     for task in DEMO_TASKS:
         if task in summary.failed_tasks:
             continue
-        prf, n_compared = truth_boundary_scores(data, incoming, task)
+        prf, n_compared = truth_boundary_scores(data, truth, task)
         p, r = ("n/a" if v != v else f"{v:.2f}" for v in (prf.precision, prf.recall))
         print(f"{task:16s} precision {p}  recall {r}  F1 {prf.f1:.2f}  ({n_compared} procedures)")
     return EXIT_OK if summary.ok else EXIT_FILES_FAILED
+
+
+def _print_demo_queries(data: Path, truth: dict[str, dict]) -> None:
+    """The demo's example queries, each with the command that runs it."""
+    from flows.demo import DEMO_QUERIES, DEMO_TASKS, DEMO_TIMELINE_QUERY, first_procedure
+
+    shown = [(title, name, {}) for title, name in DEMO_QUERIES]
+    pid = first_procedure(truth, DEMO_TASKS[0])
+    if pid is not None:
+        shown.insert(2, (f"one {DEMO_TASKS[0]} procedure, segment by segment",
+                         DEMO_TIMELINE_QUERY, {"procedure_id": pid}))
+    for title, name, params in shown:
+        given = "".join(f" --param {k}={v}" for k, v in params.items())
+        print(f"\n-- {title}\n$ tsc-pipeline query --named {name}{given} --data {data}")
+        print(_named_query_text(data, name, params, "table", 10.0))
 
 
 register(Command("demo", "write synthetic recordings for several tasks, then run on them",

@@ -14,35 +14,28 @@ import json
 import os
 import shutil
 from pathlib import Path
-from typing import Any
 
 from ingest.writer import DEFAULT_START_NS, write_demo
+from schemas.topics import GRASP, JAW, MEASURED_CP
 from tsc.synthetic import simulate_task
 
 DEMO_TASKS: tuple[str, ...] = ("suturing", "needle_passing", "circle_cutting")
 DEFAULT_PROCEDURES = 9
 TRUTH_FILE = "truth.json"
 # Channels written as json (the rest cdr) in every third recording: the reader handles both.
-JSON_TOPICS = frozenset({"/PSM1/jaw/measured_js", "/PSM2/grasp", "/PSM2/measured_cp"})
+JSON_TOPICS = frozenset({JAW.topic("PSM1"), GRASP.topic("PSM2"), MEASURED_CP.topic("PSM2")})
 _HOUR_NS = 3600 * 1_000_000_000
 
-#: (title, SQL) shown after the demo run.
+#: (title, named query of ``warehouse/queries/``) shown after the demo run; each is run as
+#: ``tsc-pipeline query --named NAME`` would run it.
 DEMO_QUERIES: tuple[tuple[str, str], ...] = (
-    ("segments per task (current models)",
-     "SELECT task, count(DISTINCT procedure_id) AS procedures, count(*) AS segments, "
-     "round(avg(duration_s), 2) AS mean_duration_s FROM current_segments "
-     "GROUP BY task ORDER BY task"),
-    ("current models",
-     "SELECT task, model_id, n_procedures, n_regimes, n_transition_clusters FROM models "
-     "WHERE is_current ORDER BY task"),
-    ("one suturing procedure, segment by segment",
-     "SELECT procedure_id, segment_index, round(duration_s, 2) AS duration_s, "
-     "start_cluster_id, end_cluster_id FROM current_segments WHERE procedure_id = "
-     "(SELECT min(procedure_id) FROM current_segments WHERE task = 'suturing') "
-     "ORDER BY segment_index"),
-    ("rejected recordings",
-     "SELECT source_uri, reason, message FROM rejected_recordings ORDER BY source_uri"),
+    ("segments per task (current models)", "segments_per_task"),
+    ("current models", "current_models"),
+    ("rejected recordings", "rejections_by_reason"),
 )
+#: The named query shown for one procedure (``$procedure_id``: the demo's first of its
+#: first task, :func:`first_procedure`).
+DEMO_TIMELINE_QUERY = "procedure_timeline"
 
 
 def write_demo_recordings(
@@ -113,30 +106,6 @@ def read_truth(out_dir: str | os.PathLike[str]) -> dict[str, dict]:
         raise FileNotFoundError(f"no {TRUTH_FILE} in {out_dir}: not a demo folder") from None
 
 
-def truth_boundary_scores(
-    data_root: str | os.PathLike[str], incoming: str | os.PathLike[str], task: str,
-    tolerance_s: float = 1.0,
-) -> tuple[Any, int]:
-    """Boundary precision/recall/F1 (``tsc.metrics.boundary_scores``, ±``tolerance_s``) of
-    ``task``'s current model's kept transitions against the simulator's true transitions in
-    ``incoming/truth.json``. Returns ``(PRF, number of procedures compared)``."""
-    import warehouse
-    from tsc.metrics import boundary_scores
-    from warehouse.reads import model_transitions
-
-    truth = {pid: t for pid, t in read_truth(incoming).items() if t["task"] == task}
-    with warehouse.reader(data_root) as con:
-        current = warehouse.current_model(con, task)
-        if current is None:
-            raise ValueError(f"task {task!r} has no current model in {data_root}")
-        rows = model_transitions(con, current["model_id"])
-        trained = set(warehouse.model_procedure_ids(con, current["model_id"]))
-    pred: dict[str, list[float]] = {}
-    for r in rows:
-        if r["status"] == "kept" and r["procedure_id"] in truth:
-            pred.setdefault(r["procedure_id"], []).append(r["t_ns"] / 1e9)
-    ids = sorted(pid for pid in truth if pid in trained)  # a procedure with none counts too
-    true_s = [[t / 1e9 for t in truth[pid]["transitions_ns"]] for pid in ids]
-    pred_s = [pred.get(pid, []) for pid in ids]
-    return boundary_scores(true_s, pred_s, tolerance_s), len(ids)
-
+def first_procedure(truth: dict[str, dict], task: str) -> str | None:
+    """The smallest procedure id of ``task`` in a demo's truth (:func:`read_truth`), if any."""
+    return min((pid for pid, t in truth.items() if t["task"] == task), default=None)

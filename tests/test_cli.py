@@ -239,3 +239,23 @@ def test_query_named_queries(tmp_path, capsys):
     assert "no named query 'nope'" in capsys.readouterr().err
     assert cli.main(["query", "--data", str(tmp_path)]) == 2
     assert "either SQL or --named" in capsys.readouterr().err
+
+
+def test_the_demo_shows_each_example_as_the_named_query_command_that_gives_it(tmp_path, capsys):
+    import warehouse
+    from warehouse.testing import populate
+
+    with warehouse.writer(tmp_path) as con:
+        populate(con)
+    truth = {pid: {"task": "suturing"} for pid in ("sut_04", "sut_02")}
+    truth["knot_01"] = {"task": "knot_tying"}
+    cli._print_demo_queries(tmp_path, truth)
+    out = capsys.readouterr().out
+    for name in ("segments_per_task", "current_models", "rejections_by_reason"):
+        assert f"$ tsc-pipeline query --named {name} --data {tmp_path}\n" in out
+    timeline = (f"$ tsc-pipeline query --named procedure_timeline --param procedure_id=sut_02 "
+                f"--data {tmp_path}\n")
+    assert timeline in out  # the first suturing procedure of the truth
+    # Each command is followed by its answer: the timeline's four segments.
+    answer = out.split(timeline, 1)[1].split("\n-- ", 1)[0]
+    assert answer.count("sut_m2") == 4

@@ -19,9 +19,10 @@ TOLERANCE_S = 1.0
 
 
 def test_demo_suturing_boundaries_match_simulator_truth(prefect_harness, tmp_path):
-    from flows.demo import DEFAULT_PROCEDURES, truth_boundary_scores, write_demo_recordings
+    from flows.demo import DEFAULT_PROCEDURES, read_truth, write_demo_recordings
     from flows.nightly import run_pipeline
     from flows.training_flow import DEFAULT_DELTA, DEFAULT_RHO
+    from reports.truth import truth_boundary_scores
 
     incoming = tmp_path / "incoming"
     # With the bad files: the truncated recording is a suturing one in the demo too.
@@ -29,7 +30,7 @@ def test_demo_suturing_boundaries_match_simulator_truth(prefect_harness, tmp_pat
     data = tmp_path / "data"
     summary = run_pipeline([str(incoming)], str(data), rho=DEFAULT_RHO, delta=DEFAULT_DELTA)
     assert summary.ok, summary.failed_tasks
-    prf, n = truth_boundary_scores(data, incoming, "suturing", TOLERANCE_S)
+    prf, n = truth_boundary_scores(data, read_truth(incoming), "suturing", TOLERANCE_S)
     print(f"\ndemo suturing boundary scores at ±{TOLERANCE_S} s over {n} procedures: "
           f"precision {prf.precision:.3f} recall {prf.recall:.3f} F1 {prf.f1:.3f}")
     assert n == DEFAULT_PROCEDURES

@@ -26,6 +26,8 @@ EXPECTED_QUERIES = {
     "region_visits",
     "cluster_agreement",
     "cluster_stability",
+    "segments_per_task",
+    "current_models",
 }
 
 
@@ -44,7 +46,7 @@ def _current_segments(sample):
 
 
 def test_list_queries_and_descriptions():
-    assert EXPECTED_QUERIES <= set(wh.list_queries())
+    assert set(wh.list_queries()) == EXPECTED_QUERIES  # a new query is listed here and tested
     for name in wh.list_queries():
         assert len(wh.query_description(name)) > 20, name
     assert wh.query_params("procedure_timeline") == ["procedure_id"]
@@ -52,11 +54,36 @@ def test_list_queries_and_descriptions():
         wh.query_sql("nope")
 
 
-def test_every_query_runs(built):
+def test_every_query_runs_and_names_each_of_its_columns_once(built):
     con, _ = built
     for name in wh.list_queries():
         params = {p: "sut_01" for p in wh.query_params(name)}
-        assert isinstance(wh.run_named_query(con, name, params), pa.Table)
+        table = wh.run_named_query(con, name, params)
+        assert table.num_columns > 0, name
+        assert len(set(table.column_names)) == table.num_columns, name
+
+
+def test_segments_per_task_counts_the_current_models_segments(built):
+    con, sample = built
+    rows = wh.run_named_query(con, "segments_per_task").to_pylist()
+    assert [r["task"] for r in rows] == ["knot_tying", "suturing"]
+    for r in rows:
+        segs = sample.segments[sample.current(r["task"])]
+        assert r["procedures"] == len({s["procedure_id"] for s in segs})
+        assert r["segments"] == len(segs)
+        assert r["mean_duration_s"] == pytest.approx(
+            round(statistics.mean(s["duration_s"] for s in segs), 2))
+
+
+def test_current_models_lists_one_model_per_task_the_last_published(built):
+    con, sample = built
+    rows = wh.run_named_query(con, "current_models").to_pylist()
+    assert [(r["task"], r["model_id"]) for r in rows] == [
+        ("knot_tying", sample.current("knot_tying")), ("suturing", sample.current("suturing"))]
+    for r in rows:
+        segs = sample.segments[r["model_id"]]
+        assert r["n_procedures"] == len({s["procedure_id"] for s in segs})
+        assert r["n_regimes"] == 4 and r["empty_reason"] is None
 
 
 def test_segment_duration_by_skill(built):
