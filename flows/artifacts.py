@@ -24,7 +24,7 @@ import pickle
 import uuid
 from collections.abc import Collection
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -203,7 +203,8 @@ def model_to_rows(
 ) -> ModelRows:
     """Convert a fitted ``TransitionStateClustering`` into warehouse rows.
 
-    ``clocks[i]`` describes demo ``i`` of the fit. Raises ``ValueError`` when the model and the
+    ``clocks[i]`` describes demo ``i`` of the fit; ``trained_at`` None: the warehouse stamps
+    the time it publishes the model. Raises ``ValueError`` when the model and the
     clocks disagree (a transition frame outside its procedure's feature rows).
     """
     if len(clocks) != len(model.transitions_):
@@ -211,7 +212,6 @@ def model_to_rows(
             f"model {model_id}: fitted on {len(model.transitions_)} demos but "
             f"{len(clocks)} procedure clocks given"
         )
-    trained_at = trained_at or datetime.now(UTC).replace(tzinfo=None)
     thinned = set(getattr(model, "thinned_clusters_", ()))  # absent in older model files
     slots = slot_ranks(model.clusters_)
     clusters = [cluster_row(c, model_id=model_id, task=task, thinned=thinned,

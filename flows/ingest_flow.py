@@ -137,16 +137,7 @@ def _record(con: Any, outcome: pipeline.IngestOutcome, claimed: dict[str, str],
     pid = str(outcome.procedure_id)
     other = claimed.get(pid)
     if other is not None and other != outcome.sha256:
-        # Two new files of this run claim the same procedure_id with different bytes (tasks
-        # ran concurrently, so ingest_file could not see it). The first recorded one wins.
-        message = (f"{Path(outcome.source_uri).name}: procedure_id {pid!r} is also in another "
-                   f"file of this run with different bytes (sha256 {other}); not ingested")
-        row = dict(outcome.procedure_row or {})
-        warehouse.record_rejection(con, {
-            "source_uri": outcome.source_uri, "source_sha256": outcome.sha256,
-            "reason": "conflict", "message": message, "rejected_at": row.get("ingested_at"),
-        })
-        report.rejected.append(Rejection(outcome.source_uri, "conflict", message))
+        _record(con, pipeline.as_conflict(outcome, other), claimed, report)
         return
     claimed[pid] = outcome.sha256
     warehouse.record_procedure(con, outcome.procedure_row, outcome.details_row)

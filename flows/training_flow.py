@@ -25,9 +25,6 @@ is idempotent, and a model file and its warehouse rows always come from the same
 
 from __future__ import annotations
 
-import os
-import sys
-import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,6 +47,7 @@ from flows.summary import TaskTraining, progress
 from ingest import features as F
 from ingest.paths import safe_component
 from warehouse.reads import model_row
+from warehouse.sql import pause_for_tests
 
 DEFAULT_RANDOM_STATE = 0
 # Test hook: seconds to sleep inside the fit task after fitting, before the artifact is written
@@ -127,13 +125,6 @@ def _fit_cache_key(context: Any, params: dict[str, Any]) -> str:
     return f"fit-{params['data_id']}-{task}-{content_key(params['params'], shas)}"
 
 
-def _test_pause(stage: str) -> None:
-    delay = os.environ.get(TEST_SLEEP_ENV)
-    if delay:
-        print(f"{TEST_SLEEP_ENV}: {stage}, sleeping {delay} s", file=sys.stderr, flush=True)
-        time.sleep(float(delay))
-
-
 def _estimator(params: dict[str, Any], columns: list[str]) -> Any:
     """TSC with the estimator's own parameters from ``params`` (the others, e.g. the
     kinematics rate, are provenance recorded with the model) and the change-point weights of
@@ -170,7 +161,7 @@ def fit_task_model(
     model_id = model_id_for(task_name, params, shas)
     est = _estimator(params, standardizer.columns)
     est.fit(demos, times=[c.times_s() for c in clocks])
-    _test_pause(f"fitted {task_name}")
+    pause_for_tests(TEST_SLEEP_ENV, f"fitted {task_name}")
     rows = model_to_rows(est, model_id=model_id, task=task_name, params=params, clocks=clocks)
     path = save_model_atomic(model_path(data_root, task_name, model_id), {
         "model": est, "standardizer": standardizer.to_dict(), "task": task_name,

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -56,16 +55,23 @@ class IngestOutcome:
         return self.status in ("ok", "salvaged")
 
 
-def _now() -> datetime:
-    # DuckDB TIMESTAMP is naive: store UTC without tzinfo.
-    return datetime.now(UTC).replace(tzinfo=None)
-
-
 def _rejected(uri: str, sha: str, reason: str, message: str, **kw: Any) -> IngestOutcome:
-    row = dict(zip(REJECTED_RECORDINGS.column_names,
-                   (uri, sha, reason, message, _now()), strict=True))
+    # rejected_at None: the warehouse stamps the time it records the row.
+    row = dict(zip(REJECTED_RECORDINGS.column_names, (uri, sha, reason, message, None),
+                   strict=True))
     return IngestOutcome("rejected", uri, sha, rejection_row=row, reason=reason,
                          message=message, **kw)
+
+
+def as_conflict(outcome: IngestOutcome, other_sha256: str) -> IngestOutcome:
+    """``outcome``, a file read and written to the lake, rejected as ``conflict`` after all:
+    another new file of the same run claims its procedure_id with other bytes (the files are
+    read concurrently, so :func:`ingest_file` could not see it; the first recorded wins)."""
+    message = (f"{Path(outcome.source_uri).name}: procedure_id {outcome.procedure_id!r} is "
+               f"also in another file of this run with different bytes (sha256 "
+               f"{other_sha256}); not ingested")
+    return _rejected(outcome.source_uri, outcome.sha256, "conflict", message,
+                     task=outcome.task, procedure_id=outcome.procedure_id)
 
 
 def _read(path: Path, require_task: bool) -> RecordingData:
@@ -255,7 +261,7 @@ def _procedure_row(
         "procedure_id": procedure_id, "task": task, "operator": operator, "skill": skill,
         "source_uri": uri, "source_sha256": sha, "start_ns": aligned.start_ns,
         "end_ns": aligned.end_ns, "n_frames": aligned.n_frames, "status": status,
-        "ingested_at": _now(),
+        "ingested_at": None,  # the warehouse stamps the time it records the row
     }
     return {c: values[c] for c in PROCEDURES.column_names}
 

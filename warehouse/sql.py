@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import os
+import sys
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -31,6 +34,15 @@ def fetch_dicts(
     rows = con.execute(sql, params or []).fetchall()
     names = [d[0] for d in con.description or []]
     return [dict(zip(names, r, strict=True)) for r in rows]
+
+
+def pause_for_tests(env_var: str, stage: str) -> None:
+    """Sleep for ``$env_var`` seconds when that variable is set, saying so on stderr: how the
+    fault tests stop a run at ``stage`` (mid-fit, mid-publish) to kill it there."""
+    delay = os.environ.get(env_var)
+    if delay:
+        print(f"{env_var}: {stage}, sleeping {delay} s", file=sys.stderr, flush=True)
+        time.sleep(float(delay))
 
 
 def utcnow() -> dt.datetime:

@@ -11,10 +11,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import math
-import os
 import re
-import sys
-import time
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
@@ -24,7 +21,7 @@ import pyarrow as pa
 
 from schemas import warehouse as W
 from warehouse.reads import model_task
-from warehouse.sql import fetch_dicts, quote, transaction, utcnow
+from warehouse.sql import fetch_dicts, pause_for_tests, quote, transaction, utcnow
 
 Rows = Sequence[Mapping[str, Any]] | pa.Table
 
@@ -444,13 +441,6 @@ def _segment_procedures(
     )
 
 
-def _test_pause(stage: str) -> None:
-    delay = os.environ.get(TEST_SLEEP_ENV)
-    if delay:
-        print(f"{TEST_SLEEP_ENV}: {stage}, sleeping {delay} s", file=sys.stderr, flush=True)
-        time.sleep(float(delay))
-
-
 def _check_one_current(con: duckdb.DuckDBPyConnection, task: str) -> None:
     (n,) = con.execute(
         "SELECT count(*) FROM models WHERE task = ? AND is_current", [task]
@@ -547,7 +537,7 @@ def publish_model(
             )
         _insert(con, W.MODELS, model_tbl)
         _insert(con, W.TRANSITION_CLUSTERS, cl_tbl)
-        _test_pause("publish_model between inserts")
+        pause_for_tests(TEST_SLEEP_ENV, "publish_model between inserts")
         _insert(con, W.TRANSITIONS, tr_tbl)
         _insert(con, W.SEGMENTS, seg_tbl)
         _insert(con, W.MODEL_PROCEDURES, mp_tbl)
