@@ -33,6 +33,7 @@ from reports.colors import cluster_rgba
 from schemas import foxglove as fg
 from schemas.lake import FRAME
 from schemas.topics import JSON_ENCODING, JSONSCHEMA_ENCODING, MEASURED_CP, PATIENT_ARMS, arm_column
+from schemas.warehouse import TRANSITION_KEPT
 
 DEFAULT_FRAME_ID = "world"
 DEFAULT_SPHERE_DIAMETER_M = 0.006  # a few mm: visible next to a tool tip, not hiding it
@@ -63,7 +64,7 @@ class TransitionMark:
     cluster_id: int | None
     frame: int = -1
     t_s: float | None = None
-    status: str = "kept"
+    status: str = TRANSITION_KEPT
     positions: Mapping[str, tuple[float, float, float]] = field(default_factory=dict)
 
 
@@ -124,7 +125,7 @@ def transition_scene_updates(
     """
     out = []
     lifetime = fg.stamp(round(lifetime_s * 1e9))
-    kept = [t for t in transitions if t.status == "kept"]
+    kept = [t for t in transitions if t.status == TRANSITION_KEPT]
     for k, tr in enumerate(sorted(kept, key=lambda t: t.t_ns)):
         r, g, b, a = cluster_rgba(tr.cluster_id, alpha=0.9)
         entities = []
@@ -433,14 +434,14 @@ def export_procedure(
             "(segment it first: tsc-pipeline segment FILE.mcap)")
     if not proc.get("source_uri"):
         raise ExportError(f"procedure {procedure_id!r}: no source_uri recorded")
-    kept = [t for t in trans if t["status"] == "kept"]
+    kept = [t for t in trans if t["status"] == TRANSITION_KEPT]
     try:
         kin = lake.read_kinematics(data_root, task, procedure_id)
         positions = positions_at_frames(kin, [int(t["frame"]) for t in kept])
     except FileNotFoundError:
         positions = [{} for _ in kept]  # segments still exported; no markers without poses
     marks = [TransitionMark(int(t["t_ns"]), t["cluster_id"], frame=int(t["frame"]),
-                            t_s=float(t["t_s"]), status="kept", positions=p)
+                            t_s=float(t["t_s"]), status=TRANSITION_KEPT, positions=p)
              for t, p in zip(kept, positions, strict=True)]
     seg_marks = [SegmentMark(int(s["segment_index"]), int(s["start_ns"]), int(s["end_ns"]),
                              s["start_cluster_id"], s["end_cluster_id"], s["duration_s"])

@@ -39,6 +39,7 @@ from reports.export import positions_at_frames
 from reports.switch_recall import group_counts, pair_groups
 from schemas.lake import GESTURE_COLUMN, T_NS
 from schemas.topics import SKILL_LEVELS, arm_column
+from schemas.warehouse import TRANSITION_STATUSES
 from tsc.labels import filled_gestures
 from tsc.types import KEPT
 from warehouse import reads
@@ -396,7 +397,7 @@ def render_html(data: TaskReportData, images: dict[str, Path]) -> str:
     m = data.model
     kept = [c for c in data.clusters if not c["pruned"]]
     n_by_status = {s: sum(t["status"] == s for t in data.transitions)
-                   for s in ("kept", "pruned", "compacted")}
+                   for s in TRANSITION_STATUSES}
     applied = len(data.procedures) - int(m.get("n_procedures") or 0)
     parts = [
         "<!doctype html><html lang=en><head><meta charset=utf-8>",

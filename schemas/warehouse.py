@@ -135,7 +135,11 @@ CONTRACT_TABLES: tuple[Table, ...] = (
 )
 
 PROCEDURE_STATUSES: tuple[str, ...] = ("ok", "salvaged")
-TRANSITION_STATUSES: tuple[str, ...] = ("kept", "pruned", "compacted")
+#: ``transitions.status``: the words of ``tsc.types.STATUSES`` (a test checks they agree).
+TRANSITION_KEPT = "kept"
+TRANSITION_PRUNED = "pruned"
+TRANSITION_COMPACTED = "compacted"
+TRANSITION_STATUSES: tuple[str, ...] = (TRANSITION_KEPT, TRANSITION_PRUNED, TRANSITION_COMPACTED)
 REJECTION_REASONS: tuple[str, ...] = (
     "empty", "not_mcap", "no_pose_topics", "missing_task", "corrupt", "too_large",
     "conflict", "no_messages", "unreadable",

@@ -95,6 +95,14 @@ def test_contract_tables_match_contract_md(con):
     assert _columns(con, W.CURRENT_SEGMENTS_VIEW) == spec["segments"]
 
 
+def test_the_warehouses_transition_statuses_are_the_estimators_words():
+    from tsc import types
+
+    assert W.TRANSITION_STATUSES == types.STATUSES
+    assert (W.TRANSITION_KEPT, W.TRANSITION_PRUNED, W.TRANSITION_COMPACTED) == (
+        types.KEPT, types.PRUNED, types.COMPACTED)
+
+
 def test_ensure_schema_is_idempotent(con):
     assert wh.ensure_schema(con) == wh.CURRENT_VERSION
     assert wh.ensure_schema(con) == wh.CURRENT_VERSION

@@ -276,7 +276,7 @@ def _check_procedure_segmentation(
     for i, (a, b) in enumerate(zip(segs, segs[1:], strict=False)):
         _check_join(what, i, a, b)
     inner = [s["start_ns"] for s in segs[1:]]
-    kept = sorted({t["t_ns"] for t in trans if t.get("status") == "kept"})
+    kept = sorted({t["t_ns"] for t in trans if t.get("status") == W.TRANSITION_KEPT})
     if inner != kept:
         raise ValueError(
             f"{what}: the inner segment boundaries {inner} are not its kept transitions {kept}"
@@ -295,9 +295,9 @@ def _check_transition(
         raise ValueError(
             f"{what}: transition status {status!r} not in {list(W.TRANSITION_STATUSES)}"
         )
-    if status == "kept" and cid is None:
+    if status == W.TRANSITION_KEPT and cid is None:
         raise ValueError(f"{what}: kept transition at t_ns={t.get('t_ns')} has no cluster_id")
-    if status != "kept" and cid is not None:
+    if status != W.TRANSITION_KEPT and cid is not None:
         raise ValueError(
             f"{what}: {status} transition at t_ns={t.get('t_ns')} has cluster_id {cid}; "
             "cluster_id must be NULL unless kept"
