@@ -62,17 +62,19 @@ from ingest import lake
 from ingest.quaternions import quat_conj, quat_mul, quat_to_rotvec
 from schemas import rates
 from schemas.lake import FRAME, T_NS, T_S
-from schemas.topics import QUATERNION_SUFFIXES, arm_column
+from schemas.topics import PATIENT_ARMS, POSITION_SUFFIXES, QUATERNION_SUFFIXES, arm_column
 
-FEATURE_ARMS: tuple[str, ...] = ("PSM1", "PSM2")
+#: The patient arms a task's features describe: the two instrument arms (PSM3, where a
+#: recording has it, is not part of the feature space).
+FEATURE_ARMS: tuple[str, ...] = PATIENT_ARMS[:2]
 _QUAT = QUATERNION_SUFFIXES
 ROTVEC_SUFFIXES: tuple[str, ...] = ("rx", "ry", "rz")
 VELOCITY_SUFFIXES: tuple[str, ...] = ("dx", "dy", "dz")
 # (feature suffixes, lake column suffixes that must be non-null for the group to exist)
 _GROUPS: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...] = (
-    (("x", "y", "z"), ("x", "y", "z")),
+    (POSITION_SUFFIXES, POSITION_SUFFIXES),
     (ROTVEC_SUFFIXES, _QUAT),
-    (VELOCITY_SUFFIXES, ("x", "y", "z")),
+    (VELOCITY_SUFFIXES, POSITION_SUFFIXES),
     (("jaw",), ("jaw",)),
     (("grasp",), ("grasp",)),
     (("penetration",), ("penetration",)),
@@ -82,7 +84,7 @@ _GROUPS: tuple[tuple[tuple[str, ...], tuple[str, ...]], ...] = (
 #: differs by operator and set-up far more than by sub-task, and with it the regime DP-GMM
 #: separated procedures instead of motions (see the README, "Choices worth knowing").
 DEFAULT_GROUP_SUFFIXES: tuple[tuple[str, ...], ...] = (
-    ("x", "y", "z"), VELOCITY_SUFFIXES, ("jaw",), ("grasp",), ("penetration",),
+    POSITION_SUFFIXES, VELOCITY_SUFFIXES, ("jaw",), ("grasp",), ("penetration",),
 )
 #: Columns standardised within each procedure (its own mean and sd) before the task's
 #: standardiser: position, velocity and jaw. A robot set-up (base offset, scale of the
@@ -372,7 +374,7 @@ def procedure_features(
                 if group is ROTVEC_SUFFIXES:
                     derived[arm, group[0]] = _rotvec(kinematics, arm, reference)
                 else:
-                    _require(kinematics, arm, ("x", "y", "z"), name)
+                    _require(kinematics, arm, POSITION_SUFFIXES, name)
                     derived[arm, group[0]] = smoothed_velocity(
                         _positions(kinematics, arm), kinematics.column(T_S).to_numpy())
             out[:, j] = derived[arm, group[0]][:, group.index(suffix)]

@@ -45,7 +45,7 @@ from ingest.plausibility import DEFAULT_LIMITS
 from ingest.reader import read_recording
 from ingest.types import RecordingData, RecordingRejected, TopicArrays
 from ingest.writer import demo_metadata, demo_streams, write_demo, write_recording
-from schemas.topics import ARMS, JAW, MEASURED_CP, PENETRATION, arm_column
+from schemas.topics import ARMS, JAW, MEASURED_CP, METADATA_KEYS, PENETRATION, arm_column
 from schemas.warehouse import REJECTION_REASONS
 
 BYTE_MUTATIONS = ("byte_flip", "truncate", "huge_length", "zero_span", "chunk_damage")
@@ -338,7 +338,7 @@ def _outlier_timestamps(rng: np.random.Generator, streams: dict[str, TopicArrays
 def _hostile_metadata(rng: np.random.Generator, streams: dict[str, TopicArrays],
                       md: dict[str, str]) -> str:
     done = []
-    for key in rng.choice(["task", "procedure_id", "operator", "skill", "site", "started_at"],
+    for key in rng.choice(list(METADATA_KEYS),
                           size=int(rng.integers(1, 4)), replace=False).tolist():
         value = str(_pick(rng, HOSTILE_STRINGS))
         md[key] = value

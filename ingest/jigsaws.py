@@ -33,7 +33,7 @@ import numpy as np
 
 from ingest.align import angular_velocity, sign_continuous
 from ingest.types import TopicArrays
-from schemas.topics import GESTURE, JAW, MEASURED_CP, MEASURED_CV
+from schemas.topics import GESTURE, JAW, MEASURED_CP, MEASURED_CV, POSITION_SUFFIXES
 
 if TYPE_CHECKING:  # the simulator's demo type; only its shape is needed here
     from tsc.synthetic import SurgicalDemo
@@ -227,7 +227,7 @@ def trial_streams(
         block = kin[:, c:c + _PER_ARM]
         pos = block[:, 0:3]
         q = sign_continuous(rotation_matrix_to_quaternion(block[:, 3:12].reshape(n, 3, 3)))
-        vals = dict(zip(("x", "y", "z"), pos.T, strict=True))
+        vals = dict(zip(POSITION_SUFFIXES, pos.T, strict=True))
         vals.update(zip(("qx", "qy", "qz", "qw"), q.T, strict=True))
         streams[MEASURED_CP.topic(arm)] = TopicArrays(MEASURED_CP.topic(arm), t, vals)
         vel = block[:, 12:18]

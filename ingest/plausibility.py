@@ -41,6 +41,7 @@ from schemas.topics import (
     MEASURED_CP,
     MEASURED_CV,
     PENETRATION,
+    POSITION_SUFFIXES,
     QUATERNION_SUFFIXES,
     TopicSpec,
 )
@@ -64,7 +65,7 @@ class Limits:
         """Field suffix -> largest plausible absolute value, for the fields of ``spec``."""
         per_field: dict[str, float | None] = {}
         if spec is MEASURED_CP:
-            per_field = dict.fromkeys(("x", "y", "z"), self.workspace_m)
+            per_field = dict.fromkeys(POSITION_SUFFIXES, self.workspace_m)
         elif spec is PENETRATION:
             per_field = {"penetration": self.workspace_m}
         elif spec is JAW:

@@ -38,6 +38,7 @@ from schemas.topics import (
     MEASURED_CP,
     MEASURED_CV,
     PENETRATION,
+    POSITION_SUFFIXES,
     PROCEDURE_METADATA_NAME,
     PROFILE,
     ROS2MSG_DEFINITIONS,
@@ -300,7 +301,7 @@ def demo_streams(
         p = _interp(t_src, ts, pos)
         q = _interp(t_src, ts, quat)
         q /= np.linalg.norm(q, axis=1, keepdims=True)
-        vals = dict(zip(("x", "y", "z"), p.T, strict=True))
+        vals = dict(zip(POSITION_SUFFIXES, p.T, strict=True))
         vals.update(zip(("qx", "qy", "qz", "qw"), q.T, strict=True))
         streams[MEASURED_CP.topic(arm)] = TopicArrays(MEASURED_CP.topic(arm), to_ns(ts), vals)
 
@@ -395,7 +396,7 @@ def example_streams(
         p = [0.05 * np.sin(0.3 * (j + 1) * ts + ph[j]) for j in range(3)]
         q = np.stack([np.sin(0.1 * ts + ph[3 + j]) for j in range(4)], axis=1)
         q /= np.linalg.norm(q, axis=1, keepdims=True)
-        vals = dict(zip(("x", "y", "z"), p, strict=True))
+        vals = dict(zip(POSITION_SUFFIXES, p, strict=True))
         vals.update(zip(("qx", "qy", "qz", "qw"), q.T, strict=True))
         streams[MEASURED_CP.topic(arm)] = TopicArrays(MEASURED_CP.topic(arm), to_ns(ts), vals)
 
