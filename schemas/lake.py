@@ -30,10 +30,6 @@ DEFAULT_RATE_HZ = rates.DEFAULT_RATE_HZ  # the lake's clock (``schemas.rates``)
 _BOOL_SUFFIXES = {"grasp"}
 
 
-def arm_columns(arm: str) -> list[str]:
-    return [arm_column(arm, f.suffix) for spec in ARM_TOPICS for f in spec.fields]
-
-
 def _arm_fields() -> list[pa.Field]:
     out = []
     for arm in ARMS:

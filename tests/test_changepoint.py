@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from tsc.baselines import ChangePointSegmenter
+from tsc.changepoints import penalty
 from tsc.metrics import boundary_scores, changepoint_nmi, nmi
 
 # --- change-point NMI ----------------------------------------------------------------------
@@ -71,11 +72,9 @@ def test_change_point_baseline_finds_known_change_points(kernel: str) -> None:
     assert [len(y) for y in model.labels_] == [200, 180]
 
 
-def test_change_point_baseline_penalty_rule_is_bic_like() -> None:
-    m = ChangePointSegmenter(kernel="linear", penalty=2.0)
-    assert m._penalty(100, 7) == pytest.approx(2.0 * 7 * np.log(100))
-    m = ChangePointSegmenter(kernel="rbf", penalty=2.0)
-    assert m._penalty(100, 7) == pytest.approx(2.0 * np.log(100))
+def test_change_point_penalty_rule_is_bic_like() -> None:
+    assert penalty(100, 7, 2.0, "linear") == pytest.approx(2.0 * 7 * np.log(100))
+    assert penalty(100, 7, 2.0, "rbf") == pytest.approx(2.0 * np.log(100))
 
 
 def test_change_point_baseline_a_larger_penalty_finds_fewer_change_points() -> None:

@@ -100,7 +100,7 @@ def test_the_weights_reach_the_search_on_both_copies_of_each_column_in_n_t():
     plain = TransitionStateClustering(**params).fit(demos)
     weighted = TransitionStateClustering(**params, regime_changepoint_weights=weights).fit(demos)
     for i, x in enumerate(demos):  # reference: the search by hand on the weighted n(t)
-        z = weighted._regime_features([x])
+        z = weighted._model_space(weighted._rows([x]))  # the rows the regime model labels
         comp = weighted.regime_model_.predict(z)
         expected = changepoint_regimes(z, comp, weighted.min_segment_frames, 1.0,
                                        np.tile(weights, 2))
@@ -121,7 +121,7 @@ def test_relabelled_regimes_keep_the_change_points_and_take_the_best_kept_compon
     allowed = relabelled.regime_components_
     assert allowed is not None and not allowed.all()
     for i, x in enumerate(demos):  # reference: the search by hand, then the kept components
-        z = relabelled._regime_features([x])
+        z = relabelled._model_space(relabelled._rows([x]))
         expected = changepoint_regimes(z, relabelled.regime_model_.predict(z, allowed),
                                        relabelled.min_segment_frames, 1.0)
         assert allowed[expected].all()

@@ -26,7 +26,7 @@ from sklearn.base import BaseEstimator
 from sklearn.cluster import KMeans
 from sklearn.mixture import GaussianMixture
 
-from tsc.changepoints import changepoints, penalty
+from tsc.changepoints import changepoints
 from tsc.demos import check_demos
 from tsc.labels import label_changes
 
@@ -191,9 +191,6 @@ class ChangePointSegmenter(_Segmenter):
         self.kernel = kernel
         self.penalty = penalty
         self.min_size = min_size
-
-    def _penalty(self, n_frames: int, n_features: int) -> float:
-        return penalty(n_frames, n_features, float(self.penalty), self.kernel)
 
     def _check_params(self) -> None:
         if self.kernel not in CHANGE_POINT_KERNELS:

@@ -328,10 +328,6 @@ class TransitionStateClustering(BaseEstimator):
     def _model_space(self, z: np.ndarray) -> np.ndarray:
         return z if self.pca_ is None else self.pca_.transform(z)
 
-    def _regime_features(self, xs: list[np.ndarray]) -> np.ndarray:
-        """The rows the regime model labels (standardised n(t), through the PCA if any)."""
-        return self._model_space(self._rows(xs))
-
     def _fit_regime_model(self, xs: list[np.ndarray], seed_regime: int, seed_pca: int) -> None:
         """PCA (if asked) and the regime DP-GMM, on rows gathered from the demos: n(t) as a
         whole is never built (at 10,000 procedures it would be twice the input)."""

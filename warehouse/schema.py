@@ -82,18 +82,6 @@ def _table_exists(con: duckdb.DuckDBPyConnection, name: str) -> bool:
     return bool(rows)
 
 
-def table_columns(con: duckdb.DuckDBPyConnection, name: str) -> list[tuple[str, str]]:
-    """``(column, type)`` of a table or view in ``main``, in order (from information_schema)."""
-    return [
-        (c, t)
-        for c, t in con.execute(
-            "SELECT column_name, data_type FROM information_schema.columns "
-            "WHERE table_schema = 'main' AND table_name = ? ORDER BY ordinal_position",
-            [name],
-        ).fetchall()
-    ]
-
-
 def schema_version(con: duckdb.DuckDBPyConnection) -> int:
     """The highest applied schema version; 0 for an empty (or pre-versioning) database."""
     if not _table_exists(con, W.SCHEMA_VERSION.name):
