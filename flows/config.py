@@ -9,6 +9,7 @@ Imports nothing heavy (the command line validates its options before Prefect is 
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,6 +21,7 @@ from flows.defaults import (
     PIPELINE_RATE_HZ,
 )
 from flows.runners import DEFAULT_RUNNER, RUNNERS
+from schemas.topics import TASK_NAME_PATTERN
 
 
 class ConfigError(ValueError):
@@ -64,6 +66,9 @@ class PipelineConfig:
     stability_refits: int = 0
 
     def __post_init__(self) -> None:
+        if self.task is not None and not re.fullmatch(TASK_NAME_PATTERN, self.task):
+            raise ConfigError("task", f"must be lower snake case (e.g. knot_tying), got "
+                                      f"{self.task!r}")
         if self.dask_address and self.runner != "dask":
             raise ConfigError("dask_address", "needs --runner dask")
         if self.runner not in RUNNERS:

@@ -62,7 +62,7 @@ def _retry_on_oserror(task: Any, task_run: Any, state: Any) -> bool:
 
 def _ingest_cache_key(context: Any, params: dict[str, Any]) -> str:
     # The key names Prefect's result file: the task override passes the one sanitiser.
-    override = params["task_override"]
+    override = params["default_task"]
     return "ingest-" + "-".join(
         str(x) for x in (params["sha256"], params["rate_hz"],
                          safe_component(override, "task") if override else "",
@@ -84,13 +84,13 @@ def ingest_recording(
     data_root: str,
     data_id: str,
     known_procedures: dict[str, str],
-    task_override: str | None,
+    default_task: str | None,
     rate_hz: float,
 ) -> pipeline.IngestOutcome:
     """Ingest one file into the lake (``ingest.pipeline.ingest_file``); returns its outcome."""
     outcome = pipeline.ingest_file(
         path, data_root, known_sha256s=set(), known_procedures=known_procedures,
-        task_override=task_override, rate_hz=rate_hz,
+        default_task=default_task, rate_hz=rate_hz,
     )
     if outcome.sha256 != sha256:
         # The file changed between hashing and reading: its cache key would lie. Fail (not a
@@ -149,7 +149,7 @@ def _record(con: Any, outcome: pipeline.IngestOutcome, claimed: dict[str, str],
 def ingest_flow(
     paths: list[str],
     data_root: str,
-    task_override: str | None = None,
+    default_task: str | None = None,
     rate_hz: float | None = None,
     retry_rejected: bool = False,
 ) -> IngestReport:
@@ -179,7 +179,7 @@ def ingest_flow(
     progress(f"ingest: {len(files)} recordings, {len(todo)} new")
     futures = {
         ingest_recording.submit(str(f), sha, str(data_root), data_id, known_procs,
-                                task_override, rate): f
+                                default_task, rate): f
         for f, sha in todo
     }
     outcomes: list[tuple[Path, pipeline.IngestOutcome]] = []

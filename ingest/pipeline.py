@@ -106,7 +106,7 @@ def ingest_file(
     *,
     known_sha256s: set[str],
     known_procedures: dict[str, str],
-    task_override: str | None = None,
+    default_task: str | None = None,
     rate_hz: float = DEFAULT_RATE_HZ,
     limits: Limits = DEFAULT_LIMITS,
 ) -> IngestOutcome:
@@ -115,7 +115,8 @@ def ingest_file(
     ``known_sha256s``: digests already handled (ingested or rejected): such files are
     ``skipped`` without being read. ``known_procedures``: procedure_id -> sha256 of procedures
     already in the warehouse; the same id with other bytes is rejected as ``conflict``.
-    ``task_override`` replaces the recording's task (and makes a missing one acceptable).
+    ``default_task``: the task of a recording whose metadata names none (one that names its
+    own keeps it, noted when the two differ).
     ``limits``: the physical plausibility checks (:mod:`ingest.plausibility`; default a 2 m
     workspace, unit quaternions, jaw within +-pi, no message an hour from the median time).
     """
@@ -125,10 +126,10 @@ def ingest_file(
     if sha in known_sha256s:
         return IngestOutcome("skipped", uri, sha, message="same sha256 already ingested")
     try:
-        recording, aligned = _read_aligned(path, uri, sha, task_override, rate_hz, limits)
+        recording, aligned = _read_aligned(path, uri, sha, default_task, rate_hz, limits)
         md = {k: v for k, v in (recording.metadata or {}).items()}
         notes: list[str] = []
-        procedure_id, task = _identity(path, uri, sha, md, task_override, notes)
+        procedure_id, task = _identity(path, uri, sha, md, default_task, notes)
         kin_path, on_disk = _check_unclaimed(path, uri, sha, data_root, task, procedure_id,
                                              known_procedures, notes)
         skill = _skill(md, notes)
@@ -147,11 +148,11 @@ def ingest_file(
 
 
 def _read_aligned(
-    path: Path, uri: str, sha: str, task_override: str | None, rate_hz: float, limits: Limits
+    path: Path, uri: str, sha: str, default_task: str | None, rate_hz: float, limits: Limits
 ) -> tuple[RecordingData, AlignedProcedure]:
     """The recording, read and aligned; a file that cannot be is rejected (_Decided)."""
     try:
-        recording = _read(path, require_task=task_override is None)
+        recording = _read(path, require_task=default_task is None)
         return recording, align_recording(recording, rate_hz=rate_hz, limits=limits)
     except RecordingRejected as exc:
         if isinstance(exc.__cause__, OSError):
@@ -165,20 +166,23 @@ def _read_aligned(
                                  f"{path.name}: {type(exc).__name__}: {exc}")) from None
 
 
-def _identity(path: Path, uri: str, sha: str, md: dict[str, Any], task_override: str | None,
+def _identity(path: Path, uri: str, sha: str, md: dict[str, Any], default_task: str | None,
               notes: list[str]) -> tuple[str, str]:
-    """(procedure_id, task) of a recording: its metadata's, the file stem, the override."""
+    """(procedure_id, task) of a recording: its metadata's, else the file stem and the
+    default task."""
     procedure_id = _clean_str(md.get("procedure_id"))
     if procedure_id is None:
         procedure_id = path.stem
         notes.append(f"no procedure_id in metadata: using the file stem {procedure_id!r}")
-    task = _clean_str(task_override) or _clean_str(md.get("task"))
+    named = _clean_str(md.get("task"))
+    task = named or _clean_str(default_task)
     if task is None:
         raise _Decided(_rejected(uri, sha, "missing_task",
                                  f"{path.name}: the 'procedure' metadata has no task and no "
                                  "task was given on the command line"))
-    if task_override and _clean_str(md.get("task")) not in (None, task):
-        notes.append(f"task {md.get('task')!r} in the recording overridden by {task!r}")
+    if named is not None and _clean_str(default_task) not in (None, named):
+        notes.append(f"task {named!r} from the recording: the task given on the command line, "
+                     f"{default_task!r}, is for recordings that name none")
     return procedure_id, task
 
 

@@ -9,6 +9,7 @@ module (matplotlib, numpy, the estimator) only when it runs.
 from __future__ import annotations
 
 import argparse
+import re
 from pathlib import Path
 
 from flows.commands import EXIT_OK, CliError, Command, register
@@ -146,7 +147,10 @@ def _segment_args(p: argparse.ArgumentParser) -> None:
 def cmd_segment(args: argparse.Namespace) -> int:
     """Segment one recording with its task's current model (no retraining)."""
     from reports.segment_one import SegmentError, format_segmentation, segment_recording
+    from schemas.topics import TASK_NAME_PATTERN
 
+    if args.task is not None and not re.fullmatch(TASK_NAME_PATTERN, args.task):
+        raise CliError(f"--task must be lower snake case (e.g. knot_tying), got {args.task!r}")
     try:
         result = segment_recording(args.file, _data(args), task=args.task)
     except SegmentError as exc:

@@ -113,7 +113,7 @@ def _ingest(path: Path, data_root: Path, con: Any, task: str | None,
         return row, "already ingested"
     known_shas, known_procs = warehouse.known_sources(con)
     outcome = pipeline.ingest_file(path, data_root, known_sha256s=known_shas,
-                                   known_procedures=known_procs, task_override=task,
+                                   known_procedures=known_procs, default_task=task,
                                    rate_hz=rate_hz)
     notes.extend(outcome.notes)
     if outcome.status == "rejected":

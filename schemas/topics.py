@@ -18,6 +18,9 @@ METADATA_KEYS: tuple[str, ...] = (
     "procedure_id", "task", "operator", "skill", "site", "robot", "started_at",
 )
 SKILL_LEVELS: tuple[str, ...] = ("novice", "intermediate", "expert")
+#: Task names are lower snake case (``suturing``, ``needle_passing``): a regular expression
+#: a whole name matches.
+TASK_NAME_PATTERN = r"[a-z][a-z0-9]*(?:_[a-z0-9]+)*"
 
 # Profile and encodings written by the dVRK ROS 2 recorder.
 PROFILE = "ros2"

@@ -68,6 +68,8 @@ def test_run_missing_path_fails_naming_it(tmp_path, capsys):
         (["--delta", "-1"], "--delta must be >= 0"),
         (["--rate-hz", "0"], "--rate-hz must be > 0"),
         (["--model-rate-hz", "-5"], "--model-rate-hz must be > 0"),
+        (["--task", "Not A Task"], "--task must be lower snake case (e.g. knot_tying), got "
+                                   "'Not A Task'"),
     ],
 )
 def test_run_rejects_bad_options(tmp_path, capsys, extra, message):
@@ -259,3 +261,12 @@ def test_the_demo_shows_each_example_as_the_named_query_command_that_gives_it(tm
     # Each command is followed by its answer: the timeline's four segments.
     answer = out.split(timeline, 1)[1].split("\n-- ", 1)[0]
     assert answer.count("sut_m2") == 4
+
+
+def test_segment_refuses_a_task_that_is_not_lower_snake_case(tmp_path, capsys):
+    code = cli.main(["segment", str(tmp_path / "a.mcap"), "--data", str(tmp_path / "d"),
+                     "--task", "Suturing"])
+    assert code == cli.EXIT_RUN_FAILED
+    assert "--task must be lower snake case (e.g. knot_tying), got 'Suturing'" in \
+        capsys.readouterr().err
+    assert not (tmp_path / "d").exists()  # refused before anything was written

@@ -162,16 +162,28 @@ def test_oserror_while_reading_propagates(tmp_path, fake_reader):
                     known_procedures={})
 
 
-def test_missing_task_and_override(tmp_path, fake_reader):
+def test_a_recording_without_a_task_is_rejected_unless_a_default_task_is_given(tmp_path,
+                                                                              fake_reader):
     src = write(tmp_path, "stem_name.mcap", "operator=B")
     out = ingest_file(src, tmp_path / "d", known_sha256s=set(), known_procedures={})
     assert out.status == "rejected" and out.reason == "missing_task"
     out = ingest_file(src, tmp_path / "d", known_sha256s=set(), known_procedures={},
-                      task_override="knot_tying")
+                      default_task="knot_tying")
     assert out.status == "ok"
     assert out.procedure_id == "stem_name"  # no procedure_id in metadata: the file stem
     assert out.task == "knot_tying"
     assert lake.list_procedures(tmp_path / "d", "knot_tying") == ["stem_name"]
+
+
+def test_a_recording_that_names_its_task_keeps_it_whatever_the_default_task(tmp_path,
+                                                                            fake_reader):
+    # One --task on a folder of several tasks must not merge them into one model.
+    src = write(tmp_path, "a.mcap", "procedure_id=p1;task=suturing")
+    out = ingest_file(src, tmp_path / "d", known_sha256s=set(), known_procedures={},
+                      default_task="knot_tying")
+    assert out.status == "ok" and out.task == "suturing"
+    assert out.procedure_row["task"] == "suturing"
+    assert any("'suturing' from the recording" in n and "'knot_tying'" in n for n in out.notes)
 
 
 def test_unknown_skill_kept_null_and_noted(tmp_path, fake_reader):
@@ -253,7 +265,7 @@ def test_conformance_files_never_escape_the_loop(tmp_path):
     seen = set()
     for f in files:
         out = ingest_file(f, tmp_path, known_sha256s=set(), known_procedures={},
-                          task_override="conformance")
+                          default_task="conformance")
         assert out.status in ("ok", "salvaged", "rejected"), f
         if out.status == "rejected":
             assert out.rejection_row["reason"] in REJECTION_REASONS, (f, out.rejection_row)
