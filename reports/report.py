@@ -453,8 +453,8 @@ def build_report(
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ReportError(f"{out}: exists and is not a folder")
+    data = gather(data_root, task, wait_s=wait_s)  # no model, no folder made
     out.mkdir(parents=True, exist_ok=True)
-    data = gather(data_root, task, wait_s=wait_s)
     arms = [a for a in FEATURE_ARMS if any(a in t["positions"] for t in data.transitions)]
     if not arms:
         raise ReportError(f"task {task!r}: no tool-tip position found for any transition "

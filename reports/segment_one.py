@@ -7,7 +7,10 @@ features step keeps in training, :func:`ingest.features.model_rows` with the mod
 and the fitted estimator's ``segment`` is applied without retraining. Its transitions and
 segments are stored under the current model (``warehouse.add_procedure_segmentation``, role
 ``applied``), so the procedure still counts as new and the next nightly run retrains on it and
-replaces them with the refitted model's.
+replaces them with the refitted model's. A recording the current model was fitted on is shown
+with the fit's own rows, never re-applied: applying a model to one of its own procedures can
+differ from the fit (the fit prunes by support across procedures), and rewriting those rows
+would change the published model's figures.
 """
 
 from __future__ import annotations
@@ -59,6 +62,8 @@ class SegmentResult:
     # cluster id -> its stability from the model's latest ``tsc-pipeline stability``
     # (``cluster_stability``); empty when never assessed
     stability: dict[int, float] = field(default_factory=dict)
+    # True: the model was fitted on this procedure, and these are the fit's own rows
+    fitted: bool = False
 
 
 def artifact_parts(artifact: Mapping[str, Any], where: str) -> tuple[Any, TaskStandardizer]:
@@ -145,42 +150,66 @@ def segment_recording(
     path, data_root = Path(path), Path(data_root)
     if not path.is_file():
         raise SegmentError(f"{path}: no such recording")
+    try:  # a mistyped --data must not become a new, empty data root
+        warehouse.require_warehouse(data_root)
+    except warehouse.WarehouseMissing as exc:
+        raise SegmentError(str(exc)) from None
     notes: list[str] = []
     with warehouse.run_lock(data_root, wait_s=wait_s), warehouse.writer(data_root) as con:
         proc, status = _ingest(path, data_root, con, task, rate_hz, notes)
         pid, ptask = str(proc["procedure_id"]), str(proc["task"])
         model = warehouse.current_model(con, ptask)
         if model is None:
-            raise SegmentError(f"{path}: task {ptask!r} has no current model yet; run "
-                               "`tsc-pipeline run` on a few recordings of it first")
+            raise SegmentError(f"{path}: task {ptask!r} has no current model yet (the "
+                               "recording is ingested: the next `tsc-pipeline run` trains one "
+                               "on it and the task's other recordings)")
         model_id = str(model["model_id"])
-        apath = model_path(data_root, ptask, model_id)
-        try:
-            artifact = load_model(apath)
-        except (FileNotFoundError, ValueError) as exc:
-            raise SegmentError(f"model {model_id}: {exc}") from exc
-        estimator, scaler = artifact_parts(artifact, str(apath))
-        kin = model_rows(lake.read_kinematics(data_root, ptask, pid),
-                         artifact_model_rate_hz(artifact))
-        try:
-            x = scaler.features(kin)
-        except ValueError as exc:
-            raise SegmentError(f"{path}: features do not match model {model_id} "
-                               f"(columns {scaler.columns}): {exc}") from exc
-        clock = ProcedureClock(
-            pid, int(proc["start_ns"]), int(proc["end_ns"]),
-            t_ns=kin.column(T_NS).to_numpy(), frames=kin.column(FRAME).to_numpy(),
-        )
-        seg = estimator.segment(x, times=clock.times_s())
-        transitions, segments = segmentation_rows(seg, model_id=model_id, task=ptask,
-                                                  clock=clock)
-        warehouse.add_procedure_segmentation(con, model_id, pid, transitions, segments)
+        estimator, scaler, rate = _current_artifact(data_root, ptask, model_id)
+        fitted = pid in warehouse.model_procedure_ids(con, model_id)
+        if fitted:  # its rows are the fit's: shown as published, never rewritten
+            transitions = reads.model_transitions(con, model_id, pid)
+            segments = reads.model_segments(con, model_id, pid)
+        else:
+            transitions, segments = _apply(estimator, scaler, rate, data_root, path, proc,
+                                           model_id)
+            warehouse.add_procedure_segmentation(con, model_id, pid, transitions, segments)
         agreement = {int(r["cluster_id"]): (int(r["n_one_switch"]), int(r["n_procedures"]))
                      for r in reads.latest_evaluation_clusters(con, model_id)}
         stability = {int(r["cluster_id"]): float(r["stability"])
                      for r in reads.latest_cluster_stability(con, model_id)}
     return SegmentResult(str(path), pid, ptask, model_id, status, transitions, segments, notes,
-                         slot_ranks(estimator.clusters_), agreement, stability)
+                         slot_ranks(estimator.clusters_), agreement, stability, fitted)
+
+
+def _current_artifact(data_root: Path, task: str,
+                      model_id: str) -> tuple[Any, TaskStandardizer, float | None]:
+    """The current model's estimator, standardiser and model rate, from its file."""
+    apath = model_path(data_root, task, model_id)
+    try:
+        artifact = load_model(apath)
+    except (FileNotFoundError, ValueError) as exc:
+        raise SegmentError(f"model {model_id}: {exc}") from exc
+    estimator, scaler = artifact_parts(artifact, str(apath))
+    return estimator, scaler, artifact_model_rate_hz(artifact)
+
+
+def _apply(estimator: Any, scaler: TaskStandardizer, model_rate_hz: float | None,
+           data_root: Path, path: Path, proc: Mapping[str, Any],
+           model_id: str) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The model's segmentation of one procedure it was not fitted on, as warehouse rows."""
+    pid, task = str(proc["procedure_id"]), str(proc["task"])
+    kin = model_rows(lake.read_kinematics(data_root, task, pid), model_rate_hz)
+    try:
+        x = scaler.features(kin)
+    except ValueError as exc:
+        raise SegmentError(f"{path}: features do not match model {model_id} "
+                           f"(columns {scaler.columns}): {exc}") from exc
+    clock = ProcedureClock(
+        pid, int(proc["start_ns"]), int(proc["end_ns"]),
+        t_ns=kin.column(T_NS).to_numpy(), frames=kin.column(FRAME).to_numpy(),
+    )
+    seg = estimator.segment(x, times=clock.times_s())
+    return segmentation_rows(seg, model_id=model_id, task=task, clock=clock)
 
 
 def format_segmentation(result: SegmentResult) -> str:
@@ -188,8 +217,10 @@ def format_segmentation(result: SegmentResult) -> str:
     lines = [
         f"{result.source}: procedure {result.procedure_id} (task {result.task}, "
         f"{result.ingest_status})",
-        f"segmented with current model {result.model_id} (no retraining; the next run "
-        "retrains on it)",
+        (f"fitted by current model {result.model_id}: its segmentation as the fit published "
+         "it (nothing rewritten)") if result.fitted else
+        (f"segmented with current model {result.model_id} (no retraining; the next run "
+         "retrains on it)"),
     ]
     lines += [f"note: {n}" for n in result.notes]
     n_kept = sum(t["status"] == KEPT for t in result.transitions)

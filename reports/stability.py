@@ -133,6 +133,7 @@ def _check_features(model_id: str, est: Any, demo: int, fitted: tuple[np.ndarray
 def _load_fitted(data_root: Path, task: str, wait_s: float, hold_run_lock: bool) -> _Fitted:
     """The current model of ``task`` and its features, read under the run lock (taken here
     unless the caller, a run, holds it)."""
+    warehouse.require_warehouse(data_root)  # before the lock, which would create the folder
     lock = warehouse.run_lock(data_root, wait_s=wait_s) if hold_run_lock else nullcontext()
     with lock, warehouse.reader(data_root) as con:
         model = warehouse.current_model(con, task)

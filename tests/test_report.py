@@ -252,3 +252,11 @@ def test_the_cluster_table_shows_each_kept_clusters_stability_once_assessed(tmp_
         row = row[:row.index("</tr>")]
         assert f"<td>{c.stability:.2f}</td><td>{c.cohesion:.2f}</td>" in row
 
+
+
+def test_a_report_without_a_warehouse_names_it_and_makes_no_output_folder(tmp_path, capsys):
+    out = tmp_path / "report_out"
+    assert main(["report", "--task", "suturing", "--out", str(out),
+                 "--data", str(tmp_path / "no_such_root")]) == 2
+    assert f"no warehouse at {tmp_path / 'no_such_root'}" in capsys.readouterr().err
+    assert not out.exists()

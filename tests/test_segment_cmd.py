@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +10,9 @@ import pytest
 import warehouse
 from flows.artifacts import load_model, model_path, slot_ranks
 from flows.cli import main
-from ingest import lake
+from ingest import lake, pipeline
 from ingest.features import TaskStandardizer
+from ingest.writer import demo_streams, write_recording
 from reports.sample import sample_root_copy
 from reports.segment_one import (
     SegmentError,
@@ -21,6 +21,7 @@ from reports.segment_one import (
     segment_recording,
 )
 from schemas.lake import T_NS
+from tsc.synthetic import simulate_task
 from warehouse import reads
 
 
@@ -132,11 +133,22 @@ def test_segmenting_again_replaces_instead_of_duplicating(sample):
     assert n_procs == len(sample.recordings) + 1
 
 
-def test_a_training_recording_is_resegmented_without_a_new_procedure(sample):
-    result = segment_recording(sample.recordings[0], sample.data_root)
-    assert result.ingest_status == "already ingested"
+def test_a_training_recording_is_shown_as_fitted_and_its_rows_are_never_rewritten(sample):
     with warehouse.reader(sample.data_root) as con:
+        pid = reads.procedure_by_sha256(con, pipeline.file_sha256(sample.recordings[0]))[
+            "procedure_id"]
+        before = (reads.model_transitions(con, sample.model_id, pid),
+                  reads.model_segments(con, sample.model_id, pid))
+    result = segment_recording(sample.recordings[0], sample.data_root)
+    assert result.ingest_status == "already ingested" and result.fitted
+    with warehouse.reader(sample.data_root) as con:
+        after = (reads.model_transitions(con, sample.model_id, pid),
+                 reads.model_segments(con, sample.model_id, pid))
         assert len(warehouse.procedures_for_task(con, sample.task)) == len(sample.recordings)
+        assert sample.task not in warehouse.tasks_with_new_procedures(con)
+    assert after == before
+    assert (result.transitions, result.segments) == before  # what it prints is the fit's
+    assert "fitted by current model" in format_segmentation(result)
 
 
 def test_a_bad_recording_is_rejected_with_its_name(sample, tmp_path: Path):
@@ -152,10 +164,21 @@ def test_a_bad_recording_is_rejected_with_its_name(sample, tmp_path: Path):
 
 
 def test_a_task_without_a_model_is_a_clear_error(sample, tmp_path: Path):
-    copy = tmp_path / "other.mcap"
-    shutil.copy(sample.held_out[0], copy)
-    with pytest.raises(SegmentError, match="task 'knot_tying' has no current model"):
-        segment_recording(copy, sample.data_root, task="knot_tying")
+    # A recording that names no task, given one on the command line that has no model.
+    (demo,) = simulate_task("suturing", 1, seed=5)
+    path = write_recording(tmp_path / "untasked.mcap", {"procedure_id": "untasked"},
+                           demo_streams(demo))
+    with pytest.raises(SegmentError, match="task 'knot_tying' has no current model yet "
+                                           r"\(the recording is ingested"):
+        segment_recording(path, sample.data_root, task="knot_tying")
+
+
+def test_a_data_root_without_a_warehouse_is_refused_before_anything_is_written(sample,
+                                                                               tmp_path: Path):
+    typo = tmp_path / "no_such_root"
+    with pytest.raises(SegmentError, match=f"no warehouse at {typo}"):
+        segment_recording(sample.held_out[0], typo)
+    assert not typo.exists()
 
 
 def test_cli_segment_prints_the_segments(sample, capsys):

@@ -306,3 +306,12 @@ def test_a_model_that_kept_nothing_is_reported_empty_without_paying_for_a_refit(
     a = StabilityAssessment("suturing", "m", 0, [1, 2], 0.5, 1)
     assert a.rows() == [] and a.mean_stability is None and a.mean_cohesion is None
     assert "no kept cluster: the model kept no transition" in format_stability(a)
+
+
+def test_stability_on_a_data_root_without_a_warehouse_names_it_and_creates_nothing(tmp_path,
+                                                                                   capsys):
+    typo = tmp_path / "no_such_root"
+    assert cli.main(["stability", "--task", "suturing", "--data", str(typo)]) == \
+        cli.EXIT_RUN_FAILED
+    assert f"no warehouse at {typo}" in capsys.readouterr().err
+    assert not typo.exists()  # no folder, no run lock left behind

@@ -10,6 +10,7 @@ from warehouse.db import (
     WarehouseBusy,
     WarehouseMissing,
     connect,
+    require_warehouse,
     warehouse_path,
 )
 from warehouse.locks import RUN_LOCK_FILE, RunLocked, check_run_lock, reader, run_lock, writer
@@ -83,6 +84,7 @@ __all__ = [
     "record_rejection",
     "refresh_lake_views",
     "rejected_sources",
+    "require_warehouse",
     "run_lock",
     "schema_version",
     "tasks_with_new_procedures",

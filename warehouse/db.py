@@ -51,6 +51,17 @@ def warehouse_path(data_root: str | Path) -> Path:
     return Path(data_root).expanduser().resolve() / WAREHOUSE_FILE
 
 
+def require_warehouse(data_root: str | Path) -> Path:
+    """The path of ``data_root``'s warehouse; :class:`WarehouseMissing`, naming it, when
+    there is none yet (a command that reads one refuses before it creates anything)."""
+    path = warehouse_path(data_root)
+    if not path.exists():
+        raise WarehouseMissing(
+            f"no warehouse at {path}: run `tsc-pipeline run` first (or pass the right --data)"
+        )
+    return path
+
+
 def _is_lock_conflict(exc: BaseException) -> bool:
     return "Could not set lock on file" in str(exc) or "Conflicting lock" in str(exc)
 
@@ -83,11 +94,7 @@ def connect(
     :func:`warehouse.ensure_schema`). A read-only open is locked down (:func:`lock_down`);
     :func:`warehouse.reader` also refreshes its lake views.
     """
-    path = warehouse_path(data_root)
-    if read_only and not path.exists():
-        raise WarehouseMissing(
-            f"no warehouse at {path}: run `tsc-pipeline run` first (or pass the right --data)"
-        )
+    path = require_warehouse(data_root) if read_only else warehouse_path(data_root)
     if not read_only:
         path.parent.mkdir(parents=True, exist_ok=True)
     start = time.monotonic()
