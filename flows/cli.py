@@ -20,10 +20,12 @@ imports what it needs when it runs (``benchmarks/cli_help_time.py`` times it).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
+import shlex
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from flows import apply_prefect_env_defaults
@@ -107,23 +109,16 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
 
 
 #: Commands that take the data root's run lock: refused at once on a busy data root.
-LOCKING_COMMANDS = ("run", "demo")
-
-
-def _refuse_busy_data_root(argv: Sequence[str]) -> None:
-    """For ``run``/``demo``: raise :class:`CliError` at once when another run holds the data
-    root, before the command table's plugins, Prefect or the flows are imported (a busy root
-    is refused in well under a second instead of after Prefect's start-up). The run's own lock
-    (``warehouse.run_lock``) still decides; this only spares a doomed start."""
-    if not argv or argv[0] not in LOCKING_COMMANDS:
-        return
-    early = argparse.ArgumentParser(add_help=False)
-    add_data_option(early)
-    known, _ = early.parse_known_args(list(argv[1:]))
-    from warehouse.locks import RunLocked, check_run_lock
+@contextlib.contextmanager
+def _claimed(data_root: Path) -> Iterator[None]:
+    """The data root's run lock for the whole command (``warehouse.claim_run_lock``), taken
+    before Prefect is imported or started: a second run is refused at once, naming the
+    first, even while the first is still starting."""
+    from warehouse.locks import RunLocked, claim_run_lock
 
     try:
-        check_run_lock(_data_root(known))
+        with claim_run_lock(data_root):
+            yield
     except RunLocked as exc:
         raise CliError(str(exc)) from None
 
@@ -160,9 +155,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise CliError("no such file or folder: " + ", ".join(missing))
     set_progress(True)
     config = _pipeline_config(args)
-    from flows.nightly import run_configured  # imports (and so starts) Prefect
+    with _claimed(Path(config.data_root)):
+        from flows.nightly import run_configured  # imports (and so starts) Prefect
 
-    summary = run_configured([str(p) for p in args.paths], config)
+        summary = run_configured([str(p) for p in args.paths], config)
     print(format_summary(summary))
     return EXIT_OK if summary.ok else EXIT_FILES_FAILED
 
@@ -183,9 +179,7 @@ def _demo_args(p: argparse.ArgumentParser) -> None:
 def cmd_demo(args: argparse.Namespace) -> int:
     """Write synthetic recordings for several tasks, run on them, show example queries."""
     from flows.demo import DEFAULT_PROCEDURES, DEMO_TASKS, read_truth, write_demo_recordings
-    from flows.nightly import run_configured
     from flows.summary import format_summary, progress, set_progress
-    from reports.truth import truth_boundary_scores
 
     config = _pipeline_config(args)  # bad options fail before anything is written
     n_per_task = DEFAULT_PROCEDURES if args.procedures is None else args.procedures
@@ -194,10 +188,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
     set_progress(True)
     data = _data_root(args)
     incoming = data / "incoming"
-    progress(f"demo: writing synthetic recordings under {incoming}")
-    written = write_demo_recordings(incoming, n_per_task=n_per_task)
-    progress(f"demo: {len(written)} files written; running the pipeline on them")
-    summary = run_configured([str(incoming)], config)
+    with _claimed(data):
+        from flows.nightly import run_configured  # imports (and so starts) Prefect
+        from reports.truth import truth_boundary_scores
+
+        progress(f"demo: writing synthetic recordings under {incoming}")
+        written = write_demo_recordings(incoming, n_per_task=n_per_task)
+        progress(f"demo: {len(written)} files written; running the pipeline on them")
+        summary = run_configured([str(incoming)], config)
     print(format_summary(summary))
     truth = read_truth(incoming)
     _print_demo_queries(data, truth)
@@ -323,19 +321,52 @@ A flow's own ephemeral server (what `tsc-pipeline run` uses) cannot hold a sched
 Either start one and point at it:
     prefect server start &
     export PREFECT_API_URL=http://127.0.0.1:4200/api
-    tsc-pipeline serve --cron "{cron}" {paths}
+    tsc-pipeline serve {serve_args}
 or skip Prefect scheduling and call the run from the system's cron, e.g. (crontab -e):
-    {cron} cd {cwd} && tsc-pipeline run {paths} --data {data}
+    {cron} cd {cwd} && tsc-pipeline run {run_args}
 """
+#: ``serve``'s own options, which a ``run`` line does not take (each with one value).
+_SERVE_ONLY_OPTIONS = ("--cron", "--name")
+
+
+def _serve_suggestions(args: argparse.Namespace, config: PipelineConfig) -> str:
+    """:data:`SERVE_NEEDS_SERVER` with the user's own options, so that copying either line
+    serves or runs what was asked (the data root included)."""
+    given = list(args.argv[1:])  # after "serve"
+    run_args: list[str] = []
+    skip = False
+    for a in given:
+        if skip:
+            skip = False
+        elif a in _SERVE_ONLY_OPTIONS:
+            skip = True
+        elif not a.startswith(tuple(f"{o}=" for o in _SERVE_ONLY_OPTIONS)):
+            run_args.append(a)
+    if not any(a == "--data" or a.startswith("--data=") for a in run_args):
+        run_args += ["--data", str(config.data_root)]
+    serve_args = given if "--cron" in given or any(a.startswith("--cron=") for a in given) \
+        else ["--cron", args.cron, *given]
+    return SERVE_NEEDS_SERVER.format(serve_args=shlex.join(serve_args), cron=args.cron,
+                                     cwd=shlex.quote(os.getcwd()), run_args=shlex.join(run_args))
+
+
+def _check_cron(cron: str) -> None:
+    """A cron string Prefect can schedule (5 fields; no random or hashed ones), else CliError."""
+    from prefect.client.schemas.schedules import CronSchedule
+
+    try:
+        CronSchedule(cron=cron)
+    except ValueError as exc:
+        raise CliError(f'--cron "{cron}" is not a cron schedule Prefect can run (e.g. '
+                       f'"{DEFAULT_CRON}": minute hour day month weekday)') from exc
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
     """Serve the nightly flow as a deployment on a cron schedule (needs a Prefect server)."""
     config = _pipeline_config(args)
+    _check_cron(args.cron)
     if not os.environ.get("PREFECT_API_URL"):
-        print(SERVE_NEEDS_SERVER.format(cron=args.cron, paths=" ".join(args.paths),
-                                        cwd=os.getcwd(), data=config.data_root),
-              file=sys.stderr)
+        print(_serve_suggestions(args, config), file=sys.stderr)
         return EXIT_RUN_FAILED
     from flows.nightly import serve_nightly
 
@@ -420,13 +451,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``tsc-pipeline``; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        _refuse_busy_data_root(argv)
-    except CliError as exc:
-        print(f"tsc-pipeline {argv[0]}: error: {exc}", file=sys.stderr)
-        return EXIT_RUN_FAILED
     plugin_errors = _load_plugins()
     args = build_parser().parse_args(argv)
+    args.argv = argv  # as typed (serve repeats it back)
     try:
         return int(args._run(args))
     except CliError as exc:

@@ -87,6 +87,27 @@ def test_serve_without_api_url_explains_and_fails(monkeypatch, tmp_path, capsys)
     assert "0 3 * * * " in err and "tsc-pipeline run" in err  # the system-cron alternative
 
 
+def test_serves_advice_repeats_every_option_given_so_copying_it_runs_what_was_asked(
+        monkeypatch, tmp_path, capsys):
+    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+    data, rec = tmp_path / "my data", tmp_path / "rec"
+    assert cli.main(["serve", str(rec), "--data", str(data), "--rho", "0.5", "--name",
+                     "nightly-a"]) == cli.EXIT_RUN_FAILED
+    err = capsys.readouterr().err
+    quoted = f"'{data}'"  # a path with a space, quoted for the shell
+    assert (f"tsc-pipeline serve --cron '0 2 * * *' {rec} --data {quoted} --rho 0.5 --name "
+            "nightly-a") in err
+    assert f"&& tsc-pipeline run {rec} --data {quoted} --rho 0.5\n" in err  # no --name
+
+
+def test_serve_refuses_a_cron_prefect_cannot_schedule(monkeypatch, tmp_path, capsys):
+    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+    assert cli.main(["serve", str(tmp_path), "--cron", "bogus cron"]) == cli.EXIT_RUN_FAILED
+    err = capsys.readouterr().err
+    assert '--cron "bogus cron" is not a cron schedule Prefect can run' in err
+    assert "crontab" not in err  # no advice built on it
+
+
 def test_query_without_warehouse_names_it(tmp_path, capsys):
     assert cli.main(["query", "SELECT 1", "--data", str(tmp_path)]) == cli.EXIT_RUN_FAILED
     assert f"no warehouse at {tmp_path.resolve()}" in capsys.readouterr().err
@@ -270,3 +291,35 @@ def test_segment_refuses_a_task_that_is_not_lower_snake_case(tmp_path, capsys):
     assert "--task must be lower snake case (e.g. knot_tying), got 'Suturing'" in \
         capsys.readouterr().err
     assert not (tmp_path / "d").exists()  # refused before anything was written
+
+
+_TRY_RUN_LOCK = ("import sys\nimport warehouse as wh\ntry:\n    with wh.run_lock(sys.argv[1]):\n"
+                 "        pass\nexcept wh.RunLocked as exc:\n    print(exc)\n    sys.exit(3)\n")
+
+
+def test_run_holds_the_data_roots_run_lock_from_before_prefect_starts(tmp_path, monkeypatch,
+                                                                      capsys):
+    # Two runs started seconds apart: the second must be refused at once, not after the
+    # first has started Prefect (where the flow takes the lock) with a traceback.
+    import warehouse
+    from flows import nightly
+    from flows.summary import RunSummary
+
+    seen = {}
+
+    def run_configured(paths, config):
+        probe = subprocess.run([sys.executable, "-c", _TRY_RUN_LOCK, config.data_root],
+                               capture_output=True, text=True, timeout=60)
+        seen.update(rc=probe.returncode, out=probe.stdout)
+        with warehouse.run_lock(config.data_root):  # the flow's own lock passes
+            pass
+        return RunSummary().finish()
+
+    monkeypatch.setattr(nightly, "run_configured", run_configured)
+    data = tmp_path / "d"
+    assert cli.main(["run", str(tmp_path), "--data", str(data)]) == 0
+    assert seen["rc"] == 3, seen
+    assert f"another tsc-pipeline run (pid {os.getpid()}" in seen["out"]
+    # Released at the end: another process takes it now.
+    after = subprocess.run([sys.executable, "-c", _TRY_RUN_LOCK, str(data)], timeout=60)
+    assert after.returncode == 0

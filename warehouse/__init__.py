@@ -13,7 +13,7 @@ from warehouse.db import (
     require_warehouse,
     warehouse_path,
 )
-from warehouse.locks import RUN_LOCK_FILE, RunLocked, check_run_lock, reader, run_lock, writer
+from warehouse.locks import RUN_LOCK_FILE, RunLocked, claim_run_lock, reader, run_lock, writer
 from warehouse.outcomes import record_exclusions, rejected_sources
 from warehouse.queries import (
     FORMATS,
@@ -67,7 +67,7 @@ __all__ = [
     "WarehouseBusy",
     "WarehouseMissing",
     "add_procedure_segmentation",
-    "check_run_lock",
+    "claim_run_lock",
     "connect",
     "current_model",
     "make_model_current",

@@ -61,30 +61,20 @@ def _locked_message(fd: int, root: Path, path: Path, waited: float) -> RunLocked
     )
 
 
-def check_run_lock(data_root: str | Path) -> None:
-    """Raise :class:`RunLocked` (the message of :func:`run_lock`) when another run holds the
-    data root's run lock right now; creates nothing. A quick test the command line makes
-    before it starts Prefect: :func:`run_lock`, taken by the run itself, stays the rule."""
-    root = Path(data_root).expanduser().resolve()
-    path = root / RUN_LOCK_FILE
-    try:
-        fd = os.open(path, os.O_RDWR)
-    except FileNotFoundError:
-        return  # no run ever locked this root
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise _locked_message(fd, root, path, 0.0) from None
-        fcntl.flock(fd, fcntl.LOCK_UN)
-    finally:
-        os.close(fd)
+#: Data roots whose run lock a command of this process claimed for its whole length
+#: (:func:`claim_run_lock`): :func:`run_lock` on one of them passes at once.
+_CLAIMED: set[Path] = set()
 
 
 @contextlib.contextmanager
 def run_lock(data_root: str | Path, wait_s: float = 0.0) -> Iterator[Path]:
-    """Hold the data root's run lock; wait up to ``wait_s`` for another run, else RunLocked."""
+    """Hold the data root's run lock; wait up to ``wait_s`` for another run, else RunLocked.
+    Exclusive within a process too, unless a command of this process claimed the root
+    (:func:`claim_run_lock`): then the claim is the lock, and this passes."""
     root = Path(data_root).expanduser().resolve()
+    if root in _CLAIMED:
+        yield root / RUN_LOCK_FILE
+        return
     root.mkdir(parents=True, exist_ok=True)
     path = root / RUN_LOCK_FILE
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -111,6 +101,21 @@ def run_lock(data_root: str | Path, wait_s: float = 0.0) -> Iterator[Path]:
             fcntl.flock(fd, fcntl.LOCK_UN)
     finally:
         os.close(fd)
+
+
+@contextlib.contextmanager
+def claim_run_lock(data_root: str | Path) -> Iterator[Path]:
+    """Hold the data root's run lock for a whole command (``tsc-pipeline run``), from before
+    it starts Prefect: a second run is refused at once (RunLocked) even while the first is
+    still starting, where the flow alone would take the lock only after Prefect's start-up.
+    The flow's own :func:`run_lock` in this process then passes."""
+    root = Path(data_root).expanduser().resolve()
+    with run_lock(root) as path:
+        _CLAIMED.add(root)
+        try:
+            yield path
+        finally:
+            _CLAIMED.discard(root)
 
 
 @contextlib.contextmanager
