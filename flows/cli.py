@@ -240,7 +240,7 @@ def _query_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--named", metavar="NAME",
                    help="run the named query warehouse/queries/NAME.sql instead of SQL")
     p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
-                   help="a parameter of the named query (e.g. procedure_id=suturing_B001)")
+                   help="a parameter of the named query (e.g. procedure_id=suturing_s0_B001)")
     p.add_argument("--list", action="store_true", help="list the named queries and exit")
 
 
@@ -448,6 +448,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: (module, class) of the errors that say what the user should change (a missing or busy
+#: warehouse, a busy data root): reported as errors, not as a failed run. Looked up only
+#: once their module is loaded, so ``--help`` imports no warehouse code.
+_USER_ERRORS = (("warehouse.db", "WarehouseMissing"), ("warehouse.db", "WarehouseBusy"),
+                ("warehouse.locks", "RunLocked"))
+
+
+def _is_user_error(exc: BaseException) -> bool:
+    kinds = tuple(getattr(sys.modules[m], c) for m, c in _USER_ERRORS if m in sys.modules)
+    return isinstance(exc, kinds)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``tsc-pipeline``; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -456,6 +468,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.argv = argv  # as typed (serve repeats it back)
     try:
         return int(args._run(args))
+    except BrokenPipeError:  # the reader stopped reading (`| head`): not an error of ours
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit
+        return EXIT_OK
     except CliError as exc:
         print(f"tsc-pipeline {args.command}: error: {exc}", file=sys.stderr)
     except KeyboardInterrupt:
@@ -464,6 +479,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # the run itself failed: say what, without a wall of traceback
         if os.environ.get("TSC_DEBUG"):
             raise
+        if _is_user_error(exc):
+            print(f"tsc-pipeline {args.command}: error: {exc}", file=sys.stderr)
+            return EXIT_RUN_FAILED
         print(f"tsc-pipeline {args.command}: failed: {type(exc).__name__}: {exc}\n"
               "(set TSC_DEBUG=1 for the traceback)", file=sys.stderr)
         for err in plugin_errors:

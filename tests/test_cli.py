@@ -323,3 +323,25 @@ def test_run_holds_the_data_roots_run_lock_from_before_prefect_starts(tmp_path, 
     # Released at the end: another process takes it now.
     after = subprocess.run([sys.executable, "-c", _TRY_RUN_LOCK, str(data)], timeout=60)
     assert after.returncode == 0
+
+
+def test_output_cut_short_by_the_reader_is_not_an_error(tmp_path):
+    # `tsc-pipeline query ... | head`: the pipe closes early; no traceback, exit 0.
+    import warehouse
+    from warehouse.testing import populate
+
+    with warehouse.writer(tmp_path) as con:
+        populate(con)
+    script = (f"set -o pipefail; {sys.executable} -m flows.cli query "
+              f"'SELECT * FROM range(200000)' --data {tmp_path} | head -n 2")
+    done = subprocess.run(["bash", "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stderr == ""
+    assert len(done.stdout.splitlines()) == 2
+
+
+def test_a_missing_warehouse_is_an_error_to_fix_not_a_failed_run(tmp_path, capsys):
+    assert cli.main(["evaluate", "--task", "suturing", "--data", str(tmp_path)]) == \
+        cli.EXIT_RUN_FAILED
+    err = capsys.readouterr().err
+    assert err.startswith("tsc-pipeline evaluate: error: no warehouse at "), err
