@@ -2,7 +2,7 @@
 
 One Prefect task per surgical task (the standardiser is fitted on all of that task's
 procedures, so a task is the unit of work). TSC works at the model rate
-(``model_rate_hz``, default :data:`ingest.features.DEFAULT_MODEL_RATE_HZ`), not the lake's:
+(``model_rate_hz``, default :data:`flows.defaults.MODEL_RATE_HZ`), not the lake's:
 every ``round(lake rate / model rate)``-th kinematics row is kept (:func:`ingest.features
 .model_rows`), each with its lake ``frame`` and ``t_ns``. Output:
 ``lake/features/task=<t>/procedure_id=<id>/features.parquet`` per procedure; the fitted
@@ -23,10 +23,12 @@ from prefect import flow, task
 from prefect.futures import as_completed
 
 from flows.artifacts import code_version
+from flows.defaults import MODEL_RATE_HZ
 from flows.summary import progress
 from ingest import features as F
 from ingest import lake
 from ingest.atomic import atomic_write_bytes
+from ingest.hash_cache import file_identity
 from ingest.usability import unusable_reason
 
 
@@ -49,10 +51,11 @@ def _part_code() -> str:
 def _procedure_part(data_root: str, task_name: str, pid: str, model_rate_hz: float,
                     code: str) -> tuple[F.ProcedurePart | None, str | None]:
     """``(part, None)`` or ``(None, why unusable)`` of one procedure, from its cached part
-    when its kinematics file (size, inode, mtime), the model rate and the code are unchanged
+    when its kinematics file (``ingest.hash_cache.file_identity``), the model rate and the
+    code are unchanged
     (a night with 1 % new procedures computes 1 % of the parts), else from the lake."""
     st = lake.kinematics_path(data_root, task_name, pid).stat()
-    key = json.dumps([st.st_size, st.st_ino, st.st_mtime_ns, float(model_rate_hz), code])
+    key = json.dumps([*file_identity(st), float(model_rate_hz), code])
     path = lake.features_path(data_root, task_name, pid).with_name(PART_FILE)
     if path.is_file():
         hit = F.part_from_bytes(path.read_bytes(), key)
@@ -67,7 +70,7 @@ def _procedure_part(data_root: str, task_name: str, pid: str, model_rate_hz: flo
 
 @task(name="build-task-features", task_run_name="features {task_name}")
 def build_task_features(data_root: str, task_name: str, procedure_ids: list[str],
-                        model_rate_hz: float = F.DEFAULT_MODEL_RATE_HZ) -> TaskFeatures:
+                        model_rate_hz: float = MODEL_RATE_HZ) -> TaskFeatures:
     """Build and standardise the task's features from the lake's kinematics (the model-rate
     rows), one procedure at a time (:class:`ingest.features.ProcedurePart`: no kinematics
     table is held beyond its own procedure's), and write them to the lake."""
@@ -99,7 +102,7 @@ class FeaturesReport:
 
 @flow(name="tsc-features")
 def features_flow(data_root: str, procedures: dict[str, list[str]],
-                  model_rate_hz: float = F.DEFAULT_MODEL_RATE_HZ) -> FeaturesReport:
+                  model_rate_hz: float = MODEL_RATE_HZ) -> FeaturesReport:
     """Build the features of every task in ``procedures`` (task -> its procedure ids) at
     ``model_rate_hz``. A task that fails is reported, the others go on."""
     futures = {

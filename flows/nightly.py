@@ -24,7 +24,7 @@ from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO, EVALUATE_MAX_PROCEDURES
 from flows.evaluation import evaluate_model
 from flows.features_flow import FeaturesReport, features_flow
 from flows.ingest_flow import ingest_flow
-from flows.runners import DEFAULT_RUNNER, default_workers, make_task_runner
+from flows.runners import DEFAULT_RUNNER, default_runner_workers, make_task_runner
 from flows.stability import assess_model_stability
 from flows.summary import RunSummary, progress
 from flows.training_flow import REFIT_PARAM_KEYS, model_params, training_flow
@@ -38,7 +38,7 @@ def task_runners(
     if runner == "dask" and not dask_address:
         from distributed import LocalCluster
 
-        n = workers or default_workers()
+        n = workers or default_runner_workers()
         # Worker processes (the ingest and feature work holds the GIL), one thread each.
         with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                           dashboard_address=None, silence_logs=logging.ERROR) as cluster:
@@ -115,7 +115,7 @@ def _nightly(paths: list[str], config: PipelineConfig) -> RunSummary:
         if config.stability_refits:
             summary.assessed += [
                 assess_model_stability(data_root, t.task, t.model_id, config.stability_refits)
-                for t in summary.trained if t.published]
+                for t in summary.published]
     return summary.finish()
 
 
@@ -167,12 +167,11 @@ def _train(summary: RunSummary, feats: FeaturesReport, procedures: dict[str, lis
 def _evaluate(summary: RunSummary, data_root: str, max_procedures: int | None) -> None:
     """Score every model this run published (on at most ``max_procedures`` annotated
     procedures each); a task without annotations is left out."""
-    for t in summary.trained:
-        if t.published:
-            result = evaluate_model(data_root, t.task, t.model_id, t.previous_model_id,
-                                    max_procedures)
-            if result is not None:
-                summary.evaluated.append(result)
+    for t in summary.published:
+        result = evaluate_model(data_root, t.task, t.model_id, t.previous_model_id,
+                                max_procedures)
+        if result is not None:
+            summary.evaluated.append(result)
 
 
 def run_configured(paths: list[str], config: PipelineConfig) -> RunSummary:

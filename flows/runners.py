@@ -9,9 +9,14 @@ RUNNERS: tuple[str, ...] = ("threads", "dask")
 DEFAULT_RUNNER = "threads"
 
 
-def default_workers() -> int:
-    """Worker count for local runners: the machine's cores, at least 1."""
-    return max(1, os.cpu_count() or 1)
+def default_runner_workers() -> int:
+    """Parallel tasks of a local runner (``--workers``' default): the cores this process may
+    run on. Not ``tsc.parallel.default_workers``, the fit's threads, which stops at 4 for
+    memory: an ingest or feature task holds one recording, not a chunk of a task's fit."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def make_task_runner(
@@ -33,7 +38,7 @@ def make_task_runner(
         raise ValueError(f"unknown task runner {kind!r}; choose one of {', '.join(RUNNERS)}")
     if dask_address and kind != "dask":
         raise ValueError("--dask-address needs --runner dask")
-    workers = max_workers or default_workers()
+    workers = max_workers or default_runner_workers()
     if kind == "threads":
         from prefect.task_runners import ThreadPoolTaskRunner
 

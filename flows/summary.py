@@ -123,8 +123,13 @@ class RunSummary:
         return not self.failed and not self.failed_tasks
 
     @property
+    def published(self) -> list[TaskTraining]:
+        """The trainings of this run that published a new current model."""
+        return [t for t in self.trained if t.published]
+
+    @property
     def tasks_retrained(self) -> list[str]:
-        return [t.task for t in self.trained if t.published]
+        return [t.task for t in self.published]
 
 
 def step_failure(step: str, task: str, exc: BaseException) -> str:
@@ -190,8 +195,7 @@ def format_summary(s: RunSummary) -> str:
         rows.append(("excluded from training", str(len(s.excluded))))
     if s.failed:
         rows.append(("FAILED", str(len(s.failed))))
-    retrained = [t for t in s.trained if t.published]
-    rows.append(("tasks retrained", ", ".join(t.task for t in retrained) or "none"))
+    rows.append(("tasks retrained", ", ".join(s.tasks_retrained) or "none"))
     for t in s.trained:
         note = "" if t.published else " (already current, nothing published)"
         rows.append(

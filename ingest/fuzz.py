@@ -31,7 +31,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import lz4.frame
 import numpy as np
@@ -47,6 +47,9 @@ from ingest.types import RecordingData, RecordingRejected, TopicArrays
 from ingest.writer import demo_metadata, demo_streams, write_demo, write_recording
 from schemas.topics import ARMS, JAW, MEASURED_CP, METADATA_KEYS, PENETRATION, arm_column
 from schemas.warehouse import REJECTION_REASONS
+
+if TYPE_CHECKING:
+    from tsc.synthetic import SurgicalDemo
 
 BYTE_MUTATIONS = ("byte_flip", "truncate", "huge_length", "zero_span", "chunk_damage")
 STREAM_MUTATIONS = ("absurd_values", "outlier_timestamps", "hostile_metadata")
@@ -96,7 +99,7 @@ class PathResult:
 # ------------------------------------------------------------------ bases
 
 
-def short_demo(task: str, seconds: float, seed: int):
+def short_demo(task: str, seconds: float, seed: int) -> SurgicalDemo:
     """The first ``seconds`` of a simulated demo (a small, realistic recording)."""
     from tsc.synthetic import simulate_task
 

@@ -20,7 +20,9 @@ from ingest.atomic import atomic_write_bytes
 CACHE_PATH = Path("lake") / "_source_sha256.json"
 
 
-def _identity(st: os.stat_result) -> list[int]:
+def file_identity(st: os.stat_result) -> list[int]:
+    """What says a file is unchanged without reading it: size, inode, mtime and ctime (ctime
+    too: a rewrite that restores the mtime still moves it)."""
     return [st.st_size, st.st_ino, st.st_mtime_ns, st.st_ctime_ns]
 
 
@@ -43,7 +45,7 @@ def cached_sha256s(data_root: str | os.PathLike[str], files: list[Path],
     out: list[tuple[Path, str]] = []
     for f in files:
         try:
-            ident = _identity(f.stat())
+            ident = file_identity(f.stat())
             hit = old.get(str(f))
             if isinstance(hit, list) and len(hit) == 2 and hit[0] == ident:
                 sha = str(hit[1])

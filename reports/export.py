@@ -374,7 +374,7 @@ class _Copier:
 
 
 def positions_at_frames(
-    kinematics, frames: Sequence[int], arms: Sequence[str] = PATIENT_ARMS
+    kinematics: Any, frames: Sequence[int], arms: Sequence[str] = PATIENT_ARMS
 ) -> list[dict[str, tuple[float, float, float]]]:
     """Per requested lake frame, ``{arm: (x, y, z)}`` of the arms with a finite position there
     (``kinematics`` is a lake kinematics table; unknown frames give ``{}``)."""

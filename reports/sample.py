@@ -12,6 +12,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import warehouse
 from flows.artifacts import (
@@ -104,7 +105,7 @@ def build_sample_root(
 _CACHE: dict[tuple, SampleRoot] = {}
 
 
-def sample_root_copy(dest: str | os.PathLike[str], **kwargs) -> SampleRoot:
+def sample_root_copy(dest: str | os.PathLike[str], **kwargs: Any) -> SampleRoot:
     """A private copy at ``dest`` of a sample root built once per process (tests share the
     ~10 s build). Recordings stay in the cached build: ``procedures.source_uri`` points there."""
     key = tuple(sorted(kwargs.items()))

@@ -42,9 +42,16 @@ def test_a_wrong_value_is_named_with_what_it_must_be(change, message):
     assert str(err.value).startswith(message)
 
 
-def test_accepted_values_are_read_as_the_fit_reads_them():
-    check_params(GOOD, TABLE)
-    check_params({**GOOD, "n_max": 20.0, "delta": math.inf, "tol": 0, "rho": 1}, TABLE)
+def test_edge_values_pass_those_just_beyond_fail_and_counts_are_read_as_the_fit_reads_them():
+    edges = {**GOOD, "n_max": 20.0, "delta": math.inf, "tol": 0, "rho": 1}
+    assert check_params(edges, TABLE) is None  # a count given as 20.0, inf, both closed ends
+    rho, = TABLE["rho"]
+    n_max, = TABLE["n_max"]
+    window, = TABLE["window"]
+    assert rho.accepts(1) and not rho.accepts(1.0000001) and not rho.accepts(0)
+    # a count is read as the fit reads it, int(value): 1.9 is 1, 0.9 is 0
+    assert n_max.accepts(20.0) and n_max.accepts(1.9) and not n_max.accepts(0.9)
+    assert window.accepts(3) and not window.accepts(3.0)  # an integer: not a float
 
 
 def test_every_checked_parameter_is_a_parameter_of_its_estimator():
