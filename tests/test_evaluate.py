@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sample_root import sample_root_copy
 
 import warehouse
 from reports.evaluate import (
@@ -21,7 +22,6 @@ from reports.evaluate import (
     local_surgeme_agreement,
     scored_sample,
 )
-from reports.sample import sample_root_copy
 from reports.switch_recall import PairRecall
 from tsc.labels import filled_gestures
 from warehouse import reads

@@ -186,10 +186,11 @@ def test_export_rejects_bad_inputs_with_the_file_named(tmp_path: Path):
 
 
 def test_export_procedure_from_the_warehouse_and_the_cli(tmp_path: Path, capsys):
+    from sample_root import sample_root_copy
+
     import warehouse
     from flows.cli import main
     from reports.export import export_procedure
-    from reports.sample import sample_root_copy
     from warehouse import reads
 
     s = sample_root_copy(tmp_path / "data")
@@ -226,8 +227,9 @@ def test_export_procedure_from_the_warehouse_and_the_cli(tmp_path: Path, capsys)
 
 
 def test_an_output_inside_the_pipelines_own_folders_is_refused(tmp_path: Path, capsys):
+    from sample_root import sample_root_copy
+
     from flows.cli import main
-    from reports.sample import sample_root_copy
 
     s = sample_root_copy(tmp_path / "data")
     root = Path(s.data_root)

@@ -8,6 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from sample_root import sample_root_copy
 from scipy.stats import chi2
 
 import warehouse
@@ -24,7 +25,6 @@ from reports.report import (
     position_ellipsoids,
     sort_by_skill,
 )
-from reports.sample import sample_root_copy
 from warehouse import reads
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sample_root import sample_root_copy
 
 import warehouse
 from flows.artifacts import load_model, model_path, slot_ranks
@@ -13,7 +14,6 @@ from flows.cli import main
 from ingest import lake, pipeline
 from ingest.features import TaskStandardizer
 from ingest.writer import demo_streams, write_recording
-from reports.sample import sample_root_copy
 from reports.segment_one import (
     SegmentError,
     SegmentResult,
@@ -193,8 +193,9 @@ def test_cli_segment_prints_the_segments(sample, capsys):
 def test_segment_takes_the_model_rate_rows_of_the_lake(tmp_path: Path):
     """A model trained at 10 Hz on a 30 Hz lake (params["model_rate_hz"]): segment applies
     the same stride (every 3rd lake row) and stores lake frames and times."""
+    from sample_root import build_sample_root
+
     from ingest.features import model_rows
-    from reports.sample import build_sample_root
 
     params = {"rho": 0.8, "delta": 1.0, "random_state": 0, "model_rate_hz": 10.0}
     sample = build_sample_root(tmp_path / "data", params=params)

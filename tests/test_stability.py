@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import run_flows, sql_rows
+from sample_root import sample_root_copy
 
 import warehouse
 from flows import cli
 from flows.summary import format_summary
 from ingest import features as F
-from reports.sample import sample_root_copy
 from reports.stability import (
     StabilityAssessment,
     StabilityError,

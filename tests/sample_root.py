@@ -1,7 +1,8 @@
 """A small real data root for the reports' tests: simulated recordings -> lake -> TSC -> warehouse.
 
-Does what ``tsc-pipeline run`` does (ingest, features, fit, artifact, publish) with the same
-functions but without Prefect, so the report/evaluate/segment/export tests run in seconds.
+Does what ``tsc-pipeline run`` does (ingest, features, fit, artifact, publish) with the run's
+own task functions (``build_task_features.fn``, ``fit_task_model.fn``: no Prefect), so the
+report/evaluate/segment/export tests run in seconds on what a run would have written.
 """
 
 from __future__ import annotations
@@ -15,18 +16,11 @@ from pathlib import Path
 from typing import Any
 
 import warehouse
-from flows.artifacts import (
-    ProcedureClock,
-    model_id_for,
-    model_path,
-    model_to_rows,
-    save_model_atomic,
-)
-from ingest import features as F
-from ingest import lake, pipeline
+from flows.artifacts import data_root_id
+from flows.features_flow import build_task_features
+from flows.training_flow import fit_task_model
+from ingest import pipeline
 from ingest.writer import DEFAULT_START_NS, write_demo
-from schemas.lake import FRAME, T_NS, T_S
-from tsc import TransitionStateClustering
 from tsc.synthetic import simulate_task
 
 _HOUR_NS = 3600 * 1_000_000_000
@@ -72,33 +66,16 @@ def build_sample_root(
             procs.append(out.procedure_row)
     procs.sort(key=lambda r: r["procedure_id"])
     params = dict(params or {"rho": 0.8, "delta": 1.0, "random_state": 0})
-    # As the features flow: TSC on the model-rate rows when params name a model rate.
-    tables = {r["procedure_id"]: F.model_rows(lake.read_kinematics(root, task, r["procedure_id"]),
-                                              params.get("model_rate_hz"))
-              for r in procs}
-    mats, scaler = F.build_task_features(tables)
-    demos_x, clocks = [], []
-    for r in procs:
-        pid, kin = r["procedure_id"], tables[r["procedure_id"]]
-        F.write_features(root, task, pid, mats[pid], scaler.columns,
-                         kin.column(T_NS).to_numpy(), kin.column(T_S).to_numpy(),
-                         frame=kin.column(FRAME).to_numpy())
-        ff = F.read_features(root, task, pid)
-        demos_x.append(ff.X)
-        clocks.append(ProcedureClock(pid, int(r["start_ns"]), int(r["end_ns"]), ff.t_ns,
-                                     ff.frame))
-    known = TransitionStateClustering().get_params()
-    est = TransitionStateClustering(**{k: v for k, v in params.items() if k in known})
-    est.fit(demos_x, times=[c.times_s() for c in clocks])
-    model_id = model_id_for(task, params, [r["source_sha256"] for r in procs])
-    rows = model_to_rows(est, model_id=model_id, task=task, params=params, clocks=clocks)
-    save_model_atomic(model_path(root, task, model_id), {
-        "model": est, "standardizer": scaler.to_dict(), "task": task, "model_id": model_id,
-        "params": params, "procedure_ids": [r["procedure_id"] for r in procs],
-    }, within=root)
+    rate = params.get("model_rate_hz")
+    feats = build_task_features.fn(str(root), task, [r["procedure_id"] for r in procs],
+                                   *([] if rate is None else [float(rate)]))
+    fitted = fit_task_model.fn(str(root), data_root_id(str(root)), task, procs, params,
+                               feats.standardizer)
+    rows = fitted.rows
     with warehouse.writer(root) as con:
         warehouse.publish_model(con, rows.model, rows.clusters, rows.transitions,
-                                rows.segments, [r["procedure_id"] for r in procs])
+                                rows.segments, fitted.procedure_ids)
+    model_id = fitted.model_id
     return SampleRoot(root, task, model_id, train, held)
 
 
