@@ -32,6 +32,11 @@ PREFECT_ENV_DEFAULTS: dict[str, str] = {
     "PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS": "120",
     "DO_NOT_TRACK": "1",
     "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
+    # The ephemeral server's own services log their shutdown as errors (its task-run
+    # recorder, cancelled mid-flush after a run of a few hundred files, prints "Error flushing
+    # 1 events" and tracebacks after a run that succeeded): nothing a user can act on, and
+    # the run's own failures reach the flow as exceptions. Set it to WARNING to see them.
+    "PREFECT_LOGGING_SERVER_LEVEL": "CRITICAL",
 }
 
 

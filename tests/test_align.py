@@ -92,7 +92,7 @@ def test_dedupe_sort_and_nonfinite_counters():
     assert col(al.table, "psm1", "grasp").tolist() == [True] * 6
 
 
-def test_quaternion_sign_continuity():
+def test_flipped_quaternion_signs_are_made_continuous_restoring_the_original_rotation():
     n = 40
     ang = np.linspace(0, 1.0, n)
     q = np.stack([np.zeros(n), np.zeros(n), np.sin(ang / 2), np.cos(ang / 2)], axis=1)
@@ -203,7 +203,7 @@ def test_malformed_arrays_name_the_topic():
         align_recording(rec_of(pose_topic("PSM1", [T0], np.zeros((1, 3)))), rate_hz=0)
 
 
-def test_unknown_topics_ignored():
+def test_aligning_ignores_a_topic_outside_the_contract():
     ta = pose_topic("PSM1", T0 + np.arange(3) * MS, np.zeros((3, 3)))
     other = TopicArrays("/camera/left", T0 + np.arange(3) * MS, {})
     al = align_recording(rec_of(ta, other), rate_hz=1000.0)

@@ -325,7 +325,7 @@ def test_compression_bomb_is_never_inflated(tmp_path, chunked):
 # ------------------------------------------------------------------ not recordings
 
 
-def test_empty_file(tmp_path):
+def test_an_empty_file_is_rejected_as_empty_naming_the_file(tmp_path):
     p = tmp_path / "e.mcap"
     p.write_bytes(b"")
     rejected(p, "empty")
@@ -336,7 +336,7 @@ def test_empty_file(tmp_path):
     b"\x89PNG\r\n\x1a\n" + bytes(99),
     b"#ROSBAG V2.0\n" + bytes(50),
 ])
-def test_not_mcap(tmp_path, content):
+def test_a_text_png_or_rosbag_file_is_rejected_as_not_an_mcap_file(tmp_path, content):
     p = tmp_path / "x.mcap"
     p.write_bytes(content)
     assert "not an MCAP file" in rejected(p, "not_mcap").message
@@ -364,7 +364,8 @@ def test_no_measured_cp_topic(tmp_path, streams):
     assert JAW.topic("PSM1") in e.message and "measured_cp" in e.message
 
 
-def test_missing_task(tmp_path, streams):
+def test_a_missing_task_is_rejected_unless_not_required_and_no_messages_trumps_it(
+        tmp_path, streams):
     s = {CP1: streams[CP1], GRASP.topic("PSM1"): streams[GRASP.topic("PSM1")]}
     p = write_recording(tmp_path / "t.mcap", {"procedure_id": "p9"}, s)
     e = rejected(p, "missing_task")

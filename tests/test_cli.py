@@ -214,7 +214,7 @@ def test_serve_registers_a_cron_deployment_and_runs_it(cli_env, sim_recordings, 
             proc.wait(timeout=30)
 
 
-def test_import_jigsaws_command(tmp_path, capsys):
+def test_import_jigsaws_converts_a_release_and_says_what_a_wrong_folder_lacks(tmp_path, capsys):
     from ingest.jigsaws import write_jigsaws_layout
     from tsc.synthetic import simulate_task
 
@@ -237,7 +237,7 @@ def test_demo_rejects_bad_options_before_writing(tmp_path, capsys):
     assert not (tmp_path / "d").exists()
 
 
-def test_query_named_queries(tmp_path, capsys):
+def test_query_lists_runs_and_refuses_named_queries_naming_the_problem(tmp_path, capsys):
     import warehouse
     from warehouse.testing import populate
 

@@ -47,7 +47,7 @@ def test_fixture_folder_is_complete():
 
 @needs_fixtures
 @pytest.mark.parametrize("path", FILES, ids=[p.stem for p in FILES])
-def test_conformance_file(path):
+def test_a_conformance_file_scans_as_its_listing_says_and_is_rejected_for_lacking_poses(path):
     records = _listing(path)
     outcome = _read_or_reject(path)
     # none of these files carries a dVRK pose topic

@@ -114,7 +114,7 @@ def test_the_fit_does_not_depend_on_the_blas_thread_count() -> None:
         np.testing.assert_allclose(one.covariances_, two.covariances_, rtol=0, atol=1e-9)
 
 
-def test_degenerate_inputs() -> None:
+def test_constant_data_fits_one_component_and_one_or_two_rows_still_fit_and_predict() -> None:
     const = np.ones((200, 3))
     m = DPGMM(n_components=10, random_state=0).fit(const)
     assert m.n_active_ == 1
@@ -126,7 +126,7 @@ def test_degenerate_inputs() -> None:
     assert one.predict(np.zeros((4, 2))).tolist() == [0, 0, 0, 0]
 
 
-def test_bad_input_messages() -> None:
+def test_bad_data_and_parameters_are_refused_with_a_message_naming_the_problem() -> None:
     with pytest.raises(ValueError, match="NaN or infinite"):
         DPGMM().fit(np.array([[0.0, np.nan], [1.0, 2.0]]))
     with pytest.raises(ValueError, match="2-D"):

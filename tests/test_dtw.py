@@ -56,7 +56,7 @@ def test_identical_and_time_warped_copies_are_at_distance_zero() -> None:
     assert aligned_l2(slowed, a) == pytest.approx(0.0, abs=1e-12)
 
 
-def test_hand_computed_values() -> None:
+def test_aligned_l2_matches_hand_computed_values() -> None:
     # a = 0,1,2 ; b = 0,0,1,3 -> path (0,0),(0,1),(1,2),(2,3): per-frame of a: 0, 0, 1 -> 1/3
     assert aligned_l2(np.array([0.0, 1, 2]), np.array([0.0, 0, 1, 3])) == pytest.approx(1 / 3)
     # constant offset of 1 in each of 2 dims: every aligned pair is at squared distance 2
@@ -85,7 +85,7 @@ def test_long_segments_are_resampled_not_rejected() -> None:
     assert np.isfinite(d) and d > 0
 
 
-def test_bad_input() -> None:
+def test_aligned_l2_refuses_series_of_different_dimensions_or_empty_ones() -> None:
     with pytest.raises(ValueError, match="different dimensions"):
         aligned_l2(np.zeros((4, 2)), np.zeros((4, 3)))
     with pytest.raises(ValueError, match="empty"):

@@ -112,7 +112,7 @@ def test_smoothing_removes_blips_and_keeps_real_changes() -> None:
     assert smooth_labels(lab, 1).tolist() == lab.tolist()
 
 
-def test_absorb_pruned_regimes() -> None:
+def test_pruned_regimes_take_a_neighbouring_kept_label_or_minus_one_if_all_are_pruned() -> None:
     lab = np.array([5, 5, 0, 0, 3, 3, 1, 1, 3, 0])
     assert absorb_pruned(lab, np.array([3, 5])).tolist() == [0, 0, 0, 0, 0, 0, 1, 1, 1, 0]
     assert absorb_pruned(np.array([3, 3]), np.array([3])).tolist() == [-1, -1]
@@ -432,7 +432,7 @@ def test_cluster_pruning_with_rho() -> None:
     assert sum(map(len, loose.transitions_)) > sum(map(len, m.transitions_))
 
 
-def test_times_in_seconds() -> None:
+def test_given_times_transition_and_cluster_times_are_in_those_seconds() -> None:
     demos, _ = reach_demos(n_demos=6, seed=3)
     times = [np.arange(x.shape[0]) / 30.0 + 100.0 for x in demos]
     m = TransitionStateClustering(compact=False, random_state=0).fit(demos, times=times)
@@ -521,7 +521,7 @@ def test_sklearn_conventions_and_pickle() -> None:
     assert m2.segment(demos[1]).transitions.tolist() == m.segment(demos[1]).transitions.tolist()
 
 
-def test_window_parameter() -> None:
+def test_a_window_of_three_frames_still_finds_every_true_transition_within_four_frames() -> None:
     demos, truth = reach_demos(n_demos=6, seed=8)
     m = TransitionStateClustering(window=3, random_state=0).fit(demos)
     check_invariants(m, demos)
@@ -548,12 +548,13 @@ def test_window_parameter() -> None:
         ([np.zeros((5, 2, 2))], {}, "must be a \\(T, d\\) array"),
     ],
 )
-def test_bad_input(demos: list, kwargs: dict, match: str) -> None:
+def test_fit_refuses_bad_demos_and_parameters_naming_the_problem(
+        demos: list, kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         TransitionStateClustering(**kwargs).fit(demos)
 
 
-def test_bad_times() -> None:
+def test_fit_refuses_times_of_the_wrong_count_shape_or_order() -> None:
     demos = [np.random.default_rng(0).normal(size=(10, 2))]
     with pytest.raises(ValueError, match="times has 2 arrays for 1 demos"):
         TransitionStateClustering().fit(demos, times=[np.arange(10.0)] * 2)
@@ -662,7 +663,8 @@ def suturing_features(n_demos: int, seed: int) -> tuple[list, list, list]:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
-def test_simulated_suturing_boundaries(seed: int) -> None:
+def test_simulated_suturing_boundaries_reach_f1_0_55_with_at_least_four_live_clusters(
+        seed: int) -> None:
     from tsc.metrics import boundary_scores
 
     xs, times, truth = suturing_features(10, seed)

@@ -32,7 +32,7 @@ def demos():
             + simulate_task("needle_passing", 1, seed=12, operators=[("Joe", "intermediate")]))
 
 
-def test_task_names():
+def test_jigsaws_folder_names_and_task_names_convert_both_ways():
     assert task_name("Suturing") == "suturing"
     assert task_name("Needle_Passing") == "needle_passing"
     assert task_name("Knot_Tying") == "knot_tying"

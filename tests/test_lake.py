@@ -70,7 +70,7 @@ def test_symlink_out_of_lake_refused(tmp_path):
         lake.kinematics_path(data, "t", "p")
 
 
-def test_roundtrip_and_listing(tmp_path):
+def test_written_kinematics_read_back_unchanged_and_are_listed_with_their_sha256(tmp_path):
     tab = small_table()
     lake.write_kinematics(tmp_path, "suturing", "p2", tab, source_sha256="b" * 64)
     lake.write_kinematics(tmp_path, "suturing", "p1", tab)
@@ -135,7 +135,7 @@ def test_read_missing_names_the_path(tmp_path):
         lake.read_kinematics(tmp_path, "suturing", "nope")
 
 
-def test_wrong_schema_refused(tmp_path):
+def test_a_table_not_matching_the_kinematics_schema_is_refused(tmp_path):
     with pytest.raises(ValueError, match="KINEMATICS_SCHEMA"):
         lake.write_kinematics(tmp_path, "t", "p", pa.table({"a": [1]}))
 

@@ -69,7 +69,7 @@ def test_segment_scores_errors_name_the_problem() -> None:
         segment_scores(np.zeros((2, 2)), np.zeros((2, 2)))
 
 
-def test_nmi_geometric() -> None:
+def test_nmi_is_normalised_by_the_geometric_mean_of_the_entropies() -> None:
     true = np.array([0, 0, 1, 1])
     assert nmi(true, np.array([1, 1, 0, 0])) == pytest.approx(1.0)
     assert nmi(true, np.array([0, 1, 0, 1])) == pytest.approx(0.0, abs=1e-12)
@@ -128,7 +128,8 @@ def test_boundary_scores_edge_cases() -> None:
 @given(st.lists(st.integers(0, 100), max_size=8, unique=True),
        st.lists(st.integers(0, 100), max_size=8, unique=True),
        st.integers(0, 5))
-def test_boundary_scores_invariants(t: list[int], p: list[int], tol: int) -> None:
+def test_boundary_scores_are_bounded_one_to_one_symmetric_and_perfect_for_the_truth(
+        t: list[int], p: list[int], tol: int) -> None:
     s = boundary_scores([np.array(sorted(t))], [np.array(sorted(p))], tolerance=tol)
     assert (0 <= s.precision <= 1) == bool(p) and (0 <= s.recall <= 1) == bool(t)
     matches_p = round(s.precision * len(p)) if p else None
@@ -242,7 +243,7 @@ def test_surgeme_agreement_edge_cases() -> None:
         surgeme_agreement({0: (2.0, 1.0)}, [np.array([0.5])])
 
 
-def test_switch_times() -> None:
+def test_switch_times_are_where_the_gesture_changes_in_frames_or_given_times() -> None:
     g = np.array(["G1", "G1", "G2", "G2", "G3"], dtype=object)
     assert switch_times(g).tolist() == [2.0, 4.0]
     assert switch_times(g, np.arange(5) * 0.5).tolist() == [1.0, 2.0]

@@ -114,7 +114,7 @@ def test_unusual_segment_counts_flags_the_outlier(built):
     assert rows[0]["z_outlier"] and rows[0]["iqr_outlier"]
 
 
-def test_transition_cluster_traffic(built):
+def test_transition_cluster_traffic_counts_the_procedures_through_each_current_cluster(built):
     con, sample = built
     rows = wh.run_named_query(con, "transition_cluster_traffic").to_pylist()
     got = {(r["task"], r["cluster_id"]): r for r in rows}
@@ -149,7 +149,7 @@ def test_region_visits_lists_a_regions_slots_in_visit_order_with_their_segments(
                                                               pytest.approx(q75))
 
 
-def test_procedure_timeline(built):
+def test_procedure_timeline_lists_a_procedures_segments_and_named_queries_check_parameters(built):
     con, sample = built
     rows = wh.run_named_query(con, "procedure_timeline", {"procedure_id": "sut_04"}).to_pylist()
     assert [(r["segment_index"], r["start_s"], r["end_s"]) for r in rows] == [
@@ -199,7 +199,7 @@ def test_loop_time_by_operator(built):
     assert rows[0]["n_loops"] == 4
 
 
-def test_rejections_by_reason(built):
+def test_rejections_by_reason_counts_rejected_files_per_reason_with_an_example(built):
     con, sample = built
     rows = wh.run_named_query(con, "rejections_by_reason").to_pylist()
     assert [(r["reason"], r["n_files"]) for r in rows] == [("empty", 2), ("not_mcap", 1)]
@@ -247,7 +247,7 @@ def test_format_table_of_a_query_result(built):
     assert "T" in json.loads(out)[0]["last_rejected_at"]  # ISO 8601 timestamps
 
 
-def test_model_history(tmp_path):
+def test_model_history_lists_every_model_with_its_latest_evaluation(tmp_path):
     with wh.writer(tmp_path) as con:
         populate(con)
         wh.record_evaluation(con, {"model_id": "sut_m2", "boundary_f1": 0.5})

@@ -177,7 +177,7 @@ def test_bad_samples_and_times_are_kept_as_read(tmp_path):
         np.testing.assert_array_equal(ta.values[key], vals)
 
 
-def test_messages_outside_chunks(tmp_path):
+def test_messages_written_outside_chunks_are_read_like_chunked_ones(tmp_path):
     streams = example_streams(1.0)
     msgs = {}
     for topic in (CP1, MEASURED_CV.topic("PSM1"), GRASP.topic("PSM1")):
@@ -238,7 +238,7 @@ def test_fresh_decoder_per_file(tmp_path):
             assert_same_topics(recording.topics, {CP1: s[CP1], pen: s[pen]})
 
 
-def test_decoder_argument_checked(tmp_path):
+def test_an_unknown_decoder_name_is_refused(tmp_path):
     p = write_recording(tmp_path / "a.mcap", META, example_streams(0.2))
     with pytest.raises(ValueError, match="decoder"):
         read_recording(p, decoder="turbo")

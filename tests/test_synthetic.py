@@ -243,7 +243,7 @@ def test_suturing_penetration_happens_during_pushes(demos_by_task: dict) -> None
         assert set(d.gesture[pen]) == {"G3"}
 
 
-def test_operators_and_ids() -> None:
+def test_operators_are_assigned_in_turn_and_procedure_ids_are_unique_across_tasks() -> None:
     demos = simulate_task("needle_passing", 3, seed=1, operators={"X": "expert", "Y": "novice"})
     assert [(d.operator, d.skill) for d in demos] == [("X", "expert"), ("Y", "novice"),
                                                       ("X", "expert")]

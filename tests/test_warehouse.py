@@ -568,7 +568,8 @@ def test_same_process_other_mode_is_a_clear_error(tmp_path):
     times=st.lists(st.integers(1, 299), unique=True, max_size=12).map(sorted),
     data=st.data(),
 )
-def test_segment_validator_property(times, data):
+def test_the_segment_validator_accepts_a_well_formed_segmentation_and_refuses_a_broken_one(
+        times, data):
     proc = procedure_row("p", "suturing", start_ns=10 * NS, duration_s=10.0)
     kept = [(t / 30, k % 3) for k, t in enumerate(times)]
     trans, segs = segmentation_rows(proc, kept)

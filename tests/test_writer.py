@@ -90,7 +90,7 @@ def test_roundtrip_through_mcap_ros2(tmp_path):
 
 
 @pytest.mark.parametrize("compression", ["lz4", "none"])
-def test_compressions(tmp_path, compression):
+def test_each_compression_is_used_for_every_chunk_and_keeps_every_message(tmp_path, compression):
     streams = example_streams(1.0)
     p = write_recording(tmp_path / "r.mcap", META, streams, compression=compression)
     with open(p, "rb") as f:
@@ -113,7 +113,7 @@ def test_small_chunks_and_no_summary(tmp_path):
     assert len(_decoded(q)) == n
 
 
-def test_json_channels(tmp_path):
+def test_json_topics_get_json_schemas_and_messages_with_nan_as_null_the_rest_stay_cdr(tmp_path):
     streams = example_streams(1.0)
     streams[CP1].values["x"][3] = np.nan  # JSON has no NaN: written as null
     jt = {CP1, JAW.topic("PSM1"), GRASP.topic("PSM1")}
@@ -229,7 +229,8 @@ def demo():
     return synthetic.simulate_task("suturing", 1, seed=4)[0]
 
 
-def test_write_demo(tmp_path, demo):
+def test_write_demo_gives_time_ordered_topics_at_their_rates_gesture_runs_and_metadata(
+        tmp_path, demo):
     start = 1_700_000_000_000_000_000
     p = write_demo(tmp_path / "d.mcap", demo, start_ns=start, seed=2)
     by_topic: dict[str, list[int]] = {}
@@ -266,7 +267,7 @@ def test_write_demo(tmp_path, demo):
                          "started_at"}
 
 
-def test_write_demo_options(tmp_path, demo):
+def test_write_demo_can_leave_out_velocity_and_write_chosen_topics_as_json(tmp_path, demo):
     p = write_demo(tmp_path / "d.mcap", demo, with_velocity=False,
                    json_topics={MEASURED_CP.topic("PSM1")})
     chans = {ch.topic: ch.message_encoding for ch, _ in _decoded(p)}
