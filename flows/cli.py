@@ -25,6 +25,7 @@ import importlib
 import os
 import shlex
 import sys
+import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -159,6 +160,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         from flows.nightly import run_configured  # imports (and so starts) Prefect
 
         summary = run_configured([str(p) for p in args.paths], config)
+    summary.command_s = time.monotonic() - args.started
     print(format_summary(summary))
     return EXIT_OK if summary.ok else EXIT_FILES_FAILED
 
@@ -196,6 +198,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         written = write_demo_recordings(incoming, n_per_task=n_per_task)
         progress(f"demo: {len(written)} files written; running the pipeline on them")
         summary = run_configured([str(incoming)], config)
+    summary.command_s = time.monotonic() - args.started
     print(format_summary(summary))
     truth = read_truth(incoming)
     _print_demo_queries(data, truth)
@@ -462,10 +465,11 @@ def _is_user_error(exc: BaseException) -> bool:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``tsc-pipeline``; returns the exit status."""
+    started = time.monotonic()  # the command's clock: Prefect's start-up is part of a run
     argv = list(sys.argv[1:] if argv is None else argv)
     plugin_errors = _load_plugins()
     args = build_parser().parse_args(argv)
-    args.argv = argv  # as typed (serve repeats it back)
+    args.argv, args.started = argv, started  # as typed (serve repeats it back)
     try:
         return int(args._run(args))
     except BrokenPipeError:  # the reader stopped reading (`| head`): not an error of ours

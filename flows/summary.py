@@ -102,7 +102,10 @@ class RunSummary:
     excluded: dict[str, str] = field(default_factory=dict)
     not_retrained: dict[str, str] = field(default_factory=dict)
     started: float = field(default_factory=time.monotonic)
-    elapsed_s: float = 0.0
+    elapsed_s: float = 0.0  # in the flows
+    # the whole command (``tsc-pipeline run``), Prefect's start-up and shutdown included;
+    # None where no command timed it (the Python API)
+    command_s: float | None = None
 
     def record_ingest(self, report: Any) -> None:
         """The counts of the ingest flow's report (``flows.ingest_flow.IngestReport``)."""
@@ -213,7 +216,8 @@ def format_summary(s: RunSummary) -> str:
         rows.append((f"  {t}", f"NOT RETRAINED: {why}"))
     for t, why in sorted(s.not_retrained.items()):
         rows.append((f"  {t}", f"not retrained: {why}"))
-    rows.append(("time taken", f"{s.elapsed_s:.1f} s"))
+    whole = "" if s.command_s is None else f" ({s.command_s:.1f} s with Prefect's start-up)"
+    rows.append(("time taken", f"{s.elapsed_s:.1f} s in the flows{whole}"))
     width = max(len(k) for k, _ in rows)
     lines = ["Run summary", "-" * (width + 30)]
     lines += [f"{k.ljust(width)}  {v}" for k, v in rows]

@@ -253,6 +253,14 @@ def test_format_summary_lists_counts_reasons_and_models():
     assert not s.ok and "FAILED" in format_summary(s)
 
 
+def test_the_summarys_time_says_what_the_flows_took_and_what_the_whole_command_took():
+    s = RunSummary(elapsed_s=17.7)
+    assert format_summary(s).splitlines()[-1].split() == ["time", "taken", "17.7", "s", "in",
+                                                          "the", "flows"]
+    s.command_s = 37.3  # set by `tsc-pipeline run`: Prefect's start-up and shutdown included
+    assert "17.7 s in the flows (37.3 s with Prefect's start-up)" in format_summary(s)
+
+
 _REPO = Path(__file__).resolve().parents[1]
 
 #: Run in a fresh interpreter: import ``flows``, note whether that imported Prefect, then
