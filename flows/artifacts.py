@@ -367,15 +367,16 @@ def _load_legacy_pickle(path: Path, allow: bool | None) -> dict[str, Any]:
         raise ValueError(f"model artifact {path} is not a readable model: {exc}") from exc
 
 
-def load_model(path: str | os.PathLike[str], *, allow_pickle: bool | None = None
-               ) -> dict[str, Any]:
+def load_model(path: str | os.PathLike[str], *, model_id: str | None = None,
+               allow_pickle: bool | None = None) -> dict[str, Any]:
     """Read a model artifact written by :func:`save_model_atomic`.
 
     A ``.pkl`` (the format before ``.npz``, also looked for beside a missing ``.npz``) is
     read only when ``allow_pickle`` is true, or, when it is None, when the environment sets
     ``TSC_ALLOW_PICKLE_MODELS=1``; otherwise it is refused with a message saying so.
-    ``FileNotFoundError`` when neither exists; ``ValueError`` (``ModelFormatError``) naming
-    the file for anything unreadable."""
+    ``model_id``: the model the file must hold (a valid file of another model, copied or
+    renamed over it, is refused). ``FileNotFoundError`` when neither exists; ``ValueError``
+    (``ModelFormatError``) naming the file for anything unreadable."""
     path = Path(path)
     legacy = path if path.suffix == LEGACY_SUFFIX else path.with_suffix(LEGACY_SUFFIX)
     if path.suffix == LEGACY_SUFFIX or (not path.exists() and legacy.is_file()):
@@ -386,4 +387,21 @@ def load_model(path: str | os.PathLike[str], *, allow_pickle: bool | None = None
         artifact = model_store.read_artifact(path)
     if not isinstance(artifact, dict) or "model" not in artifact:
         raise ValueError(f"model artifact {path} is not a tsc-pipeline model artifact")
+    held = artifact.get("model_id")
+    if model_id is not None and held is not None and held != model_id:
+        raise model_store.ModelFormatError(
+            f"model file {path} holds model {held!r}, not {model_id!r} (copied or renamed "
+            "over it?)")
     return artifact
+
+
+def model_file_problem(data_root: str | os.PathLike[str], task: str,
+                       model_id: str) -> str | None:
+    """Why the model file of ``model_id`` cannot be used (missing, damaged, another
+    model's), or None when it loads: what a run checks of each current model, so that a
+    lost or damaged file is fitted again instead of failing every ``segment``."""
+    try:
+        load_model(model_path(data_root, task, model_id), model_id=model_id)
+    except (FileNotFoundError, ValueError) as exc:
+        return str(exc)
+    return None

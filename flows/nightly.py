@@ -19,6 +19,7 @@ from typing import Any
 from prefect import flow
 
 import warehouse
+from flows.artifacts import model_file_problem
 from flows.config import PipelineConfig
 from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO, EVALUATE_MAX_PROCEDURES
 from flows.evaluation import evaluate_model
@@ -28,6 +29,7 @@ from flows.runners import DEFAULT_RUNNER, default_runner_workers, make_task_runn
 from flows.stability import assess_model_stability
 from flows.summary import RunSummary, progress
 from flows.training_flow import REFIT_PARAM_KEYS, model_params, training_flow
+from warehouse.reads import current_model_ids
 
 
 @contextlib.contextmanager
@@ -128,12 +130,20 @@ def _tasks_to_retrain(
         # A task whose current model was fitted with other TSC parameters is refitted
         # too (the lake rate is not compared: it is fixed when a recording is ingested).
         changed = warehouse.tasks_with_other_params(con, params, REFIT_PARAM_KEYS)
-        tasks = sorted(set(new) | set(changed))
+        current = current_model_ids(con)
+    # A current model whose file was lost or damaged is fitted again (the same procedures
+    # and parameters: the same model, its file rewritten), not left to fail every `segment`.
+    broken = {t: why for t, m in current.items()
+              if (why := model_file_problem(data_root, t, m)) is not None}
+    tasks = sorted(set(new) | set(changed) | set(broken))
+    with warehouse.writer(data_root) as con:
         procedures = {t: warehouse.procedures_for_task(con, t) for t in tasks}
     if tasks:
         only_changed = sorted(set(changed) - set(new))
         progress(f"train: tasks to retrain: {', '.join(tasks)}"
                  + (f" (parameters changed: {', '.join(only_changed)})" if only_changed else ""))
+    for t, why in sorted(broken.items()):
+        progress(f"train: {t}: the current model's file is unusable, fitting it again: {why}")
     return tasks, procedures
 
 

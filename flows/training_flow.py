@@ -37,6 +37,7 @@ from flows.artifacts import (
     code_version,
     content_key,
     data_root_id,
+    model_file_problem,
     model_id_for,
     model_path,
     model_to_rows,
@@ -186,9 +187,9 @@ def training_flow(
     progress(f"train: {task_name} on {len(procedures)} procedures")
     data_id = data_root_id(data_root)
     fitted = fit_task_model(data_root, data_id, task_name, procedures, params, standardizer)
-    if not model_path(data_root, task_name, fitted.model_id).exists():
-        # A cached fit whose artifact was deleted since: refit rather than publish a model
-        # without its file.
+    if model_file_problem(data_root, task_name, fitted.model_id) is not None:
+        # A cached fit whose artifact was deleted or damaged since: refit (rewriting the
+        # file) rather than publish, or keep, a model without a usable file.
         fitted = fit_task_model.with_options(refresh_cache=True)(
             data_root, data_id, task_name, procedures, params, standardizer)
     rows = fitted.rows

@@ -221,7 +221,8 @@ def _ellipsoids(artifact_path: Path, clusters: Sequence[dict[str, Any]],
     model standardised positions within each procedure ("positions") or its file is unusable
     ("empirical", with a note)."""
     try:
-        scaler = TaskStandardizer.from_dict(load_model(artifact_path)["standardizer"])
+        artifact = load_model(artifact_path, model_id=artifact_path.stem)
+        scaler = TaskStandardizer.from_dict(artifact["standardizer"])
         ellipsoids = position_ellipsoids(clusters, scaler, arms)
     except (FileNotFoundError, ValueError, KeyError, TypeError) as exc:
         notes.append(f"ellipsoids from the transitions' positions (model artifact unusable: "

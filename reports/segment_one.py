@@ -186,7 +186,7 @@ def _current_artifact(data_root: Path, task: str,
     """The current model's estimator, standardiser and model rate, from its file."""
     apath = model_path(data_root, task, model_id)
     try:
-        artifact = load_model(apath)
+        artifact = load_model(apath, model_id=model_id)
     except (FileNotFoundError, ValueError) as exc:
         raise SegmentError(f"model {model_id}: {exc}") from exc
     estimator, scaler = artifact_parts(artifact, str(apath))

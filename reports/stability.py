@@ -144,7 +144,7 @@ def _load_fitted(data_root: Path, task: str, wait_s: float, hold_run_lock: bool)
                     for p in reads.segmented_procedures(con, model_id)}
         apath = model_path(data_root, task, model_id)
         try:
-            artifact = load_model(apath)
+            artifact = load_model(apath, model_id=model_id)
         except (FileNotFoundError, ValueError) as exc:
             raise StabilityError(f"model {model_id}: {exc}") from exc
         est = artifact.get("model")

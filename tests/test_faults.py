@@ -281,3 +281,31 @@ def test_second_concurrent_run_is_refused_naming_the_first(prefect_harness, sim_
     err = capsys.readouterr().err
     assert "another tsc-pipeline run" in err and f"pid {os.getpid()}" in err
     assert not warehouse.warehouse_path(data).exists()  # refused before touching anything
+
+
+@pytest.mark.parametrize("damage", ["deleted", "truncated", "another_models"])
+def test_a_lost_or_damaged_current_model_file_is_fitted_again_by_the_next_run(
+        prefect_harness, sim_recordings, tmp_path, damage):
+    from flows.artifacts import load_model, model_file_problem, model_path
+
+    folder = sim_recordings / "circle_cutting"
+    data = tmp_path / "data"
+    assert run_flows([folder], data).ok
+    (model_id,) = _current(data).values()
+    path = model_path(data, "circle_cutting", model_id)
+    before = {k: v for k, v in load_model(path).items() if k != "model"}
+    if damage == "deleted":
+        path.unlink()
+    elif damage == "truncated":
+        path.write_bytes(path.read_bytes()[:300])
+    else:  # a valid model file of another model, copied over it
+        other = dict(load_model(path), model_id="circle_cutting-0000000000000000")
+        from flows.artifacts import save_model_atomic
+        save_model_atomic(path, other)
+    assert model_file_problem(data, "circle_cutting", model_id) is not None
+    s = run_flows([folder], data)
+    assert s.ok and _current(data) == {"circle_cutting": model_id}  # the same model ...
+    assert model_file_problem(data, "circle_cutting", model_id) is None  # ... its file again
+    after = {k: v for k, v in load_model(path).items() if k != "model"}
+    assert after == before
+    assert run_flows([folder], data).trained == []  # healed: nothing to do the night after

@@ -65,6 +65,15 @@ def test_a_fitted_model_saved_and_loaded_segments_a_new_demo_identically(tmp_pat
     np.testing.assert_array_equal(loaded["scaler_object"].mean, artifact["scaler_object"].mean)
 
 
+def test_a_valid_file_of_another_model_under_this_models_name_is_refused(tmp_path, fitted):
+    artifact, _ = fitted
+    path = save_model_atomic(model_path(tmp_path, "suturing", "m2"), artifact, within=tmp_path)
+    assert load_model(path)["model_id"] == "m1"  # without an expectation it loads
+    with pytest.raises(ModelFormatError, match=rf"model file {path} holds model 'm1', not 'm2'"):
+        load_model(path, model_id="m2")
+    assert load_model(path, model_id="m1")["model_id"] == "m1"
+
+
 def _rewrite_tree(path, edit) -> None:
     """Rewrite the JSON tree of a model file in place (what a tampered file would hold)."""
     with np.load(path, allow_pickle=False) as npz:

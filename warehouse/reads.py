@@ -195,6 +195,12 @@ def tasks_with_other_params(
     return out
 
 
+def current_model_ids(con: duckdb.DuckDBPyConnection) -> dict[str, str]:
+    """Task -> the model_id of its current model, for every task that has one."""
+    rows = con.execute("SELECT task, model_id FROM models WHERE is_current ORDER BY task")
+    return {t: m for t, m in rows.fetchall()}
+
+
 def current_model(con: duckdb.DuckDBPyConnection, task: str) -> dict[str, Any] | None:
     """The current model row of ``task`` (``params`` parsed from JSON), or None."""
     rows = fetch_dicts(con, "SELECT * FROM models WHERE task = ? AND is_current", [task])
