@@ -29,7 +29,7 @@ from flows.runners import DEFAULT_RUNNER, default_runner_workers, make_task_runn
 from flows.stability import assess_model_stability
 from flows.summary import RunSummary, progress
 from flows.training_flow import REFIT_PARAM_KEYS, model_params, training_flow
-from warehouse.reads import current_model_ids
+from warehouse.reads import current_model_ids, unevaluated_current_models
 
 
 @contextlib.contextmanager
@@ -104,15 +104,15 @@ def _nightly(paths: list[str], config: PipelineConfig) -> RunSummary:
         params = model_params(rho=config.rho, delta=config.delta, rate_hz=config.lake_rate,
                               model_rate_hz=config.model_rate)
         tasks, procedures = _tasks_to_retrain(data_root, params)
-        if not tasks:
+        if tasks:
+            feats = features_flow.with_options(task_runner=new_runner())(
+                data_root, {t: [p["procedure_id"] for p in ps] for t, ps in procedures.items()},
+                config.model_rate)
+            summary.failed_tasks.update(feats.failed)
+            _train(summary, feats, procedures, params, data_root, new_runner)
+        else:
             progress("train: no task received new procedures; nothing to retrain")
-            return summary.finish()
-        feats = features_flow.with_options(task_runner=new_runner())(
-            data_root, {t: [p["procedure_id"] for p in procs] for t, procs in procedures.items()},
-            config.model_rate)
-        summary.failed_tasks.update(feats.failed)
-        _train(summary, feats, procedures, params, data_root, new_runner)
-        if config.evaluate:
+        if config.evaluate:  # also on a night with nothing to train: what was left unscored
             _evaluate(summary, data_root, config.evaluate_max)
         if config.stability_refits:
             summary.assessed += [
@@ -176,10 +176,16 @@ def _train(summary: RunSummary, feats: FeaturesReport, procedures: dict[str, lis
 
 def _evaluate(summary: RunSummary, data_root: str, max_procedures: int | None) -> None:
     """Score every model this run published (on at most ``max_procedures`` annotated
-    procedures each); a task without annotations is left out."""
-    for t in summary.published:
-        result = evaluate_model(data_root, t.task, t.model_id, t.previous_model_id,
-                                max_procedures)
+    procedures each), and every other current model with annotated procedures that was
+    never scored (a run killed after publishing it); a task without annotations is left
+    out."""
+    todo = [(t.task, t.model_id, t.previous_model_id) for t in summary.published]
+    with warehouse.reader(data_root) as con:
+        unscored = unevaluated_current_models(con)
+    todo += [(task, model_id, None) for task, model_id in unscored.items()
+             if task not in {t for t, _, _ in todo}]
+    for task, model_id, previous in todo:
+        result = evaluate_model(data_root, task, model_id, previous, max_procedures)
         if result is not None:
             summary.evaluated.append(result)
 

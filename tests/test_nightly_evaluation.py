@@ -59,6 +59,21 @@ def test_a_run_scores_each_model_it_publishes_and_compares_it_with_the_one_it_re
 
 
 @pytest.mark.slow
+def test_a_current_model_left_unscored_is_scored_by_the_next_run_even_with_nothing_to_train(
+        prefect_harness, sim_recordings, tmp_path):
+    # As a run killed between publishing and scoring leaves it (here: --no-evaluate).
+    data = tmp_path / "data"
+    assert run_flows([sim_recordings], data, evaluate=False).evaluated == []
+    current = dict(sql_rows(data, "SELECT task, model_id FROM models WHERE is_current"))
+    night2 = run_flows([sim_recordings], data)
+    assert night2.ok and night2.trained == []  # nothing new to train ...
+    assert {e.task: e.model_id for e in night2.evaluated} == current  # ... but scored
+    assert all(e.error is None and e.previous_model_id is None for e in night2.evaluated)
+    assert run_flows([sim_recordings], data).evaluated == []  # once
+    assert sql_rows(data, "SELECT count(*) FROM evaluations") == [(len(current),)]
+
+
+@pytest.mark.slow
 def test_no_evaluate_publishes_the_models_and_scores_none(prefect_harness, sim_recordings,
                                                           tmp_path):
     data = tmp_path / "data"

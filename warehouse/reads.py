@@ -201,6 +201,19 @@ def current_model_ids(con: duckdb.DuckDBPyConnection) -> dict[str, str]:
     return {t: m for t, m in rows.fetchall()}
 
 
+def unevaluated_current_models(con: duckdb.DuckDBPyConnection) -> dict[str, str]:
+    """Task -> model_id of each current model that was never evaluated although it segments
+    an annotated procedure (unknown counts as annotated, as in :func:`segmented_procedures`):
+    what a run killed between publishing and scoring left unscored."""
+    rows = con.execute(
+        "SELECT m.task, m.model_id FROM models m WHERE m.is_current "
+        "AND NOT EXISTS (SELECT 1 FROM evaluations e WHERE e.model_id = m.model_id) "
+        "AND EXISTS (SELECT 1 FROM segments s WHERE s.model_id = m.model_id AND coalesce("
+        "(SELECT d.has_annotations FROM procedure_details d "
+        "WHERE d.procedure_id = s.procedure_id), true)) ORDER BY m.task")
+    return {t: m for t, m in rows.fetchall()}
+
+
 def current_model(con: duckdb.DuckDBPyConnection, task: str) -> dict[str, Any] | None:
     """The current model row of ``task`` (``params`` parsed from JSON), or None."""
     rows = fetch_dicts(con, "SELECT * FROM models WHERE task = ? AND is_current", [task])
