@@ -48,24 +48,50 @@ def _part_code() -> str:
     return code_version("ingest.features", "ingest.usability", "schemas")
 
 
+class _LakeFileLost(Exception):
+    """A procedure's lake file is missing or cannot be read as Parquet (``cause``)."""
+
+    def __init__(self, cause: Exception) -> None:
+        super().__init__(str(cause))
+        self.cause = cause
+
+
 def _procedure_part(data_root: str, task_name: str, pid: str, model_rate_hz: float,
                     code: str) -> tuple[F.ProcedurePart | None, str | None]:
     """``(part, None)`` or ``(None, why unusable)`` of one procedure, from its cached part
     when its kinematics file (``ingest.hash_cache.file_identity``), the model rate and the
-    code are unchanged
-    (a night with 1 % new procedures computes 1 % of the parts), else from the lake."""
-    st = lake.kinematics_path(data_root, task_name, pid).stat()
+    code are unchanged (a night with 1 % new procedures computes 1 % of the parts), else
+    from the lake; :class:`_LakeFileLost` when its lake file is missing or damaged."""
+    try:
+        st = lake.kinematics_path(data_root, task_name, pid).stat()
+    except FileNotFoundError as exc:
+        raise _LakeFileLost(exc) from exc
     key = json.dumps([*file_identity(st), float(model_rate_hz), code])
     path = lake.features_path(data_root, task_name, pid).with_name(PART_FILE)
     if path.is_file():
         hit = F.part_from_bytes(path.read_bytes(), key)
         if hit is not None:
             return hit
-    table = F.model_rows(lake.read_kinematics(data_root, task_name, pid), model_rate_hz)
+    try:
+        kinematics = lake.read_kinematics(data_root, task_name, pid)
+    except (FileNotFoundError, ValueError) as exc:  # gone, or damaged (other I/O: retried)
+        raise _LakeFileLost(exc) from exc
+    table = F.model_rows(kinematics, model_rate_hz)
     why = unusable_reason(table)
     part = None if why else F.procedure_part(table)
     atomic_write_bytes(path, F.part_to_bytes(part, key, why), within=lake.lake_root(data_root))
     return part, why
+
+
+def _lost_lake_file(data_root: str, task: str, pid: str, exc: Exception) -> str:
+    """Why a procedure whose lake file is missing or damaged is left out of this fit; a
+    damaged file is set aside (``ingest.lake.set_aside``), so the next run given its
+    recording finds it missing and writes it again."""
+    if isinstance(exc, FileNotFoundError):
+        return "its lake file is missing; a run given its recording writes it again"
+    moved = lake.set_aside(lake.kinematics_path(data_root, task, pid))
+    return (f"its lake file is damaged ({exc}); moved to {moved}, and a run given its "
+            "recording writes it again")
 
 
 @task(name="build-task-features", task_run_name="features {task_name}")
@@ -80,7 +106,10 @@ def build_task_features(data_root: str, task_name: str, procedure_ids: list[str]
     excluded: dict[str, str] = {}
     code = _part_code()
     for pid in procedure_ids:
-        part, why = _procedure_part(data_root, task_name, pid, model_rate_hz, code)
+        try:
+            part, why = _procedure_part(data_root, task_name, pid, model_rate_hz, code)
+        except _LakeFileLost as lost:  # this procedure is left out, not the whole task
+            part, why = None, _lost_lake_file(data_root, task_name, pid, lost.cause)
         if why:
             excluded[pid] = why
         else:

@@ -29,6 +29,7 @@ from flows.summary import Rejection, progress
 from ingest import lake, pipeline
 from ingest.hash_cache import cached_sha256s
 from ingest.paths import safe_component
+from warehouse.reads import ingested_lake_keys
 
 INGEST_RETRIES = 2
 
@@ -111,6 +112,8 @@ class IngestReport:
     rejected: list[Rejection] = field(default_factory=list)
     failed: list[Rejection] = field(default_factory=list)
     new_by_task: dict[str, list[str]] = field(default_factory=dict)
+    # procedure ids whose lost or damaged lake file was written again from their recording
+    repaired: list[str] = field(default_factory=list)
 
 
 def _hash_all(files: list[Path], report: IngestReport,
@@ -162,28 +165,82 @@ def ingest_flow(
     report.n_files = len(files)
     data_id = data_root_id(data_root)
     with warehouse.writer(data_root) as con:
-        known_shas, known_procs = warehouse.known_sources(con)
+        _, known_procs = warehouse.known_sources(con)
+        lake_keys = ingested_lake_keys(con)
         rejected_shas = set() if retry_rejected else warehouse.rejected_sources(con)
-    todo: list[tuple[Path, str]] = []
-    first_of: dict[str, Path] = {}
-    for f, sha in _hash_all(files, report, str(data_root)):
-        if sha in known_shas:
-            report.skipped.append(str(f))
-        elif sha in rejected_shas:
-            report.skipped_rejected.append(str(f))
-        elif sha in first_of:  # a byte-identical copy inside this batch
-            report.skipped.append(str(f))
-        else:
-            first_of[sha] = f
-            todo.append((f, sha))
-    progress(f"ingest: {len(files)} recordings, {len(todo)} new")
+    todo, repair = _partition(_hash_all(files, report, str(data_root)), report, data_root,
+                              lake_keys, rejected_shas)
+    progress(f"ingest: {len(files)} recordings, {len(todo)} new"
+             + (f", {len(repair)} to re-ingest (lake file lost)" if repair else ""))
+    # A recording whose lake file was lost is read again, past the known-procedure skip and
+    # past a cached outcome from when its file was whole.
+    others = {pid: sha for pid, sha in known_procs.items()
+              if sha not in {s for _, s in repair}}
     futures = {
         ingest_recording.submit(str(f), sha, str(data_root), data_id, known_procs,
                                 default_task, rate): f
         for f, sha in todo
+    } | {
+        ingest_recording.with_options(refresh_cache=True).submit(
+            str(f), sha, str(data_root), data_id, others, default_task, rate): f
+        for f, sha in repair
     }
+    outcomes = _collect(futures, report, len(files) - len(futures), len(files))
+    # The write connection is held only for this short recording step (queries can run while
+    # files are being read). In path order, so which of two conflicting files wins is stable.
+    claimed = dict(known_procs)
+    if not outcomes:  # nothing read (a night with nothing new): no second writer session
+        return report
+    repaired = {sha for _, sha in repair}
+    with warehouse.writer(data_root) as con:
+        for outcome in _winners_first([o for _, o in sorted(outcomes, key=lambda fo: str(fo[0]))]):
+            if outcome.sha256 in repaired and outcome.ingested:
+                warehouse.record_procedure(con, outcome.procedure_row, outcome.details_row)
+                warehouse.forget_exclusions(con, str(outcome.procedure_id))
+                report.repaired.append(str(outcome.procedure_id))
+            else:
+                _record(con, outcome, claimed, report)
+    return report
+
+
+def _partition(hashed: list[tuple[Path, str]], report: IngestReport, data_root: str,
+               lake_keys: dict[str, tuple[str, str]], rejected_shas: set[str],
+               ) -> tuple[list[tuple[Path, str]], list[tuple[Path, str]]]:
+    """The recordings to ingest (new bytes) and those to ingest again (known bytes whose lake
+    file is missing); the rest are counted as skipped."""
+    todo: list[tuple[Path, str]] = []
+    repair: list[tuple[Path, str]] = []
+    seen: set[str] = set()
+    for f, sha in hashed:
+        if sha in lake_keys:
+            if sha not in seen and not _lake_file_present(data_root, *lake_keys[sha]):
+                repair.append((f, sha))
+            else:
+                report.skipped.append(str(f))
+        elif sha in rejected_shas:
+            report.skipped_rejected.append(str(f))
+        elif sha in seen:  # a byte-identical copy inside this batch
+            report.skipped.append(str(f))
+        else:
+            todo.append((f, sha))
+        seen.add(sha)
+    return todo, repair
+
+
+def _lake_file_present(data_root: str, task: str, procedure_id: str) -> bool:
+    """Whether the procedure's lake file is there (a stat: what a night with nothing new
+    costs per recording; a damaged file is set aside by the features step, which reads it,
+    and so found missing the next night)."""
+    try:
+        return lake.kinematics_path(data_root, task, procedure_id).is_file()
+    except lake.UnsafePathError:
+        return False
+
+
+def _collect(futures: dict[Any, Path], report: IngestReport, done: int,
+             n_files: int) -> list[tuple[Path, pipeline.IngestOutcome]]:
+    """The outcome of each submitted ingest, in completion order; a failure is counted."""
     outcomes: list[tuple[Path, pipeline.IngestOutcome]] = []
-    done = len(files) - len(todo)
     for fut in as_completed(list(futures)):
         f = futures[fut]
         done += 1
@@ -191,20 +248,12 @@ def ingest_flow(
             outcome = fut.result()
         except Exception as exc:  # retries exhausted (I/O) or a bug: the run reports it
             report.failed.append(Rejection(str(f), type(exc).__name__, str(exc)))
-            progress(f"ingest: {done}/{len(files)} {f.name}: FAILED ({exc})")
+            progress(f"ingest: {done}/{n_files} {f.name}: FAILED ({exc})")
             continue
         outcomes.append((f, _at_path(outcome, f)))
-        progress(f"ingest: {done}/{len(files)} {f.name}: {outcome.status}"
+        progress(f"ingest: {done}/{n_files} {f.name}: {outcome.status}"
                  + (f" ({outcome.task})" if outcome.task else ""))
-    # The write connection is held only for this short recording step (queries can run while
-    # files are being read). In path order, so which of two conflicting files wins is stable.
-    claimed = dict(known_procs)
-    if not outcomes:  # nothing read (a night with nothing new): no second writer session
-        return report
-    with warehouse.writer(data_root) as con:
-        for outcome in _winners_first([o for _, o in sorted(outcomes, key=lambda fo: str(fo[0]))]):
-            _record(con, outcome, claimed, report)
-    return report
+    return outcomes
 
 
 def _at_path(outcome: pipeline.IngestOutcome, path: Path) -> pipeline.IngestOutcome:

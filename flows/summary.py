@@ -91,6 +91,8 @@ class RunSummary:
     salvaged: list[str] = field(default_factory=list)  # procedure ids, status salvaged
     skipped: list[str] = field(default_factory=list)  # source uris already in the warehouse
     skipped_rejected: list[str] = field(default_factory=list)  # source uris rejected before
+    # procedure ids whose lost or damaged lake file was written again from their recording
+    repaired: list[str] = field(default_factory=list)
     rejected: list[Rejection] = field(default_factory=list)
     failed: list[Rejection] = field(default_factory=list)
     trained: list[TaskTraining] = field(default_factory=list)
@@ -113,6 +115,7 @@ class RunSummary:
         self.ingested, self.salvaged, self.skipped = (report.ingested, report.salvaged,
                                                       report.skipped)
         self.skipped_rejected = report.skipped_rejected
+        self.repaired = report.repaired
         self.rejected, self.failed = report.rejected, report.failed
 
     def finish(self) -> RunSummary:
@@ -194,6 +197,10 @@ def format_summary(s: RunSummary) -> str:
         ("skipped (already rejected)", str(len(s.skipped_rejected))),
         ("rejected", str(len(s.rejected))),
     ]
+    if s.repaired:
+        ids = sorted(s.repaired)
+        rows.append(("re-ingested (lake file lost)", f"{len(ids)} ({', '.join(ids[:3])}"
+                                                     f"{', ...' if len(ids) > 3 else ''})"))
     if s.excluded:
         rows.append(("excluded from training", str(len(s.excluded))))
     if s.failed:

@@ -20,6 +20,7 @@ stray ``.tmp`` file that no reader looks at, never half a file under the real na
 
 from __future__ import annotations
 
+import datetime as dt
 import os
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -176,6 +177,17 @@ def read_metadata(path: str | os.PathLike) -> dict[bytes, bytes]:
     :func:`read_file`'s does."""
     with _naming_file(path):
         return dict(pq.read_schema(path).metadata or {})
+
+
+def set_aside(path: str | os.PathLike) -> Path:
+    """Move a damaged lake file out of the lake's layout (``<name>.damaged-<UTC time>`` beside
+    it: kept for a look, never read as lake data), so that it counts as missing and the next
+    run given its recording writes it again. Returns where it went."""
+    path = Path(path)
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S%fZ")
+    target = path.with_name(f"{path.name}.damaged-{stamp}")
+    os.replace(path, target)
+    return target
 
 
 def read_kinematics(data_root: str | os.PathLike, task: str, procedure_id: str,

@@ -309,3 +309,66 @@ def test_a_lost_or_damaged_current_model_file_is_fitted_again_by_the_next_run(
     after = {k: v for k, v in load_model(path).items() if k != "model"}
     assert after == before
     assert run_flows([folder], data).trained == []  # healed: nothing to do the night after
+
+
+def test_a_lost_lake_file_is_written_again_from_its_recording_by_the_next_run(
+        prefect_harness, sim_recordings, tmp_path):
+    from ingest import lake
+
+    folder = sim_recordings / "circle_cutting"
+    data = tmp_path / "data"
+    assert run_flows([folder], data).ok
+    pid, sha = sql_rows(data, "SELECT procedure_id, source_sha256 FROM procedures "
+                              "ORDER BY procedure_id LIMIT 1")[0]
+    path = lake.kinematics_path(data, "circle_cutting", pid)
+    before = lake.read_kinematics(data, "circle_cutting", pid)
+    path.unlink()
+    s = run_flows([folder], data)
+    assert s.ok and s.repaired == [pid] and s.trained == []  # the same model stays current
+    assert lake.stored_sha256(path) == sha
+    assert lake.read_kinematics(data, "circle_cutting", pid).equals(before)
+    assert run_flows([folder], data).repaired == []  # healed
+
+
+def test_a_damaged_lake_file_is_set_aside_its_procedure_left_out_then_written_again(
+        prefect_harness, sim_recordings, extra_suturing_recording, tmp_path):
+    from ingest import lake
+
+    folder = sim_recordings / "suturing"
+    data = tmp_path / "data"
+    assert run_flows([folder], data).ok
+    pid = sql_rows(data, "SELECT min(procedure_id) FROM procedures WHERE task = 'suturing'")[0][0]
+    path = lake.kinematics_path(data, "suturing", pid)
+    path.write_bytes(path.read_bytes()[:200])
+    # A new suturing recording retrains the task: the damaged file is read and found so.
+    s = run_flows([folder, extra_suturing_recording], data)
+    assert s.ok and s.tasks_retrained == ["suturing"] and list(s.excluded) == [pid]
+    assert "lake file is damaged" in s.excluded[pid] and str(path) in s.excluded[pid]
+    (aside,) = path.parent.glob("kinematics.parquet.damaged-*")
+    assert aside.read_bytes() and not path.exists()  # kept for a look, out of the lake
+    # The next run writes it again from its recording and refits the task with it.
+    s = run_flows([folder, extra_suturing_recording], data)
+    assert s.ok and s.repaired == [pid] and s.tasks_retrained == ["suturing"]
+    assert not s.excluded and lake.read_kinematics(data, "suturing", pid).num_rows > 0
+
+
+def test_a_lost_lake_file_without_its_recording_leaves_that_procedure_out_not_the_task(
+        prefect_harness, sim_recordings, extra_suturing_recording, tmp_path):
+    from ingest import lake
+
+    folder = sim_recordings / "suturing"
+    data = tmp_path / "data"
+    assert run_flows([folder], data).ok
+    pid = sql_rows(data, "SELECT min(procedure_id) FROM procedures WHERE task = 'suturing'")[0][0]
+    lake.kinematics_path(data, "suturing", pid).unlink()
+    # A night with a new suturing recording but without the lost one's recording.
+    s = run_flows([extra_suturing_recording], data)
+    assert s.ok and s.tasks_retrained == ["suturing"]
+    assert list(s.excluded) == [pid] and "lake file is missing" in s.excluded[pid]
+    # Given its recording again, the file is written again and the task refitted with it.
+    s = run_flows([folder, extra_suturing_recording], data)
+    assert s.ok and s.repaired == [pid] and s.tasks_retrained == ["suturing"]
+    (model_id,) = [m for t, m in _current(data).items() if t == "suturing"]
+    trained = sql_rows(data, "SELECT procedure_id FROM model_procedures WHERE model_id = ? "
+                             "AND role = 'trained'", [model_id])
+    assert (pid,) in trained

@@ -14,7 +14,7 @@ from warehouse.db import (
     warehouse_path,
 )
 from warehouse.locks import RUN_LOCK_FILE, RunLocked, claim_run_lock, reader, run_lock, writer
-from warehouse.outcomes import record_exclusions, rejected_sources
+from warehouse.outcomes import forget_exclusions, record_exclusions, rejected_sources
 from warehouse.queries import (
     FORMATS,
     QueryError,
@@ -51,6 +51,7 @@ __all__ = [
     "CURRENT_VERSION",
     "FORMATS",
     "QueryError",
+    "forget_exclusions",
     "format_table",
     "list_queries",
     "query_description",

@@ -18,6 +18,13 @@ from warehouse.sql import transaction
 EXCLUDED_NOTE = "excluded from training: "
 
 
+def forget_exclusions(con: duckdb.DuckDBPyConnection, procedure_id: str) -> None:
+    """The procedure is no longer recorded as excluded from any model's fit: the reason is
+    gone (its lost lake file written again), so its task is retrained with it."""
+    con.execute("DELETE FROM model_procedures WHERE procedure_id = ? AND role = 'excluded'",
+                [procedure_id])
+
+
 def record_exclusions(
     con: duckdb.DuckDBPyConnection, excluded: Mapping[str, str], model_id: str | None = None
 ) -> None:

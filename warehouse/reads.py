@@ -162,6 +162,14 @@ def known_sources(con: duckdb.DuckDBPyConnection) -> tuple[set[str], dict[str, s
     return set(by_id.values()), by_id
 
 
+def ingested_lake_keys(con: duckdb.DuckDBPyConnection) -> dict[str, tuple[str, str]]:
+    """source sha256 -> (task, procedure_id) of every stored procedure: where the lake file of
+    a recording already ingested should be."""
+    rows = con.execute("SELECT source_sha256, task, procedure_id FROM procedures "
+                       "WHERE source_sha256 IS NOT NULL").fetchall()
+    return {sha: (task, pid) for sha, task, pid in rows}
+
+
 def procedures_for_task(con: duckdb.DuckDBPyConnection, task: str) -> list[dict[str, Any]]:
     """Every procedure row of ``task`` (dicts of the ``procedures`` columns), by procedure_id."""
     return fetch_dicts(
