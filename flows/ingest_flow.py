@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,10 +35,13 @@ from warehouse.reads import ingested_lake_keys
 INGEST_RETRIES = 2
 
 
-def find_recordings(paths: list[str]) -> list[Path]:
+def find_recordings(paths: list[str]) -> tuple[list[Path], list[Path]]:
     """Every ``*.mcap`` under ``paths`` (recursively, sorted); a path naming a file is taken
-    as given whatever its suffix. Raises FileNotFoundError naming a path that does not exist."""
+    as given whatever its suffix. Also the ``*.mcap`` links that lead nowhere (a lost mount,
+    a moved recording), so a run reports them instead of finding nothing. Raises
+    FileNotFoundError naming a path that does not exist."""
     found: dict[Path, None] = {}
+    dangling: list[Path] = []
     for p in map(Path, paths):
         if p.is_file():
             found[p.resolve()] = None
@@ -45,9 +49,11 @@ def find_recordings(paths: list[str]) -> list[Path]:
             for f in sorted(p.rglob("*.mcap")):
                 if f.is_file():
                     found[f.resolve()] = None
+                elif f.is_symlink() and not f.exists():
+                    dangling.append(f)
         else:
             raise FileNotFoundError(f"no such file or folder: {p}")
-    return list(found)
+    return list(found), dangling
 
 
 def _retry_on_oserror(task: Any, task_run: Any, state: Any) -> bool:
@@ -161,8 +167,10 @@ def ingest_flow(
     ``retry_rejected``."""
     rate = float(rate_hz or PIPELINE_RATE_HZ)
     report = IngestReport()
-    files = find_recordings(paths)
+    files, dangling = find_recordings(paths)
     report.n_files = len(files)
+    report.failed += [Rejection(str(f), "DanglingLink", f"{f}: a link to {os.readlink(f)}, "
+                                "which does not exist") for f in dangling]
     data_id = data_root_id(data_root)
     with warehouse.writer(data_root) as con:
         _, known_procs = warehouse.known_sources(con)

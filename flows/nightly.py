@@ -14,12 +14,13 @@ from __future__ import annotations
 import contextlib
 import logging
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 from prefect import flow
 
 import warehouse
-from flows.artifacts import model_file_problem
+from flows.artifacts import MODELS_DIR, model_file_problem
 from flows.config import PipelineConfig
 from flows.defaults import DEFAULT_DELTA, DEFAULT_RHO, EVALUATE_MAX_PROCEDURES
 from flows.evaluation import evaluate_model
@@ -29,6 +30,8 @@ from flows.runners import DEFAULT_RUNNER, default_runner_workers, make_task_runn
 from flows.stability import assess_model_stability
 from flows.summary import RunSummary, progress
 from flows.training_flow import REFIT_PARAM_KEYS, model_params, training_flow
+from ingest.atomic import sweep_stale_temps
+from schemas.lake import LAKE_DIR
 from warehouse.reads import current_model_ids, unevaluated_current_models
 
 
@@ -94,6 +97,7 @@ def _nightly(paths: list[str], config: PipelineConfig) -> RunSummary:
     data_root = config.data_root
     with warehouse.run_lock(data_root), \
             task_runners(config.runner, config.dask_address, config.workers) as new_runner:
+        summary.swept = _sweep(data_root)
         rep = ingest_flow.with_options(task_runner=new_runner())(
             paths, data_root, config.task, config.rate_hz, config.retry_rejected)
         summary.record_ingest(rep)
@@ -119,6 +123,16 @@ def _nightly(paths: list[str], config: PipelineConfig) -> RunSummary:
                 assess_model_stability(data_root, t.task, t.model_id, config.stability_refits)
                 for t in summary.published]
     return summary.finish()
+
+
+def _sweep(data_root: str) -> list[str]:
+    """The temporary files a killed run left in the lake and the models (under the run lock:
+    no writer of ours is midway through one), deleted."""
+    removed = [str(p) for sub in (LAKE_DIR, MODELS_DIR)
+               for p in sweep_stale_temps(Path(data_root) / sub)]
+    if removed:
+        progress(f"removed {len(removed)} temporary file(s) an interrupted run left")
+    return removed
 
 
 def _tasks_to_retrain(

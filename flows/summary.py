@@ -93,6 +93,8 @@ class RunSummary:
     skipped_rejected: list[str] = field(default_factory=list)  # source uris rejected before
     # procedure ids whose lost or damaged lake file was written again from their recording
     repaired: list[str] = field(default_factory=list)
+    # temporary files an interrupted run had left in the lake or the models, deleted
+    swept: list[str] = field(default_factory=list)
     rejected: list[Rejection] = field(default_factory=list)
     failed: list[Rejection] = field(default_factory=list)
     trained: list[TaskTraining] = field(default_factory=list)
@@ -187,8 +189,8 @@ def stability_text(a: TaskStability) -> str:
             f"{a.mean_cohesion:.2f}) over {a.n_clusters} kept clusters; least stable: {least}")
 
 
-def format_summary(s: RunSummary) -> str:
-    """A plain-text table of the run's outcome, for the terminal."""
+def _file_rows(s: RunSummary) -> list[tuple[str, str]]:
+    """The summary's rows about the recordings and the lake."""
     rows: list[tuple[str, str]] = [
         ("recordings found", str(s.n_files)),
         ("ingested", str(len(s.ingested))),
@@ -197,6 +199,8 @@ def format_summary(s: RunSummary) -> str:
         ("skipped (already rejected)", str(len(s.skipped_rejected))),
         ("rejected", str(len(s.rejected))),
     ]
+    if s.swept:
+        rows.append(("temporary files removed", f"{len(s.swept)} (left by an interrupted run)"))
     if s.repaired:
         ids = sorted(s.repaired)
         rows.append(("re-ingested (lake file lost)", f"{len(ids)} ({', '.join(ids[:3])}"
@@ -205,7 +209,12 @@ def format_summary(s: RunSummary) -> str:
         rows.append(("excluded from training", str(len(s.excluded))))
     if s.failed:
         rows.append(("FAILED", str(len(s.failed))))
-    rows.append(("tasks retrained", ", ".join(s.tasks_retrained) or "none"))
+    return rows
+
+
+def _task_rows(s: RunSummary) -> list[tuple[str, str]]:
+    """The summary's rows about the tasks: trained, scored, assessed, or not retrained."""
+    rows = [("tasks retrained", ", ".join(s.tasks_retrained) or "none")]
     for t in s.trained:
         note = "" if t.published else " (already current, nothing published)"
         rows.append(
@@ -219,10 +228,14 @@ def format_summary(s: RunSummary) -> str:
                          "procedures got no kept transition (left as one segment)"))
     rows += [(f"  {e.task}", evaluation_text(e)) for e in s.evaluated]
     rows += [(f"  {a.task}", stability_text(a)) for a in s.assessed]
-    for t, why in sorted(s.failed_tasks.items()):
-        rows.append((f"  {t}", f"NOT RETRAINED: {why}"))
-    for t, why in sorted(s.not_retrained.items()):
-        rows.append((f"  {t}", f"not retrained: {why}"))
+    rows += [(f"  {t}", f"NOT RETRAINED: {why}") for t, why in sorted(s.failed_tasks.items())]
+    rows += [(f"  {t}", f"not retrained: {why}") for t, why in sorted(s.not_retrained.items())]
+    return rows
+
+
+def format_summary(s: RunSummary) -> str:
+    """A plain-text table of the run's outcome, for the terminal."""
+    rows = _file_rows(s) + _task_rows(s)
     whole = "" if s.command_s is None else f" ({s.command_s:.1f} s with Prefect's start-up)"
     rows.append(("time taken", f"{s.elapsed_s:.1f} s in the flows{whole}"))
     width = max(len(k) for k, _ in rows)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,6 +18,8 @@ from typing import BinaryIO
 from ingest.paths import path_within
 
 TMP_SUFFIX = ".tmp"
+#: The name :func:`atomic_output` gives its temporary file: ``.<name>.<pid>.<12 hex>.tmp``.
+_TMP_NAME = re.compile(r"\..+\.\d+\.[0-9a-f]{12}" + re.escape(TMP_SUFFIX))
 
 
 def _fsync_dir(path: Path) -> None:
@@ -83,3 +86,18 @@ def atomic_write_bytes(
     with atomic_output(path, exclusive=exclusive, within=within) as fh:
         fh.write(data)
     return Path(path)
+
+
+def sweep_stale_temps(root: str | os.PathLike[str]) -> list[Path]:
+    """Delete the temporary files :func:`atomic_output` left under ``root`` (a writer killed
+    before its rename); returns them. Only for a caller that holds the data root's run lock:
+    then no writer of ours is midway through one."""
+    removed: list[Path] = []
+    for folder, _, names in os.walk(root):
+        for name in names:
+            if _TMP_NAME.fullmatch(name):
+                path = Path(folder) / name
+                with contextlib.suppress(FileNotFoundError):
+                    path.unlink()
+                    removed.append(path)
+    return removed

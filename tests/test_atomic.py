@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import pytest
 
-from ingest.atomic import atomic_output, atomic_write_bytes
+from ingest.atomic import atomic_output, atomic_write_bytes, sweep_stale_temps
 
 
 def test_failed_write_leaves_the_old_file_and_no_temp(tmp_path):
@@ -29,3 +32,27 @@ def test_success_replaces_and_exclusive_refuses_an_existing_file(tmp_path):
     fresh = tmp_path / "new.parquet"
     atomic_write_bytes(fresh, b"first", exclusive=True)
     assert fresh.read_bytes() == b"first"
+
+
+def test_the_sweep_removes_only_the_temporary_files_atomic_output_leaves(tmp_path, monkeypatch):
+    target = tmp_path / "lake" / "t" / "kinematics.parquet"
+    target.parent.mkdir(parents=True)
+    seen = []
+    real_replace = os.replace
+
+    def replace(src, dst):  # note the temporary file's name, as a SIGKILL here would leave it
+        seen.append(Path(src).name)
+        real_replace(src, dst)
+
+    monkeypatch.setattr("ingest.atomic.os.replace", replace)
+    with atomic_output(target) as fh:
+        fh.write(b"whole")
+    (name,) = seen
+    stray = target.parent / name
+    stray.write_bytes(b"half")  # a writer killed before its rename
+    keep = [target.parent / n for n in ("notes.tmp", ".hidden.tmp", ".x.1.abc.tmp")] + [target]
+    for k in keep[:-1]:
+        k.write_bytes(b"mine")
+    assert sweep_stale_temps(tmp_path) == [stray]
+    assert not stray.exists() and target.read_bytes() == b"whole"
+    assert all(k.read_bytes() == b"mine" for k in keep[:-1])

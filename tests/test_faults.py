@@ -372,3 +372,39 @@ def test_a_lost_lake_file_without_its_recording_leaves_that_procedure_out_not_th
     trained = sql_rows(data, "SELECT procedure_id FROM model_procedures WHERE model_id = ? "
                              "AND role = 'trained'", [model_id])
     assert (pid,) in trained
+
+
+def test_a_recording_link_that_leads_nowhere_is_reported_and_the_others_ingested(
+        prefect_harness, sim_recordings, tmp_path):
+    # A lost mount makes every link dangle: the run must say so, not find nothing.
+    from flows import ingest_flow
+
+    good = next((sim_recordings / "circle_cutting").glob("*.mcap"))
+    folder = tmp_path / "incoming"
+    folder.mkdir()
+    shutil.copy(good, folder / good.name)
+    (folder / "lost.mcap").symlink_to(tmp_path / "mnt" / "gone.mcap")
+    files, dangling = ingest_flow.find_recordings([str(folder)])
+    assert [f.name for f in files] == [good.name] and dangling == [folder / "lost.mcap"]
+    s = run_flows([folder], tmp_path / "data")
+    assert s.ingested == [good.stem] and not s.ok
+    (failed,) = s.failed
+    assert failed.source_uri == str(folder / "lost.mcap")
+    assert f"a link to {tmp_path / 'mnt' / 'gone.mcap'}, which does not exist" in failed.message
+
+
+def test_the_temporary_files_a_killed_run_left_are_removed_by_the_next_run(
+        prefect_harness, sim_recordings, tmp_path):
+    from flows.summary import format_summary
+
+    folder = sim_recordings / "circle_cutting"
+    data = tmp_path / "data"
+    assert run_flows([folder], data).ok
+    (model_id,) = _current(data).values()
+    stray = data / "models" / "circle_cutting" / f".{model_id}.npz.4242.0123456789ab.tmp"
+    stray.write_bytes(b"half a model")
+    s = run_flows([folder], data)
+    assert s.ok and s.swept == [str(stray)] and not stray.exists()
+    (row,) = [ln for ln in format_summary(s).splitlines() if ln.startswith("temporary files")]
+    assert row.split() == ["temporary", "files", "removed", "1", "(left", "by", "an",
+                           "interrupted", "run)"]
