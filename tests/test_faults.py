@@ -330,15 +330,23 @@ def test_a_lost_lake_file_is_written_again_from_its_recording_by_the_next_run(
     assert run_flows([folder], data).repaired == []  # healed
 
 
-def test_a_damaged_lake_file_is_set_aside_its_procedure_left_out_then_written_again(
-        prefect_harness, sim_recordings, extra_suturing_recording, tmp_path):
+def _suturing_lake(sim_recordings: Path, tmp_path: Path) -> tuple[Path, Path, str, Path]:
+    """A data root after a run on the simulated suturing recordings: (their folder, the
+    data root, the first procedure's id, its lake file)."""
     from ingest import lake
 
     folder = sim_recordings / "suturing"
     data = tmp_path / "data"
     assert run_flows([folder], data).ok
     pid = sql_rows(data, "SELECT min(procedure_id) FROM procedures WHERE task = 'suturing'")[0][0]
-    path = lake.kinematics_path(data, "suturing", pid)
+    return folder, data, pid, lake.kinematics_path(data, "suturing", pid)
+
+
+def test_a_damaged_lake_file_is_set_aside_its_procedure_left_out_then_written_again(
+        prefect_harness, sim_recordings, extra_suturing_recording, tmp_path):
+    from ingest import lake
+
+    folder, data, pid, path = _suturing_lake(sim_recordings, tmp_path)
     path.write_bytes(path.read_bytes()[:200])
     # A new suturing recording retrains the task: the damaged file is read and found so.
     s = run_flows([folder, extra_suturing_recording], data)
@@ -354,13 +362,8 @@ def test_a_damaged_lake_file_is_set_aside_its_procedure_left_out_then_written_ag
 
 def test_a_lost_lake_file_without_its_recording_leaves_that_procedure_out_not_the_task(
         prefect_harness, sim_recordings, extra_suturing_recording, tmp_path):
-    from ingest import lake
-
-    folder = sim_recordings / "suturing"
-    data = tmp_path / "data"
-    assert run_flows([folder], data).ok
-    pid = sql_rows(data, "SELECT min(procedure_id) FROM procedures WHERE task = 'suturing'")[0][0]
-    lake.kinematics_path(data, "suturing", pid).unlink()
+    folder, data, pid, path = _suturing_lake(sim_recordings, tmp_path)
+    path.unlink()
     # A night with a new suturing recording but without the lost one's recording.
     s = run_flows([extra_suturing_recording], data)
     assert s.ok and s.tasks_retrained == ["suturing"]
