@@ -181,7 +181,8 @@ def ingest_flow(
     progress(f"ingest: {len(files)} recordings, {len(todo)} new"
              + (f", {len(repair)} to re-ingest (lake file lost)" if repair else ""))
     # A recording whose lake file was lost is read again, past the known-procedure skip and
-    # past a cached outcome from when its file was whole.
+    # past a cached outcome from when its file was whole, under the task on record (tonight's
+    # --task is for new recordings).
     others = {pid: sha for pid, sha in known_procs.items()
               if sha not in {s for _, s in repair}}
     futures = {
@@ -190,7 +191,7 @@ def ingest_flow(
         for f, sha in todo
     } | {
         ingest_recording.with_options(refresh_cache=True).submit(
-            str(f), sha, str(data_root), data_id, others, default_task, rate): f
+            str(f), sha, str(data_root), data_id, others, lake_keys[sha][0], rate): f
         for f, sha in repair
     }
     outcomes = _collect(futures, report, len(files) - len(futures), len(files))

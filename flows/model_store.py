@@ -34,6 +34,7 @@ import json
 import math
 import os
 import zipfile
+import zlib
 from collections.abc import Callable
 from functools import cache
 from pathlib import Path
@@ -227,14 +228,34 @@ _NODES: dict[str, Callable[[_Decoder, dict[str, Any]], Any]] = {
 }
 
 
+#: What reading a damaged ``.npz`` raises beyond ModelFormatError: a bad archive, a member
+#: whose CRC or compressed stream is wrong (found only when that member is read), a short
+#: read, a member that is not an array.
+_DAMAGE_ERRORS: tuple[type[BaseException], ...] = (
+    zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError,
+)
+
+
 def read_artifact(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Read a model ``.npz`` written by :func:`write_encoded`. ``FileNotFoundError`` when it
-    is absent; :class:`ModelFormatError` naming the file for anything else that is wrong."""
+    is absent; :class:`ModelFormatError` naming the file for anything else that is wrong,
+    damage inside the archive included (:data:`_DAMAGE_ERRORS`)."""
     path = Path(path)
     try:
         data = path.read_bytes()
     except FileNotFoundError:
         raise FileNotFoundError(f"model artifact {path} does not exist") from None
+    try:
+        return _decode_file(path, data)
+    except ModelFormatError:
+        raise
+    except _DAMAGE_ERRORS as exc:
+        raise ModelFormatError(f"model file {path} is damaged ({type(exc).__name__}: "
+                               f"{exc})") from exc
+
+
+def _decode_file(path: Path, data: bytes) -> dict[str, Any]:
+    """The artifact in ``data``, the bytes of the model file ``path``."""
     try:
         npz = np.load(io.BytesIO(data), allow_pickle=False)
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:

@@ -107,7 +107,7 @@ def _nightly(paths: list[str], config: PipelineConfig) -> RunSummary:
         # key; `segment` takes the same rows of a new procedure with params["model_rate_hz"].
         params = model_params(rho=config.rho, delta=config.delta, rate_hz=config.lake_rate,
                               model_rate_hz=config.model_rate)
-        tasks, procedures = _tasks_to_retrain(data_root, params)
+        tasks, procedures, summary.model_files_refitted = _tasks_to_retrain(data_root, params)
         if tasks:
             feats = features_flow.with_options(task_runner=new_runner())(
                 data_root, {t: [p["procedure_id"] for p in ps] for t, ps in procedures.items()},
@@ -137,8 +137,9 @@ def _sweep(data_root: str) -> list[str]:
 
 def _tasks_to_retrain(
     data_root: str, params: dict[str, Any]
-) -> tuple[list[str], dict[str, list[dict]]]:
-    """Tasks with new procedures or fitted with other parameters, and their procedures."""
+) -> tuple[list[str], dict[str, list[dict]], dict[str, str]]:
+    """Tasks with new procedures, fitted with other parameters or whose current model's file
+    is unusable; their procedures; and those files' problems (task -> why)."""
     with warehouse.writer(data_root) as con:
         new = warehouse.tasks_with_new_procedures(con)
         # A task whose current model was fitted with other TSC parameters is refitted
@@ -158,7 +159,7 @@ def _tasks_to_retrain(
                  + (f" (parameters changed: {', '.join(only_changed)})" if only_changed else ""))
     for t, why in sorted(broken.items()):
         progress(f"train: {t}: the current model's file is unusable, fitting it again: {why}")
-    return tasks, procedures
+    return tasks, procedures, broken
 
 
 def _train(summary: RunSummary, feats: FeaturesReport, procedures: dict[str, list[dict]],

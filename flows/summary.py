@@ -95,6 +95,8 @@ class RunSummary:
     repaired: list[str] = field(default_factory=list)
     # temporary files an interrupted run had left in the lake or the models, deleted
     swept: list[str] = field(default_factory=list)
+    # task -> why its current model's file was unusable (the task was fitted again)
+    model_files_refitted: dict[str, str] = field(default_factory=dict)
     rejected: list[Rejection] = field(default_factory=list)
     failed: list[Rejection] = field(default_factory=list)
     trained: list[TaskTraining] = field(default_factory=list)
@@ -226,6 +228,8 @@ def _task_rows(s: RunSummary) -> list[tuple[str, str]]:
         if t.n_without_transitions:
             rows.append((f"  {t.task}", f"{t.n_without_transitions} of {t.n_procedures} "
                          "procedures got no kept transition (left as one segment)"))
+    rows += [(f"  {t}", f"model file written again (it was unusable: {why})")
+             for t, why in sorted(s.model_files_refitted.items())]
     rows += [(f"  {e.task}", evaluation_text(e)) for e in s.evaluated]
     rows += [(f"  {a.task}", stability_text(a)) for a in s.assessed]
     rows += [(f"  {t}", f"NOT RETRAINED: {why}") for t, why in sorted(s.failed_tasks.items())]

@@ -283,7 +283,7 @@ def test_second_concurrent_run_is_refused_naming_the_first(prefect_harness, sim_
     assert not warehouse.warehouse_path(data).exists()  # refused before touching anything
 
 
-@pytest.mark.parametrize("damage", ["deleted", "truncated", "another_models"])
+@pytest.mark.parametrize("damage", ["deleted", "truncated", "bit_flipped", "another_models"])
 def test_a_lost_or_damaged_current_model_file_is_fitted_again_by_the_next_run(
         prefect_harness, sim_recordings, tmp_path, damage):
     from flows.artifacts import load_model, model_file_problem, model_path
@@ -298,12 +298,17 @@ def test_a_lost_or_damaged_current_model_file_is_fitted_again_by_the_next_run(
         path.unlink()
     elif damage == "truncated":
         path.write_bytes(path.read_bytes()[:300])
+    elif damage == "bit_flipped":  # bytes rotted mid-file: a bad CRC, found only on reading
+        good = path.read_bytes()
+        i = len(good) // 5
+        path.write_bytes(good[:i] + bytes(b ^ 0xFF for b in good[i:i + 64]) + good[i + 64:])
     else:  # a valid model file of another model, copied over it
         other = dict(load_model(path), model_id="circle_cutting-0000000000000000")
         from flows.artifacts import save_model_atomic
         save_model_atomic(path, other)
     assert model_file_problem(data, "circle_cutting", model_id) is not None
     s = run_flows([folder], data)
+    assert list(s.model_files_refitted) == ["circle_cutting"]
     assert s.ok and _current(data) == {"circle_cutting": model_id}  # the same model ...
     assert model_file_problem(data, "circle_cutting", model_id) is None  # ... its file again
     after = {k: v for k, v in load_model(path).items() if k != "model"}
@@ -411,3 +416,27 @@ def test_the_temporary_files_a_killed_run_left_are_removed_by_the_next_run(
     (row,) = [ln for ln in format_summary(s).splitlines() if ln.startswith("temporary files")]
     assert row.split() == ["temporary", "files", "removed", "1", "(left", "by", "an",
                            "interrupted", "run)"]
+
+
+def test_a_lost_lake_file_is_written_again_under_the_task_on_record_not_tonights_task(
+        prefect_harness, tmp_path):
+    from ingest import lake
+    from ingest.writer import demo_metadata, demo_streams, write_recording
+    from tsc.synthetic import simulate_task
+
+    folder = tmp_path / "incoming"
+    folder.mkdir()
+    (demo,) = simulate_task("circle_cutting", 1, seed=4)  # the simulator's; filed as knot tying
+    meta = demo_metadata(demo)
+    del meta["task"]  # a recording that names no task: ingested under --task
+    write_recording(folder / "untasked.mcap", meta, demo_streams(demo))
+    data = tmp_path / "data"
+    assert run_flows([folder], data, task="knot_tying").ok
+    pid = meta["procedure_id"]
+    for tonight in (None, "other_task"):
+        lake.kinematics_path(data, "knot_tying", pid).unlink()
+        s = run_flows([folder], data, task=tonight)
+        assert s.ok and s.repaired == [pid] and not s.rejected, tonight
+        assert sql_rows(data, "SELECT task FROM procedures") == [("knot_tying",)]
+        assert lake.kinematics_path(data, "knot_tying", pid).is_file()
+        assert s.trained == []  # nothing moved to another task

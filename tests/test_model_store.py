@@ -74,6 +74,20 @@ def test_a_valid_file_of_another_model_under_this_models_name_is_refused(tmp_pat
     assert load_model(path, model_id="m1")["model_id"] == "m1"
 
 
+def test_a_model_file_damaged_inside_is_refused_naming_the_file_whatever_the_damage(
+        tmp_path, fitted):
+    # Bytes flipped mid-file surface as a bad CRC or a broken compressed stream, only when
+    # that member is read: each must be the one ModelFormatError naming the file.
+    artifact, _ = fitted
+    path = save_model_atomic(model_path(tmp_path, "suturing", "m1"), artifact, within=tmp_path)
+    good = path.read_bytes()
+    for at in (0.1, 0.2, 0.35, 0.5, 0.65, 0.8):
+        i = int(len(good) * at)
+        path.write_bytes(good[:i] + bytes(b ^ 0xFF for b in good[i:i + 64]) + good[i + 64:])
+        with pytest.raises(ModelFormatError, match=rf"model file {path}"):
+            load_model(path, model_id="m1")
+
+
 def _rewrite_tree(path, edit) -> None:
     """Rewrite the JSON tree of a model file in place (what a tampered file would hold)."""
     with np.load(path, allow_pickle=False) as npz:

@@ -19,9 +19,11 @@ EXCLUDED_NOTE = "excluded from training: "
 
 
 def forget_exclusions(con: duckdb.DuckDBPyConnection, procedure_id: str) -> None:
-    """The procedure is no longer recorded as excluded from any model's fit: the reason is
-    gone (its lost lake file written again), so its task is retrained with it."""
-    con.execute("DELETE FROM model_procedures WHERE procedure_id = ? AND role = 'excluded'",
+    """The procedure is no longer recorded as excluded from its task's *current* model: the
+    reason is gone (its lost lake file written again), so its task is retrained with it.
+    Older models keep their record of what they left out."""
+    con.execute("DELETE FROM model_procedures WHERE procedure_id = ? AND role = 'excluded' "
+                "AND model_id IN (SELECT model_id FROM models WHERE is_current)",
                 [procedure_id])
 
 
