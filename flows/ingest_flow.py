@@ -168,7 +168,7 @@ def ingest_flow(
     rate = float(rate_hz or PIPELINE_RATE_HZ)
     report = IngestReport()
     files, dangling = find_recordings(paths)
-    report.n_files = len(files)
+    report.n_files = len(files) + len(dangling)  # a link to nothing is a recording not read
     report.failed += [Rejection(str(f), "DanglingLink", f"{f}: a link to {os.readlink(f)}, "
                                 "which does not exist") for f in dangling]
     data_id = data_root_id(data_root)

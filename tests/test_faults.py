@@ -395,7 +395,7 @@ def test_a_recording_link_that_leads_nowhere_is_reported_and_the_others_ingested
     files, dangling = ingest_flow.find_recordings([str(folder)])
     assert [f.name for f in files] == [good.name] and dangling == [folder / "lost.mcap"]
     s = run_flows([folder], tmp_path / "data")
-    assert s.ingested == [good.stem] and not s.ok
+    assert s.ingested == [good.stem] and not s.ok and s.n_files == 2
     (failed,) = s.failed
     assert failed.source_uri == str(folder / "lost.mcap")
     assert f"a link to {tmp_path / 'mnt' / 'gone.mcap'}, which does not exist" in failed.message

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import glob as globmod
 import hashlib
+import logging
 import os
 from pathlib import Path
 
@@ -24,6 +25,8 @@ import pyarrow as pa
 
 from schemas import lake as L
 from warehouse.sql import quote, sql_literal
+
+_log = logging.getLogger("tsc.warehouse")
 
 KINEMATICS_VIEW = "kinematics"
 FEATURES_VIEW = "features"
@@ -46,19 +49,53 @@ def _empty_select(schema: pa.Schema | None) -> str:
 
 
 def _view_sql(
-    name: str, glob: str, schema: pa.Schema | None, temporary: bool, union_by_name: bool
+    name: str, glob: str, schema: pa.Schema | None, temporary: bool, union_by_name: bool,
+    files: list[str] | None = None,
 ) -> str:
+    """The view over ``glob``, or over ``files`` only when given (the readable ones)."""
     kind = "TEMP VIEW" if temporary else "VIEW"
     head = f"CREATE OR REPLACE {kind} {quote(name)} AS "
-    if next(globmod.iglob(glob), None) is None:
+    if (next(globmod.iglob(glob), None) if files is None else files[:1]) in (None, []):
         return head + _empty_select(schema)
+    source = sql_literal(glob) if files is None else (
+        "[" + ", ".join(sql_literal(f) for f in files) + "]")
     parts = ", ".join(quote(c) for c in L.PARTITION_COLUMNS)
     types = ", ".join(f"{sql_literal(c)}: VARCHAR" for c in L.PARTITION_COLUMNS)
     return (
-        head + f"SELECT {parts}, * EXCLUDE ({parts}) FROM read_parquet({sql_literal(glob)}, "
+        head + f"SELECT {parts}, * EXCLUDE ({parts}) FROM read_parquet({source}, "
         f"hive_partitioning = true, hive_types = {{{types}}}"
         + (", union_by_name = true)" if union_by_name else ")")
     )
+
+
+def _readable(con: duckdb.DuckDBPyConnection, glob: str) -> tuple[list[str], list[str]]:
+    """The lake files of ``glob`` whose footer reads, and those whose footer does not."""
+    good: list[str] = []
+    bad: list[str] = []
+    for f in sorted(globmod.glob(glob)):
+        try:
+            con.execute("SELECT count(*) FROM parquet_metadata(?)", [f]).fetchall()
+            good.append(f)
+        except duckdb.Error:
+            bad.append(f)
+    return good, bad
+
+
+def _create_view(con: duckdb.DuckDBPyConnection, name: str, glob: str,
+                 schema: pa.Schema | None, temporary: bool, union_by_name: bool) -> None:
+    """Create one lake view; a damaged lake file (its footer unreadable) is left out of it,
+    with a warning naming it, rather than failing every connection's open (the run that
+    fits its task sets a damaged kinematics file aside and ingests it again)."""
+    try:
+        con.execute(_view_sql(name, glob, schema, temporary, union_by_name))
+        return
+    except (duckdb.InvalidInputException, duckdb.IOException):
+        good, bad = _readable(con, glob)
+        if not bad:
+            raise
+    for f in bad:
+        _log.warning("lake file %s cannot be read as Parquet: left out of the %r view", f, name)
+    con.execute(_view_sql(name, glob, schema, temporary, union_by_name, files=good))
 
 
 def lake_glob(data_root: str | Path, kind: str) -> str:
@@ -114,17 +151,13 @@ def refresh_lake_views(
     signature = lake_signature(data_root)
     if _views_signed(con, signature):
         return
-    con.execute(
-        _view_sql(KINEMATICS_VIEW, lake_glob(data_root, L.KINEMATICS_DIR),
-                  L.KINEMATICS_SCHEMA, temporary, union_by_name=False)
-    )
+    _create_view(con, KINEMATICS_VIEW, lake_glob(data_root, L.KINEMATICS_DIR),
+                 L.KINEMATICS_SCHEMA, temporary, union_by_name=False)
     # Kinematics files all have KINEMATICS_SCHEMA: binding reads one footer, not every file's.
     # Feature columns depend on the task's feature builder, so they are unioned by name; an
     # empty features lake exposes only the keys.
-    con.execute(
-        _view_sql(FEATURES_VIEW, lake_glob(data_root, L.FEATURES_DIR),
-                  getattr(L, "FEATURES_SCHEMA", None), temporary, union_by_name=True)
-    )
+    _create_view(con, FEATURES_VIEW, lake_glob(data_root, L.FEATURES_DIR),
+                 getattr(L, "FEATURES_SCHEMA", None), temporary, union_by_name=True)
     if not temporary:
         for view in _VIEWS:
             con.execute(f"COMMENT ON VIEW {quote(view)} IS {sql_literal(signature)}")
