@@ -440,3 +440,16 @@ def test_a_lost_lake_file_is_written_again_under_the_task_on_record_not_tonights
         assert sql_rows(data, "SELECT task FROM procedures") == [("knot_tying",)]
         assert lake.kinematics_path(data, "knot_tying", pid).is_file()
         assert s.trained == []  # nothing moved to another task
+
+
+def test_a_damaged_features_file_neither_stops_the_run_nor_survives_its_tasks_next_fit(
+        prefect_harness, sim_recordings, extra_suturing_recording, tmp_path):
+    from ingest import lake
+
+    folder, data, pid, _ = _suturing_lake(sim_recordings, tmp_path)
+    feats = lake.features_path(data, "suturing", pid)
+    feats.write_bytes(feats.read_bytes()[:500])
+    s = run_flows([folder, extra_suturing_recording], data)  # the lake views are re-made
+    assert s.ok and s.tasks_retrained == ["suturing"] and not s.excluded
+    assert lake.read_file(feats).num_rows > 0  # the fit wrote it again
+    assert (pid,) in sql_rows(data, "SELECT DISTINCT procedure_id FROM features")
