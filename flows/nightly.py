@@ -32,7 +32,7 @@ from flows.summary import RunSummary, progress
 from flows.training_flow import REFIT_PARAM_KEYS, model_params, training_flow
 from ingest.atomic import sweep_stale_temps
 from schemas.lake import LAKE_DIR
-from warehouse.reads import current_model_ids, unevaluated_current_models
+from warehouse.reads import current_model_ids, model_before, unevaluated_current_models
 
 
 @contextlib.contextmanager
@@ -196,9 +196,9 @@ def _evaluate(summary: RunSummary, data_root: str, max_procedures: int | None) -
     out."""
     todo = [(t.task, t.model_id, t.previous_model_id) for t in summary.published]
     with warehouse.reader(data_root) as con:
-        unscored = unevaluated_current_models(con)
-    todo += [(task, model_id, None) for task, model_id in unscored.items()
-             if task not in {t for t, _, _ in todo}]
+        todo += [(task, model_id, model_before(con, model_id))
+                 for task, model_id in unevaluated_current_models(con).items()
+                 if task not in {t for t, _, _ in todo}]
     for task, model_id, previous in todo:
         result = evaluate_model(data_root, task, model_id, previous, max_procedures)
         if result is not None:

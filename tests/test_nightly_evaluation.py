@@ -74,6 +74,19 @@ def test_a_current_model_left_unscored_is_scored_by_the_next_run_even_with_nothi
 
 
 @pytest.mark.slow
+def test_a_model_scored_late_is_still_set_beside_the_one_it_replaced(
+        prefect_harness, sim_recordings, extra_suturing_recording, tmp_path):
+    data = tmp_path / "data"
+    assert run_flows([sim_recordings], data).ok
+    first = dict(sql_rows(data, "SELECT task, model_id FROM models WHERE is_current"))
+    assert run_flows([sim_recordings, extra_suturing_recording], data, evaluate=False).ok
+    late = run_flows([sim_recordings, extra_suturing_recording], data)
+    (e,) = late.evaluated
+    assert e.task == "suturing" and e.previous_model_id == first["suturing"]
+    assert e.previous_boundary_f1 == pytest.approx(_stored_f1(data, first["suturing"])[0])
+
+
+@pytest.mark.slow
 def test_no_evaluate_publishes_the_models_and_scores_none(prefect_harness, sim_recordings,
                                                           tmp_path):
     data = tmp_path / "data"

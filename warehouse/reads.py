@@ -222,6 +222,16 @@ def unevaluated_current_models(con: duckdb.DuckDBPyConnection) -> dict[str, str]
     return {t: m for t, m in rows.fetchall()}
 
 
+def model_before(con: duckdb.DuckDBPyConnection, model_id: str) -> str | None:
+    """The model of the same task trained last before ``model_id`` (the one it replaced, as a
+    run names it), or None."""
+    rows = con.execute(
+        "SELECT o.model_id FROM models o JOIN models m ON o.task = m.task "
+        "AND o.trained_at < m.trained_at WHERE m.model_id = ? "
+        "ORDER BY o.trained_at DESC, o.model_id LIMIT 1", [model_id]).fetchall()
+    return rows[0][0] if rows else None
+
+
 def current_model(con: duckdb.DuckDBPyConnection, task: str) -> dict[str, Any] | None:
     """The current model row of ``task`` (``params`` parsed from JSON), or None."""
     rows = fetch_dicts(con, "SELECT * FROM models WHERE task = ? AND is_current", [task])
