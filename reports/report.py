@@ -39,7 +39,7 @@ from reports.export import positions_at_frames
 from reports.switch_recall import group_counts, pair_groups
 from schemas.lake import GESTURE_COLUMN, T_NS
 from schemas.topics import SKILL_LEVELS, arm_column
-from schemas.warehouse import TRANSITION_STATUSES
+from schemas.warehouse import PRUNED_BY_RHO, PRUNED_BY_TRANSIENT_MERGE, TRANSITION_STATUSES
 from tsc.labels import filled_gestures
 from tsc.types import KEPT
 from warehouse import reads
@@ -301,9 +301,21 @@ def _cluster_table(data: TaskReportData) -> str:
             f"<td>{kept_counts.get(cid, 0)}</td>"
             + ("" if agreement is None else f"<td>{_one_switch_text(agreement.get(cid))}</td>")
             + (_stability_cells(data.stability.get(cid)) if data.stability else "")
-            + f"<td class=l>{'pruned' if c['pruned'] else 'kept'}</td></tr>"
+            + f"<td class=l>{_status_text(c)}</td></tr>"
         )
     return f"<table>{head}{''.join(rows)}</table>"
+
+
+#: How the cluster table names each pruning rule (``transition_clusters.pruned_by``).
+_PRUNED_BY_TEXT = {PRUNED_BY_RHO: "pruned (support under rho)",
+                   PRUNED_BY_TRANSIENT_MERGE: "pruned (thinned by the transient merge)"}
+
+
+def _status_text(cluster: dict[str, Any]) -> str:
+    """``kept``, or which rule pruned the cluster."""
+    if not cluster["pruned"]:
+        return "kept"
+    return _PRUNED_BY_TEXT.get(cluster.get("pruned_by"), "pruned")
 
 
 def _stability_cells(row: dict[str, Any] | None) -> str:
@@ -427,7 +439,10 @@ def render_html(data: TaskReportData, images: dict[str, Path]) -> str:
         _img(images["timeline"], "segments timeline"),
         "<h2>(d) Transition clusters</h2>",
         "<p>Support: share of the model's training procedures with a transition in the "
-        "cluster (kept when at least rho)."
+        "cluster, as fitted. A cluster is pruned when its support is under rho, or when "
+        "one boundary per transient (the merge of two motion changes closer than the "
+        "transient window) leaves it kept transitions in fewer than rho of the procedures: "
+        "then its support as fitted can be above rho."
         + ("" if data.evaluation is None else
            " Where it holds one switch: the annotated procedures in which the kept cluster's "
            f"transitions come within ±{data.evaluation.boundary_tolerance_s:g} s of exactly "

@@ -260,3 +260,26 @@ def test_a_report_without_a_warehouse_names_it_and_makes_no_output_folder(tmp_pa
                  "--data", str(tmp_path / "no_such_root")]) == 2
     assert f"no warehouse at {tmp_path / 'no_such_root'}" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_the_cluster_table_names_the_rule_that_pruned_each_cluster():
+    # A cluster the transient merge thinned keeps its fitted support, which can be above rho:
+    # the table must not leave "pruned" unexplained beside a support that passes the rule.
+    from reports.report import _status_text
+
+    assert _status_text({"pruned": False, "pruned_by": None}) == "kept"
+    assert _status_text({"pruned": True, "pruned_by": "rho"}) == "pruned (support under rho)"
+    assert _status_text({"pruned": True, "pruned_by": "transient_merge"}) == \
+        "pruned (thinned by the transient merge)"
+    assert _status_text({"pruned": True}) == "pruned"  # a model stored before pruned_by
+
+
+def test_every_cluster_id_gets_its_own_colour_in_the_figures_and_the_export():
+    # JIGSAWS suturing keeps clusters with ids up to 25: 0 and 20 must not look alike.
+    from reports.colors import NO_CLUSTER_HEX, cluster_hex, cluster_rgba
+
+    colours = [cluster_hex(i) for i in range(200)]
+    assert len(set(colours)) == 200 and NO_CLUSTER_HEX not in colours
+    assert colours[0] == "#1f77b4"  # the first 20 stay matplotlib's tab20, dark shades first
+    r, g, b, a = cluster_rgba(21, alpha=0.5)
+    assert "#" + "".join(f"{round(255 * c):02x}" for c in (r, g, b)) == colours[21] and a == 0.5
