@@ -30,7 +30,7 @@ from flows.summary import Rejection, progress
 from ingest import lake, pipeline
 from ingest.hash_cache import cached_sha256s
 from ingest.paths import safe_component
-from warehouse.reads import ingested_lake_keys
+from warehouse.reads import current_lake_rates, ingested_lake_keys
 
 INGEST_RETRIES = 2
 
@@ -175,14 +175,16 @@ def ingest_flow(
     with warehouse.writer(data_root) as con:
         _, known_procs = warehouse.known_sources(con)
         lake_keys = ingested_lake_keys(con)
+        lake_rates = current_lake_rates(con)
         rejected_shas = set() if retry_rejected else warehouse.rejected_sources(con)
     todo, repair = _partition(_hash_all(files, report, str(data_root)), report, data_root,
                               lake_keys, rejected_shas)
     progress(f"ingest: {len(files)} recordings, {len(todo)} new"
              + (f", {len(repair)} to re-ingest (lake file lost)" if repair else ""))
     # A recording whose lake file was lost is read again, past the known-procedure skip and
-    # past a cached outcome from when its file was whole, under the task on record (tonight's
-    # --task is for new recordings).
+    # past a cached outcome from when its file was whole, under the task on record and at the
+    # lake rate its task's current model was fitted at (tonight's --task and --rate-hz are for
+    # new recordings).
     others = {pid: sha for pid, sha in known_procs.items()
               if sha not in {s for _, s in repair}}
     futures = {
@@ -191,7 +193,8 @@ def ingest_flow(
         for f, sha in todo
     } | {
         ingest_recording.with_options(refresh_cache=True).submit(
-            str(f), sha, str(data_root), data_id, others, lake_keys[sha][0], rate): f
+            str(f), sha, str(data_root), data_id, others, lake_keys[sha][0],
+            lake_rates.get(lake_keys[sha][0], rate)): f
         for f, sha in repair
     }
     outcomes = _collect(futures, report, len(files) - len(futures), len(files))

@@ -328,7 +328,9 @@ def test_a_lost_lake_file_is_written_again_from_its_recording_by_the_next_run(
     path = lake.kinematics_path(data, "circle_cutting", pid)
     before = lake.read_kinematics(data, "circle_cutting", pid)
     path.unlink()
-    s = run_flows([folder], data)
+    # Tonight at another lake rate: the lost file is still written at the rate its task's
+    # model was fitted at (the rate is for new recordings).
+    s = run_flows([folder], data, rate_hz=2 * TEST_RATE_HZ)
     assert s.ok and s.repaired == [pid] and s.trained == []  # the same model stays current
     assert lake.stored_sha256(path) == sha
     assert lake.read_kinematics(data, "circle_cutting", pid).equals(before)

@@ -203,6 +203,18 @@ def tasks_with_other_params(
     return out
 
 
+def current_lake_rates(con: duckdb.DuckDBPyConnection) -> dict[str, float]:
+    """Task -> the lake rate (Hz, ``params["rate_hz"]``) its current model was fitted at,
+    for every task whose current model records one."""
+    rows = con.execute("SELECT task, params FROM models WHERE is_current").fetchall()
+    out: dict[str, float] = {}
+    for task, raw in rows:
+        rate = (json.loads(raw) if isinstance(raw, str) else dict(raw or {})).get("rate_hz")
+        if rate is not None:
+            out[task] = float(rate)
+    return out
+
+
 def current_model_ids(con: duckdb.DuckDBPyConnection) -> dict[str, str]:
     """Task -> the model_id of its current model, for every task that has one."""
     rows = con.execute("SELECT task, model_id FROM models WHERE is_current ORDER BY task")
