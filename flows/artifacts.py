@@ -387,21 +387,31 @@ def load_model(path: str | os.PathLike[str], *, model_id: str | None = None,
         artifact = model_store.read_artifact(path)
     if not isinstance(artifact, dict) or "model" not in artifact:
         raise ValueError(f"model artifact {path} is not a tsc-pipeline model artifact")
-    held = artifact.get("model_id")
+    _check_model_id(path, artifact.get("model_id"), model_id)
+    return artifact
+
+
+def _check_model_id(path: Path, held: Any, model_id: str | None) -> None:
+    """ModelFormatError when the file ``path`` holds another model than ``model_id``."""
     if model_id is not None and held is not None and held != model_id:
         raise model_store.ModelFormatError(
             f"model file {path} holds model {held!r}, not {model_id!r} (copied or renamed "
             "over it?)")
-    return artifact
 
 
 def model_file_problem(data_root: str | os.PathLike[str], task: str,
                        model_id: str) -> str | None:
     """Why the model file of ``model_id`` cannot be used (missing, damaged, another
-    model's), or None when it loads: what a run checks of each current model, so that a
-    lost or damaged file is fitted again instead of failing every ``segment``."""
+    model's), or None: what a run checks of each current model, so that a lost or damaged
+    file is fitted again instead of failing every ``segment``. The archive is checked
+    (:func:`flows.model_store.check_artifact`), not decoded; an older ``.pkl`` beside a
+    missing ``.npz`` is loaded as :func:`load_model` would."""
+    path = model_path(data_root, task, model_id)
     try:
-        load_model(model_path(data_root, task, model_id), model_id=model_id)
+        if path.is_file():
+            _check_model_id(path, model_store.check_artifact(path), model_id)
+        else:
+            load_model(path, model_id=model_id)
     except (FileNotFoundError, ValueError) as exc:
         return str(exc)
     return None

@@ -185,8 +185,8 @@ def ingest_flow(
     # past a cached outcome from when its file was whole, under the task on record and at the
     # lake rate its task's current model was fitted at (tonight's --task and --rate-hz are for
     # new recordings).
-    others = {pid: sha for pid, sha in known_procs.items()
-              if sha not in {s for _, s in repair}}
+    repaired = {sha for _, sha in repair}
+    others = {pid: sha for pid, sha in known_procs.items() if sha not in repaired}
     futures = {
         ingest_recording.submit(str(f), sha, str(data_root), data_id, known_procs,
                                 default_task, rate): f
@@ -203,7 +203,6 @@ def ingest_flow(
     claimed = dict(known_procs)
     if not outcomes:  # nothing read (a night with nothing new): no second writer session
         return report
-    repaired = {sha for _, sha in repair}
     with warehouse.writer(data_root) as con:
         for outcome in _winners_first([o for _, o in sorted(outcomes, key=lambda fo: str(fo[0]))]):
             if outcome.sha256 in repaired and outcome.ingested:

@@ -254,6 +254,48 @@ def read_artifact(path: str | os.PathLike[str]) -> dict[str, Any]:
                                f"{exc})") from exc
 
 
+def _tree_doc(path: Path, tree: np.ndarray) -> dict[str, Any]:
+    """The JSON document of a model file's ``__tree__`` entry, its format and version
+    checked."""
+    try:
+        doc = json.loads(tree.tobytes().decode("utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ModelFormatError(f"model file {path}: unreadable tree ({exc})") from exc
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise ModelFormatError(f"model file {path} is not a tsc-pipeline model")
+    if doc.get("version") != FORMAT_VERSION:
+        raise ModelFormatError(
+            f"model file {path} has format version {doc.get('version')!r}; this "
+            f"tsc-pipeline reads version {FORMAT_VERSION}: retrain the task with "
+            "`tsc-pipeline run`, or use the tsc-pipeline that wrote it")
+    return doc
+
+
+def check_artifact(path: str | os.PathLike[str]) -> Any:
+    """Check a model file without decoding it: every member's CRC (damage anywhere inside),
+    the format and version of its tree. Returns the artifact's ``model_id`` entry (None
+    without one); ``FileNotFoundError`` / :class:`ModelFormatError` naming the file as
+    :func:`read_artifact`. What a run checks of each current model each night: a full read
+    decodes every array and object of the model."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"model artifact {path} does not exist")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            bad = zf.testzip()
+            if bad is not None:
+                raise ModelFormatError(f"model file {path} is damaged (bad CRC in {bad})")
+            tree = np.load(io.BytesIO(zf.read(f"{TREE_KEY}.npy")), allow_pickle=False)
+    except ModelFormatError:
+        raise
+    except _DAMAGE_ERRORS as exc:
+        raise ModelFormatError(f"model file {path} is damaged ({type(exc).__name__}: "
+                               f"{exc})") from exc
+    root = _tree_doc(path, tree).get("root")
+    entries = root.get("v", []) if isinstance(root, dict) and root.get("t") == "dict" else []
+    return next((v for k, v in entries if k == "model_id"), None)
+
+
 def _decode_file(path: Path, data: bytes) -> dict[str, Any]:
     """The artifact in ``data``, the bytes of the model file ``path``."""
     try:
@@ -263,17 +305,7 @@ def _decode_file(path: Path, data: bytes) -> dict[str, Any]:
     if not isinstance(npz, np.lib.npyio.NpzFile) or TREE_KEY not in npz.files:
         raise ModelFormatError(f"model file {path} is not a tsc-pipeline model (no {TREE_KEY})")
     with npz:
-        try:
-            doc = json.loads(npz[TREE_KEY].tobytes().decode("utf-8"))
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise ModelFormatError(f"model file {path}: unreadable tree ({exc})") from exc
-        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-            raise ModelFormatError(f"model file {path} is not a tsc-pipeline model")
-        if doc.get("version") != FORMAT_VERSION:
-            raise ModelFormatError(
-                f"model file {path} has format version {doc.get('version')!r}; this "
-                f"tsc-pipeline reads version {FORMAT_VERSION}: retrain the task with "
-                "`tsc-pipeline run`, or use the tsc-pipeline that wrote it")
+        doc = _tree_doc(path, npz[TREE_KEY])
 
         def array(key: str) -> np.ndarray:
             if key == TREE_KEY or key not in npz.files:

@@ -151,8 +151,10 @@ def _tasks_to_retrain(
     broken = {t: why for t, m in current.items()
               if (why := model_file_problem(data_root, t, m)) is not None}
     tasks = sorted(set(new) | set(changed) | set(broken))
-    with warehouse.writer(data_root) as con:
-        procedures = {t: warehouse.procedures_for_task(con, t) for t in tasks}
+    procedures: dict[str, list[dict]] = {}
+    if tasks:  # a night with nothing to train opens no second writer session
+        with warehouse.writer(data_root) as con:
+            procedures = {t: warehouse.procedures_for_task(con, t) for t in tasks}
     if tasks:
         only_changed = sorted(set(changed) - set(new))
         progress(f"train: tasks to retrain: {', '.join(tasks)}"

@@ -194,25 +194,22 @@ def tasks_with_other_params(
     con: duckdb.DuckDBPyConnection, params: dict[str, Any], keys: Sequence[str]
 ) -> list[str]:
     """Tasks whose current model's ``params`` differ from ``params`` on any of ``keys``."""
+    return [task for task, stored in _current_params(con).items()
+            if any(stored.get(k) != params.get(k) for k in keys)]
+
+
+def _current_params(con: duckdb.DuckDBPyConnection) -> dict[str, dict[str, Any]]:
+    """Task -> its current model's ``params`` (parsed from JSON), by task."""
     rows = con.execute("SELECT task, params FROM models WHERE is_current ORDER BY task").fetchall()
-    out = []
-    for task, raw in rows:
-        stored = json.loads(raw) if isinstance(raw, str) else dict(raw or {})
-        if any(stored.get(k) != params.get(k) for k in keys):
-            out.append(task)
-    return out
+    return {task: json.loads(raw) if isinstance(raw, str) else dict(raw or {})
+            for task, raw in rows}
 
 
 def current_lake_rates(con: duckdb.DuckDBPyConnection) -> dict[str, float]:
     """Task -> the lake rate (Hz, ``params["rate_hz"]``) its current model was fitted at,
     for every task whose current model records one."""
-    rows = con.execute("SELECT task, params FROM models WHERE is_current").fetchall()
-    out: dict[str, float] = {}
-    for task, raw in rows:
-        rate = (json.loads(raw) if isinstance(raw, str) else dict(raw or {})).get("rate_hz")
-        if rate is not None:
-            out[task] = float(rate)
-    return out
+    return {task: float(p["rate_hz"]) for task, p in _current_params(con).items()
+            if p.get("rate_hz") is not None}
 
 
 def current_model_ids(con: duckdb.DuckDBPyConnection) -> dict[str, str]:
