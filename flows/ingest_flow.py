@@ -36,24 +36,45 @@ INGEST_RETRIES = 2
 
 
 def find_recordings(paths: list[str]) -> tuple[list[Path], list[Path]]:
-    """Every ``*.mcap`` under ``paths`` (recursively, sorted); a path naming a file is taken
-    as given whatever its suffix. Also the ``*.mcap`` links that lead nowhere (a lost mount,
-    a moved recording), so a run reports them instead of finding nothing. Raises
-    FileNotFoundError naming a path that does not exist."""
+    """Every ``*.mcap`` under ``paths`` (recursively, sorted, following links to folders, each
+    real folder once); a path naming a file is taken as given whatever its suffix. Also every
+    link under them that leads nowhere (a lost mount, a moved recording or site folder), so a
+    run reports it instead of silently finding less. Raises FileNotFoundError naming a path
+    that does not exist."""
     found: dict[Path, None] = {}
     dangling: list[Path] = []
     for p in map(Path, paths):
         if p.is_file():
             found[p.resolve()] = None
         elif p.is_dir():
-            for f in sorted(p.rglob("*.mcap")):
-                if f.is_file():
-                    found[f.resolve()] = None
-                elif f.is_symlink() and not f.exists():
-                    dangling.append(f)
+            files, lost = _walk_recordings(p)
+            found.update(dict.fromkeys(files))
+            dangling += lost
         else:
             raise FileNotFoundError(f"no such file or folder: {p}")
     return list(found), dangling
+
+
+def _walk_recordings(root: Path) -> tuple[list[Path], list[Path]]:
+    """:func:`find_recordings` for one folder. ``Path.rglob`` does not enter linked folders
+    (Python 3.11), and a site's folder linked into the inbox is a common set-up."""
+    files: list[Path] = []
+    dangling: list[Path] = []
+    seen: set[Path] = set()
+    for top, dirs, names in os.walk(root, followlinks=True):
+        real = Path(top).resolve()
+        if real in seen:  # a link back up the tree, or two links to one folder
+            dirs.clear()
+            continue
+        seen.add(real)
+        dirs.sort()
+        for name in names:  # a link that leads nowhere is listed here, not among dirs
+            f = Path(top) / name
+            if f.is_symlink() and not f.exists():
+                dangling.append(f)
+            elif name.endswith(".mcap") and f.is_file():
+                files.append(f.resolve())
+    return sorted(set(files)), sorted(dangling)
 
 
 def _retry_on_oserror(task: Any, task_run: Any, state: Any) -> bool:

@@ -403,6 +403,25 @@ def test_a_recording_link_that_leads_nowhere_is_reported_and_the_others_ingested
     assert f"a link to {tmp_path / 'mnt' / 'gone.mcap'}, which does not exist" in failed.message
 
 
+def test_a_linked_site_folder_is_searched_once_and_a_lost_one_is_reported(tmp_path):
+    # Sites' folders linked into one inbox: Path.rglob would not enter them.
+    from flows import ingest_flow
+
+    site = tmp_path / "mnt" / "site_a"
+    (site / "day1").mkdir(parents=True)
+    (site / "day1" / "a.mcap").write_bytes(b"")
+    (site / "day1" / "loop").symlink_to(site)  # a cycle must not be walked forever
+    inbox = tmp_path / "incoming"
+    inbox.mkdir()
+    (inbox / "b.mcap").write_bytes(b"")
+    (inbox / "site_a").symlink_to(site)
+    (inbox / "site_a_again").symlink_to(site)
+    (inbox / "site_b").symlink_to(tmp_path / "mnt" / "site_b")  # its mount is lost
+    files, dangling = ingest_flow.find_recordings([str(inbox)])
+    assert files == [inbox / "b.mcap", site / "day1" / "a.mcap"]
+    assert dangling == [inbox / "site_b"]
+
+
 def test_the_temporary_files_a_killed_run_left_are_removed_by_the_next_run(
         prefect_harness, sim_recordings, tmp_path):
     from flows.summary import format_summary
