@@ -114,11 +114,12 @@ def ingest_recording(
     known_procedures: dict[str, str],
     default_task: str | None,
     rate_hz: float,
+    orphans_before: float | None = None,
 ) -> pipeline.IngestOutcome:
     """Ingest one file into the lake (``ingest.pipeline.ingest_file``); returns its outcome."""
     outcome = pipeline.ingest_file(
         path, data_root, known_sha256s=set(), known_procedures=known_procedures,
-        default_task=default_task, rate_hz=rate_hz,
+        default_task=default_task, rate_hz=rate_hz, orphans_before=orphans_before,
     )
     if outcome.sha256 != sha256:
         # The file changed between hashing and reading: its cache key would lie. Fail (not a
@@ -182,10 +183,12 @@ def ingest_flow(
     default_task: str | None = None,
     rate_hz: float | None = None,
     retry_rejected: bool = False,
+    orphans_before: float | None = None,
 ) -> IngestReport:
     """Ingest every recording under ``paths`` into ``data_root``'s lake and warehouse.
     Files already ingested are skipped, and so are files already rejected unless
-    ``retry_rejected``."""
+    ``retry_rejected``. ``orphans_before``: the time since which the caller holds the run
+    lock (``ingest.pipeline.ingest_file``: lake files an interrupted run left are replaced)."""
     rate = float(rate_hz or PIPELINE_RATE_HZ)
     report = IngestReport()
     files, dangling = find_recordings(paths)
@@ -210,7 +213,7 @@ def ingest_flow(
     others = {pid: sha for pid, sha in known_procs.items() if sha not in repaired}
     futures = {
         ingest_recording.submit(str(f), sha, str(data_root), data_id, known_procs,
-                                default_task, rate): f
+                                default_task, rate, orphans_before): f
         for f, sha in todo
     } | {
         ingest_recording.with_options(refresh_cache=True).submit(

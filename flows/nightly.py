@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -99,7 +100,8 @@ def _nightly(paths: list[str], config: PipelineConfig) -> RunSummary:
             task_runners(config.runner, config.dask_address, config.workers) as new_runner:
         summary.swept = _sweep(data_root)
         rep = ingest_flow.with_options(task_runner=new_runner())(
-            paths, data_root, config.task, config.rate_hz, config.retry_rejected)
+            paths, data_root, config.task, config.rate_hz, config.retry_rejected,
+            orphans_before=time.time())
         summary.record_ingest(rep)
         if config.ingest_only:
             return summary.finish()

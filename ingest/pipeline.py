@@ -109,6 +109,7 @@ def ingest_file(
     default_task: str | None = None,
     rate_hz: float = DEFAULT_RATE_HZ,
     limits: Limits = DEFAULT_LIMITS,
+    orphans_before: float | None = None,
 ) -> IngestOutcome:
     """Ingest one MCAP file into the lake under ``data_root``.
 
@@ -119,6 +120,9 @@ def ingest_file(
     own keeps it, noted when the two differ).
     ``limits``: the physical plausibility checks (:mod:`ingest.plausibility`; default a 2 m
     workspace, unit quaternions, jaw within +-pi, no message an hour from the median time).
+    ``orphans_before``: a time (epoch seconds) since which the caller holds the run lock: a
+    lake file the warehouse does not know, last written before it, was left by an interrupted
+    run, and these bytes replace it (noted). Without it such a file makes a ``conflict``.
     """
     path = Path(path)
     uri = str(path.resolve())
@@ -131,7 +135,7 @@ def ingest_file(
         notes: list[str] = []
         procedure_id, task = _identity(path, uri, sha, md, default_task, notes)
         kin_path, on_disk = _check_unclaimed(path, uri, sha, data_root, task, procedure_id,
-                                             known_procedures, notes)
+                                             known_procedures, notes, orphans_before)
         skill = _skill(md, notes)
         notes.extend(aligned.notes)
         lake_path = _write_lake(path, uri, sha, data_root, task, procedure_id, aligned.table,
@@ -189,11 +193,13 @@ def _identity(path: Path, uri: str, sha: str, md: dict[str, Any], default_task: 
 def _check_unclaimed(
     path: Path, uri: str, sha: str, data_root: str | os.PathLike, task: str,
     procedure_id: str, known_procedures: dict[str, str], notes: list[str],
+    orphans_before: float | None = None,
 ) -> tuple[Path, str | None]:
     """The lake path of a procedure no other bytes hold, in the warehouse or the lake, and the
     sha256 of the lake file already there (ours), if any (:data:`_DAMAGED_ON_DISK` for one
-    that cannot be read, noted in ``notes``). Else _Decided: rejected ``conflict``, or
-    skipped when the warehouse has it from these bytes."""
+    that cannot be read, noted in ``notes``; or of one an interrupted run left, older than
+    ``orphans_before``, also noted). Else _Decided: rejected ``conflict``, or skipped when
+    the warehouse has it from these bytes."""
     known = known_procedures.get(procedure_id)
     if known is not None and known != sha:
         raise _Decided(_rejected(uri, sha, "conflict",
@@ -216,12 +222,28 @@ def _check_unclaimed(
         # know it: nothing refers to it, and these bytes' kinematics replace it.
         notes.append(f"replaced a damaged lake file that no procedure referred to ({exc})")
         return kin_path, _DAMAGED_ON_DISK
+    if on_disk is not None and on_disk != sha and _left_by_earlier_run(kin_path, orphans_before):
+        notes.append(f"replaced a lake file from other bytes (sha256 {on_disk}) that an "
+                     "interrupted run left and no procedure referred to")
+        return kin_path, on_disk
     if on_disk is not None and on_disk != sha:
         raise _Decided(_rejected(uri, sha, "conflict",
                                  f"{path.name}: the lake already holds procedure_id "
                                  f"{procedure_id!r} from different bytes (sha256 {on_disk}); "
                                  "not overwritten", task=task, procedure_id=procedure_id))
     return kin_path, on_disk
+
+
+def _left_by_earlier_run(kin_path: Path, orphans_before: float | None) -> bool:
+    """Whether the lake file was last written before ``orphans_before`` (the run lock's
+    start, so by a run that no longer holds it; 2 s of margin for file systems with coarse
+    times, where a file this run wrote could look older than it is)."""
+    if orphans_before is None:
+        return False
+    try:
+        return kin_path.stat().st_mtime < orphans_before - 2.0
+    except FileNotFoundError:
+        return False
 
 
 def _skill(md: dict[str, Any], notes: list[str]) -> str | None:

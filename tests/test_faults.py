@@ -269,6 +269,35 @@ def test_two_new_files_with_one_procedure_id_give_one_procedure_and_a_conflict(
               [sha]) == [("conflict",)]
 
 
+def test_a_lake_file_a_killed_run_left_gives_way_to_another_recording_of_that_id(
+        prefect_harness, tmp_path):
+    # Killed after writing the lake file, before recording it; the next night's inbox has
+    # another take of that procedure id, not the first one: it must not be blocked forever.
+    from ingest import lake
+    from ingest.pipeline import ingest_file
+    from ingest.writer import write_demo
+    from tsc.synthetic import simulate_task
+
+    takes = []
+    for i, seed in enumerate((11, 12)):
+        (demo,) = simulate_task("circle_cutting", 1, seed=seed)
+        demo.procedure_id = "same_id"
+        (tmp_path / f"night{i}").mkdir()
+        takes.append(tmp_path / f"night{i}" / f"take{i}.mcap")
+        write_demo(takes[-1], demo, seed=seed)
+    data = tmp_path / "data"
+    left = ingest_file(takes[0], data, known_sha256s=set(), known_procedures={},
+                       rate_hz=TEST_RATE_HZ)
+    os.utime(left.lake_path, (1_700_000_000, 1_700_000_000))
+    s = run_flows([takes[1].parent], data, ingest_only=True)
+    assert s.ok and s.ingested == ["same_id"] and not s.rejected
+    ((sha,),) = sql_rows(data, "SELECT source_sha256 FROM procedures")
+    assert sha != left.sha256
+    assert lake.stored_sha256(lake.kinematics_path(data, "circle_cutting", "same_id")) == sha
+    ((notes,),) = sql_rows(data, "SELECT salvage_note FROM procedure_details")
+    assert f"sha256 {left.sha256}) that an interrupted run left" in str(notes)
+
+
 def test_second_concurrent_run_is_refused_naming_the_first(prefect_harness, sim_recordings,
                                                            tmp_path, capsys):
     import warehouse

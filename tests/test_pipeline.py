@@ -121,6 +121,33 @@ def test_same_procedure_different_bytes_is_conflict(tmp_path, fake_reader):
     assert first.lake_path.read_bytes() == before
 
 
+def test_a_lake_file_an_interrupted_run_left_is_replaced_by_other_bytes_with_a_note(
+        tmp_path, fake_reader):
+    # A run killed after writing a lake file but before recording it; the next run (holding
+    # the run lock since orphans_before) gets another recording with that procedure id.
+    import os
+    import time
+
+    data = tmp_path / "data"
+    left = ingest_file(write(tmp_path, "a.mcap", "procedure_id=p1;task=s"), data,
+                       known_sha256s=set(), known_procedures={})
+    old = time.time() - 3600
+    os.utime(left.lake_path, (old, old))
+    src = write(tmp_path, "b.mcap", "procedure_id=p1;task=s;operator=Z")
+    out = ingest_file(src, data, known_sha256s=set(), known_procedures={},
+                      orphans_before=time.time())
+    assert out.status == "ok" and lake.stored_sha256(out.lake_path) == out.sha256
+    (note,) = [n for n in out.notes if "interrupted run" in n]
+    assert left.sha256 in note
+    # The same file written during this run (after orphans_before) is a same-run rival: a
+    # conflict, never an overwrite.
+    before = out.lake_path.read_bytes()
+    third = ingest_file(write(tmp_path, "c.mcap", "procedure_id=p1;task=s;operator=Y"), data,
+                        known_sha256s=set(), known_procedures={},
+                        orphans_before=time.time() - 60)
+    assert third.reason == "conflict" and out.lake_path.read_bytes() == before
+
+
 def test_a_damaged_lake_file_nothing_refers_to_is_replaced_with_a_note(tmp_path, fake_reader):
     # A lake file the warehouse does not know and that cannot be read (a damaged disk, a
     # copied-in fragment): nothing refers to it, so the recording's kinematics replace it.
