@@ -114,12 +114,12 @@ def ingest_recording(
     known_procedures: dict[str, str],
     default_task: str | None,
     rate_hz: float,
-    orphans_before: float | None = None,
+    orphans: pipeline.OrphanRule | None = None,
 ) -> pipeline.IngestOutcome:
     """Ingest one file into the lake (``ingest.pipeline.ingest_file``); returns its outcome."""
     outcome = pipeline.ingest_file(
         path, data_root, known_sha256s=set(), known_procedures=known_procedures,
-        default_task=default_task, rate_hz=rate_hz, orphans_before=orphans_before,
+        default_task=default_task, rate_hz=rate_hz, orphans=orphans,
     )
     if outcome.sha256 != sha256:
         # The file changed between hashing and reading: its cache key would lie. Fail (not a
@@ -188,7 +188,8 @@ def ingest_flow(
     """Ingest every recording under ``paths`` into ``data_root``'s lake and warehouse.
     Files already ingested are skipped, and so are files already rejected unless
     ``retry_rejected``. ``orphans_before``: the time since which the caller holds the run
-    lock (``ingest.pipeline.ingest_file``: lake files an interrupted run left are replaced)."""
+    lock: a lake file an interrupted run left, older, gives way to a recording of its
+    procedure id unless its own recording is among tonight's (``pipeline.OrphanRule``)."""
     rate = float(rate_hz or PIPELINE_RATE_HZ)
     report = IngestReport()
     files, dangling = find_recordings(paths)
@@ -201,8 +202,10 @@ def ingest_flow(
         lake_keys = ingested_lake_keys(con)
         lake_rates = current_lake_rates(con)
         rejected_shas = set() if retry_rejected else warehouse.rejected_sources(con)
-    todo, repair = _partition(_hash_all(files, report, str(data_root)), report, data_root,
-                              lake_keys, rejected_shas)
+    hashed = _hash_all(files, report, str(data_root))
+    todo, repair = _partition(hashed, report, data_root, lake_keys, rejected_shas)
+    orphans = (None if orphans_before is None else
+               pipeline.OrphanRule(orphans_before, frozenset(sha for _, sha in hashed)))
     progress(f"ingest: {len(files)} recordings, {len(todo)} new"
              + (f", {len(repair)} to re-ingest (lake file lost)" if repair else ""))
     # A recording whose lake file was lost is read again, past the known-procedure skip and
@@ -213,7 +216,7 @@ def ingest_flow(
     others = {pid: sha for pid, sha in known_procs.items() if sha not in repaired}
     futures = {
         ingest_recording.submit(str(f), sha, str(data_root), data_id, known_procs,
-                                default_task, rate, orphans_before): f
+                                default_task, rate, orphans): f
         for f, sha in todo
     } | {
         ingest_recording.with_options(refresh_cache=True).submit(

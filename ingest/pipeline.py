@@ -55,6 +55,26 @@ class IngestOutcome:
         return self.status in ("ok", "salvaged")
 
 
+@dataclass(frozen=True)
+class OrphanRule:
+    """Which lake files the warehouse does not know an interrupted run left: those last
+    written before ``before`` (epoch seconds: since then the caller holds the run lock, so no
+    other run writes; 2 s of margin for file systems with coarse times, where a file this
+    run wrote could look older than it is), from bytes not among ``in_run`` (this run's
+    recordings: such a file is that recording's own, which a cached outcome may claim)."""
+
+    before: float
+    in_run: frozenset[str] = frozenset()
+
+    def left(self, lake_file: Path, sha_on_disk: str) -> bool:
+        if sha_on_disk in self.in_run:
+            return False
+        try:
+            return lake_file.stat().st_mtime < self.before - 2.0
+        except FileNotFoundError:
+            return False
+
+
 def _rejected(uri: str, sha: str, reason: str, message: str, **kw: Any) -> IngestOutcome:
     # rejected_at None: the warehouse stamps the time it records the row.
     row = dict(zip(REJECTED_RECORDINGS.column_names, (uri, sha, reason, message, None),
@@ -109,7 +129,7 @@ def ingest_file(
     default_task: str | None = None,
     rate_hz: float = DEFAULT_RATE_HZ,
     limits: Limits = DEFAULT_LIMITS,
-    orphans_before: float | None = None,
+    orphans: OrphanRule | None = None,
 ) -> IngestOutcome:
     """Ingest one MCAP file into the lake under ``data_root``.
 
@@ -120,9 +140,9 @@ def ingest_file(
     own keeps it, noted when the two differ).
     ``limits``: the physical plausibility checks (:mod:`ingest.plausibility`; default a 2 m
     workspace, unit quaternions, jaw within +-pi, no message an hour from the median time).
-    ``orphans_before``: a time (epoch seconds) since which the caller holds the run lock: a
-    lake file the warehouse does not know, last written before it, was left by an interrupted
-    run, and these bytes replace it (noted). Without it such a file makes a ``conflict``.
+    ``orphans``: which lake files the warehouse does not know were left by an interrupted
+    run (:class:`OrphanRule`); these bytes replace such a file (noted). Without it, or for
+    any other unknown lake file, the procedure is a ``conflict``.
     """
     path = Path(path)
     uri = str(path.resolve())
@@ -135,7 +155,7 @@ def ingest_file(
         notes: list[str] = []
         procedure_id, task = _identity(path, uri, sha, md, default_task, notes)
         kin_path, on_disk = _check_unclaimed(path, uri, sha, data_root, task, procedure_id,
-                                             known_procedures, notes, orphans_before)
+                                             known_procedures, notes, orphans)
         skill = _skill(md, notes)
         notes.extend(aligned.notes)
         lake_path = _write_lake(path, uri, sha, data_root, task, procedure_id, aligned.table,
@@ -193,12 +213,12 @@ def _identity(path: Path, uri: str, sha: str, md: dict[str, Any], default_task: 
 def _check_unclaimed(
     path: Path, uri: str, sha: str, data_root: str | os.PathLike, task: str,
     procedure_id: str, known_procedures: dict[str, str], notes: list[str],
-    orphans_before: float | None = None,
+    orphans: OrphanRule | None = None,
 ) -> tuple[Path, str | None]:
     """The lake path of a procedure no other bytes hold, in the warehouse or the lake, and the
     sha256 of the lake file already there (ours), if any (:data:`_DAMAGED_ON_DISK` for one
-    that cannot be read, noted in ``notes``; or of one an interrupted run left, older than
-    ``orphans_before``, also noted). Else _Decided: rejected ``conflict``, or skipped when
+    that cannot be read, noted in ``notes``; or of one an interrupted run left, by
+    ``orphans``, also noted). Else _Decided: rejected ``conflict``, or skipped when
     the warehouse has it from these bytes."""
     known = known_procedures.get(procedure_id)
     if known is not None and known != sha:
@@ -222,7 +242,7 @@ def _check_unclaimed(
         # know it: nothing refers to it, and these bytes' kinematics replace it.
         notes.append(f"replaced a damaged lake file that no procedure referred to ({exc})")
         return kin_path, _DAMAGED_ON_DISK
-    if on_disk is not None and on_disk != sha and _left_by_earlier_run(kin_path, orphans_before):
+    if on_disk is not None and on_disk != sha and orphans and orphans.left(kin_path, on_disk):
         notes.append(f"replaced a lake file from other bytes (sha256 {on_disk}) that an "
                      "interrupted run left and no procedure referred to")
         return kin_path, on_disk
@@ -232,18 +252,6 @@ def _check_unclaimed(
                                  f"{procedure_id!r} from different bytes (sha256 {on_disk}); "
                                  "not overwritten", task=task, procedure_id=procedure_id))
     return kin_path, on_disk
-
-
-def _left_by_earlier_run(kin_path: Path, orphans_before: float | None) -> bool:
-    """Whether the lake file was last written before ``orphans_before`` (the run lock's
-    start, so by a run that no longer holds it; 2 s of margin for file systems with coarse
-    times, where a file this run wrote could look older than it is)."""
-    if orphans_before is None:
-        return False
-    try:
-        return kin_path.stat().st_mtime < orphans_before - 2.0
-    except FileNotFoundError:
-        return False
 
 
 def _skill(md: dict[str, Any], notes: list[str]) -> str | None:

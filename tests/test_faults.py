@@ -296,6 +296,14 @@ def test_a_lake_file_a_killed_run_left_gives_way_to_another_recording_of_that_id
     assert lake.stored_sha256(lake.kinematics_path(data, "circle_cutting", "same_id")) == sha
     ((notes,),) = sql_rows(data, "SELECT salvage_note FROM procedure_details")
     assert f"sha256 {left.sha256}) that an interrupted run left" in str(notes)
+    # Given again beside a rival, the killed run's own recording keeps its lake file.
+    data = tmp_path / "data2"
+    left = ingest_file(takes[0], data, known_sha256s=set(), known_procedures={},
+                       rate_hz=TEST_RATE_HZ)
+    os.utime(left.lake_path, (1_700_000_000, 1_700_000_000))
+    s = run_flows([takes[0].parent, takes[1].parent], data, ingest_only=True)
+    assert s.ingested == ["same_id"] and [r.reason for r in s.rejected] == ["conflict"]
+    assert sql_rows(data, "SELECT source_sha256 FROM procedures") == [(left.sha256,)]
 
 
 def test_second_concurrent_run_is_refused_naming_the_first(prefect_harness, sim_recordings,

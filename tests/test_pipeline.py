@@ -134,8 +134,11 @@ def test_a_lake_file_an_interrupted_run_left_is_replaced_by_other_bytes_with_a_n
     old = time.time() - 3600
     os.utime(left.lake_path, (old, old))
     src = write(tmp_path, "b.mcap", "procedure_id=p1;task=s;operator=Z")
+    kept = ingest_file(src, data, known_sha256s=set(), known_procedures={},
+                       orphans=pipeline.OrphanRule(time.time(), frozenset({left.sha256})))
+    assert kept.reason == "conflict"  # its own recording is in this run: it keeps the file
     out = ingest_file(src, data, known_sha256s=set(), known_procedures={},
-                      orphans_before=time.time())
+                      orphans=pipeline.OrphanRule(time.time()))
     assert out.status == "ok" and lake.stored_sha256(out.lake_path) == out.sha256
     (note,) = [n for n in out.notes if "interrupted run" in n]
     assert left.sha256 in note
@@ -144,7 +147,7 @@ def test_a_lake_file_an_interrupted_run_left_is_replaced_by_other_bytes_with_a_n
     before = out.lake_path.read_bytes()
     third = ingest_file(write(tmp_path, "c.mcap", "procedure_id=p1;task=s;operator=Y"), data,
                         known_sha256s=set(), known_procedures={},
-                        orphans_before=time.time() - 60)
+                        orphans=pipeline.OrphanRule(time.time() - 60))
     assert third.reason == "conflict" and out.lake_path.read_bytes() == before
 
 
