@@ -201,7 +201,9 @@ def ingest_flow(
         _, known_procs = warehouse.known_sources(con)
         lake_keys = ingested_lake_keys(con)
         lake_rates = current_lake_rates(con)
-        rejected_shas = set() if retry_rejected else warehouse.rejected_sources(con)
+        # A file rejected for want of a task is read again when tonight gives one (--task).
+        rejected_shas = set() if retry_rejected else warehouse.rejected_sources(
+            con, retried_reasons=("missing_task",) if default_task else ())
     hashed = _hash_all(files, report, str(data_root))
     todo, repair = _partition(hashed, report, data_root, lake_keys, rejected_shas)
     orphans = (None if orphans_before is None else

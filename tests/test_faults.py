@@ -60,6 +60,25 @@ def test_rejected_recordings_never_stop_the_run(prefect_harness, sim_recordings,
     assert sql_rows(data, "SELECT count(*) FROM rejected_recordings") == [(3,)]  # no duplicates
 
 
+def test_a_file_rejected_for_want_of_a_task_is_read_when_a_later_run_gives_one(
+        prefect_harness, sim_recordings, tmp_path):
+    # The rejection says "give one with --task": doing so must work, and the file, now used,
+    # leaves rejected_recordings.
+    good = next((sim_recordings / "circle_cutting").glob("*.mcap"))
+    folder = _bad_folder(tmp_path, good)
+    data = tmp_path / "data"
+    s = run_flows([folder], data, ingest_only=True)
+    (no_task,) = [r for r in s.rejected if r.reason == "missing_task"]
+    assert "give one with --task" in no_task.message
+    s = run_flows([folder], data, ingest_only=True, task="circle_cutting")
+    assert len(s.ingested) == 1 and sorted(s.skipped_rejected) == sorted(
+        str(folder / n) for n in ("empty.mcap", "text.mcap"))
+    assert sql_rows(data, "SELECT task FROM procedures WHERE procedure_id = ?",
+                    s.ingested) == [("circle_cutting",)]
+    assert sorted(sql_rows(data, "SELECT reason FROM rejected_recordings")) == [
+        ("empty",), ("not_mcap",)]
+
+
 def test_transient_oserror_is_retried(prefect_harness, sim_recordings, tmp_path, monkeypatch):
     from ingest import pipeline
 

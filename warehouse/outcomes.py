@@ -9,7 +9,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 
 import duckdb
 
@@ -54,9 +54,13 @@ def record_exclusions(
                     {"m": model_id, "pid": pid})
 
 
-def rejected_sources(con: duckdb.DuckDBPyConnection) -> set[str]:
-    """The sha256 of every file in ``rejected_recordings`` (rows without a digest left out)."""
+def rejected_sources(con: duckdb.DuckDBPyConnection,
+                     retried_reasons: Collection[str] = ()) -> set[str]:
+    """The sha256 of every file in ``rejected_recordings`` (rows without a digest left out),
+    except those rejected only for one of ``retried_reasons`` (a ``missing_task`` file, when
+    tonight's ``--task`` supplies one)."""
     rows = con.execute(
-        "SELECT DISTINCT source_sha256 FROM rejected_recordings WHERE source_sha256 IS NOT NULL"
+        "SELECT source_sha256, list(reason) FROM rejected_recordings "
+        "WHERE source_sha256 IS NOT NULL GROUP BY source_sha256"
     ).fetchall()
-    return {r[0] for r in rows}
+    return {sha for sha, reasons in rows if not set(reasons) <= set(retried_reasons)}

@@ -202,6 +202,10 @@ def record_procedure(
     with transaction(con):
         con.execute("DELETE FROM procedures WHERE procedure_id = ?", [pid])
         con.execute("DELETE FROM procedure_details WHERE procedure_id = ?", [pid])
+        # A file rejected before and read now (--task, --retry-rejected) is no longer one
+        # "that could not be used".
+        con.execute("DELETE FROM rejected_recordings WHERE source_sha256 = ?",
+                    [row["source_sha256"]])
         _insert(con, W.PROCEDURES, data)
         if details is not None:
             _insert(con, W.PROCEDURE_DETAILS, details)
