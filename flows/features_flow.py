@@ -10,8 +10,9 @@ every ``round(lake rate / model rate)``-th kinematics row is kept (:func:`ingest
 are later put on the same scale with it).
 
 A procedure whose kinematics cannot be used (:func:`ingest.usability.unusable_reason`:
-non-finite or impossible values, too few rows) is left out of its task's features and fit, with
-its reason in :attr:`TaskFeatures.excluded`; the task goes on with the others.
+non-finite or impossible values, too few rows; :func:`ingest.features.shared_columns`: it
+lacks feature columns most of its task's procedures have) is left out of its task's features
+and fit, with its reason in :attr:`TaskFeatures.excluded`; the task goes on with the others.
 """
 
 from __future__ import annotations
@@ -114,6 +115,9 @@ def build_task_features(data_root: str, task_name: str, procedure_ids: list[str]
             excluded[pid] = why
         else:
             parts[pid] = part
+    for pid, why in F.shared_columns(parts)[1].items():
+        excluded[pid] = why
+        del parts[pid]
     if not parts:
         return TaskFeatures(task_name, [], None, excluded)
     scaler = F.task_from_parts(parts)

@@ -634,6 +634,28 @@ def procedure_part(kinematics: pa.Table) -> ProcedurePart:
                          kinematics.column(T_S).to_numpy(), frame, spreads, ranges)
 
 
+def shared_columns(parts: Mapping[str, ProcedurePart]) -> tuple[list[str], dict[str, str]]:
+    """The feature columns at least half of a task's procedures have (in canonical order),
+    and why each procedure lacking one of them is left out (procedure_id -> reason). A
+    recording of other arms only (a master's pose, PSM3), or one whose arm starts late, then
+    costs its own procedure, not its task's fit or every other procedure's columns."""
+    n = len(parts)
+    have = {c: sum(c in p.columns for p in parts.values()) for c in all_feature_columns()}
+    keep = [c for c, k in have.items() if k and 2 * k >= n]
+    lacking: dict[str, str] = {}
+    for pid, p in parts.items():
+        if not p.columns:
+            lacking[pid] = (f"no complete {' or '.join(FEATURE_ARMS)} tool-tip pose (the "
+                            "features are built from these patient-side arms)")
+        elif missing := [c for c in keep if c not in p.columns]:
+            arms = sorted({_arm_and_suffix(c)[0] for c in missing})
+            shown = ", ".join(missing[:4]) + (", ..." if len(missing) > 4 else "")
+            lacking[pid] = (f"lacks {len(missing)} feature columns of {', '.join(arms)} "
+                            f"({shown}) that {min(have[c] for c in missing)} of the task's "
+                            f"{n} procedures have")
+    return keep, lacking
+
+
 def task_from_parts(parts: Mapping[str, ProcedurePart], *,
                     min_scale: float = DEFAULT_MIN_SCALE) -> TaskStandardizer:
     """The task's standardiser from its procedures' parts: the same columns, exclusions and

@@ -79,6 +79,11 @@ def _poisoned_copy(data: Path, task: str, src_pid: str, new_pid: str, kind: str)
     table = lake.read_kinematics(data, task, src_pid)
     if kind == "three_rows":
         table = table.slice(0, 3)
+    elif kind in ("no_psm2", "no_psm"):  # a recording of other arms (a master's, PSM3)
+        drop = ("psm2_",) if kind == "no_psm2" else ("psm1_", "psm2_")
+        for i, f in enumerate(table.schema):  # the lake's schema holds every arm: nulls
+            if f.name.startswith(drop):
+                table = table.set_column(i, f, pa.nulls(table.num_rows, f.type))
     else:
         x = table.column("psm1_x").to_numpy().copy()
         x[5:9] = 5.8e272 if kind == "absurd" else np.nan
@@ -128,6 +133,27 @@ def test_an_unusable_procedure_is_excluded_and_its_task_still_retrained(prefect_
     assert again.ok and not again.trained and not again.excluded
     assert dict(sql_rows(data, "SELECT procedure_id, salvage_note FROM procedure_details "
                          "WHERE procedure_id LIKE 'old_%'")) == notes
+
+
+@pytest.mark.slow
+def test_a_procedure_without_the_tasks_arms_is_excluded_not_its_task(prefect_harness,
+                                                                      tmp_path):
+    # The contract allows recordings of MTML/MTMR/PSM3 only: one must not stop its task.
+    recordings = tmp_path / "rec"
+    _write_demos(recordings, "circle_cutting", "circle_cutting", 3, seed=40)
+    data = tmp_path / "data"
+    assert run_flows([recordings], data, ingest_only=True).ok
+    good = [r[0] for r in sql_rows(data, "SELECT procedure_id FROM procedures ORDER BY 1")]
+    _poisoned_copy(data, "circle_cutting", good[0], "old_master_only", "no_psm")
+    _poisoned_copy(data, "circle_cutting", good[0], "old_one_arm", "no_psm2")
+    s = run_flows([recordings], data)
+    assert s.ok and s.tasks_retrained == ["circle_cutting"], (s.failed, s.failed_tasks)
+    assert sorted(s.excluded) == ["old_master_only", "old_one_arm"]
+    assert s.excluded["old_master_only"].startswith("no complete PSM1 or PSM2 tool-tip pose")
+    assert "of PSM2 (psm2_" in s.excluded["old_one_arm"]
+    assert "that 3 of the task's 5 procedures have" in s.excluded["old_one_arm"]
+    ((n,),) = sql_rows(data, "SELECT n_procedures FROM models WHERE is_current")
+    assert n == len(good)
 
 
 # --- runs: known bad files, a busy data root ------------------------------------------------
