@@ -217,7 +217,7 @@ def _screen_values(recording: RecordingData, cleaned: list[_Clean], limits: Limi
         if not c.n_implausible:
             continue
         topic = c.spec.topic(c.arm)
-        if c.n_implausible > limits.max_dropped_fraction * c.n_finite:
+        if c.spec is not GESTURE and c.n_implausible > limits.max_dropped_fraction * c.n_finite:
             raise RecordingRejected(
                 recording.source_uri, "implausible_values",
                 f"{topic}: {c.n_implausible} of {c.n_finite} samples outside the physical "

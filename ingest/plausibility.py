@@ -20,8 +20,13 @@ samples this way makes the recording unusable (rejected ``implausible_values`` /
   surgical tool moves under 1 m/s and 10 rad/s.
 * ``time_outlier_s = 3600.0``: a message more than an hour from the recording's median message
   time is a damaged or mis-stamped one (a procedure is one session of one recorder).
+* ``gesture_label_chars = 256``: a gesture annotation is a short label (JIGSAWS: ``G1`` to
+  ``G15``). The aligner repeats the label holding at each frame, so one label of megabytes
+  would cost megabytes per frame (a 99 KB file with a 5 MB label took gigabytes and then
+  broke its task's features); a longer one is dropped and counted.
 * ``max_dropped_fraction = 0.5``: a stream that loses more than half of its finite samples to
-  these checks rejects the recording.
+  these checks rejects the recording (not the annotations, which are no model input: the
+  recording is kept with fewer labels).
 * ``frames_per_message = 4.0`` with ``min_cap_s = 60.0``: the aligned clock may have at most
   ``max(4 x messages kept, 60 s x rate)`` frames. Alignment allocates per frame (about 1.4 KiB
   over every lake column and the lookups), so this makes its memory proportional to the data
@@ -36,7 +41,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from schemas.lake import GESTURE_COLUMN
 from schemas.topics import (
+    GESTURE,
     JAW,
     MEASURED_CP,
     MEASURED_CV,
@@ -57,6 +64,7 @@ class Limits:
     linear_speed_m_s: float | None = 10.0
     angular_speed_rad_s: float | None = 100.0
     time_outlier_s: float | None = 3600.0
+    gesture_label_chars: int | None = 256
     max_dropped_fraction: float = 0.5
     frames_per_message: float = 4.0
     min_cap_s: float = 60.0
@@ -80,6 +88,8 @@ class Limits:
         parts = [f"|{k}| <= {v:g}" for k, v in self.bounds(spec).items()]
         if spec is MEASURED_CP and self.quat_norm_tol is not None:
             parts.append(f"quaternion norm within 1 +- {self.quat_norm_tol:g}")
+        if spec is GESTURE and self.gesture_label_chars is not None:
+            parts.append(f"labels of at most {self.gesture_label_chars} characters")
         return ", ".join(parts) or "none"
 
 
@@ -115,6 +125,10 @@ def implausible(spec: TopicSpec, values: dict[str, np.ndarray], limits: Limits) 
         with np.errstate(over="ignore", invalid="ignore"):
             norm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
             bad |= np.abs(norm - 1.0) > limits.quat_norm_tol
+    if spec is GESTURE and limits.gesture_label_chars is not None:
+        labels = values[GESTURE_COLUMN]
+        bad |= np.fromiter((len(str(v)) for v in labels), dtype=np.int64,
+                           count=len(labels)) > limits.gesture_label_chars
     return bad
 
 

@@ -198,6 +198,28 @@ def test_mis_stamped_annotations_are_dropped_not_a_rejection(tmp_path, demo):
     assert out.details_row["has_annotations"] is False
 
 
+def test_a_gesture_label_of_megabytes_is_dropped_with_a_normal_files_memory(
+    tmp_path, demo, good_peak
+):
+    # The aligner repeats the label at each frame: 5 MB of it would be 5 MB per frame.
+    good, p_good = good_peak
+    s = first_seconds(streams_of(demo), 20)
+    g = s[GESTURE.topic()]
+    labels = np.asarray(g.values["gesture"], dtype=object).copy()
+    labels[1] = "G" * 5_000_000
+    g.values["gesture"] = labels
+    out, p_bad = _peak(lambda: ingest(tmp_path, demo, s, name="bad"))
+    assert out.status == "ok", out.message
+    assert out.details_row["n_dropped_implausible"] == 1
+    assert "labels of at most 256 characters" in "; ".join(out.notes)
+    assert out.procedure_row["n_frames"] == good.procedure_row["n_frames"]
+    assert p_bad < 1.25 * p_good + 12 * 2**20, (p_bad, p_good)
+    # Every label too long: the recording keeps its kinematics, without annotations.
+    labels[:] = "G" * 300
+    out = ingest(tmp_path, demo, s, name="all_bad")
+    assert out.status == "ok" and out.details_row["has_annotations"] is False
+
+
 def test_sparse_messages_over_a_long_span_are_rejected_before_allocating():
     """100 poses spread over 50 minutes would be 90,000 frames at 30 Hz; the cap is
     max(4 per message, 60 s of frames)."""
