@@ -21,7 +21,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from ingest.cdr import FAST_DECODERS
 from ingest.mcap_chunk import message_columns, message_positions
-from ingest.mcap_damage import MESSAGE_ERRORS, SCHEMA_ERRORS
+from ingest.mcap_damage import DAMAGE_ERRORS, MESSAGE_ERRORS, SCHEMA_ERRORS
 from ingest.mcap_records import RecordCursor, RecordDamage
 from ingest.mcap_scan_result import ChannelInfo, RecordingScan
 from ingest.message_decoding import (
@@ -132,7 +132,8 @@ class ChannelDecoders:
     def read_records(self, data: bytes, counts: dict[int, int] | None = None) -> None:
         """Walk a run of records (a decompressed chunk); decode its messages per channel.
         ``counts`` (channel id -> messages) defaults to ``scan.message_counts``."""
-        msg_pos = message_positions(data, self.schema, self.channel)
+        msg_pos = message_positions(data, self._one_record(self.schema, "Schema"),
+                                    self._one_record(self.channel, "Channel"))
         if not msg_pos:
             return
         cols = message_columns(data, msg_pos)
@@ -140,6 +141,7 @@ class ChannelDecoders:
             counts = self.scan.message_counts
         for cid, idx in cols.by_channel:
             counts[cid] = counts.get(cid, 0) + len(idx)
+            idx = self._within_int64(cid, cols.times, idx)
             if cid not in self.chan_spec:
                 if cid not in self.scan.channels:
                     self.scan.damage.append(
@@ -148,6 +150,30 @@ class ChannelDecoders:
                 continue
             self._decode(cid, cols.buf, data, cols.times[idx].astype(np.int64),
                          cols.starts[idx], cols.lens[idx])
+
+    def _one_record(self, handler: Callable[[RecordCursor], None], name: str
+                    ) -> Callable[[RecordCursor], None]:
+        """``handler`` for a Schema or Channel record inside a chunk: one whose fields do
+        not parse (a non-UTF-8 string in a checksummed chunk) is skipped alone, not with the
+        whole chunk and the messages in it."""
+        def handle(c: RecordCursor) -> None:
+            try:
+                handler(c)
+            except DAMAGE_ERRORS as e:
+                self.scan.damage.append(f"{name} record in a chunk unreadable, skipped: {e}")
+        return handle
+
+    def _within_int64(self, cid: int, times: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """``idx`` without the messages whose log time (u64 in the file) does not fit the
+        lake's int64 nanoseconds (past the year 2262): dropped and noted, never wrapped to a
+        time before 1970."""
+        late = times[idx] > np.iinfo(np.int64).max
+        if late.any():
+            self.scan.n_beyond_int64 += int(late.sum())
+            self.scan.damage.append(f"{int(late.sum())} messages on channel {cid} with a "
+                                    "log time past 2262 (beyond int64 ns) dropped")
+            idx = idx[~late]
+        return idx
 
     def finish(self) -> None:
         """Hand every topic's arrays to ``scan.topics`` (each accumulator let go as it is)."""

@@ -24,12 +24,13 @@ DAMAGE_ERRORS: tuple[type[BaseException], ...] = (
     struct.error, McapError, ValueError, KeyError, IndexError, zstandard.ZstdError,
     UnicodeDecodeError, OverflowError,
 )
-# A message definition mcap_ros2 cannot turn into a decoder (a name that is not a ROS name,
-# a malformed field or constant, wstring, a type that contains itself): the channel's messages
-# that need that decoder are dropped and the file says which schema (never an uncaught error).
+# A message definition mcap_ros2 cannot turn into a decoder (a type or field name that is not
+# a ROS name, a malformed field or constant, wstring, a type that contains itself): the
+# channel's messages that need that decoder are dropped and the file says which schema
+# (never an uncaught error).
 SCHEMA_ERRORS: tuple[type[BaseException], ...] = (
     *DAMAGE_ERRORS, InvalidSpecification, InvalidValue, TypeError, NotImplementedError,
-    RecursionError,
+    RecursionError, NameError,  # mcap_ros2: a field name that is not a ROS name
 )
 # ... and what decoding one message payload can raise (with such a schema, or JSON nested
 # deeper than the parser's recursion limit): that message is dropped and counted.

@@ -48,6 +48,7 @@ class RecordingScan:
     n_general: int = 0  # ... by mcap_ros2's decoder
     n_json: int = 0
     n_undecodable: int = 0  # contract messages dropped: no decoder could read them
+    n_beyond_int64: int = 0  # messages dropped for a log time past 2262
     n_chunks: int = 0
     footer: bool = False
     truncated: bool = False

@@ -132,7 +132,7 @@ def _store_value(column: np.ndarray, i: int, v: Any, dt: Any) -> bool:
         # a missing or null number is a non-finite sample: kept, the aligner drops it
         try:
             column[i] = np.nan if v is None else float(v)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):  # OverflowError: a JSON 400-digit int
             column[i] = np.nan
         return True
     if dt is bool:
@@ -140,7 +140,7 @@ def _store_value(column: np.ndarray, i: int, v: Any, dt: Any) -> bool:
             return False
         column[i] = bool(v)
         return True
-    if not isinstance(v, str):
+    if not isinstance(v, str) or not _utf8(v):
         return False
     column[i] = v
     return True
@@ -197,3 +197,13 @@ class TopicAccumulator:
         for name in list(self.v):
             vals[name] = trim(self.v.pop(name))
         return TopicArrays(self.topic, t, vals)
+
+
+def _utf8(text: str) -> bool:
+    """Whether ``text`` can be stored (a JSON ``"\\ud800"`` decodes to a lone surrogate,
+    which no UTF-8 string, so no Parquet column, can hold)."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True

@@ -74,7 +74,10 @@ def read_recording(
             if PROCEDURE_METADATA_NAME in scan.metadata_names
             else f"no {PROCEDURE_METADATA_NAME!r} metadata record"
         )
-        raise RecordingRejected(source, "missing_task", f"{where}; give one with --task")
+        # A damaged metadata record is dropped by the walk: say so, it is why there is none.
+        damage = [d for d in scan.damage if "Metadata" in d]
+        raise RecordingRejected(source, "missing_task", f"{where}; give one with --task"
+                                + (f" ({'; '.join(damage)})" if damage else ""))
     ignored = sorted({ch.topic for ch in scan.channels.values() if ch.mode == "ignore"})
     return RecordingData(
         source_uri=source,
@@ -106,6 +109,8 @@ def _rejection_without_pose(scan: RecordingScan) -> RecordingRejected:
             f"no pose message decodable: {topic} has schema {name!r}, whose message "
             f"definition is not valid ROS 2 (fix the recorder's .msg text); {note}",
         )
+    if scan.n_beyond_int64 and not scan.damaged_chunks:
+        return RecordingRejected(source, "implausible_timestamps", note)
     if damaged:
         return RecordingRejected(source, "corrupt", note)
     if scan.n_read + sum(scan.partial_counts.values()) == 0:

@@ -27,6 +27,7 @@ SPOILED = {
     "package name not a ROS name": ("MSG: std_msgs/Header", "MSG: Std-Msgs/Header"),
     "field type not a ROS name": ("builtin_interfaces/Time stamp", "builtin/interfaces/Time stamp"),
     "wstring field": ("string frame_id", "wstring frame_id"),
+    "field name not a ROS name": ("string frame_id", "string Frame_id"),  # NameError
     "a type containing itself": (HEADER_SECTION, HEADER_SECTION + "\nstd_msgs/Header inner"),
 }
 
