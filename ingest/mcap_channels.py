@@ -22,7 +22,7 @@ from mcap_ros2.decoder import DecoderFactory
 from ingest.cdr import FAST_DECODERS
 from ingest.mcap_chunk import message_columns, message_positions
 from ingest.mcap_damage import DAMAGE_ERRORS, MESSAGE_ERRORS, SCHEMA_ERRORS
-from ingest.mcap_records import RecordCursor, RecordDamage
+from ingest.mcap_records import Opcode, RecordCursor, RecordDamage
 from ingest.mcap_scan_result import ChannelInfo, RecordingScan
 from ingest.message_decoding import (
     TopicAccumulator,
@@ -71,11 +71,15 @@ class ChannelDecoders:
 
     ``decoder`` is ``fast`` or ``general`` (every CDR message with mcap_ros2);
     ``expected_counts`` (channel id -> messages, from a sound summary) sizes each topic's
-    arrays up front.
+    arrays up front; ``summary_definitions`` (the summary's Schema and Channel records)
+    declare a channel whose messages arrive without its own record (lost with a damaged
+    chunk), the file's own records winning where both exist.
     """
 
-    def __init__(self, scan: RecordingScan, decoder: str, expected_counts: dict[int, int]):
+    def __init__(self, scan: RecordingScan, decoder: str, expected_counts: dict[int, int],
+                 summary_definitions: list[tuple[int, bytes]] | None = None):
         self.scan = scan
+        self.summary_definitions = summary_definitions or []
         self.decoder = decoder
         self.expected_counts = expected_counts
         self.schemas: dict[int, McapSchema] = {}
@@ -142,6 +146,8 @@ class ChannelDecoders:
         for cid, idx in cols.by_channel:
             counts[cid] = counts.get(cid, 0) + len(idx)
             idx = self._within_int64(cid, cols.times, idx)
+            if cid not in self.scan.channels and self.summary_definitions:
+                self._declare_from_summary()
             if cid not in self.chan_spec:
                 if cid not in self.scan.channels:
                     self.scan.damage.append(
@@ -150,6 +156,19 @@ class ChannelDecoders:
                 continue
             self._decode(cid, cols.buf, data, cols.times[idx].astype(np.int64),
                          cols.starts[idx], cols.lens[idx])
+
+    def _declare_from_summary(self) -> None:
+        """Read the summary's Schema and Channel records (once): a message on a channel
+        no record declared means that record was lost (the chunk holding it was damaged)."""
+        definitions, self.summary_definitions = self.summary_definitions, []
+        known = set(self.scan.channels)
+        handlers = {Opcode.SCHEMA: self._one_record(self.schema, "Schema"),
+                    Opcode.CHANNEL: self._one_record(self.channel, "Channel")}
+        for op, body in definitions:
+            handlers[op](RecordCursor(body, 0, len(body)))
+        if added := sorted(set(self.scan.channels) - known):
+            self.scan.damage.append(f"channels {added} declared from the summary's copies "
+                                    "(their own records were lost)")
 
     def _one_record(self, handler: Callable[[RecordCursor], None], name: str
                     ) -> Callable[[RecordCursor], None]:

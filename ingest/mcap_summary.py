@@ -1,10 +1,13 @@
 """The summary section at the end of an MCAP file: used when sound, never required.
 
 :func:`read_summary` checks the footer, the trailing magic and the summary CRC, then keeps the
-two things the record walk (:mod:`ingest.mcap_walk`) uses: the chunk index (where every chunk
-starts and how long it is: repairs a damaged chunk header, says where to resume after a
-damaged record) and the statistics' message counts per channel (size the output arrays up
-front). A file without a summary, or with a damaged one, just has neither.
+three things the record walk (:mod:`ingest.mcap_walk`) uses: the chunk index (where every
+chunk starts and how long it is: repairs a damaged chunk header, says where to resume after a
+damaged record), the statistics' message counts per channel (size the output arrays up
+front), and the copies of the Schema and Channel records (declare the channels whose own
+records were lost with a damaged chunk). A file without a summary, or with a damaged one,
+has none of them. A chunk index only overrides a chunk's own record header when the summary
+CRC was checked (a CRC of 0 means "not computed": such an index can lie).
 """
 
 from __future__ import annotations
@@ -38,8 +41,12 @@ class Summary:
 
     footer_ok: bool = False  # the file ends with a footer record and the magic
     sound: bool = True  # False: the summary CRC does not match (statistics not used)
+    verified: bool = False  # the summary CRC was computed and matches
     chunk_lengths: dict[int, int] = field(default_factory=dict)  # chunk offset -> record length
     expected_counts: dict[int, int] = field(default_factory=dict)  # channel id -> messages
+    # the summary's copies of the Schema and Channel records, (opcode, body): what declares a
+    # channel when the data section's record did not survive (a damaged first chunk)
+    definitions: list[tuple[int, bytes]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     _offsets: list[int] = field(default_factory=list, repr=False)
 
@@ -73,6 +80,7 @@ def read_summary(fh: IO[bytes], size: int, max_record_bytes: int) -> Summary:
         out.sound = False
         out.notes.append("summary CRC mismatch: summary and statistics not used")
         return out
+    out.verified = crc != 0
     _index_section(out, section, start, size)
     return out
 
@@ -81,6 +89,7 @@ def _index_section(out: Summary, section: bytes, start: int, size: int) -> None:
     """Fill ``out`` from the summary section's ChunkIndex and Statistics records; a record
     that does not parse ends the section and leaves no chunk index."""
     pos, index = 0, {}
+    definitions: list[tuple[int, bytes]] = []
     try:
         while pos + RECORD_HEADER_SIZE <= len(section):
             op, length = RECORD_HEADER.unpack_from(section, pos)
@@ -89,6 +98,8 @@ def _index_section(out: Summary, section: bytes, start: int, size: int) -> None:
                 off, ln = _CHUNK_INDEX_OFFSET.unpack_from(section, body + 16)
                 if len(MAGIC) <= off < start and RECORD_HEADER_SIZE < ln <= start - off:
                     index[off] = ln
+            elif op in (Opcode.SCHEMA, Opcode.CHANNEL) and body + length <= len(section):
+                definitions.append((op, section[body:body + length]))
             elif op == Opcode.STATISTICS:
                 counts = parse_statistics(RecordCursor(section, body, body + length))[1]
                 # only a capacity hint, and only if the file could hold that many messages
@@ -99,3 +110,4 @@ def _index_section(out: Summary, section: bytes, start: int, size: int) -> None:
         return
     out.chunk_lengths = index
     out._offsets = sorted(index)
+    out.definitions = definitions

@@ -81,7 +81,8 @@ class RecordWalk:
         # missing or damaged summary just means none
         self.summary = summary
         self.scan.notes.extend(summary.notes)
-        self.channels = ChannelDecoders(self.scan, decoder, summary.expected_counts)
+        self.channels = ChannelDecoders(self.scan, decoder, summary.expected_counts,
+                                        summary.definitions)
         self.loose = bytearray()
         self.chunk_index = 0
 
@@ -147,11 +148,11 @@ class RecordWalk:
         self, at: int, op: int, length: int, left: int, name: str
     ) -> tuple[int, int, str]:
         """The summary's chunk index knows a chunk at ``at``: its length beats a damaged
-        record header."""
+        record header, when the summary CRC vouches for the index."""
         known = self.summary.chunk_lengths.get(at)
         header = RECORD_HEADER_SIZE
-        if known is None or (op == Opcode.CHUNK and length == known - header) \
-                or known - header > left:
+        if known is None or not self.summary.verified \
+                or (op == Opcode.CHUNK and length == known - header) or known - header > left:
             return op, length, name
         self.scan.damage.append(
             f"{name} record at byte {at} (length {length}) is a Chunk of "

@@ -183,6 +183,42 @@ def test_damaged_chunk_is_skipped_and_counted(tmp_path, streams, compression):
     assert scan.damaged_chunks == 1 and scan.n_read == sum(n for *_x, n in layout) - n_lost
 
 
+def test_a_damaged_first_chunk_costs_its_messages_not_the_channels_it_declared(
+        tmp_path, chunked):
+    # A writer declares each channel once, in the chunk of its first message; the summary
+    # repeats the declarations. Losing chunk #1 must not make every later message
+    # "undeclared".
+    p, full = chunked
+    off, length, n_lost = chunk_layout(p)[0]
+    data = bytearray(p.read_bytes())
+    data[off + length // 2] ^= 0x5A
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    recording = read_recording(bad)
+    assert recording.status == "salvaged"
+    assert recording.n_messages == full.n_messages - n_lost
+    assert "declared from the summary's copies" in recording.salvage_note
+    assert "undeclared channel" not in recording.salvage_note
+
+
+def test_an_unverified_chunk_index_never_overrides_a_sound_chunk_header(tmp_path, chunked):
+    # A summary CRC of 0 means "not computed": its chunk index may lie, and the chunk's
+    # own header (CRC-checked with its data) wins.
+    p, full = chunked
+    data = bytearray(p.read_bytes())
+    records = top_records(bytes(data))
+    (_op, footer_at, _ln), = [r for r in records if r[0] == 0x02]  # Footer
+    summary_start = struct.unpack_from("<Q", data, footer_at + 9)[0]
+    index = [(o, ln) for op, o, ln in records if op == 0x08 and o >= summary_start]
+    at, _ = index[0]  # ChunkIndex: start/end time, then the chunk's offset and length
+    (chunk_length,) = struct.unpack_from("<Q", data, at + 9 + 24)
+    struct.pack_into("<Q", data, at + 9 + 24, chunk_length + 10)
+    struct.pack_into("<I", data, footer_at + 9 + 16, 0)  # summary CRC: not computed
+    bad = tmp_path / "lying_index.mcap"
+    bad.write_bytes(bytes(data))
+    assert_same(read_recording(bad), full)
+
+
 def top_records(data: bytes) -> list[tuple[int, int, int]]:
     """(opcode, offset, length) of every top-level record, walked by hand."""
     out, pos = [], 8
