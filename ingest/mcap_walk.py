@@ -23,6 +23,7 @@ from ingest.mcap_channels import ChannelDecoders
 from ingest.mcap_chunk import ChunkTooLarge, chunk_records, cut_chunk_records
 from ingest.mcap_damage import DAMAGE_ERRORS, account_losses
 from ingest.mcap_records import (
+    CHUNK_HEADER,
     MAGIC,
     RECORD_HEADER,
     RECORD_HEADER_SIZE,
@@ -36,6 +37,11 @@ from ingest.mcap_summary import Summary
 from schemas.topics import PROCEDURE_METADATA_NAME
 
 _LOOSE_BATCH_BYTES = 4 * 1024 * 1024  # messages outside chunks are decoded in batches this big
+# A file's chunks together may decompress to at most this many times its size (or one chunk's
+# limit, for a small file). Real recordings decompress 2-2.5x (JIGSAWS through the importer);
+# 16 chunks of one repeated record (390 KB) decompressed to 4 GiB, 40 M messages, 7.4 GB of
+# memory, each chunk under the per-chunk limit.
+INFLATION_LIMIT = 100
 
 # The records the walk reads; every other one (indexes, attachments, unknown) is stepped over.
 _NEEDED = frozenset({Opcode.HEADER, Opcode.FOOTER, Opcode.SCHEMA, Opcode.CHANNEL,
@@ -85,6 +91,7 @@ class RecordWalk:
                                         summary.definitions)
         self.loose = bytearray()
         self.chunk_index = 0
+        self.inflate_left = max(max_chunk_bytes, INFLATION_LIMIT * size)
 
     # ------------------------------------------------------------------ top level
     def run(self, fh: IO[bytes]) -> RecordingScan:
@@ -240,7 +247,13 @@ class RecordWalk:
         self.scan.n_chunks += 1
         k = self.chunk_index
         try:
+            usize = CHUNK_HEADER.unpack_from(body, 0)[2]
+            if usize > self.inflate_left:
+                raise ChunkTooLarge(
+                    f"{usize} uncompressed bytes would take the file past "
+                    f"{INFLATION_LIMIT}x its size decompressed (a compression bomb)")
             data = chunk_records(body, self.max_chunk_bytes)
+            self.inflate_left -= usize
             self.channels.read_records(data)
         except DAMAGE_ERRORS as e:
             if isinstance(e, ChunkTooLarge):

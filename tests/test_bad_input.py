@@ -361,6 +361,33 @@ def test_compression_bomb_is_never_inflated(tmp_path, chunked):
 # ------------------------------------------------------------------ not recordings
 
 
+def test_many_chunks_each_under_the_limit_cannot_inflate_past_100x_the_file(tmp_path):
+    # Each chunk is under the per-chunk limit, but together they would decompress to 375x
+    # the file (one record repeated): the chunks past 100x are skipped, named a bomb.
+    from ingest.mcap_walk import INFLATION_LIMIT
+
+    t0 = 1_700_000_000_000_000_000
+    one = {k: np.array([0.01]) for k in ("x", "y", "z", "qx", "qy", "qz")}
+    payload = cdr.encode_pose_stamped(np.array([t0]), {**one, "qw": np.array([1.0])}).payload(0)
+    p = tmp_path / "bomb.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f, chunk_size=60_000, index_types=IndexType.NONE)
+        w.start("ros2", "test")
+        w.add_metadata("procedure", META)
+        sid = w.register_schema(MEASURED_CP.ros_type, "ros2msg",
+                                ROS2MSG_DEFINITIONS[MEASURED_CP.ros_type].encode())
+        cid = w.register_channel(CP1, "cdr", sid)
+        for _ in range(40 * 600):
+            w.add_message(cid, t0, payload, t0)
+        w.finish()
+    scan = scan_recording(p, max_chunk_bytes=128 * 1024)
+    kept = sum(n for n in scan.message_counts.values())
+    assert scan.too_large and 0 < kept < 40 * 600
+    assert kept * len(payload) <= INFLATION_LIMIT * p.stat().st_size
+    recording = read_recording(p, max_chunk_bytes=128 * 1024)
+    assert recording.status == "salvaged" and "(a compression bomb)" in recording.salvage_note
+
+
 def test_an_empty_file_is_rejected_as_empty_naming_the_file(tmp_path):
     p = tmp_path / "e.mcap"
     p.write_bytes(b"")
