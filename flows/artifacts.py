@@ -54,7 +54,8 @@ class ProcedureClock:
 
     ``t_ns[i]`` / ``frames[i]`` are the kinematics log time and lake frame index of feature row
     ``i`` (the demo's row ``i`` given to TSC); ``start_ns`` / ``end_ns`` the procedure's span as
-    recorded in ``procedures``.
+    recorded in ``procedures``, ``n_frames`` its lake rows (the last segment's ``end_frame``;
+    None: one past the last feature row's frame).
     """
 
     procedure_id: str
@@ -62,10 +63,12 @@ class ProcedureClock:
     end_ns: int
     t_ns: np.ndarray
     frames: np.ndarray
+    n_frames: int | None = None
 
     def __post_init__(self) -> None:
         self.t_ns = np.asarray(self.t_ns, dtype=np.int64)
         self.frames = np.asarray(self.frames, dtype=np.int64)
+        self.n_frames = None if self.n_frames is None else int(self.n_frames)
         if self.t_ns.shape != self.frames.shape or self.t_ns.ndim != 1 or not len(self.t_ns):
             raise ValueError(
                 f"procedure {self.procedure_id}: t_ns and frames must be equal-length, non-empty "
@@ -268,7 +271,9 @@ def procedure_segments(
             continue
         bounds.append((t, int(clock.frames[row]), cluster))
     starts = [(clock.start_ns, int(clock.frames[0]), None), *bounds]
-    ends = [*bounds, (clock.end_ns, int(clock.frames[n_rows - 1]) + 1, None)]
+    # The model reads every k-th lake row: the span's last lake frames follow its last row.
+    last = int(clock.frames[n_rows - 1]) + 1 if clock.n_frames is None else clock.n_frames
+    ends = [*bounds, (clock.end_ns, last, None)]
     rows = []
     for i, (s, e) in enumerate(zip(starts, ends, strict=True)):
         rows.append(

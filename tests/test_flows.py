@@ -90,6 +90,17 @@ def test_model_to_rows_segments_cover_each_procedure_half_open():
     assert [s["start_frame"] for s in p0] == [0, 30, 60] and p0[-1]["end_frame"] == 80
 
 
+def test_the_last_segment_ends_at_the_procedures_last_lake_frame_when_rows_are_strided():
+    # The model reads every 3rd lake row of 242: its last row is frame 240, the span's
+    # last frames 240 and 241 are still the last segment's.
+    from flows.artifacts import procedure_segments
+
+    t = 10 * S + np.arange(81, dtype=np.int64) * (S // 10)
+    clock = ProcedureClock("p", 10 * S, int(t[-1]) + S // 15, t, np.arange(81) * 3, n_frames=242)
+    segs = procedure_segments("m", "suturing", clock, [(30, 0)])
+    assert [(r["start_frame"], r["end_frame"]) for r in segs] == [(0, 90), (90, 242)]
+
+
 def test_model_to_rows_transitions_clusters_and_model_row():
     clocks = [_clock("p0", 80, 10 * S, offset_ns=5_000_000), _clock("p1", 50, 99 * S)]
     rows = model_to_rows(_fake_model(), model_id="m1", task="suturing",
@@ -322,18 +333,22 @@ from tests.conftest import TEST_RATE_HZ, run_flows, sql_rows  # noqa: E402
 
 
 def _check_segments_cover_procedures(data):
-    procs = dict((p, (s, e)) for p, s, e in sql_rows(
-        data, "SELECT procedure_id, start_ns, end_ns FROM procedures"))
+    procs = dict((p, (s, e, n)) for p, s, e, n in sql_rows(
+        data, "SELECT procedure_id, start_ns, end_ns, n_frames FROM procedures"))
     rows = sql_rows(data, "SELECT procedure_id, segment_index, start_ns, end_ns, start_cluster_id, "
-                    "end_cluster_id FROM current_segments ORDER BY procedure_id, segment_index")
+                    "end_cluster_id, start_frame, end_frame FROM current_segments "
+                    "ORDER BY procedure_id, segment_index")
     by = {}
     for r in rows:
         by.setdefault(r[0], []).append(r[1:])
     assert set(by) == set(procs)  # every procedure is segmented by its task's current model
     for pid, segs in by.items():
-        start, end = procs[pid]
+        start, end, n_frames = procs[pid]
         assert [s[0] for s in segs] == list(range(len(segs)))
         assert segs[0][1] == start and segs[-1][2] == end
+        # in lake frames too: the model reads every k-th row, the last segment ends at the last
+        assert segs[0][5] == 0 and segs[-1][6] == n_frames
+        assert all(a[6] == b[5] for a, b in zip(segs, segs[1:], strict=False))
         assert all(a[2] == b[1] for a, b in zip(segs, segs[1:], strict=False))
         assert segs[0][3] is None and segs[-1][4] is None
 

@@ -45,6 +45,7 @@ def test_segment_ingests_applies_the_model_and_stores_its_segments(sample):
     assert proc is not None and proc["source_sha256"]
     # segments tile the procedure; inner boundaries are exactly the kept transitions
     assert segs[0]["start_ns"] == proc["start_ns"] and segs[-1]["end_ns"] == proc["end_ns"]
+    assert segs[0]["start_frame"] == 0 and segs[-1]["end_frame"] == proc["n_frames"]
     assert all(a["end_ns"] == b["start_ns"] for a, b in zip(segs, segs[1:], strict=False))
     kept = sorted(t["t_ns"] for t in trans if t["status"] == "kept")
     assert [s["start_ns"] for s in segs[1:]] == kept
