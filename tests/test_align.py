@@ -182,6 +182,25 @@ def test_start_and_end_cover_all_kept_messages():
     assert al.table.column(T_NS)[-1].as_py() == T0 + 130 * MS
 
 
+def test_annotations_outside_the_kinematics_never_move_the_procedures_span():
+    # Annotations are no model input: one 3 s before the first pose and one 5 s after the
+    # last must leave the span, the clock and every kinematic value as without them.
+    t = T0 + np.arange(0, 2000, 10) * MS
+    pose = pose_topic("PSM1", t, np.zeros((t.size, 3)))
+    inside = TopicArrays(GESTURE.topic(), T0 + np.array([500]) * MS,
+                         {GESTURE_COLUMN: np.array(["G2"], dtype=object)})
+    outside = TopicArrays(GESTURE.topic(), T0 + np.array([-3000, 500, 7000]) * MS,
+                          {GESTURE_COLUMN: np.array(["G1", "G2", "G9"], dtype=object)})
+    ref = align_recording(rec_of(pose, inside), rate_hz=30.0)
+    al = align_recording(rec_of(pose, outside), rate_hz=30.0)
+    assert (al.start_ns, al.end_ns, al.n_frames) == (ref.start_ns, ref.end_ns, ref.n_frames)
+    assert al.start_ns == T0 and al.end_ns == int(t[-1])
+    assert al.table.drop_columns([GESTURE_COLUMN]).equals(ref.table.drop_columns([GESTURE_COLUMN]))
+    labels = al.table.column(GESTURE_COLUMN).to_pylist()
+    assert labels[0] == "G1" and labels[-1] == "G2"  # the early label holds from frame 0
+    assert any("1 annotation(s) before the first and 1 after the last" in n for n in al.notes)
+
+
 def test_no_usable_pose_is_rejected():
     t = T0 + np.arange(3) * MS
     bad = pose_topic("PSM1", t, np.full((3, 3), np.nan))
