@@ -314,3 +314,25 @@ def test_cluster_agreement_shows_each_kept_cluster_of_the_current_models_latest_
         ("suturing", "sut_m2", 1, 1.0, 1, 1, 9, 3, pytest.approx(3 / 9)),
         ("suturing", "sut_m2", 2, 2.0, 1, 2, 9, 8, pytest.approx(8 / 9)),
     ]
+
+
+def test_a_query_on_a_warehouse_an_older_version_made_says_which_tables_it_lacks(tmp_path):
+    # query is read-only, so it cannot add the tables a newer version brought; it must say so
+    # rather than only "Table with name cluster_stability does not exist".
+    from warehouse.queries import QueryError, run_named_query, run_sql
+
+    root = tmp_path / "data"
+    with wh.writer(root) as con:
+        con.execute("DROP TABLE cluster_stability")
+    con = wh.connect(root, read_only=True)
+    try:
+        with pytest.raises(QueryError, match=r"lacks cluster_stability: the next "
+                                             r"`tsc-pipeline run` on it adds them"):
+            run_named_query(con, "cluster_stability")
+        with pytest.raises(QueryError) as e:
+            run_sql(con, "SELECT * FROM no_such_table")
+        assert "no_such_table" in str(e.value) and "lacks cluster_stability" in str(e.value)
+    finally:
+        con.close()
+    with wh.writer(root) as con:  # a writer brings it up to date
+        assert "cluster_stability" not in wh.schema.missing_tables(con)

@@ -19,6 +19,7 @@ import duckdb
 import pyarrow as pa
 
 from schemas.warehouse import QUERY_FORMATS
+from warehouse.schema import missing_tables
 
 FORMATS = QUERY_FORMATS
 _PARAM_RE = re.compile(r"\$([A-Za-z_][A-Za-z0-9_]*)")
@@ -122,7 +123,7 @@ def run_named_query(
     try:
         return _to_arrow(con.sql(query_sql(name), params=params or None))
     except duckdb.Error as exc:
-        raise QueryError(f"query {name!r} failed: {exc}") from exc
+        raise QueryError(f"query {name!r} failed: {exc}{_upgrade_hint(con, exc)}") from exc
 
 
 def run_sql(con: duckdb.DuckDBPyConnection, sql: str) -> pa.Table:
@@ -134,7 +135,16 @@ def run_sql(con: duckdb.DuckDBPyConnection, sql: str) -> pa.Table:
     try:
         return _to_arrow(con.sql(sql))
     except duckdb.Error as exc:
-        raise QueryError(f"query failed: {exc}") from exc
+        raise QueryError(f"query failed: {exc}{_upgrade_hint(con, exc)}") from exc
+
+
+def _upgrade_hint(con: duckdb.DuckDBPyConnection, exc: duckdb.Error) -> str:
+    """For an unknown table: the product's tables a warehouse of an older version lacks."""
+    if not isinstance(exc, duckdb.CatalogException):
+        return ""
+    missing = missing_tables(con)
+    return (f" (this warehouse, made by an older tsc-pipeline, lacks {', '.join(missing)}: "
+            "the next `tsc-pipeline run` on it adds them)") if missing else ""
 
 
 # --- formatting ------------------------------------------------------------------------------

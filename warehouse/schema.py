@@ -101,6 +101,13 @@ def _all_columns(con: duckdb.DuckDBPyConnection) -> dict[str, dict[str, str]]:
     return out
 
 
+def missing_tables(con: duckdb.DuckDBPyConnection) -> list[str]:
+    """The product's tables this database does not have yet (made by an older tsc-pipeline
+    and not opened for writing since: only a writer adds them)."""
+    have = _all_columns(con)
+    return [t.name for t in W.ALL_TABLES if t.name not in have]
+
+
 def _reconcile_plan(con: duckdb.DuckDBPyConnection) -> list[str]:
     """Statements that bring the database to the current column lists (empty: up to date)."""
     have = _all_columns(con)
