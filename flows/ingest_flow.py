@@ -227,11 +227,17 @@ def ingest_flow(
         for f, sha in repair
     }
     outcomes = _collect(futures, report, len(files) - len(futures), len(files))
-    # The write connection is held only for this short recording step (queries can run while
-    # files are being read). In path order, so which of two conflicting files wins is stable.
+    if outcomes:  # nothing read (a night with nothing new): no second writer session
+        _record_all(data_root, outcomes, known_procs, repaired, report)
+    return report
+
+
+def _record_all(data_root: str, outcomes: list[tuple[Path, pipeline.IngestOutcome]],
+                known_procs: dict[str, str], repaired: set[str], report: IngestReport) -> None:
+    """Write the outcomes' rows. The write connection is held only for this short step
+    (queries can run while files are being read). In path order, so which of two
+    conflicting files wins is stable."""
     claimed = dict(known_procs)
-    if not outcomes:  # nothing read (a night with nothing new): no second writer session
-        return report
     with warehouse.writer(data_root) as con:
         for outcome in _winners_first([o for _, o in sorted(outcomes, key=lambda fo: str(fo[0]))]):
             if outcome.sha256 in repaired and outcome.ingested:
@@ -240,7 +246,6 @@ def ingest_flow(
                 report.repaired.append(str(outcome.procedure_id))
             else:
                 _record(con, outcome, claimed, report)
-    return report
 
 
 def _partition(hashed: list[tuple[Path, str]], report: IngestReport, data_root: str,

@@ -299,8 +299,14 @@ def _sample_as_of(cleaned: list[_Clean], frames_ns: np.ndarray, clock_start: int
             columns[arm_column(c.arm, f.suffix)] = pa.array(c.values[f.suffix][idx])
 
 
-def _note_annotations_outside(cleaned: list[_Clean], start_ns: int, end_ns: int,
-                              notes: list[str]) -> None:
+def _kinematic_span(cleaned: list[_Clean], notes: list[str]) -> tuple[int, int]:
+    """The first and last log time of the kinematic messages. Annotations are no model
+    input, so one stamped before the first pose (its label holds into the first frames) or
+    after the last must not move the procedure's times, which the model's time clusters are
+    measured on; such annotations are noted."""
+    kinematic = [c for c in cleaned if c.spec is not GESTURE]
+    start_ns = int(min(c.t[0] for c in kinematic))
+    end_ns = int(max(c.t[-1] for c in kinematic))
     for c in cleaned:
         if c.spec is GESTURE:
             before = int(np.count_nonzero(c.t < start_ns))
@@ -309,6 +315,7 @@ def _note_annotations_outside(cleaned: list[_Clean], start_ns: int, end_ns: int,
                 notes.append(f"{c.spec.topic(c.arm)}: {before} annotation(s) before the first "
                              f"and {after} after the last kinematic message; the span is the "
                              "kinematics' (a label stamped earlier holds from the first frame)")
+    return start_ns, end_ns
 
 
 def _derive_velocity(arm: str, columns: dict[str, pa.Array], t_s: np.ndarray) -> None:
@@ -364,14 +371,8 @@ def align_recording(recording: RecordingData, rate_hz: float = DEFAULT_RATE_HZ,
             "no usable measured_cp sample (no pose topic, or every pose sample non-finite)",
         )
     nonempty = [c for c in cleaned if c.t.size]
-    # The span is the kinematics': annotations are no model input, so one stamped before the
-    # first pose (its label holds into the first frames) or after the last must not move the
-    # procedure's times, which the model's time clusters are measured on.
-    kinematic = [c for c in nonempty if c.spec is not GESTURE]
-    end_ns = int(max(c.t[-1] for c in kinematic))
-    start_ns = int(min(c.t[0] for c in kinematic))
+    start_ns, end_ns = _kinematic_span(nonempty, notes)
     clock_start = int(min(c.t[0] for c in poses))
-    _note_annotations_outside(nonempty, start_ns, end_ns, notes)
     _check_frames(recording, nonempty, clock_start, end_ns, rate_hz, limits)
     frames_ns = _frame_clock(clock_start, end_ns, rate_hz)
     t_s = (frames_ns - clock_start) / 1e9
