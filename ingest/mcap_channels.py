@@ -30,9 +30,11 @@ from ingest.message_decoding import (
     decode_json_messages,
     empty_values,
 )
+from ingest.msg_layout import layout_differs
 from schemas.topics import (
     CDR_ENCODING,
     JSON_ENCODING,
+    ROS2MSG_DEFINITIONS,
     ROS2MSG_SCHEMA_ENCODING,
     TopicSpec,
     parse_topic,
@@ -62,7 +64,19 @@ def _decoding_mode(
         return "ignore", f"{topic}: cdr channel with {schema.encoding!r} schema"
     if _type_name(schema.name) != _type_name(spec.ros_type):
         return "ignore", f"{topic}: type {schema.name!r}, the contract says {spec.ros_type!r}"
+    if decoder == "fast" and (why := _layout_differs(spec, schema)):
+        # the bulk decoder's fixed offsets would read other fields: decode by the text
+        return "general", (f"{topic}: schema {schema.name!r} not in the standard layout "
+                           f"({why}): decoded by its definition")
     return ("fast" if decoder == "fast" else "general"), ""
+
+
+def _layout_differs(spec: TopicSpec, schema: McapSchema) -> str | None:
+    try:
+        text = bytes(schema.data).decode("utf-8")
+    except UnicodeDecodeError:
+        return None  # says nothing about the layout (mcap_ros2 reports it where it needs it)
+    return layout_differs(spec.ros_type, text, ROS2MSG_DEFINITIONS[spec.ros_type])
 
 
 class ChannelDecoders:
@@ -125,7 +139,7 @@ class ChannelDecoders:
         if ch.mode == "fast":
             self.fast[cid] = FAST_DECODERS[spec.ros_type]
         if ch.note:
-            self.scan.notes.append(f"ignored {ch.note}")
+            self.scan.notes.append(f"ignored {ch.note}" if ch.mode == "ignore" else ch.note)
         if ch.mode != "ignore":
             self.chan_spec[cid] = (spec, arm)
             if topic not in self.accs:

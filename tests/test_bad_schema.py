@@ -11,7 +11,7 @@ import pytest
 from mcap.writer import Writer
 from mcap_ros2._dynamic import serialize_dynamic
 
-from ingest.reader import read_recording
+from ingest.reader import read_recording, scan_recording
 from ingest.types import RecordingRejected
 from schemas.topics import JAW, MEASURED_CP, ROS2MSG_DEFINITIONS
 from schemas.warehouse import REJECTION_REASONS
@@ -125,3 +125,26 @@ def test_bulk_decodable_poses_survive_a_spoiled_schema(tmp_path):
     assert recording.status == "salvaged"
     assert len(recording.topics[CP1].log_time_ns) == 10
     assert "schema 'geometry_msgs/msg/PoseStamped' unusable" in recording.salvage_note
+
+
+def test_a_schema_that_lays_the_pose_out_otherwise_is_decoded_by_its_text(tmp_path):
+    # The type name is the contract's, the layout is not (Point declared as z, y, x): the
+    # bulk decoder's fixed offsets would swap x and z and say ok.
+    text = ROS2MSG_DEFINITIONS[MEASURED_CP.ros_type]
+    point = "MSG: geometry_msgs/Point\nfloat64 x\nfloat64 y\nfloat64 z"
+    assert point in text
+    permuted = text.replace(point, "MSG: geometry_msgs/Point\nfloat64 z\nfloat64 y\nfloat64 x")
+    encode = serialize_dynamic(MEASURED_CP.ros_type, permuted)[MEASURED_CP.ros_type]
+
+    def pose(i: int) -> bytes:
+        return encode({"header": {"stamp": {"sec": 1, "nanosec": 2}, "frame_id": "f"},
+                       "pose": {"position": {"x": 0.01 * i, "y": 0.0, "z": -0.5},
+                                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}})
+
+    p = write(tmp_path / "permuted.mcap", [(CP1, MEASURED_CP.ros_type, permuted, pose)])
+    recording = read_recording(p)
+    assert recording.status == "ok"
+    values = recording.topics[CP1].values
+    assert list(values["x"]) == [0.01 * i for i in range(20)] and set(values["z"]) == {-0.5}
+    assert any("not in the standard layout (field 4 is float64 pose.position.z" in n
+               for n in scan_recording(p).notes)
