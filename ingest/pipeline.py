@@ -26,7 +26,7 @@ from ingest.plausibility import DEFAULT_LIMITS, Limits
 from ingest.reader import file_sha256
 from ingest.types import RecordingData, RecordingRejected
 from schemas.lake import DEFAULT_RATE_HZ, GESTURE_COLUMN
-from schemas.topics import SKILL_LEVELS, task_name
+from schemas.topics import SKILL_LEVELS
 from schemas.warehouse import PROCEDURE_DETAILS, PROCEDURES, REJECTED_RECORDINGS
 
 STATUSES = ("ok", "salvaged", "skipped", "rejected")
@@ -198,14 +198,7 @@ def _identity(path: Path, uri: str, sha: str, md: dict[str, Any], default_task: 
     if procedure_id is None:
         procedure_id = path.stem
         notes.append(f"no procedure_id in metadata: using the file stem {procedure_id!r}")
-    written = _clean_str(md.get("task"))
-    named = None if written is None else task_name(written)
-    if written is not None and named is None:
-        raise _Decided(_rejected(uri, sha, "missing_task",
-                                 f"{path.name}: the 'procedure' metadata's task {written!r} is "
-                                 "no task name (lower snake case, e.g. knot_tying)"))
-    if written is not None and named != written:
-        notes.append(f"task {written!r} read as {named!r} (task names are lower snake case)")
+    named = _clean_str(md.get("task"))
     task = named or _clean_str(default_task)
     if task is None:
         raise _Decided(_rejected(uri, sha, "missing_task",

@@ -7,7 +7,6 @@ path is a dotted attribute path into the decoded message; ``position[0]`` indexe
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 PATIENT_ARMS: tuple[str, ...] = ("PSM1", "PSM2", "PSM3")
@@ -22,15 +21,6 @@ SKILL_LEVELS: tuple[str, ...] = ("novice", "intermediate", "expert")
 #: Task names are lower snake case (``suturing``, ``needle_passing``): a regular expression
 #: a whole name matches.
 TASK_NAME_PATTERN = r"[a-z][a-z0-9]*(?:_[a-z0-9]+)*"
-
-
-def task_name(text: str) -> str | None:
-    """A recording's task written as a task name: ``Knot Tying``, ``Knot_Tying``,
-    ``knot-tying`` and ``KnotTying`` are all ``knot_tying`` (one task, one model, one lake
-    folder); None when nothing of it is a name (``123``, ``!!``)."""
-    words = re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", text.strip())
-    name = re.sub(r"[^a-z0-9]+", "_", words.lower()).strip("_")
-    return name if re.fullmatch(TASK_NAME_PATTERN, name) else None
 
 # Profile and encodings written by the dVRK ROS 2 recorder.
 PROFILE = "ros2"

@@ -151,25 +151,6 @@ def test_a_lake_file_an_interrupted_run_left_is_replaced_by_other_bytes_with_a_n
     assert third.reason == "conflict" and out.lake_path.read_bytes() == before
 
 
-@pytest.mark.parametrize("written", ["Knot Tying", "Knot_Tying", "knot-tying", "KnotTying",
-                                     " knot_tying "])
-def test_a_task_written_otherwise_is_read_as_its_lower_snake_case_name(tmp_path, fake_reader,
-                                                                       written):
-    out = ingest_file(write(tmp_path, "a.mcap", f"procedure_id=p1;task={written}"),
-                      tmp_path / "data", known_sha256s=set(), known_procedures={})
-    assert out.status == "ok" and out.task == "knot_tying"
-    assert out.procedure_row["task"] == "knot_tying"
-    assert out.lake_path.parent.parent.name == "task=knot_tying"
-    if written.strip() != "knot_tying":
-        assert f"task {written.strip()!r} read as 'knot_tying'" in "; ".join(out.notes)
-
-
-def test_a_task_that_is_no_name_is_rejected_saying_so(tmp_path, fake_reader):
-    out = ingest_file(write(tmp_path, "a.mcap", "procedure_id=p1;task=123"), tmp_path / "data",
-                      known_sha256s=set(), known_procedures={})
-    assert out.reason == "missing_task" and "task '123' is no task name" in out.message
-
-
 def test_a_damaged_lake_file_nothing_refers_to_is_replaced_with_a_note(tmp_path, fake_reader):
     # A lake file the warehouse does not know and that cannot be read (a damaged disk, a
     # copied-in fragment): nothing refers to it, so the recording's kinematics replace it.
