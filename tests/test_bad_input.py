@@ -229,22 +229,28 @@ def top_records(data: bytes) -> list[tuple[int, int, int]]:
     return out
 
 
+def _unindexed_poses(path: Path, chunk_size: int, messages) -> None:
+    """PSM1 poses ``(log time, CDR payload)`` in chunks of ``chunk_size``, without any index
+    (statistics only, as some writers do)."""
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=chunk_size, index_types=IndexType.NONE)
+        w.start("ros2", "test")
+        w.add_metadata("procedure", META)
+        sid = w.register_schema(MEASURED_CP.ros_type, "ros2msg",
+                                ROS2MSG_DEFINITIONS[MEASURED_CP.ros_type].encode())
+        cid = w.register_channel(CP1, "cdr", sid)
+        for t, payload in messages:
+            w.add_message(cid, t, payload, t)
+        w.finish()
+
+
 @pytest.fixture(scope="module")
 def stats_only(tmp_path_factory, streams):
     """Small chunks, statistics but no chunk index (some writers do this)."""
     p = tmp_path_factory.mktemp("stats") / "s.mcap"
     s = streams[CP1]
     b = cdr.encode_pose_stamped(s.log_time_ns, s.values)
-    with open(p, "wb") as f:
-        w = Writer(f, chunk_size=8192, index_types=IndexType.NONE)
-        w.start("ros2", "test")
-        w.add_metadata("procedure", META)
-        sid = w.register_schema(MEASURED_CP.ros_type, "ros2msg",
-                                ROS2MSG_DEFINITIONS[MEASURED_CP.ros_type].encode())
-        cid = w.register_channel(CP1, "cdr", sid)
-        for i, t in enumerate(s.log_time_ns.tolist()):
-            w.add_message(cid, t, b.payload(i), t)
-        w.finish()
+    _unindexed_poses(p, 8192, ((t, b.payload(i)) for i, t in enumerate(s.log_time_ns.tolist())))
     return p, read_recording(p)
 
 
@@ -370,16 +376,7 @@ def test_many_chunks_each_under_the_limit_cannot_inflate_past_100x_the_file(tmp_
     one = {k: np.array([0.01]) for k in ("x", "y", "z", "qx", "qy", "qz")}
     payload = cdr.encode_pose_stamped(np.array([t0]), {**one, "qw": np.array([1.0])}).payload(0)
     p = tmp_path / "bomb.mcap"
-    with open(p, "wb") as f:
-        w = Writer(f, chunk_size=60_000, index_types=IndexType.NONE)
-        w.start("ros2", "test")
-        w.add_metadata("procedure", META)
-        sid = w.register_schema(MEASURED_CP.ros_type, "ros2msg",
-                                ROS2MSG_DEFINITIONS[MEASURED_CP.ros_type].encode())
-        cid = w.register_channel(CP1, "cdr", sid)
-        for _ in range(40 * 600):
-            w.add_message(cid, t0, payload, t0)
-        w.finish()
+    _unindexed_poses(p, 60_000, ((t0, payload) for _ in range(40 * 600)))
     scan = scan_recording(p, max_chunk_bytes=128 * 1024)
     kept = sum(n for n in scan.message_counts.values())
     assert scan.too_large and 0 < kept < 40 * 600

@@ -99,19 +99,26 @@ def _poisoned_copy(data: Path, task: str, src_pid: str, new_pid: str, kind: str)
         warehouse.record_procedure(con, row, {"procedure_id": new_pid, "salvage_note": "old"})
 
 
-@pytest.mark.slow
-def test_an_unusable_procedure_is_excluded_and_its_task_still_retrained(prefect_harness,
-                                                                        tmp_path):
-    from flows.summary import format_summary
-
+def _task_with_old_copies(tmp_path: Path, kinds: dict[str, str]) -> tuple[Path, Path, list]:
+    """Three good circle-cutting recordings ingested, then a copy of the first per
+    ``kinds`` (new procedure_id -> :func:`_poisoned_copy` kind): (recordings, data, good)."""
     recordings = tmp_path / "rec"
     _write_demos(recordings, "circle_cutting", "circle_cutting", 3, seed=40)
     data = tmp_path / "data"
     assert run_flows([recordings], data, ingest_only=True).ok
     good = [r[0] for r in sql_rows(data, "SELECT procedure_id FROM procedures ORDER BY 1")]
-    bad = {"old_absurd": "absurd", "old_nan": "nan", "old_short": "three_rows"}
-    for pid, kind in bad.items():
+    for pid, kind in kinds.items():
         _poisoned_copy(data, "circle_cutting", good[0], pid, kind)
+    return recordings, data, good
+
+
+@pytest.mark.slow
+def test_an_unusable_procedure_is_excluded_and_its_task_still_retrained(prefect_harness,
+                                                                        tmp_path):
+    from flows.summary import format_summary
+
+    bad = {"old_absurd": "absurd", "old_nan": "nan", "old_short": "three_rows"}
+    recordings, data, good = _task_with_old_copies(tmp_path, bad)
 
     s = run_flows([recordings], data)
     assert s.ok, (s.failed, s.failed_tasks)
@@ -139,13 +146,8 @@ def test_an_unusable_procedure_is_excluded_and_its_task_still_retrained(prefect_
 def test_a_procedure_without_the_tasks_arms_is_excluded_not_its_task(prefect_harness,
                                                                       tmp_path):
     # The contract allows recordings of MTML/MTMR/PSM3 only: one must not stop its task.
-    recordings = tmp_path / "rec"
-    _write_demos(recordings, "circle_cutting", "circle_cutting", 3, seed=40)
-    data = tmp_path / "data"
-    assert run_flows([recordings], data, ingest_only=True).ok
-    good = [r[0] for r in sql_rows(data, "SELECT procedure_id FROM procedures ORDER BY 1")]
-    _poisoned_copy(data, "circle_cutting", good[0], "old_master_only", "no_psm")
-    _poisoned_copy(data, "circle_cutting", good[0], "old_one_arm", "no_psm2")
+    recordings, data, good = _task_with_old_copies(
+        tmp_path, {"old_master_only": "no_psm", "old_one_arm": "no_psm2"})
     s = run_flows([recordings], data)
     assert s.ok and s.tasks_retrained == ["circle_cutting"], (s.failed, s.failed_tasks)
     assert sorted(s.excluded) == ["old_master_only", "old_one_arm"]
