@@ -479,18 +479,24 @@ def test_lake_views_empty_then_filled(tmp_path):
         assert _count(con, "kinematics", "procedure_id = '001'") == 5
 
 
+@pytest.mark.parametrize("damaged", ["first", "later"])
 def test_a_damaged_lake_file_is_left_out_of_the_views_with_a_warning_not_fail_the_open(
-        tmp_path, caplog):
+        tmp_path, caplog, damaged):
+    # The first file is the one the kinematics view binds; a later one cut short failed
+    # only the queries that reached it.
     root = tmp_path / "data"
     for pid, n in (("001", 5), ("002", 3), ("003", 4)):
         _write_kinematics(root, "suturing", pid, n)
-    bad = root / L.LAKE_DIR / L.KINEMATICS_DIR / "task=suturing" / "procedure_id=001"
-    (bad / L.KINEMATICS_FILE).write_bytes(b"PAR1 damaged")  # the first file: the one bound
+    pid = "001" if damaged == "first" else "002"
+    bad = root / L.LAKE_DIR / L.KINEMATICS_DIR / "task=suturing" / f"procedure_id={pid}"
+    whole = (bad / L.KINEMATICS_FILE).read_bytes()
+    (bad / L.KINEMATICS_FILE).write_bytes(b"PAR1 damaged" if damaged == "first"
+                                          else whole[: len(whole) // 2])
     for opened in (wh.writer, wh.reader):  # the reader finds the writer's views current
         with opened(root) as con:
             rows = con.execute("SELECT procedure_id, count(*) FROM kinematics GROUP BY ALL "
                                "ORDER BY 1").fetchall()
-        assert rows == [("002", 3), ("003", 4)]
+        assert rows == [(p, n) for p, n in (("001", 5), ("002", 3), ("003", 4)) if p != pid]
     assert f"lake file {bad / L.KINEMATICS_FILE} cannot be read as Parquet: left out of the " \
         "'kinematics' view" in caplog.text
 

@@ -81,21 +81,43 @@ def _readable(con: duckdb.DuckDBPyConnection, glob: str) -> tuple[list[str], lis
     return good, bad
 
 
+def _whole_parquet(path: str) -> bool:
+    """Whether a file ends as Parquet does (footer length, then ``PAR1``, within the file):
+    8 bytes read. Catches the usual damage, a file cut short, in every view: a view that
+    binds one file's footer (``kinematics``) would otherwise fail only in the queries that
+    reach the cut file."""
+    try:
+        with open(path, "rb") as fh:
+            size = fh.seek(0, os.SEEK_END)
+            if size < 12:
+                return False
+            fh.seek(size - 8)
+            tail = fh.read(8)
+    except OSError:
+        return False
+    return tail[4:] == b"PAR1" and 12 + int.from_bytes(tail[:4], "little") <= size
+
+
 def _create_view(con: duckdb.DuckDBPyConnection, name: str, glob: str,
                  schema: pa.Schema | None, temporary: bool, union_by_name: bool) -> None:
-    """Create one lake view; a damaged lake file (its footer unreadable) is left out of it,
-    with a warning naming it, rather than failing every connection's open (the run that
-    fits its task sets a damaged kinematics file aside and ingests it again)."""
+    """Create one lake view; a damaged lake file (cut short, or its footer unreadable) is
+    left out of it, with a warning naming it, rather than failing every connection's open or
+    every query that reaches it (the run that fits its task sets a damaged kinematics file
+    aside and ingests it again)."""
+    files = sorted(globmod.glob(glob))
+    bad = [f for f in files if not _whole_parquet(f)]
+    good = [f for f in files if f not in set(bad)] if bad else None
     try:
-        con.execute(_view_sql(name, glob, schema, temporary, union_by_name))
-        return
+        con.execute(_view_sql(name, glob, schema, temporary, union_by_name, files=good))
     except (duckdb.InvalidInputException, duckdb.IOException):
-        good, bad = _readable(con, glob)
-        if not bad:
+        good, unreadable = _readable(con, glob)
+        if not unreadable:
             raise
+        bad = sorted(set(bad) | set(unreadable))
+        good = [f for f in good if f not in set(bad)]
+        con.execute(_view_sql(name, glob, schema, temporary, union_by_name, files=good))
     for f in bad:
         _log.warning("lake file %s cannot be read as Parquet: left out of the %r view", f, name)
-    con.execute(_view_sql(name, glob, schema, temporary, union_by_name, files=good))
 
 
 def lake_glob(data_root: str | Path, kind: str) -> str:
