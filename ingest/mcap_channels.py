@@ -85,15 +85,16 @@ class ChannelDecoders:
 
     ``decoder`` is ``fast`` or ``general`` (every CDR message with mcap_ros2);
     ``expected_counts`` (channel id -> messages, from a sound summary) sizes each topic's
-    arrays up front; ``summary_definitions`` (the summary's Schema and Channel records)
-    declare a channel whose messages arrive without its own record (lost with a damaged
-    chunk), the file's own records winning where both exist.
+    arrays up front; ``summary_definitions`` (the Schema and Channel records of a summary
+    whose CRC was checked) declare a channel whose messages arrive without its own record
+    (lost with a damaged chunk); every other channel keeps its own record.
     """
 
     def __init__(self, scan: RecordingScan, decoder: str, expected_counts: dict[int, int],
                  summary_definitions: list[tuple[int, bytes]] | None = None):
         self.scan = scan
         self.summary_definitions = summary_definitions or []
+        self._summary_copies: dict[tuple[int, int], bytes] | None = None  # (opcode, id)
         self.decoder = decoder
         self.expected_counts = expected_counts
         self.schemas: dict[int, McapSchema] = {}
@@ -150,8 +151,8 @@ class ChannelDecoders:
     def read_records(self, data: bytes, counts: dict[int, int] | None = None) -> None:
         """Walk a run of records (a decompressed chunk); decode its messages per channel.
         ``counts`` (channel id -> messages) defaults to ``scan.message_counts``."""
-        msg_pos = message_positions(data, self._one_record(self.schema, "Schema"),
-                                    self._one_record(self.channel, "Channel"))
+        msg_pos = message_positions(data, self._one_record(self.schema, "Schema record in a chunk"),
+                                    self._one_record(self.channel, "Channel record in a chunk"))
         if not msg_pos:
             return
         cols = message_columns(data, msg_pos)
@@ -161,7 +162,7 @@ class ChannelDecoders:
             counts[cid] = counts.get(cid, 0) + len(idx)
             idx = self._within_int64(cid, cols.times, idx)
             if cid not in self.scan.channels and self.summary_definitions:
-                self._declare_from_summary()
+                self._declare_from_summary(cid)
             if cid not in self.chan_spec:
                 if cid not in self.scan.channels:
                     self.scan.damage.append(
@@ -171,29 +172,40 @@ class ChannelDecoders:
             self._decode(cid, cols.buf, data, cols.times[idx].astype(np.int64),
                          cols.starts[idx], cols.lens[idx])
 
-    def _declare_from_summary(self) -> None:
-        """Read the summary's Schema and Channel records (once): a message on a channel
-        no record declared means that record was lost (the chunk holding it was damaged)."""
-        definitions, self.summary_definitions = self.summary_definitions, []
-        known = set(self.scan.channels)
-        handlers = {Opcode.SCHEMA: self._one_record(self.schema, "Schema"),
-                    Opcode.CHANNEL: self._one_record(self.channel, "Channel")}
-        for op, body in definitions:
-            handlers[op](RecordCursor(body, 0, len(body)))
-        if added := sorted(set(self.scan.channels) - known):
-            self.scan.damage.append(f"channels {added} declared from the summary's copies "
-                                    "(their own records were lost)")
+    def _declare_from_summary(self, cid: int) -> None:
+        """Declare channel ``cid`` (and its schema, if undefined) from the summary's copy: a
+        message on a channel no record declared means that record was lost (the chunk
+        holding it was damaged). Only that channel: every other keeps its own record."""
+        if self._summary_copies is None:
+            self._summary_copies = {}
+            for op, body in self.summary_definitions:
+                if len(body) >= 2:  # both records start with their u16 id
+                    key = (op, int.from_bytes(body[:2], "little"))
+                    self._summary_copies.setdefault(key, body)
+        channel = self._summary_copies.get((Opcode.CHANNEL, cid))
+        if channel is None:
+            return
+        sid = int.from_bytes(channel[2:4], "little") if len(channel) >= 4 else 0
+        schema = self._summary_copies.get((Opcode.SCHEMA, sid))
+        if sid and sid not in self.schemas and schema is not None:
+            self._one_record(self.schema, "Schema copy in the summary")(
+                RecordCursor(schema, 0, len(schema)))
+        self._one_record(self.channel, "Channel copy in the summary")(
+            RecordCursor(channel, 0, len(channel)))
+        if cid in self.scan.channels:
+            self.scan.damage.append(f"channel {cid} ({self.scan.channels[cid].topic}) declared "
+                                    "from the summary's copy (its own record was lost)")
 
-    def _one_record(self, handler: Callable[[RecordCursor], None], name: str
+    def _one_record(self, handler: Callable[[RecordCursor], None], what: str
                     ) -> Callable[[RecordCursor], None]:
-        """``handler`` for a Schema or Channel record inside a chunk: one whose fields do
-        not parse (a non-UTF-8 string in a checksummed chunk) is skipped alone, not with the
-        whole chunk and the messages in it."""
+        """``handler`` for one Schema or Channel record (``what``: which and where): one
+        whose fields do not parse (a non-UTF-8 string in a checksummed chunk) is skipped
+        alone, not with the whole chunk and the messages in it."""
         def handle(c: RecordCursor) -> None:
             try:
                 handler(c)
             except DAMAGE_ERRORS as e:
-                self.scan.damage.append(f"{name} record in a chunk unreadable, skipped: {e}")
+                self.scan.damage.append(f"{what} unreadable, skipped: {e}")
         return handle
 
     def _within_int64(self, cid: int, times: np.ndarray, idx: np.ndarray) -> np.ndarray:

@@ -87,8 +87,10 @@ class RecordWalk:
         # missing or damaged summary just means none
         self.summary = summary
         self.scan.notes.extend(summary.notes)
+        # a summary's copies declare lost channels only when its CRC vouches for them: a
+        # flipped byte in an unchecked copy could file one arm's poses under another
         self.channels = ChannelDecoders(self.scan, decoder, summary.expected_counts,
-                                        summary.definitions)
+                                        summary.definitions if summary.verified else [])
         self.loose = bytearray()
         self.chunk_index = 0
         self.inflate_left = max(max_chunk_bytes, INFLATION_LIMIT * size)
@@ -252,8 +254,8 @@ class RecordWalk:
                 raise ChunkTooLarge(
                     f"{usize} uncompressed bytes would take the file past "
                     f"{INFLATION_LIMIT}x its size decompressed (a compression bomb)")
+            self.inflate_left -= usize  # charged before the CRC check: a bad chunk costs too
             data = chunk_records(body, self.max_chunk_bytes)
-            self.inflate_left -= usize
             self.channels.read_records(data)
         except DAMAGE_ERRORS as e:
             if isinstance(e, ChunkTooLarge):

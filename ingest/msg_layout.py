@@ -24,7 +24,8 @@ _BUILTIN_TIME = {"time": ("sec", "nanosec"), "duration": ("sec", "nanosec")}
 
 def _definitions(schema_name: str, text: str) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    _for_each_msgdef(schema_name, text, lambda _name, short, msgdef: out.setdefault(short, msgdef))
+    # a type defined twice: the last definition is the one mcap_ros2 decodes with
+    _for_each_msgdef(schema_name, text, lambda _name, short, msgdef: out.update({short: msgdef}))
     return out
 
 

@@ -197,8 +197,24 @@ def test_a_damaged_first_chunk_costs_its_messages_not_the_channels_it_declared(
     recording = read_recording(bad)
     assert recording.status == "salvaged"
     assert recording.n_messages == full.n_messages - n_lost
-    assert "declared from the summary's copies" in recording.salvage_note
+    assert "declared from the summary's copy" in recording.salvage_note
     assert "undeclared channel" not in recording.salvage_note
+
+
+def test_an_unverified_summary_declares_no_lost_channel(tmp_path, chunked):
+    # A summary CRC of 0 vouches for nothing: a flipped byte in a copy could file one arm's
+    # poses under another's topic, so with the first chunk lost nothing is declared.
+    p, full = chunked
+    off, length, _n = chunk_layout(p)[0]
+    data = bytearray(p.read_bytes())
+    data[off + length // 2] ^= 0x5A
+    (_op, footer_at, _ln), = [r for r in top_records(bytes(data)) if r[0] == 0x02]
+    struct.pack_into("<I", data, footer_at + 9 + 16, 0)  # summary CRC: not computed
+    bad = tmp_path / "unverified.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(RecordingRejected) as e:
+        read_recording(bad)
+    assert "undeclared channel" in e.value.message and "declared from" not in e.value.message
 
 
 def test_an_unverified_chunk_index_never_overrides_a_sound_chunk_header(tmp_path, chunked):
@@ -383,6 +399,25 @@ def test_many_chunks_each_under_the_limit_cannot_inflate_past_100x_the_file(tmp_
     assert kept * len(payload) <= INFLATION_LIMIT * p.stat().st_size
     recording = read_recording(p, max_chunk_bytes=128 * 1024)
     assert recording.status == "salvaged" and "(a compression bomb)" in recording.salvage_note
+
+
+def test_chunks_that_fail_their_crc_still_count_against_the_decompression_budget(tmp_path):
+    # Each bad chunk is inflated before its CRC is checked: charged or not, it costs the time.
+    t0 = 1_700_000_000_000_000_000
+    one = {k: np.array([0.01]) for k in ("x", "y", "z", "qx", "qy", "qz")}
+    payload = cdr.encode_pose_stamped(np.array([t0]), {**one, "qw": np.array([1.0])}).payload(0)
+    p = tmp_path / "bomb.mcap"
+    _unindexed_poses(p, 60_000, ((t0, payload) for _ in range(40 * 600)))
+    data = bytearray(p.read_bytes())
+    for op, at, _ln in top_records(bytes(data)):
+        if op == 0x06:  # Chunk: its uncompressed CRC (after start, end, size) made wrong
+            crc_at = at + 9 + 24
+            struct.pack_into("<I", data, crc_at, struct.unpack_from("<I", data, crc_at)[0] ^ 1)
+    p.write_bytes(bytes(data))
+    scan = scan_recording(p, max_chunk_bytes=128 * 1024)
+    note = "; ".join(scan.damage)
+    assert scan.too_large and "(a compression bomb)" in note
+    assert note.count("crc mismatch") < 40  # the chunks past the budget are never inflated
 
 
 def test_an_empty_file_is_rejected_as_empty_naming_the_file(tmp_path):

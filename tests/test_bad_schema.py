@@ -148,3 +148,21 @@ def test_a_schema_that_lays_the_pose_out_otherwise_is_decoded_by_its_text(tmp_pa
     assert list(values["x"]) == [0.01 * i for i in range(20)] and set(values["z"]) == {-0.5}
     assert any("not in the standard layout (field 4 is float64 pose.position.z" in n
                for n in scan_recording(p).notes)
+
+
+def test_a_type_defined_twice_is_laid_out_by_its_last_definition_as_mcap_ros2_decodes_it(
+        tmp_path):
+    text = ROS2MSG_DEFINITIONS[MEASURED_CP.ros_type]
+    twice = (text + "\n" + "=" * 80 + "\nMSG: geometry_msgs/Point\nfloat64 z\nfloat64 y\n"
+             "float64 x\n")
+    encode = serialize_dynamic(MEASURED_CP.ros_type, twice)[MEASURED_CP.ros_type]
+
+    def pose(i: int) -> bytes:
+        return encode({"header": {"stamp": {"sec": 1, "nanosec": 2}, "frame_id": "f"},
+                       "pose": {"position": {"x": 0.01 * i, "y": 0.0, "z": -0.5},
+                                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}})
+
+    p = write(tmp_path / "twice.mcap", [(CP1, MEASURED_CP.ros_type, twice, pose)])
+    fast, general = read_recording(p), read_recording(p, decoder="general")
+    for r in (fast, general):
+        assert list(r.topics[CP1].values["x"]) == [0.01 * i for i in range(20)]

@@ -6,7 +6,9 @@ why a file has no task."""
 from __future__ import annotations
 
 import json
+import struct
 
+import numpy as np
 import pytest
 from mcap.writer import CompressionType, Writer
 
@@ -101,3 +103,48 @@ def test_a_damaged_metadata_record_is_named_when_it_is_why_there_is_no_task(tmp_
         read_recording(p)
     assert e.value.reason == "missing_task"
     assert "give one with --task (Metadata record at byte" in e.value.message
+
+
+def _record(op: int, body: bytes) -> bytes:
+    return struct.pack("<BQ", op, len(body)) + body
+
+
+def _string(text: str) -> bytes:
+    return struct.pack("<I", len(text.encode())) + text.encode()
+
+
+def _channel(cid: int, topic: str) -> bytes:
+    return struct.pack("<HH", cid, 1) + _string(topic) + _string("cdr") + struct.pack("<I", 0)
+
+
+def test_the_summarys_copies_declare_only_the_channel_that_lost_its_record():
+    # A message on a channel nothing declares (here a stray id 9) must not let the summary's
+    # copies redeclare other channels: channel 2's own record, later in the file, says PSM2
+    # (its summary copy says PSM3) and wins.
+    from ingest import cdr
+    from ingest.mcap_channels import ChannelDecoders
+    from ingest.mcap_records import Opcode
+    from ingest.mcap_scan_result import RecordingScan
+    from schemas.topics import ROS2MSG_DEFINITIONS
+
+    text = ROS2MSG_DEFINITIONS[MEASURED_CP.ros_type].encode()
+    schema = (struct.pack("<H", 1) + _string(MEASURED_CP.ros_type) + _string("ros2msg")
+              + struct.pack("<I", len(text)) + text)
+    t = T0 + np.arange(N, dtype=np.int64) * 10**7
+    one = {k: np.full(N, 0.01) for k in ("x", "y", "z", "qx", "qy", "qz")}
+    poses = cdr.encode_pose_stamped(t, {**one, "qw": np.ones(N)})
+
+    def messages(cid: int, n: int = N) -> bytes:
+        return b"".join(_record(Opcode.MESSAGE, struct.pack("<HIQQ", cid, 0, int(t[i]), int(t[i]))
+                                + poses.payload(i)) for i in range(n))
+
+    scan = RecordingScan("mem://summary", "", 0)
+    copies = [(Opcode.SCHEMA, schema), (Opcode.CHANNEL, _channel(2, "/PSM3/measured_cp"))]
+    decoders = ChannelDecoders(scan, "fast", {}, copies)
+    decoders.read_records(_record(Opcode.SCHEMA, schema) + _record(Opcode.CHANNEL, _channel(
+        1, CP1)) + messages(1) + messages(9, 1))
+    decoders.read_records(_record(Opcode.CHANNEL, _channel(2, "/PSM2/measured_cp")) + messages(2))
+    decoders.finish()
+    assert sorted(scan.topics) == [CP1, "/PSM2/measured_cp"]
+    assert len(scan.topics["/PSM2/measured_cp"].log_time_ns) == N
+    assert "declared from the summary" not in "; ".join(scan.damage)
