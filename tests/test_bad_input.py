@@ -383,16 +383,22 @@ def test_compression_bomb_is_never_inflated(tmp_path, chunked):
 # ------------------------------------------------------------------ not recordings
 
 
+def _one_pose_repeated(path: Path) -> tuple[Path, bytes]:
+    """40 chunks of 600 copies of one pose record (time included): 375x smaller than it
+    decompresses. Returns the path and the payload."""
+    t0 = 1_700_000_000_000_000_000
+    one = {k: np.array([0.01]) for k in ("x", "y", "z", "qx", "qy", "qz")}
+    payload = cdr.encode_pose_stamped(np.array([t0]), {**one, "qw": np.array([1.0])}).payload(0)
+    _unindexed_poses(path, 60_000, ((t0, payload) for _ in range(40 * 600)))
+    return path, payload
+
+
 def test_many_chunks_each_under_the_limit_cannot_inflate_past_100x_the_file(tmp_path):
     # Each chunk is under the per-chunk limit, but together they would decompress to 375x
     # the file (one record repeated): the chunks past 100x are skipped, named a bomb.
     from ingest.mcap_walk import INFLATION_LIMIT
 
-    t0 = 1_700_000_000_000_000_000
-    one = {k: np.array([0.01]) for k in ("x", "y", "z", "qx", "qy", "qz")}
-    payload = cdr.encode_pose_stamped(np.array([t0]), {**one, "qw": np.array([1.0])}).payload(0)
-    p = tmp_path / "bomb.mcap"
-    _unindexed_poses(p, 60_000, ((t0, payload) for _ in range(40 * 600)))
+    p, payload = _one_pose_repeated(tmp_path / "bomb.mcap")
     scan = scan_recording(p, max_chunk_bytes=128 * 1024)
     kept = sum(n for n in scan.message_counts.values())
     assert scan.too_large and 0 < kept < 40 * 600
@@ -403,11 +409,7 @@ def test_many_chunks_each_under_the_limit_cannot_inflate_past_100x_the_file(tmp_
 
 def test_chunks_that_fail_their_crc_still_count_against_the_decompression_budget(tmp_path):
     # Each bad chunk is inflated before its CRC is checked: charged or not, it costs the time.
-    t0 = 1_700_000_000_000_000_000
-    one = {k: np.array([0.01]) for k in ("x", "y", "z", "qx", "qy", "qz")}
-    payload = cdr.encode_pose_stamped(np.array([t0]), {**one, "qw": np.array([1.0])}).payload(0)
-    p = tmp_path / "bomb.mcap"
-    _unindexed_poses(p, 60_000, ((t0, payload) for _ in range(40 * 600)))
+    p, _payload = _one_pose_repeated(tmp_path / "bomb.mcap")
     data = bytearray(p.read_bytes())
     for op, at, _ln in top_records(bytes(data)):
         if op == 0x06:  # Chunk: its uncompressed CRC (after start, end, size) made wrong

@@ -127,6 +127,18 @@ def test_bulk_decodable_poses_survive_a_spoiled_schema(tmp_path):
     assert "schema 'geometry_msgs/msg/PoseStamped' unusable" in recording.salvage_note
 
 
+def _poses_encoded_by(definition: str):
+    """Pose payloads (x = 0.01 i, z = -0.5) laid out as ``definition`` says, as mcap_ros2
+    encodes them."""
+    encode = serialize_dynamic(MEASURED_CP.ros_type, definition)[MEASURED_CP.ros_type]
+
+    def pose(i: int) -> bytes:
+        return encode({"header": {"stamp": {"sec": 1, "nanosec": 2}, "frame_id": "f"},
+                       "pose": {"position": {"x": 0.01 * i, "y": 0.0, "z": -0.5},
+                                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}})
+    return pose
+
+
 def test_a_schema_that_lays_the_pose_out_otherwise_is_decoded_by_its_text(tmp_path):
     # The type name is the contract's, the layout is not (Point declared as z, y, x): the
     # bulk decoder's fixed offsets would swap x and z and say ok.
@@ -134,14 +146,8 @@ def test_a_schema_that_lays_the_pose_out_otherwise_is_decoded_by_its_text(tmp_pa
     point = "MSG: geometry_msgs/Point\nfloat64 x\nfloat64 y\nfloat64 z"
     assert point in text
     permuted = text.replace(point, "MSG: geometry_msgs/Point\nfloat64 z\nfloat64 y\nfloat64 x")
-    encode = serialize_dynamic(MEASURED_CP.ros_type, permuted)[MEASURED_CP.ros_type]
-
-    def pose(i: int) -> bytes:
-        return encode({"header": {"stamp": {"sec": 1, "nanosec": 2}, "frame_id": "f"},
-                       "pose": {"position": {"x": 0.01 * i, "y": 0.0, "z": -0.5},
-                                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}})
-
-    p = write(tmp_path / "permuted.mcap", [(CP1, MEASURED_CP.ros_type, permuted, pose)])
+    p = write(tmp_path / "permuted.mcap",
+              [(CP1, MEASURED_CP.ros_type, permuted, _poses_encoded_by(permuted))])
     recording = read_recording(p)
     assert recording.status == "ok"
     values = recording.topics[CP1].values
@@ -155,14 +161,8 @@ def test_a_type_defined_twice_is_laid_out_by_its_last_definition_as_mcap_ros2_de
     text = ROS2MSG_DEFINITIONS[MEASURED_CP.ros_type]
     twice = (text + "\n" + "=" * 80 + "\nMSG: geometry_msgs/Point\nfloat64 z\nfloat64 y\n"
              "float64 x\n")
-    encode = serialize_dynamic(MEASURED_CP.ros_type, twice)[MEASURED_CP.ros_type]
-
-    def pose(i: int) -> bytes:
-        return encode({"header": {"stamp": {"sec": 1, "nanosec": 2}, "frame_id": "f"},
-                       "pose": {"position": {"x": 0.01 * i, "y": 0.0, "z": -0.5},
-                                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}})
-
-    p = write(tmp_path / "twice.mcap", [(CP1, MEASURED_CP.ros_type, twice, pose)])
+    p = write(tmp_path / "twice.mcap",
+              [(CP1, MEASURED_CP.ros_type, twice, _poses_encoded_by(twice))])
     fast, general = read_recording(p), read_recording(p, decoder="general")
     for r in (fast, general):
         assert list(r.topics[CP1].values["x"]) == [0.01 * i for i in range(20)]
