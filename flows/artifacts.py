@@ -54,8 +54,9 @@ class ProcedureClock:
 
     ``t_ns[i]`` / ``frames[i]`` are the kinematics log time and lake frame index of feature row
     ``i`` (the demo's row ``i`` given to TSC); ``start_ns`` / ``end_ns`` the procedure's span as
-    recorded in ``procedures``, ``n_frames`` its lake rows (the last segment's ``end_frame``;
-    None: one past the last feature row's frame).
+    recorded in ``procedures``, ``n_frames`` its lake rows (the last segment's
+    ``end_frame``: the model reads every k-th lake row, the span's last frames follow its
+    last one).
     """
 
     procedure_id: str
@@ -63,12 +64,15 @@ class ProcedureClock:
     end_ns: int
     t_ns: np.ndarray
     frames: np.ndarray
-    n_frames: int | None = None
+    n_frames: int
 
     def __post_init__(self) -> None:
         self.t_ns = np.asarray(self.t_ns, dtype=np.int64)
         self.frames = np.asarray(self.frames, dtype=np.int64)
-        self.n_frames = None if self.n_frames is None else int(self.n_frames)
+        self.n_frames = int(self.n_frames)
+        if self.frames.size and self.n_frames <= int(self.frames[-1]):
+            raise ValueError(f"procedure {self.procedure_id}: {self.n_frames} lake frames, "
+                             f"but a feature row is at frame {int(self.frames[-1])}")
         if self.t_ns.shape != self.frames.shape or self.t_ns.ndim != 1 or not len(self.t_ns):
             raise ValueError(
                 f"procedure {self.procedure_id}: t_ns and frames must be equal-length, non-empty "
@@ -263,7 +267,6 @@ def procedure_segments(
     Boundaries that would give an empty segment (a transition at the procedure's first or last
     instant, or two at the same instant) are merged so every segment has positive length.
     """
-    n_rows = len(clock.t_ns)
     bounds: list[tuple[int, int, int | None]] = []  # (t_ns, kinematics frame, cluster)
     for row, cluster in sorted(kept, key=lambda rc: rc[0]):
         t = int(clock.t_ns[row])
@@ -271,9 +274,7 @@ def procedure_segments(
             continue
         bounds.append((t, int(clock.frames[row]), cluster))
     starts = [(clock.start_ns, int(clock.frames[0]), None), *bounds]
-    # The model reads every k-th lake row: the span's last lake frames follow its last row.
-    last = int(clock.frames[n_rows - 1]) + 1 if clock.n_frames is None else clock.n_frames
-    ends = [*bounds, (clock.end_ns, last, None)]
+    ends = [*bounds, (clock.end_ns, clock.n_frames, None)]
     rows = []
     for i, (s, e) in enumerate(zip(starts, ends, strict=True)):
         rows.append(

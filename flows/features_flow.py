@@ -10,7 +10,7 @@ every ``round(lake rate / model rate)``-th kinematics row is kept (:func:`ingest
 are later put on the same scale with it).
 
 A procedure whose kinematics cannot be used (:func:`ingest.usability.unusable_reason`:
-non-finite or impossible values, too few rows; :func:`ingest.features.shared_columns`: it
+non-finite or impossible values, too few rows; :func:`ingest.features.lacking_shared_columns`: it
 lacks feature columns most of its task's procedures have) is left out of its task's features
 and fit, with its reason in :attr:`TaskFeatures.excluded`; the task goes on with the others.
 """
@@ -115,7 +115,7 @@ def build_task_features(data_root: str, task_name: str, procedure_ids: list[str]
             excluded[pid] = why
         else:
             parts[pid] = part
-    for pid, why in F.shared_columns(parts)[1].items():
+    for pid, why in F.lacking_shared_columns(parts).items():
         excluded[pid] = why
         del parts[pid]
     if not parts:

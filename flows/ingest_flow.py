@@ -29,52 +29,12 @@ from flows.defaults import PIPELINE_RATE_HZ
 from flows.summary import Rejection, progress
 from ingest import lake, pipeline
 from ingest.hash_cache import cached_sha256s
+from ingest.inbox import find_recordings
 from ingest.paths import safe_component
+from schemas.warehouse import REJECTIONS_A_TASK_FIXES
 from warehouse.reads import current_lake_rates, ingested_lake_keys
 
 INGEST_RETRIES = 2
-
-
-def find_recordings(paths: list[str]) -> tuple[list[Path], list[Path]]:
-    """Every ``*.mcap`` under ``paths`` (recursively, sorted, following links to folders, each
-    real folder once); a path naming a file is taken as given whatever its suffix. Also every
-    link under them that leads nowhere (a lost mount, a moved recording or site folder), so a
-    run reports it instead of silently finding less. Raises FileNotFoundError naming a path
-    that does not exist."""
-    found: dict[Path, None] = {}
-    dangling: list[Path] = []
-    for p in map(Path, paths):
-        if p.is_file():
-            found[p.resolve()] = None
-        elif p.is_dir():
-            files, lost = _walk_recordings(p)
-            found.update(dict.fromkeys(files))
-            dangling += lost
-        else:
-            raise FileNotFoundError(f"no such file or folder: {p}")
-    return list(found), dangling
-
-
-def _walk_recordings(root: Path) -> tuple[list[Path], list[Path]]:
-    """:func:`find_recordings` for one folder. ``Path.rglob`` does not enter linked folders
-    (Python 3.11), and a site's folder linked into the inbox is a common set-up."""
-    files: list[Path] = []
-    dangling: list[Path] = []
-    seen: set[Path] = set()
-    for top, dirs, names in os.walk(root, followlinks=True):
-        real = Path(top).resolve()
-        if real in seen:  # a link back up the tree, or two links to one folder
-            dirs.clear()
-            continue
-        seen.add(real)
-        dirs.sort()
-        for name in names:  # a link that leads nowhere is listed here, not among dirs
-            f = Path(top) / name
-            if f.is_symlink() and not f.exists():
-                dangling.append(f)
-            elif name.endswith(".mcap") and f.is_file():
-                files.append(f.resolve())
-    return sorted(set(files)), sorted(dangling)
 
 
 def _retry_on_oserror(task: Any, task_run: Any, state: Any) -> bool:
@@ -192,10 +152,14 @@ def ingest_flow(
     procedure id unless its own recording is among tonight's (``pipeline.OrphanRule``)."""
     rate = float(rate_hz or PIPELINE_RATE_HZ)
     report = IngestReport()
-    files, dangling = find_recordings(paths)
-    report.n_files = len(files) + len(dangling)  # a link to nothing is a recording not read
+    inbox = find_recordings(paths)
+    files = inbox.recordings
+    # a link to nothing, or a folder that cannot be read, is recordings not read: failures
+    report.n_files = len(files) + len(inbox.lost_links) + len(inbox.unreadable)
     report.failed += [Rejection(str(f), "DanglingLink", f"{f}: a link to {os.readlink(f)}, "
-                                "which does not exist") for f in dangling]
+                                "which does not exist") for f in inbox.lost_links]
+    report.failed += [Rejection(str(d), "UnreadableFolder", f"{d}: cannot be read ({why})")
+                      for d, why in sorted(inbox.unreadable.items())]
     data_id = data_root_id(data_root)
     with warehouse.writer(data_root) as con:
         _, known_procs = warehouse.known_sources(con)
@@ -203,7 +167,7 @@ def ingest_flow(
         lake_rates = current_lake_rates(con)
         # A file rejected for want of a task is read again when tonight gives one (--task).
         rejected_shas = set() if retry_rejected else warehouse.rejected_sources(
-            con, retried_reasons=("missing_task",) if default_task else ())
+            con, retried_reasons=REJECTIONS_A_TASK_FIXES if default_task else ())
     hashed = _hash_all(files, report, str(data_root))
     todo, repair = _partition(hashed, report, data_root, lake_keys, rejected_shas)
     orphans = (None if orphans_before is None else

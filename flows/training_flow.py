@@ -157,7 +157,7 @@ def fit_task_model(
         ff = F.read_features(data_root, task_name, p["procedure_id"])
         demos.append(ff.X)
         clocks.append(ProcedureClock(p["procedure_id"], int(p["start_ns"]), int(p["end_ns"]),
-                                     ff.t_ns, ff.frame, p.get("n_frames")))
+                                     ff.t_ns, ff.frame, p["n_frames"]))
     shas = [p["source_sha256"] for p in procedures]
     model_id = model_id_for(task_name, params, shas)
     est = _estimator(params, standardizer.columns)

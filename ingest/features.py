@@ -634,11 +634,12 @@ def procedure_part(kinematics: pa.Table) -> ProcedurePart:
                          kinematics.column(T_S).to_numpy(), frame, spreads, ranges)
 
 
-def shared_columns(parts: Mapping[str, ProcedurePart]) -> tuple[list[str], dict[str, str]]:
-    """The feature columns at least half of a task's procedures have (in canonical order),
-    and why each procedure lacking one of them is left out (procedure_id -> reason). A
-    recording of other arms only (a master's pose, PSM3), or one whose arm starts late, then
-    costs its own procedure, not its task's fit or every other procedure's columns."""
+def lacking_shared_columns(parts: Mapping[str, ProcedurePart]) -> dict[str, str]:
+    """Why each procedure lacking a feature column at least half of its task's procedures
+    have is left out (procedure_id -> reason); the others then share every such column, and
+    :func:`task_from_parts` takes the columns they all have. A recording of other arms only
+    (a master's pose, PSM3), or one whose arm starts late, then costs its own procedure, not
+    its task's fit or every other procedure's columns."""
     n = len(parts)
     have = {c: sum(c in p.columns for p in parts.values()) for c in all_feature_columns()}
     keep = [c for c, k in have.items() if k and 2 * k >= n]
@@ -653,7 +654,7 @@ def shared_columns(parts: Mapping[str, ProcedurePart]) -> tuple[list[str], dict[
             lacking[pid] = (f"lacks {len(missing)} feature columns of {', '.join(arms)} "
                             f"({shown}) that {min(have[c] for c in missing)} of the task's "
                             f"{n} procedures have")
-    return keep, lacking
+    return lacking
 
 
 def task_from_parts(parts: Mapping[str, ProcedurePart], *,

@@ -160,7 +160,6 @@ class ChannelDecoders:
             counts = self.scan.message_counts
         for cid, idx in cols.by_channel:
             counts[cid] = counts.get(cid, 0) + len(idx)
-            idx = self._within_int64(cid, cols.times, idx)
             if cid not in self.scan.channels and self.summary_definitions:
                 self._declare_from_summary(cid)
             if cid not in self.chan_spec:
@@ -169,6 +168,7 @@ class ChannelDecoders:
                         f"{len(idx)} messages on undeclared channel {cid} ignored"
                     )
                 continue
+            idx = self._within_int64(cid, cols.times, idx)  # only what the product decodes
             self._decode(cid, cols.buf, data, cols.times[idx].astype(np.int64),
                          cols.starts[idx], cols.lens[idx])
 

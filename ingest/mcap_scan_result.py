@@ -37,6 +37,7 @@ class RecordingScan:
     library: str = ""
     metadata: dict[str, str] = field(default_factory=dict)  # the `procedure` record
     metadata_names: list[str] = field(default_factory=list)
+    damaged_metadata: list[str] = field(default_factory=list)  # notes of records lost
     channels: dict[int, ChannelInfo] = field(default_factory=dict)
     message_counts: dict[int, int] = field(default_factory=dict)  # channel id -> messages read
     # ... from the prefix of a chunk the file was cut inside (not in message_counts: those

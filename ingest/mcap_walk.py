@@ -151,6 +151,8 @@ class RecordWalk:
             self._top_record(op, body, at)
         except DAMAGE_ERRORS as e:
             scan.damage.append(f"{name} record at byte {at} unreadable: {e}")
+            if op == Opcode.METADATA:
+                scan.damaged_metadata.append(scan.damage[-1])
         return True
 
     def _repair_chunk_header(

@@ -19,7 +19,13 @@ from mcap_ros2._dynamic import _for_each_msgdef
 from ingest.mcap_damage import SCHEMA_ERRORS
 
 # rosidl's builtin types that are messages of their own on the wire
-_BUILTIN_TIME = {"time": ("sec", "nanosec"), "duration": ("sec", "nanosec")}
+_BUILTIN_TIME = frozenset({"time", "duration"})
+# A definition longer than this is checked but not cached (a Schema record may be megabytes).
+_CACHED_TEXT_CHARS = 64 * 1024
+
+
+class _Undefined(ValueError):
+    """A definition that names a message type it never defines (or nests without end)."""
 
 
 def _definitions(schema_name: str, text: str) -> dict[str, Any]:
@@ -29,10 +35,16 @@ def _definitions(schema_name: str, text: str) -> dict[str, Any]:
     return out
 
 
+def _short_name(schema_name: str) -> str:
+    """``pkg/msg/Type`` as the parser keys it: ``pkg/Type``."""
+    pkg, _, name = schema_name.partition("/")
+    return f"{pkg}/{name.rpartition('/')[2]}"
+
+
 def _flatten(short: str, defs: dict[str, Any], prefix: str, depth: int = 0
              ) -> list[tuple[str, str]]:
     if depth > 16 or short not in defs:
-        raise ValueError(f"message {short!r} undefined or nested too deep")
+        raise _Undefined(f"message {short!r} undefined or nested too deep")
     fields: list[tuple[str, str]] = []
     for f in defs[short].fields:
         t = f.type
@@ -51,20 +63,27 @@ def _flatten(short: str, defs: dict[str, Any], prefix: str, depth: int = 0
 
 def wire_fields(schema_name: str, text: str) -> list[tuple[str, str]]:
     """Every primitive field of the message ``schema_name`` defined by ``text``, in wire
-    order, as (dotted name, type). Raises one of ``SCHEMA_ERRORS`` when the text does not
-    parse."""
-    defs = _definitions(schema_name, text)
-    pkg, _, name = schema_name.partition("/")
-    return _flatten(f"{pkg}/{name.rpartition('/')[2]}", defs, "")
+    order, as (dotted name, type). Raises one of ``SCHEMA_ERRORS`` when mcap_ros2's parser
+    refuses the text, :class:`_Undefined` when it names a type it does not define."""
+    return _flatten(_short_name(schema_name), _definitions(schema_name, text), "")
 
 
-@lru_cache(maxsize=256)  # a fleet's recorders write a handful of distinct definitions
 def layout_differs(schema_name: str, text: str, standard_text: str) -> str | None:
     """Why ``text`` does not lay out ``schema_name`` as ``standard_text`` does (the first
     field that differs), or None when it does, or when ``text`` does not parse."""
+    if len(text) > _CACHED_TEXT_CHARS:
+        return _layout_differs(schema_name, text, standard_text)
+    return _cached_layout_differs(schema_name, text, standard_text)
+
+
+def _layout_differs(schema_name: str, text: str, standard_text: str) -> str | None:
     try:
-        got = wire_fields(schema_name, text)
-    except SCHEMA_ERRORS:
+        defs = _definitions(schema_name, text)
+    except SCHEMA_ERRORS:  # what mcap_ros2's parser raises for text it refuses
+        return None
+    try:
+        got = _flatten(_short_name(schema_name), defs, "")
+    except _Undefined:
         return None
     want = wire_fields(schema_name, standard_text)
     for i, (g, w) in enumerate(zip(got, want, strict=False)):
@@ -73,3 +92,7 @@ def layout_differs(schema_name: str, text: str, standard_text: str) -> str | Non
     if len(got) != len(want):
         return f"{len(got)} fields, the standard layout has {len(want)}"
     return None
+
+
+# a fleet's recorders write a handful of distinct definitions
+_cached_layout_differs = lru_cache(maxsize=256)(_layout_differs)

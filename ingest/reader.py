@@ -75,9 +75,9 @@ def read_recording(
             else f"no {PROCEDURE_METADATA_NAME!r} metadata record"
         )
         # A damaged metadata record is dropped by the walk: say so, it is why there is none.
-        damage = [d for d in scan.damage if "Metadata" in d]
+        damage = "; ".join(scan.damaged_metadata)
         raise RecordingRejected(source, "missing_task", f"{where}; give one with --task"
-                                + (f" ({'; '.join(damage)})" if damage else ""))
+                                + (f" ({damage})" if damage else ""))
     ignored = sorted({ch.topic for ch in scan.channels.values() if ch.mode == "ignore"})
     return RecordingData(
         source_uri=source,

@@ -207,7 +207,7 @@ def _apply(estimator: Any, scaler: TaskStandardizer, model_rate_hz: float | None
     clock = ProcedureClock(
         pid, int(proc["start_ns"]), int(proc["end_ns"]),
         t_ns=kin.column(T_NS).to_numpy(), frames=kin.column(FRAME).to_numpy(),
-        n_frames=proc.get("n_frames"),
+        n_frames=proc["n_frames"],
     )
     seg = estimator.segment(x, times=clock.times_s())
     return segmentation_rows(seg, model_id=model_id, task=task, clock=clock)

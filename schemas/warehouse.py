@@ -148,6 +148,9 @@ REJECTION_REASONS: tuple[str, ...] = (
     "bad_schema", "implausible_values", "implausible_timestamps",
 )
 
+#: Rejections a run's ``--task`` can undo: such files are read again when one is given.
+REJECTIONS_A_TASK_FIXES: tuple[str, ...] = ("missing_task",)
+
 # --- tables the product adds (extensions, not in the contract) ---------------------------
 SCHEMA_VERSION = Table("schema_version", (("version", "INTEGER"), ("applied_at", "TIMESTAMP")))
 PROCEDURE_DETAILS = Table(

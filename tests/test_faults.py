@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from ingest.inbox import find_recordings
 from tests.conftest import TEST_RATE_HZ, run_flows, sql_rows
 
 pytestmark = pytest.mark.slow
@@ -443,15 +444,15 @@ def test_a_lost_lake_file_without_its_recording_leaves_that_procedure_out_not_th
 def test_a_recording_link_that_leads_nowhere_is_reported_and_the_others_ingested(
         prefect_harness, sim_recordings, tmp_path):
     # A lost mount makes every link dangle: the run must say so, not find nothing.
-    from flows import ingest_flow
 
     good = next((sim_recordings / "circle_cutting").glob("*.mcap"))
     folder = tmp_path / "incoming"
     folder.mkdir()
     shutil.copy(good, folder / good.name)
     (folder / "lost.mcap").symlink_to(tmp_path / "mnt" / "gone.mcap")
-    files, dangling = ingest_flow.find_recordings([str(folder)])
-    assert [f.name for f in files] == [good.name] and dangling == [folder / "lost.mcap"]
+    inbox = find_recordings([str(folder)])
+    assert [f.name for f in inbox.recordings] == [good.name]
+    assert inbox.lost_links == [folder / "lost.mcap"]
     s = run_flows([folder], tmp_path / "data")
     assert s.ingested == [good.stem] and not s.ok and s.n_files == 2
     (failed,) = s.failed
@@ -461,7 +462,6 @@ def test_a_recording_link_that_leads_nowhere_is_reported_and_the_others_ingested
 
 def test_a_linked_site_folder_is_searched_once_and_a_lost_one_is_reported(tmp_path):
     # Sites' folders linked into one inbox: Path.rglob would not enter them.
-    from flows import ingest_flow
 
     site = tmp_path / "mnt" / "site_a"
     (site / "day1").mkdir(parents=True)
@@ -473,9 +473,31 @@ def test_a_linked_site_folder_is_searched_once_and_a_lost_one_is_reported(tmp_pa
     (inbox / "site_a").symlink_to(site)
     (inbox / "site_a_again").symlink_to(site)
     (inbox / "site_b").symlink_to(tmp_path / "mnt" / "site_b")  # its mount is lost
-    files, dangling = ingest_flow.find_recordings([str(inbox)])
-    assert files == [inbox / "b.mcap", site / "day1" / "a.mcap"]
-    assert dangling == [inbox / "site_b"]
+    (inbox / ".#b.mcap.lock").symlink_to("root@host.123")  # an editor's lock: not ours
+    found = find_recordings([str(inbox)])
+    assert found.recordings == [inbox / "b.mcap", site / "day1" / "a.mcap"]
+    assert found.lost_links == [inbox / "site_b"] and found.unreadable == {}
+
+
+def test_a_folder_that_cannot_be_read_is_reported_not_silently_skipped(tmp_path, monkeypatch):
+    # os.walk drops a folder it cannot list (permissions, a stale mount) unless told.
+    import os
+
+    inbox = tmp_path / "incoming"
+    (inbox / "site_a").mkdir(parents=True)
+    (inbox / "site_b").mkdir()
+    (inbox / "site_a" / "a.mcap").write_bytes(b"")
+    real_scandir = os.scandir
+
+    def scandir(path="."):
+        if Path(path).name == "site_b":
+            raise PermissionError(13, "Permission denied", str(path))
+        return real_scandir(path)
+
+    monkeypatch.setattr(os, "scandir", scandir)
+    found = find_recordings([str(inbox)])
+    assert found.recordings == [inbox / "site_a" / "a.mcap"]
+    assert found.unreadable == {inbox / "site_b": "Permission denied"}
 
 
 def test_the_temporary_files_a_killed_run_left_are_removed_by_the_next_run(

@@ -40,7 +40,7 @@ S = 1_000_000_000
 def _clock(pid: str, n: int, start_ns: int, offset_ns: int = 0) -> ProcedureClock:
     # 10 Hz feature rows; the kinematics grid starts offset_ns after the first message.
     t = start_ns + offset_ns + np.arange(n, dtype=np.int64) * (S // 10)
-    return ProcedureClock(pid, start_ns, int(t[-1]) + S // 100, t, np.arange(n))
+    return ProcedureClock(pid, start_ns, int(t[-1]) + S // 100, t, np.arange(n), n)
 
 
 def _ts(demo, frame, status, cluster, time=0.0):
@@ -96,7 +96,7 @@ def test_the_last_segment_ends_at_the_procedures_last_lake_frame_when_rows_are_s
     from flows.artifacts import procedure_segments
 
     t = 10 * S + np.arange(81, dtype=np.int64) * (S // 10)
-    clock = ProcedureClock("p", 10 * S, int(t[-1]) + S // 15, t, np.arange(81) * 3, n_frames=242)
+    clock = ProcedureClock("p", 10 * S, int(t[-1]) + S // 15, t, np.arange(81) * 3, 242)
     segs = procedure_segments("m", "suturing", clock, [(30, 0)])
     assert [(r["start_frame"], r["end_frame"]) for r in segs] == [(0, 90), (90, 242)]
 

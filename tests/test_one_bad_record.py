@@ -31,7 +31,7 @@ def pose(i: int, x: object = None) -> bytes:
 
 
 def write(path, poses, gestures=(), *, t0: int = T0, meta=META, crcs: bool = True,
-          camera_metadata: dict[str, str] | None = None):
+          camera_metadata: dict[str, str] | None = None, camera_times=()):
     """One chunk: the JSON pose channel, optional gesture messages, optional camera channel."""
     with open(path, "wb") as f:
         w = Writer(f, compression=CompressionType.NONE, enable_crcs=crcs,
@@ -43,7 +43,9 @@ def write(path, poses, gestures=(), *, t0: int = T0, meta=META, crcs: bool = Tru
         gid = w.register_channel(G, "json", w.register_schema(GESTURE.ros_type, "jsonschema",
                                                               b"{}"))
         if camera_metadata is not None:
-            w.register_channel("/camera/left", "cdr", 0, camera_metadata)
+            cam = w.register_channel("/camera/left", "cdr", 0, camera_metadata)
+            for t in camera_times:
+                w.add_message(cam, t, b"frame", t)
         for i, payload in enumerate(poses):
             w.add_message(cp, t0 + i * 10**7, payload, t0 + i * 10**7)
         for i, payload in gestures:
@@ -92,6 +94,13 @@ def test_log_times_past_int64_nanoseconds_are_dropped_never_wrapped_before_1970(
         read_recording(p)
     assert e.value.reason == "implausible_timestamps"
     assert f"{N} messages on channel" in e.value.message and "past 2262" in e.value.message
+
+
+def test_a_late_log_time_on_a_channel_the_product_ignores_costs_nothing(tmp_path):
+    p = write(tmp_path / "camera.mcap", [pose(i) for i in range(N)], camera_metadata={},
+              camera_times=[2**64 - 30 * 10**9])
+    r = read_recording(p)
+    assert r.status == "ok" and len(r.topics[CP1].log_time_ns) == N
 
 
 def test_a_damaged_metadata_record_is_named_when_it_is_why_there_is_no_task(tmp_path):

@@ -331,7 +331,7 @@ def test_a_query_on_a_warehouse_an_older_version_made_says_which_tables_it_lacks
             run_named_query(con, "cluster_stability")
         with pytest.raises(QueryError) as e:
             run_sql(con, "SELECT * FROM no_such_table")
-        assert "no_such_table" in str(e.value) and "lacks cluster_stability" in str(e.value)
+        assert "no_such_table" in str(e.value) and "lacks" not in str(e.value)  # unrelated
     finally:
         con.close()
     with wh.writer(root) as con:  # a writer brings it up to date

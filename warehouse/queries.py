@@ -142,7 +142,7 @@ def _upgrade_hint(con: duckdb.DuckDBPyConnection, exc: duckdb.Error) -> str:
     """For an unknown table: the product's tables a warehouse of an older version lacks."""
     if not isinstance(exc, duckdb.CatalogException):
         return ""
-    missing = missing_tables(con)
+    missing = [t for t in missing_tables(con) if t in str(exc)]  # the one the query named
     return (f" (this warehouse, made by an older tsc-pipeline, lacks {', '.join(missing)}: "
             "the next `tsc-pipeline run` on it adds them)") if missing else ""
 
