@@ -157,7 +157,6 @@ def _tasks_to_retrain(
     if tasks:  # a night with nothing to train opens no second writer session
         with warehouse.writer(data_root) as con:
             procedures = {t: warehouse.procedures_for_task(con, t) for t in tasks}
-    if tasks:
         only_changed = sorted(set(changed) - set(new))
         progress(f"train: tasks to retrain: {', '.join(tasks)}"
                  + (f" (parameters changed: {', '.join(only_changed)})" if only_changed else ""))
@@ -199,10 +198,11 @@ def _evaluate(summary: RunSummary, data_root: str, max_procedures: int | None) -
     never scored (a run killed after publishing it); a task without annotations is left
     out."""
     todo = [(t.task, t.model_id, t.previous_model_id) for t in summary.published]
+    scored = {task for task, _, _ in todo}
     with warehouse.reader(data_root) as con:
         todo += [(task, model_id, model_before(con, model_id))
                  for task, model_id in unevaluated_current_models(con).items()
-                 if task not in {t for t, _, _ in todo}]
+                 if task not in scored]
     for task, model_id, previous in todo:
         result = evaluate_model(data_root, task, model_id, previous, max_procedures)
         if result is not None:

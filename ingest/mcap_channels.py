@@ -22,7 +22,7 @@ from mcap_ros2.decoder import DecoderFactory
 from ingest.cdr import FAST_DECODERS
 from ingest.mcap_chunk import message_columns, message_positions
 from ingest.mcap_damage import DAMAGE_ERRORS, MESSAGE_ERRORS, SCHEMA_ERRORS
-from ingest.mcap_records import Opcode, RecordCursor, RecordDamage
+from ingest.mcap_records import RecordCursor, RecordDamage
 from ingest.mcap_scan_result import ChannelInfo, RecordingScan
 from ingest.message_decoding import (
     TopicAccumulator,
@@ -85,16 +85,15 @@ class ChannelDecoders:
 
     ``decoder`` is ``fast`` or ``general`` (every CDR message with mcap_ros2);
     ``expected_counts`` (channel id -> messages, from a sound summary) sizes each topic's
-    arrays up front; ``summary_definitions`` (the Schema and Channel records of a summary
-    whose CRC was checked) declare a channel whose messages arrive without its own record
-    (lost with a damaged chunk); every other channel keeps its own record.
+    arrays up front; ``summary_copies`` (the Schema and Channel record bodies, by id, of a
+    summary whose CRC was checked) declare a channel whose messages arrive without its own
+    record (lost with a damaged chunk); every other channel keeps its own record.
     """
 
     def __init__(self, scan: RecordingScan, decoder: str, expected_counts: dict[int, int],
-                 summary_definitions: list[tuple[int, bytes]] | None = None):
+                 summary_copies: tuple[dict[int, bytes], dict[int, bytes]] | None = None):
         self.scan = scan
-        self.summary_definitions = summary_definitions or []
-        self._summary_copies: dict[tuple[int, int], bytes] | None = None  # (opcode, id)
+        self.schema_copies, self.channel_copies = summary_copies or ({}, {})
         self.decoder = decoder
         self.expected_counts = expected_counts
         self.schemas: dict[int, McapSchema] = {}
@@ -160,7 +159,7 @@ class ChannelDecoders:
             counts = self.scan.message_counts
         for cid, idx in cols.by_channel:
             counts[cid] = counts.get(cid, 0) + len(idx)
-            if cid not in self.scan.channels and self.summary_definitions:
+            if cid not in self.scan.channels and cid in self.channel_copies:
                 self._declare_from_summary(cid)
             if cid not in self.chan_spec:
                 if cid not in self.scan.channels:
@@ -176,17 +175,9 @@ class ChannelDecoders:
         """Declare channel ``cid`` (and its schema, if undefined) from the summary's copy: a
         message on a channel no record declared means that record was lost (the chunk
         holding it was damaged). Only that channel: every other keeps its own record."""
-        if self._summary_copies is None:
-            self._summary_copies = {}
-            for op, body in self.summary_definitions:
-                if len(body) >= 2:  # both records start with their u16 id
-                    key = (op, int.from_bytes(body[:2], "little"))
-                    self._summary_copies.setdefault(key, body)
-        channel = self._summary_copies.get((Opcode.CHANNEL, cid))
-        if channel is None:
-            return
+        channel = self.channel_copies[cid]
         sid = int.from_bytes(channel[2:4], "little") if len(channel) >= 4 else 0
-        schema = self._summary_copies.get((Opcode.SCHEMA, sid))
+        schema = self.schema_copies.get(sid)
         if sid and sid not in self.schemas and schema is not None:
             self._one_record(self.schema, "Schema copy in the summary")(
                 RecordCursor(schema, 0, len(schema)))

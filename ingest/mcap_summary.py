@@ -44,9 +44,10 @@ class Summary:
     verified: bool = False  # the summary CRC was computed and matches
     chunk_lengths: dict[int, int] = field(default_factory=dict)  # chunk offset -> record length
     expected_counts: dict[int, int] = field(default_factory=dict)  # channel id -> messages
-    # the summary's copies of the Schema and Channel records, (opcode, body): what declares a
-    # channel when the data section's record did not survive (a damaged first chunk)
-    definitions: list[tuple[int, bytes]] = field(default_factory=list)
+    # the summary's copies of the Schema and Channel records, by schema / channel id (the
+    # first of each id): what declares a channel whose own record was lost with a chunk
+    schema_copies: dict[int, bytes] = field(default_factory=dict)
+    channel_copies: dict[int, bytes] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     _offsets: list[int] = field(default_factory=list, repr=False)
 
@@ -89,7 +90,7 @@ def _index_section(out: Summary, section: bytes, start: int, size: int) -> None:
     """Fill ``out`` from the summary section's ChunkIndex and Statistics records; a record
     that does not parse ends the section and leaves no chunk index."""
     pos, index = 0, {}
-    definitions: list[tuple[int, bytes]] = []
+    copies: dict[int, dict[int, bytes]] = {Opcode.SCHEMA: {}, Opcode.CHANNEL: {}}
     try:
         while pos + RECORD_HEADER_SIZE <= len(section):
             op, length = RECORD_HEADER.unpack_from(section, pos)
@@ -98,8 +99,10 @@ def _index_section(out: Summary, section: bytes, start: int, size: int) -> None:
                 off, ln = _CHUNK_INDEX_OFFSET.unpack_from(section, body + 16)
                 if len(MAGIC) <= off < start and RECORD_HEADER_SIZE < ln <= start - off:
                     index[off] = ln
-            elif op in (Opcode.SCHEMA, Opcode.CHANNEL) and body + length <= len(section):
-                definitions.append((op, section[body:body + length]))
+            elif op in copies and 2 <= length and body + length <= len(section):
+                # both records start with their u16 id
+                record_id = int.from_bytes(section[body:body + 2], "little")
+                copies[op].setdefault(record_id, section[body:body + length])
             elif op == Opcode.STATISTICS:
                 counts = parse_statistics(RecordCursor(section, body, body + length))[1]
                 # only a capacity hint, and only if the file could hold that many messages
@@ -110,4 +113,4 @@ def _index_section(out: Summary, section: bytes, start: int, size: int) -> None:
         return
     out.chunk_lengths = index
     out._offsets = sorted(index)
-    out.definitions = definitions
+    out.schema_copies, out.channel_copies = copies[Opcode.SCHEMA], copies[Opcode.CHANNEL]

@@ -89,8 +89,9 @@ class RecordWalk:
         self.scan.notes.extend(summary.notes)
         # a summary's copies declare lost channels only when its CRC vouches for them: a
         # flipped byte in an unchecked copy could file one arm's poses under another
-        self.channels = ChannelDecoders(self.scan, decoder, summary.expected_counts,
-                                        summary.definitions if summary.verified else [])
+        self.channels = ChannelDecoders(
+            self.scan, decoder, summary.expected_counts,
+            (summary.schema_copies, summary.channel_copies) if summary.verified else None)
         self.loose = bytearray()
         self.chunk_index = 0
         self.inflate_left = max(max_chunk_bytes, INFLATION_LIMIT * size)

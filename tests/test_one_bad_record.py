@@ -148,7 +148,7 @@ def test_the_summarys_copies_declare_only_the_channel_that_lost_its_record():
                                 + poses.payload(i)) for i in range(n))
 
     scan = RecordingScan("mem://summary", "", 0)
-    copies = [(Opcode.SCHEMA, schema), (Opcode.CHANNEL, _channel(2, "/PSM3/measured_cp"))]
+    copies = ({1: schema}, {2: _channel(2, "/PSM3/measured_cp")})  # by schema / channel id
     decoders = ChannelDecoders(scan, "fast", {}, copies)
     decoders.read_records(_record(Opcode.SCHEMA, schema) + _record(Opcode.CHANNEL, _channel(
         1, CP1)) + messages(1) + messages(9, 1))

@@ -68,17 +68,15 @@ def _view_sql(
     )
 
 
-def _readable(con: duckdb.DuckDBPyConnection, glob: str) -> tuple[list[str], list[str]]:
-    """The lake files of ``glob`` whose footer reads, and those whose footer does not."""
-    good: list[str] = []
+def _unreadable(con: duckdb.DuckDBPyConnection, files: list[str]) -> list[str]:
+    """The lake files among ``files`` whose footer does not read."""
     bad: list[str] = []
-    for f in sorted(globmod.glob(glob)):
+    for f in files:
         try:
             con.execute("SELECT count(*) FROM parquet_metadata(?)", [f]).fetchall()
-            good.append(f)
         except duckdb.Error:
             bad.append(f)
-    return good, bad
+    return bad
 
 
 def _whole_parquet(path: str) -> bool:
@@ -105,18 +103,18 @@ def _create_view(con: duckdb.DuckDBPyConnection, name: str, glob: str,
     every query that reaches it (the run that fits its task sets a damaged kinematics file
     aside and ingests it again)."""
     files = sorted(globmod.glob(glob))
-    bad = [f for f in files if not _whole_parquet(f)]
-    good = [f for f in files if f not in set(bad)] if bad else None
-    try:
-        con.execute(_view_sql(name, glob, schema, temporary, union_by_name, files=good))
+    bad = {f for f in files if not _whole_parquet(f)}
+    try:  # over the glob while every file is whole: files added later show up
+        con.execute(_view_sql(name, glob, schema, temporary, union_by_name,
+                              files=[f for f in files if f not in bad] if bad else None))
     except (duckdb.InvalidInputException, duckdb.IOException):
-        good, unreadable = _readable(con, glob)
+        unreadable = _unreadable(con, [f for f in files if f not in bad])
         if not unreadable:
             raise
-        bad = sorted(set(bad) | set(unreadable))
-        good = [f for f in good if f not in set(bad)]
-        con.execute(_view_sql(name, glob, schema, temporary, union_by_name, files=good))
-    for f in bad:
+        bad.update(unreadable)
+        con.execute(_view_sql(name, glob, schema, temporary, union_by_name,
+                              files=[f for f in files if f not in bad]))
+    for f in sorted(bad):
         _log.warning("lake file %s cannot be read as Parquet: left out of the %r view", f, name)
 
 
